@@ -1,0 +1,31 @@
+# swarmcov: `make run` and `make test` do all the set-up on a fresh machine.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+OUT    ?= out/9r3i
+STAMP  := $(VENV)/.installed
+
+.PHONY: install run test bench paper clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/swarmcov run 9r3i --out $(OUT)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/swarmcov bench
+
+paper: $(STAMP)
+	$(BIN)/swarmcov paper --out out/paper
+
+clean:
+	rm -rf $(VENV) out build *.egg-info

@@ -1,0 +1,68 @@
+<?xml version="1.0"?>
+<!-- swarmcov MAVLink 2 dialect: coverage-control telemetry on top of common.
+     Message ids sit in 50000-50099, clear of common (0-299, 300-10000) and
+     ArduPilot (11000-11999). Regenerate with `python -m protocol.generate`. -->
+<mavlink>
+  <include>common.xml</include>
+  <version>3</version>
+  <dialect>50</dialect>
+  <enums>
+    <enum name="COVERAGE_CONTROLLER">
+      <description>Coverage control law running on a robot.</description>
+      <entry value="0" name="COVERAGE_CONTROLLER_LLOYD">
+        <description>Cortes/Lloyd gradient law u = M (C - z), paper eq. (7).</description>
+      </entry>
+      <entry value="1" name="COVERAGE_CONTROLLER_SCAT">
+        <description>Pimenta et al. exact law, paper eq. (18).</description>
+      </entry>
+      <entry value="2" name="COVERAGE_CONTROLLER_RAFC">
+        <description>Robust adaptive fuzzy law, paper eqs. (21), (33)-(36).</description>
+      </entry>
+    </enum>
+    <enum name="COVERAGE_STATE_FLAGS" bitmask="true">
+      <description>Validity and status bits of COVERAGE_STATE.</description>
+      <entry value="1" name="COVERAGE_STATE_FLAGS_VALID">
+        <description>The cell and its moments were computed this step.</description>
+      </entry>
+      <entry value="2" name="COVERAGE_STATE_FLAGS_SATURATED">
+        <description>The velocity command hit the speed limit.</description>
+      </entry>
+      <entry value="4" name="COVERAGE_STATE_FLAGS_NO_POSITION">
+        <description>No valid own position estimate: the robot commands zero velocity.</description>
+      </entry>
+      <entry value="8" name="COVERAGE_STATE_FLAGS_GAIN_GUARD">
+        <description>The adaptive law's gradient estimate was near zero and the guard acted.</description>
+      </entry>
+    </enum>
+  </enums>
+  <messages>
+    <message id="50000" name="COVERAGE_STATE">
+      <description>One robot's view of its Voronoi cell and control law, in the coverage plane (x east, y north, metres).</description>
+      <field type="uint32_t" name="time_boot_ms" units="ms">Timestamp (time since robot boot).</field>
+      <field type="float" name="pos_x" units="m">Own position estimate used by the control step, x (east).</field>
+      <field type="float" name="pos_y" units="m">Own position estimate used by the control step, y (north).</field>
+      <field type="float" name="centroid_x" units="m">Cell centroid C_V, x (eq. 6). NaN if the cell is invalid.</field>
+      <field type="float" name="centroid_y" units="m">Cell centroid C_V, y (eq. 6). NaN if the cell is invalid.</field>
+      <field type="float" name="mass">Cell mass M_V = integral of phi over the cell (eq. 4), m^2.</field>
+      <field type="float" name="error">Coverage error E_i = M_V |C_V - z|^2 (eq. 9), m^4.</field>
+      <field type="float" name="cmd_vx" units="m/s">Commanded velocity, x (east).</field>
+      <field type="float" name="cmd_vy" units="m/s">Commanded velocity, y (north).</field>
+      <field type="float" name="theta_f_norm">Frobenius norm of the adaptive weights of F-hat (0 unless RAFC).</field>
+      <field type="float" name="theta_g_norm">Frobenius norm of the adaptive weights of G-hat (0 unless RAFC).</field>
+      <field type="uint16_t" name="rejected_inputs">Inputs rejected as non-finite or out of domain since boot (wraps).</field>
+      <field type="uint8_t" name="controller" enum="COVERAGE_CONTROLLER">Active control law.</field>
+      <field type="uint8_t" name="neighbours">Neighbours trusted for the cell this step.</field>
+      <field type="uint8_t" name="cell_vertices">Vertices of the cell polygon.</field>
+      <field type="uint8_t" name="flags" enum="COVERAGE_STATE_FLAGS" display="bitmask">Status bits.</field>
+    </message>
+    <message id="50001" name="COVERAGE_TIMING">
+      <description>Scheduler health of one robot: task slips and overruns (ArduPilot AP_Scheduler style).</description>
+      <field type="uint32_t" name="time_boot_ms" units="ms">Timestamp (time since robot boot).</field>
+      <field type="uint32_t" name="ticks">Base-rate ticks executed since boot.</field>
+      <field type="uint16_t" name="slips">Ticks that started late by more than one base period (real-time mode; 0 in lockstep).</field>
+      <field type="uint16_t" name="overruns">Control steps that exceeded their time budget (real-time mode; 0 in lockstep).</field>
+      <field type="uint16_t" name="frames_bad">Received frames dropped for a bad CRC, bad signature or malformed header.</field>
+      <field type="uint16_t" name="frames_ok">Received frames accepted (wraps).</field>
+    </message>
+  </messages>
+</mavlink>
