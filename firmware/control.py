@@ -1,0 +1,111 @@
+"""The control step: cell, moments and the selected law, in one compiled call.
+
+``control_step`` is the only thing the node calls at the control rate. It
+reads the neighbour table and the sensor buffers, writes the velocity
+setpoint and the cell moments into ``out`` and returns status flags (the
+COVERAGE_STATE_FLAGS bits of the dialect). float32 throughout; every buffer is
+owned by the caller and sized at init.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .geometry import cell_moments, voronoi_cell
+from .lloyd import lloyd_law
+
+F32 = np.float32
+
+MODE_LLOYD = 0
+MODE_SCAT = 1
+MODE_RAFC = 2
+MODE_NAMES = ("lloyd", "scat", "rafc")
+
+# Status flags (COVERAGE_STATE_FLAGS in protocol/swarmcov.xml).
+FLAG_VALID = 1
+FLAG_SATURATED = 2
+FLAG_NO_POSITION = 4
+FLAG_GAIN_GUARD = 8
+
+# cfg[] layout: control configuration copied from the parameter table on change.
+CFG_A = 0  # density amplitude A (eq. 47)
+CFG_SIGMA = 1  # density width sigma, m
+CFG_BASE = 2  # density floor (the "+ 1" of eq. 47)
+CFG_VMAX = 3  # speed limit, m/s
+CFG_LLOYD_K = 4  # Lloyd gain
+CFG_SIZE = 32
+
+# out[] layout: what the step computed.
+OUT_M = 0  # M_V (eq. 4)
+OUT_LX = 1  # L_V (eq. 5)
+OUT_LY = 2
+OUT_CX = 3  # C_V (eq. 6)
+OUT_CY = 4
+OUT_E = 5  # E_i (eq. 9)
+OUT_UX = 6  # velocity setpoint, m/s
+OUT_UY = 7
+OUT_NCELL = 8  # cell vertex count
+OUT_NUSED = 9  # neighbours trusted this step
+OUT_THETA_F = 10  # |theta_F| (RAFC)
+OUT_THETA_G = 11  # |theta_G| (RAFC)
+OUT_SIZE = 16
+
+# Neighbour table columns.
+NBR_X = 0
+NBR_Y = 1
+NBR_CX = 2  # neighbour's reported centroid (SCAT needs it)
+NBR_CY = 3
+NBR_COLS = 4
+NBRT_POS = 0  # time the position was heard, us
+NBRT_CEN = 1  # time the centroid was heard, us
+NBRT_COLS = 2
+
+_ZERO = F32(0.0)
+
+
+@njit(cache=True)
+def control_step(
+    mode, own_id, zx, zy, pos_ok, t_now_us, timeout_us,
+    nbr_id, nbr_f, nbr_t, n_nbr,
+    domain, n_dom, intr, n_intr,
+    cfg, cell, scratch, use, out,
+):  # pragma: no cover - compiled
+    """One control step; returns COVERAGE_STATE_FLAGS bits."""
+    for k in range(OUT_SIZE):
+        out[k] = _ZERO
+    out[OUT_CX] = np.float32(np.nan)
+    out[OUT_CY] = np.float32(np.nan)
+    if not pos_ok:
+        return FLAG_NO_POSITION
+    n_used = 0
+    for j in range(n_nbr):
+        fresh = t_now_us - nbr_t[j, NBRT_POS] <= timeout_us
+        use[j] = fresh
+        if fresh:
+            n_used += 1
+    out[OUT_NUSED] = F32(n_used)
+    n = voronoi_cell(zx, zy, own_id, nbr_f, nbr_id, use, n_nbr, domain, n_dom, cell, scratch)
+    out[OUT_NCELL] = F32(n)
+    if not cell_moments(cell, n, intr, n_intr, cfg[CFG_A], cfg[CFG_SIGMA], cfg[CFG_BASE], out):
+        return 0
+    mass = out[OUT_M]
+    cx = out[OUT_LX] / mass  # eq. (6)
+    cy = out[OUT_LY] / mass
+    out[OUT_CX] = cx
+    out[OUT_CY] = cy
+    ex = cx - zx
+    ey = cy - zy
+    out[OUT_E] = mass * (ex * ex + ey * ey)  # eq. (9)
+    flags = FLAG_VALID
+    u = out[OUT_UX : OUT_UY + 1]
+    if mode == MODE_LLOYD:
+        lloyd_law(mass, cx, cy, zx, zy, cfg[CFG_LLOYD_K], u)
+    vmax = cfg[CFG_VMAX]
+    sp2 = u[0] * u[0] + u[1] * u[1]
+    if sp2 > vmax * vmax:
+        s = vmax / np.sqrt(sp2)
+        u[0] *= s
+        u[1] *= s
+        flags |= FLAG_SATURATED
+    return flags

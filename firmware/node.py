@@ -1,0 +1,369 @@
+"""One robot's onboard program: scheduler, neighbour table, comms and parameters.
+
+The node is the thin, scheduled module around the pure blocks (geometry, laws):
+it owns every buffer (sized once, at init), runs a task table off an integer
+tick counter, moves MAVLink bytes in and out at the edge, and copies values
+between the parameter table and the control configuration on a set event.
+
+Two interfaces, kept apart so the same node can run in lockstep, as its own
+process, or on a companion computer:
+
+* vehicle side: :meth:`set_position` (own position estimate), :meth:`set_detections`
+  (intruder detections), :attr:`setpoint` (velocity command, m/s, plane frame);
+* radio side: :meth:`radio_in` (MAVLink bytes received) and the ``radio_out``
+  callable given at construction (MAVLink bytes to transmit).
+
+The coverage plane is x east, y north (metres). MAVLink's LOCAL_POSITION_NED
+carries it as x = north = plane y, y = east = plane x.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from protocol import mavlink_swarmcov as mavlink
+from protocol.codec import FrameReader, endpoint, wire_index
+from protocol.frames import plane_to_geodetic
+
+from . import control as C
+from .geometry import cell_capacity, copy_points
+from .params import INT, PARAMS, ParamError, ParamTable, param_index
+
+F32 = np.float32
+_POS_LIMIT_M = 1.0e5  # inputs farther than this from the origin are rejected as out of domain
+_POS_TIMEOUT_US = 250_000  # own estimate older than this: no valid position
+
+_LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+_COV = mavlink.MAVLINK_MSG_ID_COVERAGE_STATE
+_PSET = mavlink.MAVLINK_MSG_ID_PARAM_SET
+_PREAD = mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ
+_PLIST = mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST
+
+_LPN_X = wire_index(mavlink.MAVLink_local_position_ned_message, "x")
+_LPN_Y = wire_index(mavlink.MAVLink_local_position_ned_message, "y")
+_COV_CX = wire_index(mavlink.MAVLink_coverage_state_message, "centroid_x")
+_COV_CY = wire_index(mavlink.MAVLink_coverage_state_message, "centroid_y")
+_PSET_SYS = wire_index(mavlink.MAVLink_param_set_message, "target_system")
+_PSET_ID = wire_index(mavlink.MAVLink_param_set_message, "param_id")
+_PSET_VAL = wire_index(mavlink.MAVLink_param_set_message, "param_value")
+_PREAD_SYS = wire_index(mavlink.MAVLink_param_request_read_message, "target_system")
+_PREAD_ID = wire_index(mavlink.MAVLink_param_request_read_message, "param_id")
+_PREAD_IDX = wire_index(mavlink.MAVLink_param_request_read_message, "param_index")
+_PLIST_SYS = wire_index(mavlink.MAVLink_param_request_list_message, "target_system")
+
+_PARAM_TYPE = {INT: mavlink.MAV_PARAM_TYPE_INT32, "REAL32": mavlink.MAV_PARAM_TYPE_REAL32}
+
+
+@dataclass(frozen=True)
+class Mission:
+    """What a robot is told before it starts: the domain Q and the density of eq. (47).
+
+    ``domain``: convex polygon, counter-clockwise, (K, 2), plane frame, metres.
+    ``origin``: geodetic origin (lat deg, lon deg, alt m) of the plane, for
+    GLOBAL_POSITION_INT.
+    """
+
+    domain: np.ndarray
+    amp: float = 0.64
+    sigma: float = 0.5
+    base: float = 1.0
+    origin: tuple[float, float, float] = (47.397742, 8.545594, 488.0)
+
+
+@dataclass
+class _Task:
+    name: str
+    div: int  # runs every ``div`` base ticks
+    phase: int  # ... on ticks with ``tick % div == phase``
+    run: Callable[[int], None]
+
+
+class FirmwareNode:
+    """One robot. Construct once, then call :meth:`tick` at the base rate."""
+
+    def __init__(
+        self,
+        sysid: int,
+        mission: Mission,
+        radio_out: Callable[[bytes], None],
+        params: dict[str, float] | None = None,
+        boot_us: int = 0,
+    ) -> None:
+        if not 1 <= sysid <= 254:
+            raise ValueError(f"sysid must be in 1..254, got {sysid}")
+        self.sysid = sysid
+        self.params = ParamTable(params)
+        self.boot_us = boot_us
+        p = self.params
+        self.base_hz = p.get("CTL_RATE_HZ")
+        if 1_000_000 % self.base_hz:
+            raise ParamError(f"CTL_RATE_HZ: {self.base_hz} Hz is not a whole number of microseconds")
+        self.period_us = 1_000_000 // self.base_hz
+
+        dom = np.ascontiguousarray(mission.domain, dtype=F32)
+        if dom.ndim != 2 or dom.shape[1] != 2 or dom.shape[0] < 3:
+            raise ValueError("mission domain must be a (K >= 3, 2) polygon")
+        self.mission = mission
+        self.domain = dom
+        self.n_dom = dom.shape[0]
+        cap = p.get("NBR_CAPACITY")
+        self.capacity = cap
+        self.max_det = p.get("DET_MAX")
+
+        # Neighbour table: fixed capacity, O(1) sysid -> slot.
+        self.nbr_id = np.full(cap, -1, dtype=np.int32)
+        self.nbr_f = np.zeros((cap, C.NBR_COLS), dtype=F32)
+        self.nbr_t = np.full((cap, C.NBRT_COLS), -(2**62), dtype=np.int64)
+        self.n_nbr = 0
+        self._slot = np.full(256, -1, dtype=np.int16)
+        self.nbr_dropped = 0  # table full: a new neighbour could not be stored
+
+        # Sensor buffers.
+        self.z = np.zeros(2, dtype=F32)
+        self._z_t_us = -(2**62)
+        self.intr = np.zeros((self.max_det, 2), dtype=F32)
+        self.n_intr = 0
+        self.rejected_inputs = 0
+
+        # Control buffers.
+        vcap = cell_capacity(self.n_dom, cap)
+        self.cell = np.zeros((vcap, 2), dtype=F32)
+        self.scratch = np.zeros((vcap, 2), dtype=F32)
+        self.use = np.zeros(cap, dtype=np.bool_)
+        self.cfg = np.zeros(C.CFG_SIZE, dtype=F32)
+        self.out = np.zeros(C.OUT_SIZE, dtype=F32)
+        self.setpoint = self.out[C.OUT_UX : C.OUT_UY + 1]  # view: velocity command, m/s
+        self.flags = 0
+        self._params_seen = -1
+        self._refresh()
+
+        # Comms.
+        self.mav = endpoint(sysid, mavlink.MAV_COMP_ID_AUTOPILOT1, radio_out)
+        self.reader = FrameReader(wanted=(_LPN, _COV, _PSET, _PREAD, _PLIST), skip_unwanted=True)
+        self._param_next = len(PARAMS)  # index of the next PARAM_VALUE of a list request
+
+        self.ticks = 0
+        self._tasks = self._build_tasks()
+        self._task_control(boot_us)  # loads the compiled kernels now, not in the first real step
+        self.out[:] = 0.0
+        self.flags = 0
+
+    # ---------------------------------------------------------------- setup
+    def _rate_div(self, name: str) -> int:
+        hz = self.params.get(name)
+        if self.base_hz % hz:
+            raise ParamError(f"{name}: {hz} Hz does not divide the base rate CTL_RATE_HZ={self.base_hz}")
+        return self.base_hz // hz
+
+    def _build_tasks(self) -> list[_Task]:
+        """The task table. Slower tasks are phased by sysid so robots do not all talk at once."""
+        tasks = [_Task("control", 1, 0, self._task_control)]
+        for name, param, fn in (
+            ("position", "COM_POS_HZ", self._task_position),
+            ("global_position", "COM_GPOS_HZ", self._task_global_position),
+            ("coverage", "COM_COV_HZ", self._task_coverage),
+            ("heartbeat", "COM_HB_HZ", self._task_heartbeat),
+        ):
+            div = self._rate_div(param)
+            tasks.append(_Task(name, div, self.sysid % div, fn))
+        tasks.append(_Task("params", 1, 0, self._task_params))
+        return tasks
+
+    def _refresh(self) -> None:
+        """Copy parameters into the control configuration (on a set event, never in the step)."""
+        p, m, cfg = self.params, self.mission, self.cfg
+        cfg[C.CFG_A] = m.amp
+        cfg[C.CFG_SIGMA] = m.sigma
+        cfg[C.CFG_BASE] = m.base
+        cfg[C.CFG_VMAX] = p.get("CTL_VMAX")
+        cfg[C.CFG_LLOYD_K] = p.get("CTL_LLOYD_K")
+        self.mode = p.get("CTL_MODE")
+        self.timeout_us = p.get("NBR_TIMEOUT_MS") * 1000
+        self._params_seen = p.version
+
+    # --------------------------------------------------------- vehicle side
+    def set_position(self, t_us: int, x: float, y: float) -> bool:
+        """Own position estimate (plane frame, m). Non-finite or absurd values are rejected and counted."""
+        if not (-_POS_LIMIT_M < x < _POS_LIMIT_M and -_POS_LIMIT_M < y < _POS_LIMIT_M):  # False for NaN
+            self.rejected_inputs += 1
+            return False
+        self.z[0] = x
+        self.z[1] = y
+        self._z_t_us = t_us
+        return True
+
+    def set_detections(self, t_us: int, xy: np.ndarray) -> int:
+        """Intruder detections (plane frame, m), one row per intruder; returns rows kept.
+
+        Rows that are non-finite or absurd are rejected and counted; rows beyond
+        DET_MAX are ignored (and counted).
+        """
+        n, bad = copy_points(xy, self.intr, F32(_POS_LIMIT_M))
+        self.n_intr = n
+        self.rejected_inputs += bad
+        return n
+
+    # ----------------------------------------------------------- radio side
+    def radio_in(self, t_us: int, data: bytes) -> None:
+        """MAVLink bytes from the radio. Copies what the step needs into the tables."""
+        for fr in self.reader.feed(data):
+            f = fr.fields
+            if f is None or fr.sysid == self.sysid:
+                continue
+            mid = fr.msgid
+            if mid == _LPN:
+                self._heard_position(t_us, fr.sysid, f[_LPN_Y], f[_LPN_X])  # NED -> plane
+            elif mid == _COV:
+                self._heard_centroid(t_us, fr.sysid, f[_COV_CX], f[_COV_CY])
+            else:
+                self._param_message(mid, f)
+
+    def _slot_for(self, sysid: int) -> int:
+        s = int(self._slot[sysid])
+        if s >= 0:
+            return s
+        if self.n_nbr >= self.capacity:
+            self.nbr_dropped += 1
+            return -1
+        s = self.n_nbr
+        self.n_nbr += 1
+        self._slot[sysid] = s
+        self.nbr_id[s] = sysid
+        return s
+
+    def _heard_position(self, t_us: int, sysid: int, x: float, y: float) -> None:
+        if not (-_POS_LIMIT_M < x < _POS_LIMIT_M and -_POS_LIMIT_M < y < _POS_LIMIT_M):
+            self.rejected_inputs += 1
+            return
+        s = self._slot_for(sysid)
+        if s >= 0:
+            self.nbr_f[s, C.NBR_X] = x
+            self.nbr_f[s, C.NBR_Y] = y
+            self.nbr_t[s, C.NBRT_POS] = t_us
+
+    def _heard_centroid(self, t_us: int, sysid: int, x: float, y: float) -> None:
+        if not (-_POS_LIMIT_M < x < _POS_LIMIT_M and -_POS_LIMIT_M < y < _POS_LIMIT_M):
+            return  # NaN centroid: the neighbour has no valid cell; keep the last one
+        s = self._slot_for(sysid)
+        if s >= 0:
+            self.nbr_f[s, C.NBR_CX] = x
+            self.nbr_f[s, C.NBR_CY] = y
+            self.nbr_t[s, C.NBRT_CEN] = t_us
+
+    # --------------------------------------------------------------- params
+    def _param_message(self, mid: int, f: tuple) -> None:
+        if mid == _PLIST and f[_PLIST_SYS] in (0, self.sysid):
+            self._param_next = 0
+        elif mid == _PREAD and f[_PREAD_SYS] in (0, self.sysid):
+            idx = f[_PREAD_IDX]
+            if idx < 0:
+                name = f[_PREAD_ID].split(b"\0", 1)[0].decode("ascii", "replace")
+                try:
+                    idx = param_index(name)
+                except ParamError:
+                    return
+            if 0 <= idx < len(PARAMS):
+                self._send_param(idx)
+        elif mid == _PSET and f[_PSET_SYS] == self.sysid:
+            name = f[_PSET_ID].split(b"\0", 1)[0].decode("ascii", "replace")
+            self.set_param(name, f[_PSET_VAL])
+
+    def set_param(self, name: str, value: float) -> bool:
+        """Validate and apply a parameter; always answer with the current value.
+
+        Refused sets (unknown name, out of range, boot-only) leave the value as it
+        was and explain why in a STATUSTEXT.
+        """
+        try:
+            idx = param_index(name)
+        except ParamError as e:
+            self._status(mavlink.MAV_SEVERITY_WARNING, str(e))
+            return False
+        try:
+            if PARAMS[idx].reboot:
+                raise ParamError(f"{name}: read at boot only")
+            self.params.set(name, value)
+        except ParamError as e:
+            self._status(mavlink.MAV_SEVERITY_WARNING, str(e))
+            self._send_param(idx)
+            return False
+        self._refresh()
+        self._send_param(idx)
+        return True
+
+    def _send_param(self, idx: int) -> None:
+        p = PARAMS[idx]
+        self.mav.param_value_send(
+            p.name.encode("ascii"), float(self.params.values[idx]), _PARAM_TYPE[p.kind], len(PARAMS), idx
+        )
+
+    def _status(self, severity: int, text: str) -> None:
+        self.mav.statustext_send(severity, text.encode("ascii", "replace")[:50])
+
+    # ---------------------------------------------------------------- tasks
+    def tick(self, t_us: int) -> None:
+        """Run the tasks due on this base tick. Call exactly once per base period."""
+        k = self.ticks
+        for task in self._tasks:
+            if k % task.div == task.phase:
+                task.run(t_us)
+        self.ticks = k + 1
+
+    def _task_control(self, t_us: int) -> None:
+        pos_ok = t_us - self._z_t_us <= _POS_TIMEOUT_US
+        self.flags = C.control_step(
+            self.mode, self.sysid, self.z[0], self.z[1], pos_ok, t_us, self.timeout_us,
+            self.nbr_id, self.nbr_f, self.nbr_t, self.n_nbr,
+            self.domain, self.n_dom, self.intr, self.n_intr,
+            self.cfg, self.cell, self.scratch, self.use, self.out,
+        )  # fmt: skip
+
+    def _boot_ms(self, t_us: int) -> int:
+        return ((t_us - self.boot_us) // 1000) & 0xFFFFFFFF
+
+    def _task_position(self, t_us: int) -> None:
+        z, u = self.z, self.setpoint
+        self.mav.local_position_ned_send(
+            self._boot_ms(t_us), float(z[1]), float(z[0]), 0.0, float(u[1]), float(u[0]), 0.0
+        )
+
+    def _task_global_position(self, t_us: int) -> None:
+        lat, lon, alt = plane_to_geodetic(float(self.z[0]), float(self.z[1]), self.mission.origin)
+        u = self.setpoint
+        self.mav.global_position_int_send(
+            self._boot_ms(t_us), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+            0, int(round(float(u[1]) * 100)), int(round(float(u[0]) * 100)), 0, 65535,
+        )  # fmt: skip
+
+    def _task_coverage(self, t_us: int) -> None:
+        o = self.out
+        self.mav.coverage_state_send(
+            self._boot_ms(t_us), float(self.z[0]), float(self.z[1]),
+            float(o[C.OUT_CX]), float(o[C.OUT_CY]), float(o[C.OUT_M]), float(o[C.OUT_E]),
+            float(o[C.OUT_UX]), float(o[C.OUT_UY]), float(o[C.OUT_THETA_F]), float(o[C.OUT_THETA_G]),
+            self.rejected_inputs & 0xFFFF, self.mode, int(o[C.OUT_NUSED]), int(o[C.OUT_NCELL]), self.flags,
+        )  # fmt: skip
+
+    def _task_heartbeat(self, t_us: int) -> None:
+        self.mav.heartbeat_send(
+            mavlink.MAV_TYPE_GROUND_ROVER,
+            mavlink.MAV_AUTOPILOT_GENERIC,
+            mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED,
+            self.mode,
+            mavlink.MAV_STATE_ACTIVE,
+        )
+        r = self.reader
+        self.mav.coverage_timing_send(
+            self._boot_ms(t_us), self.ticks & 0xFFFFFFFF, 0, 0, r.frames_bad & 0xFFFF, r.frames_ok & 0xFFFF
+        )
+
+    def _task_params(self, t_us: int) -> None:
+        """Pace a PARAM_REQUEST_LIST answer: one PARAM_VALUE per base tick."""
+        if self._param_next < len(PARAMS):
+            self._send_param(self._param_next)
+            self._param_next += 1
+        elif self._params_seen != self.params.version:
+            self._refresh()

@@ -1,0 +1,108 @@
+"""The firmware's parameter table: one source of truth (PX4 ``*_params.yaml`` style).
+
+Every tunable has a name of at most 16 characters with a module prefix (the
+MAVLink ``param_id`` limit), a type, a default, a range, a unit and a
+description. Values live in one float32 array; the node copies them into its
+control configuration on a set event, never by name inside the step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+INT = "INT32"
+REAL = "REAL32"
+
+
+@dataclass(frozen=True)
+class ParamDef:
+    """One parameter: name (<= 16 chars), MAVLink type, default, range, unit, meaning."""
+
+    name: str
+    kind: str
+    default: float
+    lo: float
+    hi: float
+    unit: str
+    description: str
+    reboot: bool = False  # True: read at init only (it sizes buffers or the schedule)
+
+
+PARAMS: tuple[ParamDef, ...] = (
+    ParamDef("CTL_MODE", INT, 0, 0, 0, "", "Control law: 0 lloyd (eq. 7)"),
+    ParamDef("CTL_RATE_HZ", INT, 100, 10, 1000, "Hz", "Base rate: control step and scheduler tick", True),
+    ParamDef("CTL_VMAX", REAL, 2.0, 0.01, 20.0, "m/s", "Speed limit of the velocity setpoint"),
+    ParamDef("CTL_LLOYD_K", REAL, 1.0, 0.01, 100.0, "1/s", "Gain of the Lloyd law u = k M (C - z)"),
+    ParamDef("NBR_CAPACITY", INT, 64, 1, 250, "", "Neighbour table capacity", True),
+    ParamDef("NBR_TIMEOUT_MS", INT, 500, 10, 60000, "ms", "A neighbour unheard this long leaves the cell"),
+    ParamDef("COM_POS_HZ", INT, 20, 1, 1000, "Hz", "LOCAL_POSITION_NED broadcast rate", True),
+    ParamDef("COM_GPOS_HZ", INT, 5, 1, 1000, "Hz", "GLOBAL_POSITION_INT rate", True),
+    ParamDef("COM_COV_HZ", INT, 10, 1, 1000, "Hz", "COVERAGE_STATE telemetry rate", True),
+    ParamDef("COM_HB_HZ", INT, 1, 1, 10, "Hz", "HEARTBEAT and COVERAGE_TIMING rate", True),
+    ParamDef("DET_MAX", INT, 8, 1, 64, "", "Intruder detections kept per step", True),
+)
+
+_BY_NAME = {p.name: i for i, p in enumerate(PARAMS)}
+assert all(len(p.name) <= 16 for p in PARAMS), "MAVLink param_id holds 16 characters"
+assert len(_BY_NAME) == len(PARAMS), "parameter names are unique"
+
+
+class ParamError(ValueError):
+    """A parameter name or value was refused; the message says why."""
+
+
+def param_index(name: str) -> int:
+    """Index of ``name`` in :data:`PARAMS` (raises :class:`ParamError` if unknown)."""
+    try:
+        return _BY_NAME[name]
+    except KeyError:
+        raise ParamError(f"unknown parameter {name!r}") from None
+
+
+class ParamTable:
+    """Current values of :data:`PARAMS` for one robot.
+
+    ``set`` validates: unknown names and non-finite values are refused,
+    integers must be whole, values outside [min, max] are refused with the
+    range in the message (the value is left unchanged, so a ground station
+    that reads it back sees the truth). A ``check`` hook lets the node refuse
+    combinations (e.g. a rate that does not divide the base rate).
+    """
+
+    def __init__(self, overrides: dict[str, float] | None = None) -> None:
+        self.values = np.array([p.default for p in PARAMS], dtype=np.float32)
+        self.version = 0  # bumped on every accepted set; the node refreshes on change
+        for name, value in (overrides or {}).items():
+            self.set(name, value)
+
+    def __len__(self) -> int:
+        return len(PARAMS)
+
+    def get(self, name: str) -> float:
+        i = param_index(name)
+        v = float(self.values[i])
+        return int(v) if PARAMS[i].kind == INT else v
+
+    def validate(self, name: str, value: float) -> float:
+        """Return ``value`` as stored (float32) or raise :class:`ParamError` saying why."""
+        p = PARAMS[param_index(name)]
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise ParamError(f"{name}: value {value!r} is not a number") from None
+        if not math.isfinite(v):
+            raise ParamError(f"{name}: value {value!r} is not finite")
+        if p.kind == INT and v != round(v):
+            raise ParamError(f"{name}: {value!r} is not an integer")
+        if not (p.lo <= v <= p.hi):
+            raise ParamError(f"{name}: {value!r} is outside [{p.lo:g}, {p.hi:g}] {p.unit}".rstrip())
+        return float(np.float32(v))
+
+    def set(self, name: str, value: float) -> float:
+        v = self.validate(name, value)
+        self.values[param_index(name)] = v
+        self.version += 1
+        return v

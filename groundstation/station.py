@@ -1,0 +1,157 @@
+"""The ground station: MAVLink in, tlog and coverage records out.
+
+It hears the swarm only through MAVLink frames (in SITL, through its own link
+models) and keeps, per sender, the last reported coverage state and link
+statistics from MAVLink sequence numbers. When the simulator also hands it the
+truth (robot and intruder positions), it computes the true coverage error
+E_true (eq. 10) with its own geometry (:mod:`groundstation.coverage`), never
+the firmware's, so the two check each other.
+"""
+
+from __future__ import annotations
+
+import csv
+import pathlib
+import struct
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from protocol import mavlink_swarmcov as mavlink
+from protocol.codec import FrameReader, wire_index
+
+from .coverage import coverage_error
+
+_COV = mavlink.MAVLINK_MSG_ID_COVERAGE_STATE
+_COV_E = wire_index(mavlink.MAVLink_coverage_state_message, "error")
+_COV_FLAGS = wire_index(mavlink.MAVLink_coverage_state_message, "flags")
+_TLOG_TS = struct.Struct(">Q")
+
+COVERAGE_COLUMNS = ("t_s", "E_true", "E_reported", "robots_reporting")
+TRUTH_COLUMNS = ("t_s", "kind", "id", "x_m", "y_m")
+
+
+@dataclass
+class SenderStats:
+    """Frames heard from one MAVLink system, and those its sequence numbers say were lost."""
+
+    received: int = 0
+    lost: int = 0
+    duplicates: int = 0
+    last_seq: int = -1
+
+    def update(self, seq: int) -> None:
+        self.received += 1
+        if self.last_seq >= 0:
+            gap = (seq - self.last_seq) & 0xFF
+            if gap == 0:
+                self.duplicates += 1
+                return
+            if gap < 128:  # a larger jump backwards is a late (reordered) frame
+                self.lost += gap - 1
+        self.last_seq = seq
+
+
+@dataclass
+class Mission:
+    """What the ground station knows of the task: Q and the density of eq. (47)."""
+
+    domain: np.ndarray
+    amp: float = 0.64
+    sigma: float = 0.5
+    base: float = 1.0
+
+
+@dataclass
+class Sample:
+    t_s: float
+    E_true: float
+    E_reported: float
+    robots_reporting: int
+
+
+@dataclass
+class GroundStation:
+    """Collects telemetry; optionally records a tlog, coverage.csv and truth.csv in ``out_dir``."""
+
+    mission: Mission
+    out_dir: pathlib.Path | None = None
+    reader: FrameReader = field(default_factory=lambda: FrameReader(wanted=(_COV,)))
+    stats: dict[int, SenderStats] = field(default_factory=dict)
+    reported_E: dict[int, float] = field(default_factory=dict)
+    samples: list[Sample] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self._tlog = self._cov = self._truth = None
+        self._cov_w = self._truth_w = None
+        if self.out_dir is not None:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            self._tlog = open(self.out_dir / "telemetry.tlog", "wb")
+            self._cov = open(self.out_dir / "coverage.csv", "w", newline="")
+            self._truth = open(self.out_dir / "truth.csv", "w", newline="")
+            self._cov_w = csv.writer(self._cov, lineterminator="\n")
+            self._truth_w = csv.writer(self._truth, lineterminator="\n")
+            self._cov_w.writerow(COVERAGE_COLUMNS)
+            self._truth_w.writerow(TRUTH_COLUMNS)
+
+    # ------------------------------------------------------------ MAVLink in
+    def receive(self, t_us: int, data: bytes) -> None:
+        """Bytes heard on the ground station's link at simulated time ``t_us``."""
+        tlog = self._tlog
+        for fr in self.reader.feed(data):
+            if tlog is not None:
+                # tlog record: 8-byte big-endian microseconds, then the raw frame. The
+                # low 2 bits are cleared: pymavlink's reader takes them as a link number.
+                tlog.write(_TLOG_TS.pack(t_us & ~3))
+                tlog.write(fr.raw)
+            st = self.stats.get(fr.sysid)
+            if st is None:
+                st = self.stats[fr.sysid] = SenderStats()
+            st.update(fr.seq)
+            if fr.msgid == _COV:
+                e = fr.fields[_COV_E]
+                if fr.fields[_COV_FLAGS] & mavlink.COVERAGE_STATE_FLAGS_VALID and np.isfinite(e):
+                    self.reported_E[fr.sysid] = e
+                else:
+                    self.reported_E.pop(fr.sysid, None)
+
+    def E_reported(self) -> float:
+        """Sum of the robots' last reported E_i (what the swarm believes)."""
+        return float(sum(self.reported_E[k] for k in sorted(self.reported_E)))
+
+    # ------------------------------------------------------------- truth in
+    def sample(self, t_s: float, robots: np.ndarray, intruders: np.ndarray) -> Sample:
+        """Record one sample: E_true from true positions (eq. 10) next to E_reported."""
+        m = self.mission
+        res = coverage_error(robots, intruders.reshape(-1, 2), m.domain, m.amp, m.sigma, m.base)
+        s = Sample(t_s, float(res.E), self.E_reported(), len(self.reported_E))
+        self.samples.append(s)
+        if self._cov_w is not None:
+            ts = f"{t_s:.3f}"
+            self._cov_w.writerow((ts, f"{s.E_true:.9g}", f"{s.E_reported:.9g}", s.robots_reporting))
+            rows = [(ts, "robot", i + 1, f"{x:.6f}", f"{y:.6f}") for i, (x, y) in enumerate(robots)]
+            rows += [(ts, "intruder", i + 1, f"{x:.6f}", f"{y:.6f}") for i, (x, y) in enumerate(intruders)]
+            self._truth_w.writerows(rows)
+        return s
+
+    def link_summary(self) -> dict[str, dict[str, float]]:
+        """Per-sender received/lost/duplicate counts and loss fraction, plus the total."""
+        out: dict[str, dict[str, float]] = {}
+        rx = lost = 0
+        for sysid in sorted(self.stats):
+            st = self.stats[sysid]
+            rx += st.received
+            lost += st.lost
+            total = st.received + st.lost
+            out[str(sysid)] = {"received": st.received, "lost": st.lost, "duplicates": st.duplicates,
+                               "loss": st.lost / total if total else 0.0}  # fmt: skip
+        out["all"] = {"received": rx, "lost": lost, "loss": lost / (rx + lost) if rx + lost else 0.0,
+                      "crc_bad": self.reader.frames_bad, "unknown": self.reader.unknown}  # fmt: skip
+        return out
+
+    def close(self) -> None:
+        for f in (self._tlog, self._cov, self._truth):
+            if f is not None:
+                f.close()
+        self._tlog = self._cov = self._truth = None
+        self._cov_w = self._truth_w = None

@@ -1,0 +1,186 @@
+"""MAVLink 2 endpoints over byte sinks, and a receive path that survives hostile bytes.
+
+Sending uses the generated dialect's ``MAVLink`` class directly, one instance
+per endpoint, over a file-like sink (no ``mavutil`` globals: many robots share
+one process). Receiving uses :class:`FrameReader`: it splits a byte stream into
+MAVLink 2 frames, checks each frame's CRC with the dialect's CRC_EXTRA, resyncs
+after garbage, and unpacks only the message ids the caller asked for, with the
+generated classes' own struct layouts. A bad frame costs one counter increment,
+never the rest of the buffer (pymavlink's ``parse_buffer`` raises on the first
+bad frame and loses what follows).
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable, Iterable
+from typing import NamedTuple
+
+from . import mavlink_swarmcov as mavlink
+
+STX = 0xFD
+HEADER_LEN = 10
+CRC_LEN = 2
+SIGNATURE_LEN = 13
+IFLAG_SIGNED = 0x01
+MAX_PAYLOAD = 255
+GCS_SYSID = 255
+
+_HEADER = struct.Struct("<BBBBBBBHB")
+_crc16 = mavlink.mcrf4xx  # fastcrc when installed (a declared dependency)
+
+
+_EXTRA = [bytes([b]) for b in range(256)]
+
+
+def _crc(data: bytes | bytearray | memoryview, extra: int) -> int:
+    if _crc16 is not None:
+        return _crc16(_EXTRA[extra], _crc16(bytes(data)))
+    c = mavlink.x25crc(bytes(data))
+    c.accumulate(bytes([extra]))
+    return c.crc
+
+
+class Frame(NamedTuple):
+    """One received, CRC-valid frame. ``fields`` is the payload in wire order
+    (``None`` for ids the reader was not asked to unpack)."""
+
+    msgid: int
+    sysid: int
+    compid: int
+    seq: int
+    fields: tuple | None
+    raw: bytes
+
+
+_SKIPPED = Frame(-1, 0, 0, 0, None, b"")
+
+
+class Sink:
+    """Byte sink handed to a ``MAVLink`` instance: forwards each packed frame."""
+
+    __slots__ = ("_out",)
+
+    def __init__(self, out: Callable[[bytes], None]) -> None:
+        self._out = out
+
+    def write(self, data: bytes) -> None:
+        self._out(bytes(data))
+
+
+def endpoint(sysid: int, compid: int, out: Callable[[bytes], None]) -> mavlink.MAVLink:
+    """A MAVLink 2 sender for one system/component writing frames to ``out``."""
+    mav = mavlink.MAVLink(Sink(out), srcSystem=sysid, srcComponent=compid)
+    mav.robust_parsing = True
+    return mav
+
+
+def wire_index(msg_class: type, field: str) -> int:
+    """Position of ``field`` in the unpacked (wire-order) payload tuple of ``msg_class``."""
+    return list(msg_class.ordered_fieldnames).index(field)
+
+
+class FrameReader:
+    """Stream-to-frames splitter with CRC check, resync and counters.
+
+    ``wanted``: message ids to unpack (others are still CRC-checked when the
+    dialect knows them, and returned with ``fields=None``). With
+    ``skip_unwanted``, single-frame datagrams of other ids are dropped from the
+    header alone, before the CRC, and counted in ``skipped`` (a robot has no use
+    for its neighbours' GLOBAL_POSITION_INT). Frames of ids the dialect does not
+    know cannot be checked and are counted in ``unknown``.
+    """
+
+    def __init__(self, wanted: Iterable[int] = (), skip_unwanted: bool = False) -> None:
+        self._buf = bytearray()
+        self._crc_extra = {mid: cls.crc_extra for mid, cls in mavlink.mavlink_map.items()}
+        self._unpack = {}
+        for mid in wanted:
+            cls = mavlink.mavlink_map[mid]
+            self._unpack[mid] = (cls.unpacker.unpack_from, cls.unpacker.size)
+        self.frames_ok = 0
+        self.frames_bad = 0  # CRC failures and malformed headers
+        self.unknown = 0  # frames with an id outside the dialect
+        self.bytes_dropped = 0  # garbage skipped while resyncing
+        self.skipped = 0  # unwanted frames dropped by header (skip_unwanted)
+        self._skip = skip_unwanted
+
+    def feed(self, data: bytes) -> list[Frame]:
+        """Append ``data`` and return every complete valid frame now available."""
+        if not self._buf and _crc16 is not None:
+            fr = self._single(data)
+            if fr is _SKIPPED:
+                return []
+            if fr is not None:
+                return [fr]
+        buf = self._buf
+        buf += data
+        frames: list[Frame] = []
+        i = 0
+        n = len(buf)
+        while i < n:
+            if buf[i] != STX:
+                j = buf.find(STX, i)
+                skip = (n if j < 0 else j) - i
+                self.bytes_dropped += skip
+                i += skip
+                continue
+            if n - i < HEADER_LEN:
+                break
+            plen = buf[i + 1]
+            iflags = buf[i + 2]
+            if iflags & ~IFLAG_SIGNED:
+                # Unknown incompatibility flag: the spec says drop the frame.
+                self.frames_bad += 1
+                i += 1
+                continue
+            flen = HEADER_LEN + plen + CRC_LEN + (SIGNATURE_LEN if iflags & IFLAG_SIGNED else 0)
+            if n - i < flen:
+                break
+            msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
+            extra = self._crc_extra.get(msgid)
+            if extra is None:
+                self.unknown += 1
+                i += 1  # cannot verify: resync rather than trust the length byte
+                continue
+            end = i + HEADER_LEN + plen
+            crc = buf[end] | (buf[end + 1] << 8)
+            if _crc(memoryview(buf)[i + 1 : end], extra) != crc:
+                self.frames_bad += 1
+                i += 1
+                continue
+            frames.append(self._accept(bytes(buf[i : i + flen]), msgid, plen))
+            i += flen
+        del buf[:i]  # what is left is the start of one incomplete frame
+        return frames
+
+    def _accept(self, raw: bytes, msgid: int, plen: int) -> Frame:
+        fields = None
+        up = self._unpack.get(msgid)
+        if up is not None:
+            unpack_from, size = up
+            if plen >= size:
+                fields = unpack_from(raw, HEADER_LEN)  # longer: extensions this dialect does not know
+            else:  # MAVLink 2 trims trailing zero bytes of the payload
+                fields = unpack_from(raw[HEADER_LEN : HEADER_LEN + plen] + bytes(size - plen))
+        self.frames_ok += 1
+        return Frame(msgid, raw[5], raw[6], raw[4], fields, raw)
+
+    def _single(self, data: bytes) -> Frame | None:
+        """Fast path: ``data`` is exactly one valid frame (one datagram, one frame)."""
+        n = len(data)
+        if n < HEADER_LEN + CRC_LEN or data[0] != STX:
+            return None
+        plen = data[1]
+        iflags = data[2]
+        if n != HEADER_LEN + plen + CRC_LEN + (SIGNATURE_LEN if iflags == IFLAG_SIGNED else 0) or iflags > 1:
+            return None
+        msgid = data[7] | (data[8] << 8) | (data[9] << 16)
+        if self._skip and msgid not in self._unpack:
+            self.skipped += 1
+            return _SKIPPED
+        extra = self._crc_extra.get(msgid)
+        end = HEADER_LEN + plen
+        if extra is None or _crc16(_EXTRA[extra], _crc16(data[1:end])) != data[end] | (data[end + 1] << 8):
+            return None  # the general path counts it
+        return self._accept(data if type(data) is bytes else bytes(data), msgid, plen)

@@ -1,0 +1,261 @@
+"""Lockstep SITL: one simulated clock for physics, firmware and radio.
+
+Each base tick (the firmware's control period, 10 ms by default):
+
+1. deliver every frame due at or before the tick (event queue, ordered by
+   delivery time, then by send order);
+2. hand each robot its sensor readings (noisy own position, noisy intruder
+   detections) on the vehicle interface;
+3. run each firmware's task table (control step, broadcasts);
+4. integrate the vehicles (single integrator, eq. 1, speed limit, disturbance)
+   and move the intruders;
+5. at the ground station's sample rate, record truth and E_true.
+
+Every random stream is a child of one seed (numpy SeedSequence), so a run is a
+pure function of (scenario, controller, seed, options).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import pathlib
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from firmware.control import MODE_NAMES
+from firmware.node import FirmwareNode
+from firmware.node import Mission as FirmwareMission
+from groundstation.station import GroundStation
+from groundstation.station import Mission as GcsMission
+from protocol.link import LinkModel, PerfectLink
+
+from .scenario import Scenario
+from .world import ScenarioError
+
+GCS = -1  # network address of the ground station
+
+
+@dataclass
+class RunOptions:
+    """Everything about a run that is not the scenario itself."""
+
+    controller: str | None = None  # default: the scenario's
+    duration_s: float | None = None
+    seed: int | None = None
+    out_dir: pathlib.Path | None = None
+    noise_m: float | None = None
+    detect_noise_m: float | None = None
+    disturbance_mps: float | None = None
+    params: dict[str, float] = field(default_factory=dict)
+    link_factory: Callable[[int, int, np.random.Generator], LinkModel] | None = None
+
+
+class RadioNetwork:
+    """Broadcast radio: every transmitted frame goes through one directed link per receiver.
+
+    Addresses are robot indices 0..N-1 and :data:`GCS`. Deliveries are kept in
+    a heap ordered by (time, sequence number), so ties resolve in send order.
+    """
+
+    def __init__(self, n: int, links: dict[tuple[int, int], LinkModel]) -> None:
+        self.n = n
+        self.links = links
+        self.now_us = 0
+        self._heap: list[tuple[int, int, int, bytes]] = []
+        self._count = 0
+        self.positions = np.zeros((n, 2))  # true positions, for distance-dependent links
+        self._targets = {src: [d for d in [*range(n), GCS] if d != src] for src in [*range(n), GCS]}
+
+    def sender(self, src: int) -> Callable[[bytes], None]:
+        def send(frame: bytes) -> None:
+            self.transmit(src, frame)
+
+        return send
+
+    def _distance(self, a: int, b: int) -> float:
+        if a == GCS or b == GCS:
+            return 0.0
+        d = self.positions[a] - self.positions[b]
+        return math.hypot(d[0], d[1])
+
+    def transmit(self, src: int, frame: bytes) -> None:
+        t = self.now_us
+        heap = self._heap
+        for dst in self._targets[src]:
+            link = self.links[(src, dst)]
+            dist = self._distance(src, dst) if link.uses_distance else 0.0
+            for t_del, data in link.transmit(t, frame, dist):
+                self._count += 1
+                heapq.heappush(heap, (t_del, self._count, dst, data))
+
+    def due(self, t_us: int) -> list[tuple[int, bytes]]:
+        """Pop the deliveries due at or before ``t_us``: (destination, bytes)."""
+        heap = self._heap
+        out = []
+        while heap and heap[0][0] <= t_us:
+            _, _, dst, data = heapq.heappop(heap)
+            out.append((dst, data))
+        return out
+
+
+@dataclass
+class RunResult:
+    scenario: str
+    controller: str
+    seed: int
+    duration_s: float
+    t_s: np.ndarray
+    E_true: np.ndarray
+    E_reported: np.ndarray
+    robot_xy: np.ndarray  # (T, N, 2) at the sample times
+    intruder_xy: np.ndarray  # (T, m, 2)
+    wall_s: float
+    link: dict
+    nodes: list[FirmwareNode]
+
+    @property
+    def E0(self) -> float:
+        return float(self.E_true[0])
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.duration_s / self.wall_s if self.wall_s > 0 else math.inf
+
+
+def _controller_mode(name: str) -> int:
+    try:
+        return MODE_NAMES.index(name)
+    except ValueError:
+        raise ScenarioError(f"unknown controller '{name}' (one of: {', '.join(MODE_NAMES)})") from None
+
+
+class Simulation:
+    """A scenario instantiated: N firmware nodes, a ground station, vehicles, intruders."""
+
+    def __init__(self, sc: Scenario, opt: RunOptions | None = None) -> None:
+        opt = opt or RunOptions()
+        self.sc = sc
+        self.controller = opt.controller or sc.controller
+        self.seed = sc.seed if opt.seed is None else opt.seed
+        self.duration_s = sc.duration_s if opt.duration_s is None else opt.duration_s
+        if not (self.duration_s > 0 and math.isfinite(self.duration_s)):
+            raise ScenarioError(f"duration must be a positive number of seconds, got {self.duration_s}")
+        self.noise_m = sc.noise_m if opt.noise_m is None else opt.noise_m
+        self.detect_noise_m = sc.detect_noise_m if opt.detect_noise_m is None else opt.detect_noise_m
+        self.disturbance_mps = sc.disturbance_mps if opt.disturbance_mps is None else opt.disturbance_mps
+        for name, v in (("noise", self.noise_m), ("detect-noise", self.detect_noise_m),
+                        ("disturbance", self.disturbance_mps)):  # fmt: skip
+            if not (v >= 0 and math.isfinite(v)):
+                raise ScenarioError(f"{name} must be a finite number >= 0, got {v}")
+        n = len(sc.robots)
+        self.n = n
+        params = dict(sc.params)
+        params.update(opt.params)
+        params["CTL_MODE"] = _controller_mode(self.controller)
+        params.setdefault("CTL_VMAX", sc.vmax_mps)
+
+        ss = np.random.SeedSequence(self.seed)
+        s_veh, s_det, s_dist, s_link = ss.spawn(4)
+        self.rng_pos = np.random.default_rng(s_veh)
+        self.rng_det = np.random.default_rng(s_det)
+        self.rng_dist = np.random.default_rng(s_dist)
+        addrs = [*range(n), GCS]
+        link_seeds = s_link.spawn(len(addrs) * len(addrs))
+        links: dict[tuple[int, int], LinkModel] = {}
+        for a_i, a in enumerate(addrs):
+            for b_i, b in enumerate(addrs):
+                if a != b:
+                    rng = np.random.default_rng(link_seeds[a_i * len(addrs) + b_i])
+                    links[(a, b)] = opt.link_factory(a, b, rng) if opt.link_factory else PerfectLink()
+        self.net = RadioNetwork(n, links)
+
+        fm = FirmwareMission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base, sc.origin)
+        self.nodes = [FirmwareNode(i + 1, fm, self.net.sender(i), params) for i in range(n)]
+        self.period_us = self.nodes[0].period_us
+        self.dt = self.period_us * 1e-6
+        self.vmax = float(params["CTL_VMAX"])
+        self.gcs = GroundStation(GcsMission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base),
+                                 opt.out_dir)  # fmt: skip
+        base_hz = self.nodes[0].base_hz
+        if base_hz % sc.sample_hz:
+            raise ScenarioError(f"groundstation.sample_hz={sc.sample_hz} does not divide the base rate {base_hz} Hz")
+        self.sample_div = base_hz // sc.sample_hz
+        self.z = np.array(sc.robots, dtype=float)
+        self.wind = np.array(sc.wind_mps, dtype=float)
+        self._dist_state = np.zeros((n, 2))
+
+    def intruders_at(self, t_s: float) -> np.ndarray:
+        return np.array([tr.position(t_s) for tr in self.sc.intruders], dtype=float).reshape(-1, 2)
+
+    def _disturbance(self) -> np.ndarray:
+        """Constant wind plus a first-order Gauss-Markov gust (time constant 1 s), m/s."""
+        if self.disturbance_mps == 0.0:
+            return self.wind
+        a = math.exp(-self.dt / 1.0)
+        self._dist_state = a * self._dist_state + math.sqrt(1 - a * a) * self.disturbance_mps * (
+            self.rng_dist.standard_normal(self._dist_state.shape)
+        )
+        return self.wind + self._dist_state
+
+    def run(self, progress: Callable[[float], None] | None = None) -> RunResult:
+        n, nodes, net, gcs = self.n, self.nodes, self.net, self.gcs
+        n_ticks = int(round(self.duration_s / self.dt))
+        m = len(self.sc.intruders)
+        T = n_ticks // self.sample_div + 1
+        robot_xy = np.zeros((T, n, 2))
+        intr_xy = np.zeros((T, m, 2))
+        ts = np.zeros(T)
+        Et = np.zeros(T)
+        Er = np.zeros(T)
+        z = self.z
+        vmax = self.vmax
+        wall0 = time.perf_counter()
+        k_sample = 0
+        for k in range(n_ticks + 1):
+            t_us = k * self.period_us
+            t_s = t_us * 1e-6
+            net.now_us = t_us
+            for dst, data in net.due(t_us):
+                if dst == GCS:
+                    gcs.receive(t_us, data)
+                else:
+                    nodes[dst].radio_in(t_us, data)
+            intr = self.intruders_at(t_s)
+            if k % self.sample_div == 0:
+                s = gcs.sample(t_s, z, intr)
+                ts[k_sample], Et[k_sample], Er[k_sample] = t_s, s.E_true, s.E_reported
+                robot_xy[k_sample] = z
+                intr_xy[k_sample] = intr
+                k_sample += 1
+                if progress is not None:
+                    progress(t_s / self.duration_s)
+            if k == n_ticks:
+                break
+            zm = z + self.rng_pos.normal(0.0, self.noise_m, z.shape) if self.noise_m > 0 else z
+            det = intr + self.rng_det.normal(0.0, self.detect_noise_m, intr.shape) if self.detect_noise_m > 0 else intr
+            u = np.empty((n, 2))
+            for i, node in enumerate(nodes):
+                node.set_position(t_us, zm[i, 0], zm[i, 1])
+                node.set_detections(t_us, det)
+                node.tick(t_us)
+                u[i] = node.setpoint
+            # Vehicle: single integrator (eq. 1) with the vehicle's own speed limit.
+            sp = np.hypot(u[:, 0], u[:, 1])
+            over = sp > vmax
+            if over.any():
+                u[over] *= (vmax / sp[over])[:, None]
+            z = z + (u + self._disturbance()) * self.dt
+            net.positions = z
+        wall = time.perf_counter() - wall0
+        self.z = z
+        gcs.close()
+        return RunResult(
+            scenario=self.sc.name, controller=self.controller, seed=self.seed,
+            duration_s=n_ticks * self.dt, t_s=ts[:k_sample], E_true=Et[:k_sample], E_reported=Er[:k_sample],
+            robot_xy=robot_xy[:k_sample], intruder_xy=intr_xy[:k_sample], wall_s=wall,
+            link=gcs.link_summary(), nodes=nodes,
+        )  # fmt: skip

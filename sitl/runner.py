@@ -1,0 +1,78 @@
+"""Run a scenario and write everything a user reads afterwards.
+
+``DIR/telemetry.tlog``, ``coverage.csv`` and ``truth.csv`` are written by the
+ground station while the run goes; ``summary.json`` and ``figures/`` at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+from typing import Any
+
+import numpy as np
+
+from .lockstep import RunOptions, RunResult, Simulation
+from .scenario import Scenario
+
+SNAPSHOT_TIMES = (0.0, 0.25, 1.0, 3.0, 6.0, 10.0)
+
+
+def options_from_args(a: argparse.Namespace, out_dir: pathlib.Path | None) -> RunOptions:
+    return RunOptions(
+        controller=a.controller, duration_s=a.duration, seed=a.seed, out_dir=out_dir,
+        noise_m=a.noise, detect_noise_m=a.detect_noise, disturbance_mps=a.disturbance,
+        params=dict(a.param),
+    )  # fmt: skip
+
+
+def summary_of(sc: Scenario, sim: Simulation, res: RunResult) -> dict[str, Any]:
+    return {
+        "scenario": sc.name,
+        "controller": res.controller,
+        "seed": res.seed,
+        "duration_s": res.duration_s,
+        "robots": len(sc.robots),
+        "intruders": len(sc.intruders),
+        "domain": sc.domain.tolist(),
+        "density": {"A": sc.density.amp, "sigma": sc.density.sigma, "base": sc.density.base},
+        "noise_m": sim.noise_m,
+        "detect_noise_m": sim.detect_noise_m,
+        "disturbance_mps": sim.disturbance_mps,
+        "E0": res.E0,
+        "E_final": float(res.E_true[-1]),
+        "E_reported_final": float(res.E_reported[-1]),
+        "E_mean_last_half": float(np.mean(res.E_true[len(res.E_true) // 2 :])),
+        "wall_s": res.wall_s,
+        "realtime_factor": res.realtime_factor,
+        "link": res.link,
+    }
+
+
+def write_figures(out: pathlib.Path, sc: Scenario, res: RunResult, k: float | None = None) -> list[pathlib.Path]:
+    from groundstation import figures
+
+    fig_dir = out / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    snaps = [t for t in SNAPSHOT_TIMES if t <= res.duration_s + 1e-9]
+    if snaps[-1] < res.duration_s - 1e-9:
+        snaps.append(res.duration_s)
+    title = f"{sc.name.upper()} {res.controller}"
+    paths = [fig_dir / "snapshots.png", fig_dir / "coverage_error.png", fig_dir / "link_loss.png"]
+    figures.plot_snapshots(paths[0], sc.domain, res.t_s, res.robot_xy, res.intruder_xy, snaps, title)
+    figures.plot_error(paths[1], {res.controller: (res.t_s, res.E_true)}, k, res.E0, f"{title}: E_true(t)")
+    per = {int(s): (v["received"], v["lost"]) for s, v in res.link.items() if s != "all"}
+    figures.plot_link_stats(paths[2], per)
+    return paths
+
+
+def run_and_write(sc: Scenario, out: pathlib.Path, a: argparse.Namespace, figures: bool = True) -> dict[str, Any]:
+    out.mkdir(parents=True, exist_ok=True)
+    sim = Simulation(sc, options_from_args(a, out))
+    res = sim.run()
+    summary = summary_of(sc, sim, res)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if figures:
+        write_figures(out, sc, res)
+    return summary

@@ -1,0 +1,245 @@
+"""Scenario files: TOML in, a validated :class:`Scenario` out.
+
+Built-in scenarios live in ``sitl/scenarios/NAME.toml``; a path to any TOML
+file works the same way. Every problem is reported as one
+:class:`~sitl.world.ScenarioError` naming the file and the key.
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+import tomllib
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .world import Circle, Density, ScenarioError, Static, Trajectory, Waypoints, check_convex_polygon
+
+SCENARIO_DIR = pathlib.Path(__file__).resolve().parent / "scenarios"
+
+
+@dataclass
+class Scenario:
+    """A validated scenario. Coordinates: plane x east, y north, metres."""
+
+    name: str
+    description: str
+    domain: np.ndarray  # (K, 2) convex, CCW
+    density: Density
+    origin: tuple[float, float, float]
+    robots: np.ndarray  # (N, 2) initial positions
+    intruders: list[Trajectory]
+    duration_s: float = 10.0
+    controller: str = "lloyd"
+    seed: int = 1
+    vmax_mps: float = 2.0
+    noise_m: float = 0.0  # own-position measurement noise (1-sigma, per axis)
+    detect_noise_m: float = 0.0  # intruder detection noise (1-sigma, per axis)
+    disturbance_mps: float = 0.0  # additive velocity disturbance amplitude
+    wind_mps: tuple[float, float] = (0.0, 0.0)  # constant part of the disturbance
+    sample_hz: int = 10  # ground-station sampling of coverage.csv / truth.csv
+    params: dict[str, float] = field(default_factory=dict)  # firmware parameter overrides
+    links: dict[str, Any] = field(default_factory=dict)  # link-model tables, verbatim
+    source: str = ""
+
+
+def builtin_names() -> list[str]:
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+class _Table:
+    """Typed access to one TOML table that remembers which keys were read."""
+
+    def __init__(self, data: Any, where: str) -> None:
+        if not isinstance(data, dict):
+            raise ScenarioError(f"{where}: expected a table")
+        self.data = data
+        self.where = where
+        self.seen: set[str] = set()
+
+    def _get(self, key: str, required: bool) -> Any:
+        self.seen.add(key)
+        if key not in self.data:
+            if required:
+                raise ScenarioError(f"{self.where}: missing required key '{key}'")
+            return None
+        return self.data[key]
+
+    def number(self, key: str, default: float | None = None, lo: float = -math.inf, hi: float = math.inf) -> float:
+        v = self._get(key, default is None)
+        if v is None:
+            return float(default)  # type: ignore[arg-type]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ScenarioError(f"{self.where}.{key}: expected a finite number, got {v!r}")
+        if not lo <= v <= hi:
+            raise ScenarioError(f"{self.where}.{key}: {v!r} is outside [{lo:g}, {hi:g}]")
+        return float(v)
+
+    def integer(self, key: str, default: int | None = None, lo: int = -(2**31), hi: int = 2**31) -> int:
+        v = self._get(key, default is None)
+        if v is None:
+            return int(default)  # type: ignore[arg-type]
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ScenarioError(f"{self.where}.{key}: expected an integer, got {v!r}")
+        if not lo <= v <= hi:
+            raise ScenarioError(f"{self.where}.{key}: {v!r} is outside [{lo}, {hi}]")
+        return v
+
+    def string(self, key: str, default: str | None = None, choices: tuple[str, ...] = ()) -> str:
+        v = self._get(key, default is None)
+        if v is None:
+            return str(default)
+        if not isinstance(v, str):
+            raise ScenarioError(f"{self.where}.{key}: expected a string, got {v!r}")
+        if choices and v not in choices:
+            raise ScenarioError(f"{self.where}.{key}: {v!r} is not one of {', '.join(choices)}")
+        return v
+
+    def boolean(self, key: str, default: bool) -> bool:
+        v = self._get(key, False)
+        if v is None:
+            return default
+        if not isinstance(v, bool):
+            raise ScenarioError(f"{self.where}.{key}: expected true or false, got {v!r}")
+        return v
+
+    def points(self, key: str, min_len: int = 1) -> np.ndarray:
+        v = self._get(key, True)
+        where = f"{self.where}.{key}"
+        if not isinstance(v, list) or len(v) < min_len:
+            raise ScenarioError(f"{where}: expected a list of at least {min_len} [x, y] pairs")
+        for i, p in enumerate(v):
+            if (
+                not isinstance(p, list)
+                or len(p) != 2
+                or not all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in p)
+                or not all(math.isfinite(c) for c in p)
+            ):
+                raise ScenarioError(f"{where}[{i}]: expected [x, y] with finite numbers, got {p!r}")
+        return np.array(v, dtype=float)
+
+    def point(self, key: str) -> np.ndarray:
+        v = self._get(key, True)
+        ok = isinstance(v, list) and len(v) == 2
+        ok = ok and all(isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) for c in v)
+        if not ok:
+            raise ScenarioError(f"{self.where}.{key}: expected [x, y] with finite numbers, got {v!r}")
+        return np.array(v, dtype=float)
+
+    def table(self, key: str, required: bool = False) -> _Table | None:
+        v = self._get(key, required)
+        return None if v is None else _Table(v, f"{self.where}.{key}")
+
+    def done(self) -> None:
+        extra = sorted(set(self.data) - self.seen)
+        if extra:
+            raise ScenarioError(f"{self.where}: unknown key '{extra[0]}'")
+
+
+def _intruder(t: _Table) -> Trajectory:
+    model = t.string("model", choices=("static", "circle", "waypoints"))
+    if model == "static":
+        p = t.point("start")
+        traj: Trajectory = Static(float(p[0]), float(p[1]))
+    elif model == "circle":
+        # The circle passes through `start`; `center` fixes its radius and phase.
+        p = t.point("start")
+        c = t.point("center")
+        r = float(np.hypot(*(p - c)))
+        if r <= 0:
+            raise ScenarioError(f"{t.where}: start and center coincide")
+        period = t.number("period_s", lo=1e-3)
+        traj = Circle(float(c[0]), float(c[1]), r, period, math.atan2(p[1] - c[1], p[0] - c[0]),
+                      t.boolean("clockwise", False))  # fmt: skip
+    else:
+        pts = t.points("points", min_len=2)
+        traj = Waypoints(pts, t.number("speed_mps", lo=0.0, hi=100.0))
+    t.done()
+    return traj
+
+
+def parse(data: dict, source: str = "<scenario>") -> Scenario:
+    """Validate a scenario mapping (the parsed TOML) into a :class:`Scenario`."""
+    top = _Table(data, source)
+    name = top.string("name")
+    desc = top.string("description", "")
+    dom_t = top.table("domain", required=True)
+    domain = check_convex_polygon(dom_t.points("vertices", min_len=3), f"{dom_t.where}.vertices")
+    dom_t.string("note", "")
+    dom_t.done()
+    den_t = top.table("density")
+    if den_t is None:
+        density = Density()
+    else:
+        density = Density(den_t.number("A", 0.64, 0.0, 1e3), den_t.number("sigma", 0.5, 1e-3, 1e3),
+                          den_t.number("base", 1.0, 1e-6, 1e3))  # fmt: skip
+        den_t.done()
+    org_t = top.table("origin")
+    origin = (47.397742, 8.545594, 488.0)
+    if org_t is not None:
+        origin = (org_t.number("lat", lo=-89.9, hi=89.9), org_t.number("lon", lo=-180.0, hi=180.0),
+                  org_t.number("alt_m", 0.0, -1e3, 1e5))  # fmt: skip
+        org_t.done()
+    robots = top.points("robots", min_len=1)
+    if len(robots) > 250:
+        raise ScenarioError(f"{source}.robots: at most 250 robots (MAVLink sysids 1..250), got {len(robots)}")
+    intr_list = top._get("intruders", False) or []
+    if not isinstance(intr_list, list):
+        raise ScenarioError(f"{source}.intruders: expected an array of tables ([[intruders]])")
+    intruders = [_intruder(_Table(d, f"{source}.intruders[{i}]")) for i, d in enumerate(intr_list)]
+    sc = Scenario(name=name, description=desc, domain=domain, density=density, origin=origin,
+                  robots=robots, intruders=intruders, source=source)  # fmt: skip
+    sc.duration_s = top.number("duration_s", 10.0, 0.01, 1e6)
+    sc.controller = top.string("controller", "lloyd")
+    sc.seed = top.integer("seed", 1, 0, 2**63 - 1)
+    veh = top.table("vehicle")
+    if veh is not None:
+        sc.vmax_mps = veh.number("vmax_mps", sc.vmax_mps, 0.01, 100.0)
+        sc.noise_m = veh.number("noise_m", 0.0, 0.0, 10.0)
+        sc.disturbance_mps = veh.number("disturbance_mps", 0.0, 0.0, 100.0)
+        if "wind_mps" in veh.data:
+            sc.wind_mps = tuple(veh.point("wind_mps"))  # type: ignore[assignment]
+        veh.done()
+    sen = top.table("sensors")
+    if sen is not None:
+        sc.detect_noise_m = sen.number("detect_noise_m", 0.0, 0.0, 10.0)
+        sen.done()
+    gcs = top.table("groundstation")
+    if gcs is not None:
+        sc.sample_hz = gcs.integer("sample_hz", 10, 1, 100)
+        gcs.done()
+    fw = top.table("firmware")
+    if fw is not None:
+        for k in fw.data:
+            sc.params[k] = fw.number(k)
+        fw.done()
+    links = top._get("links", False)
+    if links is not None:
+        if not isinstance(links, dict):
+            raise ScenarioError(f"{source}.links: expected a table")
+        sc.links = links
+    top.done()
+    return sc
+
+
+def load(spec: str) -> Scenario:
+    """Load a built-in scenario by name, or a TOML file by path."""
+    path = pathlib.Path(spec)
+    if not path.suffix and not path.exists():
+        path = SCENARIO_DIR / f"{spec.lower()}.toml"
+        if not path.exists():
+            raise ScenarioError(f"unknown scenario '{spec}' (built-in: {', '.join(builtin_names())})")
+    shown = path.name if path.parent == SCENARIO_DIR else str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError(f"{shown}: no such file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ScenarioError(f"{shown}: cannot read ({e.__class__.__name__})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"{shown}: malformed TOML: {e}") from None
+    return parse(data, shown)
