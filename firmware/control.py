@@ -14,6 +14,8 @@ from numba import njit
 
 from .geometry import cell_moments, voronoi_cell
 from .lloyd import lloyd_law
+from .rafc import rafc_law
+from .scat import scat_law
 
 F32 = np.float32
 
@@ -34,7 +36,26 @@ CFG_SIGMA = 1  # density width sigma, m
 CFG_BASE = 2  # density floor (the "+ 1" of eq. 47)
 CFG_VMAX = 3  # speed limit, m/s
 CFG_LLOYD_K = 4  # Lloyd gain
+CFG_DT = 5  # control period, s
+CFG_SCAT_K = 6  # decay rate k of eqs. (17)-(18), 1/s
+CFG_RAFC_K = 7  # decay rate k of eq. (21), 1/s
+CFG_GAMMA1 = 8  # adaptation rate of theta_F (eq. 34)
+CFG_GAMMA2 = 9  # adaptation rate of theta_G (eq. 35)
+CFG_RHO = 10  # attenuation level rho (eq. 36)
+CFG_R = 11  # robust-term weight r (eq. 33)
+CFG_ALPHA = 12  # alpha of eq. (36)
+CFG_BETA = 13  # beta, the positive root of eq. (36) (derived, recomputed on a gain change)
+CFG_LEAK = 14  # sigma-leakage of the adaptive weights
+CFG_GCAP = 15  # cap of the fuzzy correction of G-hat, fraction of the known part
+CFG_EPS = 16  # guard on |G-hat| -> 0
+CFG_D_F = 17  # projection radius of theta_F (eq. 28)
+CFG_D_G = 18  # projection radius of theta_G (eq. 29)
+CFG_TRK_A = 19  # intruder tracker gains (alpha-beta filter)
+CFG_TRK_B = 20
 CFG_SIZE = 32
+
+# state[] holds the controllers' persistent state (adaptive weights, filters).
+STATE_SIZE = 256
 
 # out[] layout: what the step computed.
 OUT_M = 0  # M_V (eq. 4)
@@ -68,10 +89,14 @@ _ZERO = F32(0.0)
 def control_step(
     mode, own_id, zx, zy, pos_ok, t_now_us, timeout_us,
     nbr_id, nbr_f, nbr_t, n_nbr,
-    domain, n_dom, intr, n_intr,
-    cfg, cell, scratch, use, out,
+    domain, n_dom, intr, intr_v, n_intr,
+    cfg, state, cell, edge_src, scratch, scratch_lab, use, out,
 ):  # pragma: no cover - compiled
-    """One control step; returns COVERAGE_STATE_FLAGS bits."""
+    """One control step; returns COVERAGE_STATE_FLAGS bits.
+
+    ``intr_v``: the robot's own estimates of the intruders' velocities (m/s).
+    ``state``: persistent controller state (STATE_SIZE floats), owned by the node.
+    """
     for k in range(OUT_SIZE):
         out[k] = _ZERO
     out[OUT_CX] = np.float32(np.nan)
@@ -85,7 +110,7 @@ def control_step(
         if fresh:
             n_used += 1
     out[OUT_NUSED] = F32(n_used)
-    n = voronoi_cell(zx, zy, own_id, nbr_f, nbr_id, use, n_nbr, domain, n_dom, cell, scratch)
+    n = voronoi_cell(zx, zy, own_id, nbr_f, nbr_id, use, n_nbr, domain, n_dom, cell, edge_src, scratch, scratch_lab)
     out[OUT_NCELL] = F32(n)
     if not cell_moments(cell, n, intr, n_intr, cfg[CFG_A], cfg[CFG_SIGMA], cfg[CFG_BASE], out):
         return 0
@@ -101,6 +126,10 @@ def control_step(
     u = out[OUT_UX : OUT_UY + 1]
     if mode == MODE_LLOYD:
         lloyd_law(mass, cx, cy, zx, zy, cfg[CFG_LLOYD_K], u)
+    elif mode == MODE_SCAT:
+        flags |= scat_law(zx, zy, cell, edge_src, n, nbr_f, nbr_t, use, intr, intr_v, n_intr, cfg, out, u)
+    elif mode == MODE_RAFC:
+        flags |= rafc_law(zx, zy, cfg, state, out, u)
     vmax = cfg[CFG_VMAX]
     sp2 = u[0] * u[0] + u[1] * u[1]
     if sp2 > vmax * vmax:

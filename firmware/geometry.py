@@ -77,56 +77,67 @@ def copy_points(src, dst, limit):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def clip_halfplane(src, n_src, nx, ny, c, dst):  # pragma: no cover - compiled
+def clip_halfplane(src, src_lab, n_src, nx, ny, c, lab, dst, dst_lab):  # pragma: no cover
     """Keep the part of convex polygon ``src[:n_src]`` with ``nx*x + ny*y <= c``.
 
-    Writes into ``dst`` and returns its vertex count (0 if nothing is left).
+    ``src_lab[k]`` labels the edge from vertex k to vertex k+1; the edge that
+    the clip line creates gets ``lab``. Writes ``dst``/``dst_lab`` and returns
+    the vertex count (0 if nothing is left).
     """
     n = 0
     if n_src == 0:
         return 0
     px = src[n_src - 1, 0]
     py = src[n_src - 1, 1]
+    plab = src_lab[n_src - 1]  # label of the edge p -> q
     dp = nx * px + ny * py - c
     for k in range(n_src):
         qx = src[k, 0]
         qy = src[k, 1]
         dq = nx * qx + ny * qy - c
         if dp <= _ZERO:
-            if dq <= _ZERO:
+            if dq <= _ZERO:  # in -> in: keep q
                 dst[n, 0] = qx
                 dst[n, 1] = qy
+                dst_lab[n] = src_lab[k]
                 n += 1
-            else:
+            else:  # in -> out: the crossing starts an edge on the clip line
                 s = dp / (dp - dq)
                 dst[n, 0] = px + s * (qx - px)
                 dst[n, 1] = py + s * (qy - py)
+                dst_lab[n] = lab
                 n += 1
-        else:
-            if dq <= _ZERO:
-                s = dp / (dp - dq)
-                dst[n, 0] = px + s * (qx - px)
-                dst[n, 1] = py + s * (qy - py)
-                n += 1
-                dst[n, 0] = qx
-                dst[n, 1] = qy
-                n += 1
+        elif dq <= _ZERO:  # out -> in: the crossing starts what is left of edge p -> q
+            s = dp / (dp - dq)
+            dst[n, 0] = px + s * (qx - px)
+            dst[n, 1] = py + s * (qy - py)
+            dst_lab[n] = plab
+            n += 1
+            dst[n, 0] = qx
+            dst[n, 1] = qy
+            dst_lab[n] = src_lab[k]
+            n += 1
         px = qx
         py = qy
+        plab = src_lab[k]
         dp = dq
     return n
 
 
 @njit(cache=True)
-def voronoi_cell(zx, zy, own_id, nbr_xy, nbr_id, use, n_nbr, domain, n_dom, cell, scratch):  # pragma: no cover
+def voronoi_cell(zx, zy, own_id, nbr_xy, nbr_id, use, n_nbr, domain, n_dom, cell, edge_src, scratch, scratch_lab):  # pragma: no cover
     """Write V_i ∩ Q into ``cell`` and return its vertex count (< 3: no valid cell).
 
     ``nbr_xy[j]`` / ``nbr_id[j]`` for ``j < n_nbr`` with ``use[j]`` true are the
-    neighbours to clip against. ``scratch`` has the shape of ``cell``.
+    neighbours to clip against. ``edge_src[k]`` tells where the edge from
+    vertex k to k+1 comes from: ``j >= 0`` is the bisector with neighbour slot
+    j (the shared edge l_ij of eqs. 14-16), ``-1 - e`` is edge e of Q.
+    ``scratch``/``scratch_lab`` have the shapes of ``cell``/``edge_src``.
     """
     for k in range(n_dom):
         cell[k, 0] = domain[k, 0]
         cell[k, 1] = domain[k, 1]
+        edge_src[k] = -1 - k
     n = n_dom
     for j in range(n_nbr):
         if not use[j]:
@@ -145,10 +156,11 @@ def voronoi_cell(zx, zy, own_id, nbr_xy, nbr_id, use, n_nbr, domain, n_dom, cell
             nx = dx
             ny = dy
             c = dx * (zx + _HALF * dx) + dy * (zy + _HALF * dy)
-        m = clip_halfplane(cell, n, nx, ny, c, scratch)
+        m = clip_halfplane(cell, edge_src, n, nx, ny, c, j, scratch, scratch_lab)
         for k in range(m):
             cell[k, 0] = scratch[k, 0]
             cell[k, 1] = scratch[k, 1]
+            edge_src[k] = scratch_lab[k]
         n = m
         if n < 3:
             return n

@@ -125,13 +125,17 @@ class FirmwareNode:
         self.z = np.zeros(2, dtype=F32)
         self._z_t_us = -(2**62)
         self.intr = np.zeros((self.max_det, 2), dtype=F32)
+        self.intr_v = np.zeros((self.max_det, 2), dtype=F32)  # estimated intruder velocities, m/s
         self.n_intr = 0
         self.rejected_inputs = 0
 
         # Control buffers.
         vcap = cell_capacity(self.n_dom, cap)
         self.cell = np.zeros((vcap, 2), dtype=F32)
+        self.edge_src = np.zeros(vcap, dtype=np.int32)
         self.scratch = np.zeros((vcap, 2), dtype=F32)
+        self.scratch_lab = np.zeros(vcap, dtype=np.int32)
+        self.state = np.zeros(C.STATE_SIZE, dtype=F32)
         self.use = np.zeros(cap, dtype=np.bool_)
         self.cfg = np.zeros(C.CFG_SIZE, dtype=F32)
         self.out = np.zeros(C.OUT_SIZE, dtype=F32)
@@ -149,6 +153,7 @@ class FirmwareNode:
         self._tasks = self._build_tasks()
         self._task_control(boot_us)  # loads the compiled kernels now, not in the first real step
         self.out[:] = 0.0
+        self.state[:] = 0.0
         self.flags = 0
 
     # ---------------------------------------------------------------- setup
@@ -180,6 +185,7 @@ class FirmwareNode:
         cfg[C.CFG_BASE] = m.base
         cfg[C.CFG_VMAX] = p.get("CTL_VMAX")
         cfg[C.CFG_LLOYD_K] = p.get("CTL_LLOYD_K")
+        cfg[C.CFG_DT] = 1.0 / self.base_hz
         self.mode = p.get("CTL_MODE")
         self.timeout_us = p.get("NBR_TIMEOUT_MS") * 1000
         self._params_seen = p.version
@@ -317,8 +323,8 @@ class FirmwareNode:
         self.flags = C.control_step(
             self.mode, self.sysid, self.z[0], self.z[1], pos_ok, t_us, self.timeout_us,
             self.nbr_id, self.nbr_f, self.nbr_t, self.n_nbr,
-            self.domain, self.n_dom, self.intr, self.n_intr,
-            self.cfg, self.cell, self.scratch, self.use, self.out,
+            self.domain, self.n_dom, self.intr, self.intr_v, self.n_intr,
+            self.cfg, self.state, self.cell, self.edge_src, self.scratch, self.scratch_lab, self.use, self.out,
         )  # fmt: skip
 
     def _boot_ms(self, t_us: int) -> int:
