@@ -160,7 +160,9 @@ def _check_rate(name: str, value: Any) -> int | None:
     if v == 0.0:
         return None
     if not (v > 0.0 and v < math.inf and v.is_integer()):
-        raise ValueError(f"{name} must be a positive whole number of bits per second, got {value!r}")
+        raise ValueError(
+            f"{name} must be a positive whole number of bits per second, got {value!r}"
+        )
     return int(v)
 
 
@@ -192,7 +194,9 @@ def _window(name: str, value: Any) -> tuple[float, float]:
     if isinstance(value, Mapping):
         extra = set(value) - {"start_s", "end_s"}
         if extra or "start_s" not in value or "end_s" not in value:
-            raise ValueError(f"{name} must have exactly the keys start_s and end_s, got {sorted(value)}")
+            raise ValueError(
+                f"{name} must have exactly the keys start_s and end_s, got {sorted(value)}"
+            )
         start, end = value["start_s"], value["end_s"]
     elif isinstance(value, Sequence) and not isinstance(value, (str, bytes)) and len(value) == 2:
         start, end = value
@@ -214,7 +218,7 @@ def _check_outages(name: str, value: Any) -> tuple[tuple[float, float], ...]:
 
 
 def _s_to_us(seconds: float) -> int:
-    return int(round(seconds * 1_000_000))
+    return round(seconds * 1_000_000)
 
 
 _FIELD_CHECKS: Mapping[str, Callable[[str, Any], Any]] = MappingProxyType(
@@ -306,13 +310,17 @@ class NetemConfig:
             value = _FIELD_CHECKS[f.name](f.name, getattr(self, f.name))
             object.__setattr__(self, f.name, value)
         if self.loss > 0.0 and self.ge is not None:
-            raise ValueError("loss and ge are exclusive (netem has one loss model); set one of them")
+            raise ValueError(
+                "loss and ge are exclusive (netem has one loss model); set one of them"
+            )
         if self.reorder > 0.0 and self.delay_ms == 0.0:
             raise ValueError(
                 "reorder needs delay_ms > 0 (netem reorders by sending some frames without the delay)"
             )
         if self.range_loss_exponent is not None and self.range_m is None:
-            raise ValueError("range_loss_exponent needs range_m (loss grows as (distance / range_m) ** k)")
+            raise ValueError(
+                "range_loss_exponent needs range_m (loss grows as (distance / range_m) ** k)"
+            )
 
     # ------------------------------------------------------------------ building
 
@@ -455,35 +463,35 @@ class NetemLink:
     """
 
     __slots__ = (
-        "config",
+        "_busy",
+        "_corrupt",
+        "_counter",
+        "_delay_us",
+        "_dist",
+        "_dup",
+        "_gap",
+        "_ge",
+        "_ge_bad",
+        "_jitter_us",
+        "_last_t",
+        "_limit",
+        "_loss",
+        "_n",
+        "_ni",
+        "_outages",
+        "_perfect",
+        "_queue",
+        "_range",
+        "_range_exp",
+        "_rate",
+        "_reorder",
+        "_rho",
+        "_rho_c",
         "_rng",
         "_u",
         "_ui",
-        "_n",
-        "_ni",
-        "_perfect",
-        "_outages",
-        "_range",
-        "_range_exp",
-        "_loss",
-        "_ge",
-        "_ge_bad",
-        "_dup",
-        "_corrupt",
-        "_reorder",
-        "_gap",
-        "_counter",
-        "_delay_us",
-        "_jitter_us",
-        "_dist",
-        "_rho",
-        "_rho_c",
         "_z",
-        "_rate",
-        "_limit",
-        "_queue",
-        "_busy",
-        "_last_t",
+        "config",
     )
 
     def __init__(self, config: NetemConfig, rng: np.random.Generator) -> None:
@@ -623,9 +631,9 @@ class NetemLink:
 
     def _delay(self) -> int:
         if self._jitter_us == 0.0:
-            return int(round(self._delay_us))
+            return round(self._delay_us)
         d = self._delay_us + self._jitter_us * self._jitter_unit()
-        return int(round(d)) if d > 0.0 else 0
+        return round(d) if d > 0.0 else 0
 
     def _serialize(self, t_us: int, arrival_us: int, nbytes: int) -> int | None:
         """Queue a frame reaching the serializer at ``arrival_us``; return its exit time."""
@@ -641,7 +649,7 @@ class NetemLink:
         held = len(queue) - bisect.bisect_right(queue, arrival_ticks) if queue else 0
         if held >= self._limit:
             return None
-        start = arrival_ticks if arrival_ticks > self._busy else self._busy
+        start = max(arrival_ticks, self._busy)
         finish = start + nbytes * 8_000_000
         self._busy = finish
         queue.append(finish)
@@ -716,16 +724,22 @@ class PartitionWindow:
         object.__setattr__(self, "start_s", s)
         object.__setattr__(self, "end_s", e)
         if isinstance(self.groups, (str, bytes)) or not isinstance(self.groups, Sequence):
-            raise ValueError(f"{label} groups must be a list of lists of sysids, got {self.groups!r}")
+            raise ValueError(
+                f"{label} groups must be a list of lists of sysids, got {self.groups!r}"
+            )
         groups: list[tuple[int, ...]] = []
         seen: dict[int, int] = {}
         for gi, group in enumerate(self.groups):
             if isinstance(group, (str, bytes)) or not isinstance(group, Sequence) or not group:
-                raise ValueError(f"{label} groups[{gi}] must be a non-empty list of sysids, got {group!r}")
+                raise ValueError(
+                    f"{label} groups[{gi}] must be a non-empty list of sysids, got {group!r}"
+                )
             members: list[int] = []
             for sysid in group:
                 if isinstance(sysid, bool) or not isinstance(sysid, int) or not 1 <= sysid <= 255:
-                    raise ValueError(f"{label} groups[{gi}]: sysid must be an integer in [1, 255], got {sysid!r}")
+                    raise ValueError(
+                        f"{label} groups[{gi}]: sysid must be an integer in [1, 255], got {sysid!r}"
+                    )
                 if sysid in seen:
                     raise ValueError(
                         f"{label}: sysid {sysid} is in groups[{seen[sysid]}] and groups[{gi}]"
@@ -753,7 +767,7 @@ class PartitionSchedule:
     which a link model never sees), so it lives beside the link models.
     """
 
-    __slots__ = ("windows", "_compiled")
+    __slots__ = ("_compiled", "windows")
 
     def __init__(self, windows: Sequence[PartitionWindow] = ()) -> None:
         self.windows: tuple[PartitionWindow, ...] = tuple(windows)
@@ -780,7 +794,9 @@ class PartitionSchedule:
                 raise ValueError(f"{at}: expected a table {{start_s, end_s, groups}}, got {item!r}")
             for key in item:
                 if key not in allowed:
-                    raise ValueError(f"{at}: unknown key '{key}' (known keys: {', '.join(allowed)})")
+                    raise ValueError(
+                        f"{at}: unknown key '{key}' (known keys: {', '.join(allowed)})"
+                    )
             for key in ("start_s", "end_s", "groups"):
                 if key not in item:
                     raise ValueError(f"{at}: missing key '{key}'")
