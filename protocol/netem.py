@@ -469,6 +469,7 @@ class NetemLink:
         "_delay_us",
         "_dist",
         "_dup",
+        "_fixed",
         "_gap",
         "_ge",
         "_ge_bad",
@@ -480,6 +481,7 @@ class NetemLink:
         "_ni",
         "_outages",
         "_perfect",
+        "_plain",
         "_queue",
         "_range",
         "_range_exp",
@@ -505,6 +507,15 @@ class NetemLink:
         self._n: list[float] = []
         self._ni = 0
         self._perfect = c.is_perfect
+        # Copies need no per-copy stage but the delay (jitter and duplicates allowed).
+        self._plain = not (c.corrupt or c.reorder or c.rate_bps or c.outages)
+        # Only a fixed delay after the loss stages: the common "latency + loss"
+        # link skips the per-copy machinery entirely.
+        self._fixed: int | None = (
+            round(c.delay_ms * 1000.0)
+            if not (c.jitter_ms or c.duplicate or c.corrupt or c.reorder or c.rate_bps or c.outages)
+            else None
+        )
         self._outages: tuple[tuple[int, int], ...] = tuple(
             (_s_to_us(s), _s_to_us(e)) for s, e in c.outages
         )
@@ -680,7 +691,11 @@ class NetemLink:
             return []
         if self._ge is not None and self._ge_lost():
             return []
+        if self._fixed is not None:
+            return [(t_us + self._fixed, frame)]
         copies = 2 if self._dup and self._uniform() < self._dup else 1
+        if self._plain and copies == 1:
+            return [(t_us + self._delay(), frame)]
         out: list[tuple[int, bytes]] = []
         for _ in range(copies):
             data = frame
