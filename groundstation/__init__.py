@@ -1,0 +1,1 @@
+"""Ground station: telemetry, tlog, true coverage error E(t) and figures."""

@@ -1,0 +1,508 @@
+"""The ground station's own computation of the true coverage error E(t).
+
+The firmware reports its E_i; the ground station recomputes E from true positions with
+geometry and integrals written separately from the firmware, so the two check each other
+(DESIGN.md). Nothing here imports ``firmware`` or ``sitl``. Everything is float64.
+
+Method, chosen to differ from the firmware's where it can:
+
+* Voronoi cells ``V_i ∩ Q`` (paper eq. 3) by clipping the convex domain Q with the
+  bisector half-planes of robot i (Sutherland–Hodgman, convex case). A Qhull diagram with
+  generators mirrored across Q's edges was considered and rejected: it needs special
+  handling for robots on or outside Q's boundary (a mirror image coincides with the robot)
+  and for coincident robots, and one Qhull call already costs more than the whole
+  ground-station budget of ~150 µs per E(t) sample.
+* Cell moments M_i, L_i (eqs. 4–5) by AREA quadrature: fan triangulation of the convex cell,
+  then a conical-product Gauss rule on each triangle (Gauss–Jacobi(1,0) × Gauss–Legendre)
+  whose order and uniform subdivision are chosen from the triangle's diameter measured in
+  units of σ. The firmware integrates along cell boundaries instead.
+
+Coincident robots (|z_i − z_j| ≤ 1e-6 m) have no bisector. The rule shared with the
+firmware: the bisector is replaced by the vertical line x = z_i.x, and the robot with the
+lower index keeps the side x ≤ z_i.x, the higher index x ≥ z_i.x. Cells still partition Q.
+
+A robot whose cell is empty (it is outside Q, or the middle one of three coincident robots)
+has M_i = 0; its centroid is taken to be its own position and E_i = 0.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from scipy.special import roots_jacobi, roots_legendre
+
+#: Distance below which two robots count as coincident (m); must match the firmware.
+COINCIDENT_TOL = 1e-6
+
+#: Paper eq. (47) constants: peak height, width (m) and the constant floor of φ.
+PAPER_A = 0.64
+PAPER_SIGMA = 0.5
+PAPER_BASE = 1.0
+
+# Conical-product triangle rules of orders 3..14 (n² nodes, exact to degree 2n − 1).
+_MIN_ORDER = 3
+_MAX_ORDER = 14
+# _H_MAX[n − 3][b]: largest triangle diameter, in units of σ, for which the order-n rule
+# integrates one Gaussian of eq. (47) whose centre lies b..b+1 σ from the triangle
+# (b = 6: 6σ or more) with error below 1e-8 of the Gaussian's total mass 2πσ². Found by a
+# convergence study over random triangle shapes and centre positions against a very fine
+# subdivided rule, then multiplied by 0.85 for margin (the error scales like h^(2n), so
+# the margin alone buys a factor ~10). A cell has a handful of fan triangles, so its
+# moments stay well inside the 1e-6 relative accuracy this module promises.
+_H_MAX = (
+    (0.25, 0.5, 0.5, 0.75, 1.0, 2.0, 8.5),
+    (1.0, 1.0, 1.25, 1.25, 1.5, 3.25, 8.5),
+    (1.25, 1.5, 1.5, 2.0, 2.75, 5.0, 8.5),
+    (2.0, 2.0, 2.5, 2.75, 4.25, 5.75, 8.5),
+    (2.5, 2.75, 3.25, 3.75, 5.0, 8.5, 8.5),
+    (3.25, 3.25, 3.75, 4.25, 5.75, 8.5, 8.5),
+    (3.75, 4.25, 4.25, 5.0, 6.75, 8.5, 8.5),
+    (4.25, 4.25, 5.0, 5.75, 6.75, 8.5, 8.5),
+    (5.0, 5.0, 5.75, 6.75, 8.5, 8.5, 8.5),
+    (5.0, 5.75, 6.75, 6.75, 8.5, 8.5, 8.5),
+    (5.75, 6.75, 6.75, 8.5, 8.5, 8.5, 8.5),
+    (6.75, 6.75, 6.75, 8.5, 8.5, 8.5, 8.5),
+)
+# A Gaussian centred 8.5σ or more from a triangle adds < e^(−36) ≈ 2e-16 of its peak there.
+_FAR_SIGMA = 8.5
+
+
+@dataclass(frozen=True)
+class CoverageResult:
+    """Coverage error of one configuration.
+
+    E: total coverage error, eq. (10). E_i: per-robot error M_i |C_i − z_i|², eq. (9).
+    M: cell masses, eq. (4). C: cell centroids L_i / M_i, eq. (6) (z_i for an empty cell).
+    cells: the bounded Voronoi cells V_i ∩ Q as (n_i, 2) CCW vertex arrays.
+    """
+
+    E: float
+    E_i: np.ndarray
+    M: np.ndarray
+    C: np.ndarray
+    cells: list[np.ndarray]
+
+
+@functools.lru_cache(maxsize=1)
+def _rule_table() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Barycentric nodes, weights (summing to 1), offsets and diameter limits of the rules.
+
+    Conical product (Stroud): with q = a + u(b − a) + (1 − u) v (c − a), dA = 2|T|(1 − u)
+    du dv, so Gauss–Jacobi with weight (1 − u) in u and Gauss–Legendre in v integrate
+    polynomials of degree 2n − 1 exactly. The rule of order n has nodes
+    ``lam[:, off[n − 3]:off[n − 2]]``. Returned arrays are read-only.
+    """
+    lams, ws, offsets = [], [], [0]
+    for n in range(_MIN_ORDER, _MAX_ORDER + 1):
+        xj, wj = roots_jacobi(n, 1.0, 0.0)
+        xl, wl = roots_legendre(n)
+        u, wu = 0.5 * (xj + 1.0), 0.25 * wj
+        v, wv = 0.5 * (xl + 1.0), 0.5 * wl
+        uu, vv = np.meshgrid(u, v, indexing="ij")
+        l2 = uu.ravel()
+        l3 = ((1.0 - uu) * vv).ravel()
+        lams.append(np.stack([1.0 - l2 - l3, l2, l3], axis=1))
+        ws.append(2.0 * np.outer(wu, wv).ravel())
+        offsets.append(offsets[-1] + n * n)
+    lam = np.ascontiguousarray(np.concatenate(lams).T)  # (3, P): rows contiguous
+    w = np.concatenate(ws)
+    off = np.asarray(offsets, dtype=np.int64)
+    hmax = np.asarray(_H_MAX, dtype=np.float64)
+    for arr in (lam, w, off, hmax):
+        arr.setflags(write=False)
+    return lam, w, off, hmax
+
+
+# --------------------------------------------------------------------------- kernels
+
+
+@njit(cache=True)
+def _clip_halfplane(src, n, dst, nx, ny, c):
+    """Clip convex polygon src[:n] to {q : nx·qx + ny·qy ≤ c}; write dst, return count.
+
+    A vertex exactly on the line counts as inside, and an intersection is emitted only on a
+    strict sign change, so a vertex on the line is never duplicated.
+    """
+    m = 0
+    if n == 0:
+        return 0
+    px = src[n - 1, 0]
+    py = src[n - 1, 1]
+    sp = nx * px + ny * py - c
+    for k in range(n):
+        qx = src[k, 0]
+        qy = src[k, 1]
+        sq = nx * qx + ny * qy - c
+        if (sp < 0.0 and sq > 0.0) or (sp > 0.0 and sq < 0.0):
+            t = sp / (sp - sq)
+            dst[m, 0] = px + t * (qx - px)
+            dst[m, 1] = py + t * (qy - py)
+            m += 1
+        if sq <= 0.0:
+            dst[m, 0] = qx
+            dst[m, 1] = qy
+            m += 1
+        px = qx
+        py = qy
+        sp = sq
+    return m
+
+
+@njit(cache=True)
+def _cells_kernel(pos, dom, tol):
+    """Bounded Voronoi cells V_i ∩ Q (eq. 3). Returns (buf (N, cap, 2), counts (N,))."""
+    n_rob = pos.shape[0]
+    k = dom.shape[0]
+    cap = k + n_rob + 1
+    out = np.zeros((n_rob, cap, 2))
+    cnt = np.zeros(n_rob, dtype=np.int64)
+    a = np.empty((cap, 2))
+    b = np.empty((cap, 2))
+    tol2 = tol * tol
+    for i in range(n_rob):
+        zx = pos[i, 0]
+        zy = pos[i, 1]
+        for v in range(k):
+            a[v, 0] = dom[v, 0]
+            a[v, 1] = dom[v, 1]
+        n = k
+        for j in range(n_rob):
+            if j == i or n == 0:
+                continue
+            dx = pos[j, 0] - zx
+            dy = pos[j, 1] - zy
+            if dx * dx + dy * dy <= tol2:
+                # Coincident rule: vertical line x = z_i.x, lower index keeps the left side.
+                if i < j:
+                    n = _clip_halfplane(a, n, b, 1.0, 0.0, zx)
+                else:
+                    n = _clip_halfplane(a, n, b, -1.0, 0.0, -zx)
+            else:
+                # Bisector: (q − (z_i + z_j)/2)·(z_j − z_i) ≤ 0.
+                n = _clip_halfplane(a, n, b, dx, dy, dx * (zx + 0.5 * dx) + dy * (zy + 0.5 * dy))
+            a, b = b, a
+        if n < 3:
+            n = 0
+        for v in range(n):
+            out[i, v, 0] = a[v, 0]
+            out[i, v, 1] = a[v, 1]
+        cnt[i] = n
+    return out, cnt
+
+
+@njit(cache=True)
+def _seg_dist2(px, py, ax, ay, bx, by):
+    """Squared distance from point p to segment ab."""
+    ex = bx - ax
+    ey = by - ay
+    ll = ex * ex + ey * ey
+    t = 0.0
+    if ll > 0.0:
+        t = min(1.0, max(0.0, ((px - ax) * ex + (py - ay) * ey) / ll))
+    dx = ax + t * ex - px
+    dy = ay + t * ey - py
+    return dx * dx + dy * dy
+
+
+@njit(cache=True)
+def _tri_dist(px, py, ax, ay, bx, by, cx, cy):
+    """Distance from point p to the closed triangle abc (0 inside)."""
+    d1 = (bx - ax) * (py - ay) - (by - ay) * (px - ax)
+    d2 = (cx - bx) * (py - by) - (cy - by) * (px - bx)
+    d3 = (ax - cx) * (py - cy) - (ay - cy) * (px - cx)
+    if (d1 >= 0.0 and d2 >= 0.0 and d3 >= 0.0) or (d1 <= 0.0 and d2 <= 0.0 and d3 <= 0.0):
+        return 0.0
+    return math.sqrt(min(_seg_dist2(px, py, ax, ay, bx, by),
+                         _seg_dist2(px, py, bx, by, cx, cy),
+                         _seg_dist2(px, py, cx, cy, ax, ay)))
+
+
+@njit(cache=True)
+def _choose_rule(diam, dist, hmax):
+    """Cheapest (subdivision m, rule row r) meeting the error bound for one Gaussian."""
+    bucket = min(int(dist), hmax.shape[1] - 1)
+    best_r = 0
+    best_m = 1
+    best_cost = 1 << 62
+    for r in range(hmax.shape[0]):
+        order = r + _MIN_ORDER
+        m = max(1, int(math.ceil(diam / hmax[r, bucket])))
+        cost = m * m * order * order
+        if cost < best_cost:
+            best_cost = cost
+            best_r = r
+            best_m = m
+    return best_m, best_r, best_cost
+
+
+@njit(cache=True)
+def _triangle_rule(ax, ay, bx, by, cx, cy, intr, sigma, hmax):
+    """(m, r, node count) for the Gaussian parts of φ over triangle abc; count 0 = none.
+
+    One node set serves all intruders, so it is sized for the nearest one (the most
+    demanding: the error bound of _H_MAX grows with distance). Node generation costs more
+    than the vectorised exponentials, so sharing nodes beats one node set per intruder.
+    """
+    near = _FAR_SIGMA
+    for p in range(intr.shape[0]):
+        near = min(near, _tri_dist(intr[p, 0], intr[p, 1], ax, ay, bx, by, cx, cy) / sigma)
+    if near >= _FAR_SIGMA:
+        return 1, 0, 0
+    diam = math.sqrt(max((bx - ax) ** 2 + (by - ay) ** 2,
+                         (cx - bx) ** 2 + (cy - by) ** 2,
+                         (ax - cx) ** 2 + (ay - cy) ** 2)) / sigma
+    return _choose_rule(diam, near, hmax)
+
+
+@njit(cache=True)
+def _gauss_nodes(cells, cnt, intr, sigma, lam, w, off, hmax):
+    """Quadrature nodes for the Gaussian parts of φ (eq. 47) over every cell, and the
+    exact moments of the constant part.
+
+    φ is linear in its parts, so the constant is integrated exactly per fan triangle
+    (centroid rule) and the Gaussians with the triangle rule of _triangle_rule. The
+    exponentials themselves are left to the caller, which evaluates them vectorised.
+
+    Returns const (N, 3) = (∫1, ∫x, ∫y) per cell; starts (N + 1,) so that cell c owns nodes
+    starts[c]:starts[c + 1]; per node x, y and weight (rule weight × triangle area, made
+    positive for either orientation); and arg (m, P) = −|q − p_k|²/(2σ²) per intruder.
+    """
+    n_cell = cnt.shape[0]
+    n_int = intr.shape[0]
+    const = np.zeros((n_cell, 3))
+    sgn = np.ones(n_cell)
+    starts = np.zeros(n_cell + 1, dtype=np.int64)
+    # Pass 1: orientation, constant part, node count.
+    total = 0
+    for c in range(n_cell):
+        n = cnt[c]
+        area2 = 0.0
+        for k in range(n):
+            k1 = (k + 1) % n
+            area2 += cells[c, k, 0] * cells[c, k1, 1] - cells[c, k1, 0] * cells[c, k, 1]
+        if area2 < 0.0:  # clockwise input: same region, opposite orientation
+            sgn[c] = -1.0
+        ax = cells[c, 0, 0]
+        ay = cells[c, 0, 1]
+        for k in range(1, n - 1):
+            bx = cells[c, k, 0]
+            by = cells[c, k, 1]
+            cx = cells[c, k + 1, 0]
+            cy = cells[c, k + 1, 1]
+            area = sgn[c] * 0.5 * ((bx - ax) * (cy - ay) - (by - ay) * (cx - ax))
+            const[c, 0] += area
+            const[c, 1] += area * (ax + bx + cx) / 3.0
+            const[c, 2] += area * (ay + by + cy) / 3.0
+            if area != 0.0:
+                total += _triangle_rule(ax, ay, bx, by, cx, cy, intr, sigma, hmax)[2]
+        starts[c + 1] = total
+    xs = np.empty(total)
+    ys = np.empty(total)
+    wt = np.empty(total)
+    arg = np.empty((n_int, total))
+    inv2s2 = 1.0 / (2.0 * sigma * sigma)
+    # Pass 2: the nodes, on the same (m, n) choices.
+    t = 0
+    for c in range(n_cell):
+        n = cnt[c]
+        ax = cells[c, 0, 0]
+        ay = cells[c, 0, 1]
+        for k in range(1, n - 1):
+            bx = cells[c, k, 0]
+            by = cells[c, k, 1]
+            cx = cells[c, k + 1, 0]
+            cy = cells[c, k + 1, 1]
+            area = sgn[c] * 0.5 * ((bx - ax) * (cy - ay) - (by - ay) * (cx - ax))
+            if area == 0.0:
+                continue
+            m, r, count = _triangle_rule(ax, ay, bx, by, cx, cy, intr, sigma, hmax)
+            if count == 0:
+                continue
+            lo = off[r]
+            hi = off[r + 1]
+            wscale = area / (m * m)
+            e1x = (bx - ax) / m
+            e1y = (by - ay) / m
+            e2x = (cx - ax) / m
+            e2y = (cy - ay) / m
+            # Uniform subdivision into m² congruent triangles on the barycentric grid.
+            for i in range(m):
+                for j in range(m - i):
+                    for down in range(2):
+                        if down == 0:
+                            p0x = ax + i * e1x + j * e2x
+                            p0y = ay + i * e1y + j * e2y
+                            p1x = p0x + e1x
+                            p1y = p0y + e1y
+                            p2x = p0x + e2x
+                            p2y = p0y + e2y
+                        else:
+                            if j >= m - i - 1:
+                                continue
+                            p0x = ax + (i + 1) * e1x + j * e2x
+                            p0y = ay + (i + 1) * e1y + j * e2y
+                            p1x = p0x + e2x
+                            p1y = p0y + e2y
+                            p2x = p0x - e1x + e2x
+                            p2y = p0y - e1y + e2y
+                        d1x = p1x - p0x
+                        d1y = p1y - p0y
+                        d2x = p2x - p0x
+                        d2y = p2y - p0y
+                        t0 = t
+                        for q in range(lo, hi):
+                            xs[t] = p0x + lam[1, q] * d1x + lam[2, q] * d2x
+                            ys[t] = p0y + lam[1, q] * d1y + lam[2, q] * d2y
+                            wt[t] = w[q] * wscale
+                            t += 1
+                        for p in range(n_int):
+                            qx = intr[p, 0]
+                            qy = intr[p, 1]
+                            for u in range(t0, t):
+                                dx = xs[u] - qx
+                                dy = ys[u] - qy
+                                arg[p, u] = -(dx * dx + dy * dy) * inv2s2
+    return const, starts, xs, ys, wt, arg
+
+
+@njit(cache=True)
+def _reduce(const, starts, xs, ys, wt, g, amp, base, pos):
+    """Moments M, L (eqs. 4–5), centroids (6) and E_i (9).
+
+    g (m, P) holds exp(arg): the intruders' Gaussians at the nodes.
+    """
+    n_cell = const.shape[0]
+    n_int = g.shape[0]
+    mom = np.empty((n_cell, 3))
+    for c in range(n_cell):
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        for t in range(starts[c], starts[c + 1]):
+            f = 0.0
+            for p in range(n_int):
+                f += g[p, t]
+            f *= wt[t]
+            s0 += f
+            s1 += f * xs[t]
+            s2 += f * ys[t]
+        mom[c, 0] = base * const[c, 0] + amp * s0                            # eq. (4)
+        mom[c, 1] = base * const[c, 1] + amp * s1                            # eq. (5)
+        mom[c, 2] = base * const[c, 2] + amp * s2
+    n_rob = pos.shape[0]
+    cen = np.empty((n_rob, 2))
+    err = np.zeros(n_rob)
+    for i in range(n_rob):
+        if mom[i, 0] > 0.0:
+            cen[i, 0] = mom[i, 1] / mom[i, 0]                                # eq. (6)
+            cen[i, 1] = mom[i, 2] / mom[i, 0]
+            dx = cen[i, 0] - pos[i, 0]
+            dy = cen[i, 1] - pos[i, 1]
+            err[i] = mom[i, 0] * (dx * dx + dy * dy)                         # eq. (9)
+        else:
+            cen[i, 0] = pos[i, 0]
+            cen[i, 1] = pos[i, 1]
+    return mom, cen, err
+
+
+def _moments(cells, cnt, intr, amp, sigma, base, pos):
+    """(mom (N, 3), C (N, 2), E_i (N,)) for cells[:, :cnt] — the numba/numpy pipeline."""
+    lam, w, off, hmax = _rule_table()
+    const, starts, xs, ys, wt, arg = _gauss_nodes(cells, cnt, intr, sigma, lam, w, off, hmax)
+    np.exp(arg, out=arg)  # vectorised: several times faster than numba's scalar exp
+    return _reduce(const, starts, xs, ys, wt, arg, amp, base, pos)
+
+
+# --------------------------------------------------------------------------- public API
+
+
+def _points(a: np.ndarray, name: str) -> np.ndarray:
+    arr = np.ascontiguousarray(a, dtype=np.float64)
+    if arr.size == 0:
+        return np.zeros((0, 2))
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise ValueError(f"{name} must have shape (n, 2), got {arr.shape}")
+    return arr
+
+
+@njit(cache=True)
+def _signed_area2(poly):
+    s = 0.0
+    n = poly.shape[0]
+    for k in range(n):
+        k1 = (k + 1) % n
+        s += poly[k, 0] * poly[k1, 1] - poly[k1, 0] * poly[k, 1]
+    return s
+
+
+def _domain(domain: np.ndarray) -> np.ndarray:
+    dom = _points(domain, "domain")
+    if dom.shape[0] < 3 or not _signed_area2(dom) > 0.0:
+        raise ValueError("domain must be a counter-clockwise polygon with positive area")
+    return dom
+
+
+def voronoi_cells(positions: np.ndarray, domain: np.ndarray) -> list[np.ndarray]:
+    """Bounded Voronoi cells V_i ∩ Q (eq. 3) of robots ``positions`` in convex CCW ``domain``.
+
+    Returns one (n_i, 2) CCW vertex array per robot, (0, 2) when the cell is empty.
+    Coincident robots follow the vertical-line rule of the module docstring.
+    """
+    pos = _points(positions, "positions")
+    buf, cnt = _cells_kernel(pos, _domain(domain), COINCIDENT_TOL)
+    return [buf[i, : cnt[i]] for i in range(pos.shape[0])]
+
+
+def cell_moments(
+    cell: np.ndarray,
+    intruders: np.ndarray,
+    A: float = PAPER_A,
+    sigma: float = PAPER_SIGMA,
+    base: float = PAPER_BASE,
+) -> tuple[float, np.ndarray]:
+    """M = ∫φ (eq. 4) and L = ∫qφ (eq. 5) over a convex polygon, by area quadrature.
+
+    φ(q) = base + Σ_k A exp(−|q − p_k|² / (2σ²)) is eq. (47). Either orientation is
+    accepted. Relative accuracy is better than 1e-6 (typically ~1e-10) for cells several
+    metres across at σ = 0.5 m; the bound scales with the cell's size in units of σ.
+    """
+    if not sigma > 0.0:
+        raise ValueError("sigma must be positive")
+    poly = _points(cell, "cell")
+    intr = _points(intruders, "intruders") if A != 0.0 else np.zeros((0, 2))
+    n = poly.shape[0] if poly.shape[0] >= 3 else 0
+    mom, _, _ = _moments(poly[None, :, :], np.array([n], dtype=np.int64), intr,
+                         float(A), float(sigma), float(base), np.zeros((1, 2)))
+    return float(mom[0, 0]), mom[0, 1:].copy()
+
+
+def coverage_error(
+    positions: np.ndarray,
+    intruders: np.ndarray,
+    domain: np.ndarray,
+    A: float = PAPER_A,
+    sigma: float = PAPER_SIGMA,
+    base: float = PAPER_BASE,
+) -> CoverageResult:
+    """True coverage error E = Σ_i M_i |C_i − z_i|² (eqs. 9–10) from true positions.
+
+    ``intruders`` may lie anywhere (also outside Q); only their Gaussians' parts inside
+    Q count. Cost for 9 robots and 3 intruders is well under 100 µs after warm-up.
+    """
+    if not sigma > 0.0:
+        raise ValueError("sigma must be positive")
+    pos = _points(positions, "positions")
+    intr = _points(intruders, "intruders") if A != 0.0 else np.zeros((0, 2))
+    cells, cnt = _cells_kernel(pos, _domain(domain), COINCIDENT_TOL)
+    mom, cen, err = _moments(cells, cnt, intr, float(A), float(sigma), float(base), pos)
+    return CoverageResult(
+        E=float(err.sum()),                                                 # eq. (10)
+        E_i=err,
+        M=mom[:, 0].copy(),
+        C=cen,
+        cells=[cells[i, : cnt[i]] for i in range(pos.shape[0])],
+    )
