@@ -1,0 +1,1 @@
+"""swarmcov test suite; tests/reference.py holds the shared independent reference."""
