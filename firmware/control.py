@@ -83,11 +83,12 @@ NBRT_CEN = 1  # time the centroid was heard, us
 NBRT_COLS = 2
 
 _ZERO = F32(0.0)
+_NAN = F32(np.nan)  # centroid of an invalid cell
 
 
 @njit(cache=True)
 def control_step(
-    mode, own_id, zx, zy, pos_ok, t_now_us, timeout_us,
+    mode, own_id, z, pos_ok, t_now_us, timeout_us,
     nbr_id, nbr_f, nbr_t, n_nbr,
     domain, n_dom, intr, intr_v, n_intr,
     cfg, state, cell, edge_src, scratch, scratch_lab, use, out,
@@ -97,10 +98,12 @@ def control_step(
     ``intr_v``: the robot's own estimates of the intruders' velocities (m/s).
     ``state``: persistent controller state (STATE_SIZE floats), owned by the node.
     """
+    zx = z[0]
+    zy = z[1]
     for k in range(OUT_SIZE):
         out[k] = _ZERO
-    out[OUT_CX] = np.float32(np.nan)
-    out[OUT_CY] = np.float32(np.nan)
+    out[OUT_CX] = _NAN
+    out[OUT_CY] = _NAN
     if not pos_ok:
         return FLAG_NO_POSITION
     n_used = 0

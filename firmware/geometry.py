@@ -42,6 +42,7 @@ _TWO = F32(2.0)
 _SIXTH = F32(1.0 / 6.0)
 _SERIES_X = F32(1e-2)
 _C24 = F32(1.0 / 24.0)
+_TINY = F32(1e-30)
 _SEG_SIGMA = F32(1.0)
 _SEG_DIST = F32(0.5)
 
@@ -224,7 +225,7 @@ def cell_moments(cell, n, intr, n_intr, amp, sigma, base, out):  # pragma: no co
             elen = np.sqrt(ex * ex + ey * ey)
             # Segment length: sigma near p_k, growing with the distance from p_k, where
             # psi and g vary on the scale of that distance.
-            tproj = -(ax * ex + ay * ey) / (elen * elen + F32(1e-30))
+            tproj = -(ax * ex + ay * ey) / (elen * elen + _TINY)
             tproj = min(max(tproj, _ZERO), _ONE)
             hx = ax + tproj * ex
             hy = ay + tproj * ey

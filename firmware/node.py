@@ -321,7 +321,7 @@ class FirmwareNode:
     def _task_control(self, t_us: int) -> None:
         pos_ok = t_us - self._z_t_us <= _POS_TIMEOUT_US
         self.flags = C.control_step(
-            self.mode, self.sysid, self.z[0], self.z[1], pos_ok, t_us, self.timeout_us,
+            self.mode, self.sysid, self.z, pos_ok, t_us, self.timeout_us,
             self.nbr_id, self.nbr_f, self.nbr_t, self.n_nbr,
             self.domain, self.n_dom, self.intr, self.intr_v, self.n_intr,
             self.cfg, self.state, self.cell, self.edge_src, self.scratch, self.scratch_lab, self.use, self.out,

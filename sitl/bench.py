@@ -1,0 +1,82 @@
+"""``swarmcov bench``: what the control step costs and how fast the SITL runs.
+
+* control step: one robot of 9R3I at its initial position, its neighbour table
+  filled with the other eight, three intruder detections; the node's control
+  task (Python call plus compiled kernel) timed call by call after warm-up;
+  the median over ``steps`` calls, in microseconds.
+* SITL real-time factor: 9R3I end to end with all MAVLink traffic (every robot's
+  broadcasts parsed by every other robot and by the ground station, tlog and
+  CSV written), simulated seconds per wall-clock second.
+
+Timings are wall-clock on a shared machine: compare numbers from one run.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from firmware.control import MODE_NAMES
+from firmware.node import FirmwareNode, Mission
+from firmware.params import PARAMS, param_index
+
+from .lockstep import RunOptions, Simulation
+from .scenario import load
+
+
+def available_controllers() -> list[str]:
+    """Controllers the firmware accepts (CTL_MODE's range)."""
+    hi = int(PARAMS[param_index("CTL_MODE")].hi)
+    return list(MODE_NAMES[: hi + 1])
+
+
+def control_step_us(controller: str, steps: int = 5000, scenario: str = "9r3i", robot: int = 3) -> float:
+    """Median cost of one control task of robot ``robot`` (index) of ``scenario``, µs."""
+    sc = load(scenario)
+    params = dict(sc.params)
+    params["CTL_MODE"] = MODE_NAMES.index(controller)
+    node = FirmwareNode(robot + 1, Mission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base),
+                        lambda b: None, params)  # fmt: skip
+    intr = np.array([tr.position(0.0) for tr in sc.intruders])
+    period = node.period_us
+    for j, (x, y) in enumerate(sc.robots):
+        if j != robot:
+            node._heard_position(0, j + 1, float(x), float(y))
+            node._heard_centroid(0, j + 1, float(x), float(y))
+    times = np.empty(steps, dtype=np.int64)
+    clock = time.perf_counter_ns
+    for k in range(steps + 200):
+        t_us = k * period
+        node.set_position(t_us, float(sc.robots[robot, 0]), float(sc.robots[robot, 1]))
+        node.set_detections(t_us, intr)
+        for j in range(len(sc.robots)):  # keep the neighbours fresh
+            s = node._slot[j + 1]
+            if s >= 0:
+                node.nbr_t[s, 0] = t_us
+                node.nbr_t[s, 1] = t_us
+        t0 = clock()
+        node._task_control(t_us)
+        t1 = clock()
+        if k >= 200:
+            times[k - 200] = t1 - t0
+    return float(np.median(times)) / 1000.0
+
+
+def sitl_realtime_factor(scenario: str = "9r3i", duration_s: float = 10.0, controller: str = "lloyd") -> float:
+    """Simulated seconds per wall second of a full run (kernels warmed up first)."""
+    sc = load(scenario)
+    Simulation(sc, RunOptions(controller=controller, duration_s=0.05)).run()  # warm-up
+    with tempfile.TemporaryDirectory() as tmp:
+        sim = Simulation(sc, RunOptions(controller=controller, duration_s=duration_s, out_dir=Path(tmp)))
+        return sim.run().realtime_factor
+
+
+def bench(steps: int = 5000, duration_s: float = 10.0) -> dict:
+    ctl = {c: round(control_step_us(c, steps), 3) for c in available_controllers()}
+    return {
+        "control_step_us": ctl,
+        "sitl_realtime_factor": {"9r3i": round(sitl_realtime_factor("9r3i", duration_s), 2)},
+    }

@@ -1,0 +1,239 @@
+"""The firmware's onboard-code properties: float32, allocation-free, deterministic.
+
+Each property has a checker, and each checker is shown to fail on a kernel
+that breaks the property, so a passing test means something.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numba
+import numpy as np
+import pytest
+from numba import njit, types
+
+import firmware
+from firmware import control
+from firmware.control import MODE_NAMES
+from firmware.node import FirmwareNode, Mission
+from firmware.params import PARAMS, param_index
+
+SQUARE = np.array([[-2.5, -2.5], [2.5, -2.5], [2.5, 2.5], [-2.5, 2.5]])
+R9 = np.array([(-2.2, 0.8), (-2.0, -0.4), (-2.0, -1.2), (-0.9, 0.1), (0.0, 1.0),
+               (1.1, 0.9), (1.1, 0.1), (1.0, -0.5), (1.0, -1.0)])  # fmt: skip
+I3 = np.array([(1.1, 0.0), (-1.0, 0.0), (0.0, 1.0)])
+# Kernels at the sensor edge that convert caller input (any dtype) into float32 buffers.
+EDGE_KERNELS = {"copy_points"}
+
+
+def controllers() -> list[str]:
+    return list(MODE_NAMES[: int(PARAMS[param_index("CTL_MODE")].hi) + 1])
+
+
+def drive(node: FirmwareNode, steps: int, t0: int = 0, robot: int = 3) -> None:
+    """Given a robot of 9R3I with its eight neighbours heard, run ``steps`` control ticks."""
+    for k in range(steps):
+        t = t0 + k * node.period_us
+        for j, (x, y) in enumerate(R9):
+            if j != robot:
+                node._heard_position(t, j + 1, float(x), float(y))
+                node._heard_centroid(t, j + 1, float(x), float(y))
+        node.set_position(t, float(R9[robot, 0]) + 1e-4 * k, float(R9[robot, 1]))
+        node.set_detections(t, I3 + 1e-3 * k)
+        node._task_control(t)
+
+
+def make_node(controller: str, out=None, robot: int = 3) -> FirmwareNode:
+    return FirmwareNode(robot + 1, Mission(SQUARE), out or (lambda b: None),
+                        {"CTL_MODE": MODE_NAMES.index(controller)})  # fmt: skip
+
+
+# ------------------------------------------------------------------ float32
+def _is_float64(ty) -> bool:
+    if ty in (types.float64, types.complex128):
+        return True
+    if isinstance(ty, types.Array):
+        return ty.dtype in (types.float64, types.complex128)
+    if isinstance(ty, (types.UniTuple, types.Tuple)):
+        return any(_is_float64(t) for t in ty.types)
+    return False
+
+
+def float64_leaks(dispatcher) -> list[str]:
+    """Variables typed float64 in any compiled signature of ``dispatcher``."""
+    leaks = []
+    for sig in dispatcher.signatures:
+        fresh = njit(cache=False)(dispatcher.py_func)
+        fresh.compile(sig)
+        typemap = fresh.overloads[sig].type_annotation.typemap
+        leaks += [f"{dispatcher.__name__}.{v}: {t}" for v, t in typemap.items() if _is_float64(t)]
+    return leaks
+
+
+def firmware_kernels() -> list:
+    import importlib
+    import pkgutil
+
+    found = {}
+    for mod in pkgutil.iter_modules(firmware.__path__):
+        m = importlib.import_module(f"firmware.{mod.name}")
+        for obj in vars(m).values():
+            if isinstance(obj, numba.core.registry.CPUDispatcher) and obj.__name__ not in EDGE_KERNELS:
+                found[obj.__name__] = obj
+    return [found[k] for k in sorted(found)]
+
+
+def test_float32_checker_catches_a_float64_literal():
+    # Given a kernel that multiplies a float32 by a Python float literal (numba makes that float64)
+    @njit(cache=False)
+    def leaky(a):
+        a[0] = a[0] * 0.5
+        return a[0]
+
+    leaky(np.ones(1, dtype=np.float32))
+    # Then the checker reports it
+    assert float64_leaks(leaky)
+
+
+@pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT") == "1", reason="needs compiled kernels")
+def test_no_float64_in_the_control_step():
+    # Given every controller run for some steps (so every kernel has its signatures)
+    for c in controllers():
+        drive(make_node(c), 20)
+    kernels = firmware_kernels()
+    assert any(k.__name__ == "control_step" for k in kernels)
+    # Fresh compiles type every nested call, which gives nested kernels (linked from the
+    # cache otherwise) their signatures: check until no new kernel turns up.
+    checked: set[str] = set()
+    leaks: list[str] = []
+    while True:
+        todo = [k for k in kernels if k.signatures and k.__name__ not in checked]
+        if not todo:
+            break
+        for k in todo:
+            checked.add(k.__name__)
+            leaks += float64_leaks(k)
+    assert {"control_step", "voronoi_cell", "clip_halfplane", "cell_moments", "lloyd_law"} <= checked
+    # Then no variable of any firmware kernel is float64
+    assert leaks == []
+
+
+def test_control_buffers_are_float32():
+    n = make_node("lloyd")
+    for name in ("z", "intr", "intr_v", "nbr_f", "cell", "scratch", "cfg", "state", "out"):
+        assert getattr(n, name).dtype == np.float32, name
+
+
+# ---------------------------------------------------------- allocation-free
+_ALLOC_SCRIPT = textwrap.dedent(
+    """
+    import json, sys, tracemalloc
+    import numpy as np
+    from numba import njit
+    from numba.core.runtime import rtsys
+    sys.path.insert(0, {root!r})
+    from firmware.control import control_step
+    from tests.firmware.test_properties import drive, make_node
+
+    @njit(cache=False)
+    def allocating(a):  # the negative control: a new array per call
+        b = np.empty_like(a)
+        b[:] = a
+        return b[0]
+
+    @njit(cache=False)
+    def negative_loop(n, a):
+        s = a[0]
+        for _ in range(n):
+            s += allocating(a)
+        return s
+
+    @njit(cache=False)
+    def step_loop(n, mode, own_id, z, pos_ok, t_us, timeout_us, nbr_id, nbr_f, nbr_t, n_nbr,
+                  domain, n_dom, intr, intr_v, n_intr, cfg, state, cell, edge_src, scratch,
+                  scratch_lab, use, out):
+        f = 0
+        for _ in range(n):
+            f = control_step(mode, own_id, z, pos_ok, t_us, timeout_us, nbr_id, nbr_f, nbr_t,
+                             n_nbr, domain, n_dom, intr, intr_v, n_intr, cfg, state, cell,
+                             edge_src, scratch, scratch_lab, use, out)
+        return f
+
+    def allocs(fn, *args):
+        s0 = rtsys.get_allocation_stats()
+        fn(*args)
+        return rtsys.get_allocation_stats().alloc - s0.alloc
+
+    results = {{}}
+    a = np.ones(4, dtype=np.float32)
+    negative_loop(1, a)
+    # allocations inside compiled code: (1000 iterations) - (1 iteration); the call
+    # boundary's own bookkeeping (one meminfo per array argument) cancels out
+    results["negative_control"] = allocs(negative_loop, 1000, a) - allocs(negative_loop, 1, a)
+    for c in sys.argv[1:]:
+        node = make_node(c)
+        drive(node, 50)  # warm-up: neighbours heard, position and detections set
+        t = 10**6
+        n = node
+        args = (n.mode, n.sysid, n.z, True, t, n.timeout_us + t, n.nbr_id, n.nbr_f, n.nbr_t,
+                n.n_nbr, n.domain, n.n_dom, n.intr, n.intr_v, n.n_intr, n.cfg, n.state, n.cell,
+                n.edge_src, n.scratch, n.scratch_lab, n.use, n.out)
+        step_loop(1, *args)
+        kernel = allocs(step_loop, 1000, *args) - allocs(step_loop, 1, *args)
+        valid = int(step_loop(1, *args))
+        drive(node, 1000, t0=2 * 10**6)
+        tracemalloc.start()
+        drive(node, 1000, t0=3 * 10**6)
+        m1 = tracemalloc.get_traced_memory()[0]
+        drive(node, 1000, t0=4 * 10**6)
+        m2 = tracemalloc.get_traced_memory()[0]
+        tracemalloc.stop()
+        results[c] = {{"kernel_allocs": kernel, "flags": valid, "py_growth": m2 - m1}}
+    print(json.dumps(results))
+    """
+)
+
+
+@pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT") == "1", reason="needs compiled kernels")
+def test_control_step_allocates_nothing_after_warm_up():
+    # Given a warmed-up node per controller, in a process with numba's allocation counters on
+    root = str(firmware.__path__[0]).rsplit(os.sep, 1)[0]
+    env = dict(os.environ, NUMBA_NRT_STATS="1")
+    p = subprocess.run([sys.executable, "-c", _ALLOC_SCRIPT.format(root=root), *controllers()],
+                       capture_output=True, text=True, env=env, timeout=300)  # fmt: skip
+    assert p.returncode == 0, p.stderr[-2000:]
+    res = json.loads(p.stdout.strip().splitlines()[-1])
+    # Then the counters see the negative control allocate once per iteration...
+    assert res["negative_control"] >= 999
+    # ...and 1000 control steps of every controller (with a valid cell) allocate nothing
+    # in compiled code, and the node's Python glue does not grow from 1000 steps to 2000.
+    for c in controllers():
+        assert res[c]["flags"] & control.FLAG_VALID, (c, res[c])
+        assert res[c]["kernel_allocs"] == 0, (c, res[c])
+        assert res[c]["py_growth"] <= 0, (c, res[c])
+
+
+# -------------------------------------------------------------- determinism
+def _trace(controller: str) -> tuple[bytes, bytes]:
+    sent: list[bytes] = []
+    node = make_node(controller, sent.append)
+    outs = []
+    for k in range(300):
+        t = k * node.period_us
+        drive(node, 1, t0=t)
+        node.tick(t)
+        outs.append(node.out.tobytes())
+    return b"".join(outs), b"".join(sent)
+
+
+def test_same_inputs_give_the_same_bits():
+    for c in controllers():
+        a = _trace(c)
+        b = _trace(c)
+        assert a[0] == b[0] and a[1] == b[1], c
+        assert len(a[1]) > 1000  # it did talk
