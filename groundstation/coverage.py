@@ -491,7 +491,7 @@ def coverage_error(
     """True coverage error E = Σ_i M_i |C_i − z_i|² (eqs. 9–10) from true positions.
 
     ``intruders`` may lie anywhere (also outside Q); only their Gaussians' parts inside
-    Q count. Cost for 9 robots and 3 intruders is well under 100 µs after warm-up.
+    Q count. Cost for 9 robots and 3 intruders is about 0.1 ms of CPU after warm-up.
     """
     if not sigma > 0.0:
         raise ValueError("sigma must be positive")
