@@ -82,6 +82,9 @@ class GroundStation:
     samples: list[Sample] = field(default_factory=list)
 
     def __post_init__(self) -> None:
+        # Load the compiled geometry now, so the first sample costs what every sample costs.
+        m = self.mission
+        coverage_error(np.zeros((1, 2)), np.zeros((1, 2)), m.domain, m.amp, m.sigma, m.base)
         self._tlog = self._cov = self._truth = None
         self._cov_w = self._truth_w = None
         if self.out_dir is not None:

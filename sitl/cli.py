@@ -111,7 +111,10 @@ _COMMANDS = {"run": _cmd_run, "bench": _cmd_bench, "scenarios": _cmd_scenarios}
 
 
 def main(argv: list[str] | None = None) -> int:
-    a = build_parser().parse_args(argv)
+    try:
+        a = build_parser().parse_args(argv)
+    except SystemExit as e:  # argparse: --help (0) or a usage error (2, already printed)
+        return int(e.code or 0)
     try:
         return _COMMANDS[a.cmd](a)
     except (ScenarioError, ParamError) as e:

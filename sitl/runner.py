@@ -16,7 +16,7 @@ import numpy as np
 from .lockstep import RunOptions, RunResult, Simulation
 from .scenario import Scenario
 
-SNAPSHOT_TIMES = (0.0, 0.25, 1.0, 3.0, 6.0, 10.0)
+SNAPSHOT_TIMES = (0.0, 0.2, 1.0, 3.0, 6.0, 10.0)
 
 
 def options_from_args(a: argparse.Namespace, out_dir: pathlib.Path | None) -> RunOptions:
@@ -61,7 +61,8 @@ def write_figures(out: pathlib.Path, sc: Scenario, res: RunResult, k: float | No
     title = f"{sc.name.upper()} {res.controller}"
     paths = [fig_dir / "snapshots.png", fig_dir / "coverage_error.png", fig_dir / "link_loss.png"]
     figures.plot_snapshots(paths[0], sc.domain, res.t_s, res.robot_xy, res.intruder_xy, snaps, title)
-    figures.plot_error(paths[1], {res.controller: (res.t_s, res.E_true)}, k, res.E0, f"{title}: E_true(t)")
+    series = {"E_true": (res.t_s, res.E_true), "E_reported": (res.t_s, res.E_reported)}
+    figures.plot_error(paths[1], series, k, res.E0, f"{title}: coverage error")
     per = {int(s): (v["received"], v["lost"]) for s, v in res.link.items() if s != "all"}
     figures.plot_link_stats(paths[2], per)
     return paths

@@ -1,0 +1,72 @@
+"""The tlog is standard: pymavlink's own reader and mavlogdump.py read it back."""
+
+from __future__ import annotations
+
+import os
+import struct
+import subprocess
+import sys
+
+import pytest
+from pymavlink import mavutil
+
+from protocol.codec import FrameReader
+from sitl.lockstep import RunOptions, Simulation
+from sitl.scenario import load
+
+
+@pytest.fixture(scope="module")
+def tlog(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    Simulation(load("5r1i"), RunOptions(duration_s=2.0, out_dir=out)).run()
+    return out / "telemetry.tlog"
+
+
+def _records(path):
+    data = path.read_bytes()
+    i, recs = 0, []
+    while i < len(data):
+        (t_us,) = struct.unpack(">Q", data[i : i + 8])
+        n = 10 + data[i + 9] + 2 + (13 if data[i + 10] & 1 else 0)
+        recs.append((t_us, data[i + 8 : i + 8 + n]))
+        i += 8 + n
+    return recs
+
+
+def test_records_are_timestamped_mavlink2_frames_in_order(tlog):
+    recs = _records(tlog)
+    assert len(recs) > 100
+    times = [t for t, _ in recs]
+    assert times == sorted(times) and times[0] < 20_000 and times[-1] <= 2_000_000
+    assert all(t & 3 == 0 for t in times)  # pymavlink reads the low two bits as a link id
+    r = FrameReader()
+    assert sum(len(r.feed(f)) for _, f in recs) == len(recs) and r.frames_bad == 0
+
+
+def test_pymavlink_reads_the_tlog(tlog):
+    m = mavutil.mavlink_connection(str(tlog), dialect="common")
+    seen: dict[str, set[int]] = {}
+    n = 0
+    last_t = 0.0
+    while (msg := m.recv_match()) is not None:
+        n += 1
+        seen.setdefault(msg.get_type(), set()).add(msg.get_srcSystem())
+        last_t = msg._timestamp
+    for kind in ("HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"):
+        assert seen[kind] == {1, 2, 3, 4, 5}, kind
+    assert n >= len(_records(tlog)) * 0.5
+    assert 1.5 < last_t <= 2.0  # simulated time from 0, in seconds
+
+
+def test_mavlogdump_prints_the_positions(tlog):
+    import pymavlink
+
+    tool = os.path.join(os.path.dirname(pymavlink.__file__), "tools", "mavlogdump.py")
+    if not os.path.exists(tool):
+        tool = None
+    cmd = [sys.executable, tool] if tool else ["mavlogdump.py"]
+    p = subprocess.run([*cmd, "--types", "LOCAL_POSITION_NED", str(tlog)], capture_output=True,
+                       text=True, timeout=120)  # fmt: skip
+    assert p.returncode == 0, p.stderr[-500:]
+    lines = [ln for ln in p.stdout.splitlines() if "LOCAL_POSITION_NED" in ln]
+    assert len(lines) >= 5 * 2 * 20 * 0.9  # 5 robots, 2 s, 20 Hz
