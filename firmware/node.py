@@ -29,8 +29,9 @@ from protocol.codec import FrameReader, endpoint, wire_index
 from protocol.frames import plane_to_geodetic
 
 from . import control as C
-from .geometry import cell_capacity, copy_points
+from .geometry import cell_capacity
 from .params import INT, PARAMS, ParamError, ParamTable, param_index
+from .tracker import track_detections
 
 F32 = np.float32
 _POS_LIMIT_M = 1.0e5  # inputs farther than this from the origin are rejected as out of domain
@@ -127,6 +128,10 @@ class FirmwareNode:
         self.intr = np.zeros((self.max_det, 2), dtype=F32)
         self.intr_v = np.zeros((self.max_det, 2), dtype=F32)  # estimated intruder velocities, m/s
         self.n_intr = 0
+        # Intruder tracker state, one alpha-beta filter per detection slot (firmware/tracker.py).
+        self.trk_x = np.zeros((self.max_det, 2), dtype=F32)  # filtered position, m
+        self.trk_v = np.zeros((self.max_det, 2), dtype=F32)  # velocity estimate, m/s
+        self.trk_t = np.full(self.max_det, -(2**62), dtype=np.int64)  # last accepted detection, us
         self.rejected_inputs = 0
 
         # Control buffers.
@@ -151,6 +156,7 @@ class FirmwareNode:
 
         self.ticks = 0
         self._tasks = self._build_tasks()
+        self.set_detections(boot_us, np.zeros((0, 2)))  # loads the tracker kernel now, too
         self._task_control(boot_us)  # loads the compiled kernels now, not in the first real step
         self.out[:] = 0.0
         self.state[:] = 0.0
@@ -186,6 +192,9 @@ class FirmwareNode:
         cfg[C.CFG_VMAX] = p.get("CTL_VMAX")
         cfg[C.CFG_LLOYD_K] = p.get("CTL_LLOYD_K")
         cfg[C.CFG_DT] = 1.0 / self.base_hz
+        cfg[C.CFG_SCAT_K] = p.get("SCAT_K")
+        cfg[C.CFG_TRK_A] = p.get("TRK_ALPHA")
+        cfg[C.CFG_TRK_B] = p.get("TRK_BETA")
         self.mode = p.get("CTL_MODE")
         self.timeout_us = p.get("NBR_TIMEOUT_MS") * 1000
         self._params_seen = p.version
@@ -204,10 +213,14 @@ class FirmwareNode:
     def set_detections(self, t_us: int, xy: np.ndarray) -> int:
         """Intruder detections (plane frame, m), one row per intruder; returns rows kept.
 
-        Rows that are non-finite or absurd are rejected and counted; rows beyond
-        DET_MAX are ignored (and counted).
+        The row is the intruder's track id: each row feeds its own velocity
+        estimator, whose estimates land in :attr:`intr_v` aligned with :attr:`intr`.
+        Rows that are non-finite or absurd are rejected and counted (their
+        estimator is not updated); rows beyond DET_MAX are ignored (and counted).
         """
-        n, bad = copy_points(xy, self.intr, F32(_POS_LIMIT_M))
+        cfg = self.cfg
+        n, bad = track_detections(t_us, xy, F32(_POS_LIMIT_M), cfg[C.CFG_TRK_A], cfg[C.CFG_TRK_B],
+                                  self.trk_x, self.trk_v, self.trk_t, self.intr, self.intr_v)  # fmt: skip
         self.n_intr = n
         self.rejected_inputs += bad
         return n

@@ -32,10 +32,14 @@ class ParamDef:
 
 
 PARAMS: tuple[ParamDef, ...] = (
-    ParamDef("CTL_MODE", INT, 0, 0, 0, "", "Control law: 0 lloyd (eq. 7)"),
+    ParamDef("CTL_MODE", INT, 0, 0, 1, "", "Control law: 0 lloyd (eq. 7), 1 scat (eq. 18)"),
     ParamDef("CTL_RATE_HZ", INT, 100, 10, 1000, "Hz", "Base rate: control step and scheduler tick", True),
     ParamDef("CTL_VMAX", REAL, 2.0, 0.01, 20.0, "m/s", "Speed limit of the velocity setpoint"),
     ParamDef("CTL_LLOYD_K", REAL, 1.0, 0.01, 100.0, "1/s", "Gain of the Lloyd law u = k M (C - z)"),
+    # SCAT, the exact law (eq. 18), and the intruder tracker that feeds its F_i (eq. 12).
+    ParamDef("SCAT_K", REAL, 20.0, 0.1, 1000.0, "1/s", "SCAT decay rate k: dE/dt = -k E (eqs. 17-19)"),
+    ParamDef("TRK_ALPHA", REAL, 0.05, 0.001, 1.0, "", "Intruder tracker position gain (alpha-beta filter)"),
+    ParamDef("TRK_BETA", REAL, 0.005, 0.0001, 1.0, "", "Intruder tracker velocity gain (alpha-beta filter)"),
     ParamDef("NBR_CAPACITY", INT, 64, 1, 250, "", "Neighbour table capacity", True),
     ParamDef("NBR_TIMEOUT_MS", INT, 500, 10, 60000, "ms", "A neighbour unheard this long leaves the cell"),
     ParamDef("COM_POS_HZ", INT, 20, 1, 1000, "Hz", "LOCAL_POSITION_NED broadcast rate", True),
