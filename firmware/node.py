@@ -31,6 +31,7 @@ from protocol.frames import plane_to_geodetic
 from . import control as C
 from .geometry import cell_capacity
 from .params import INT, PARAMS, ParamError, ParamTable, param_index
+from .rafc import rafc_beta
 from .tracker import track_detections
 
 F32 = np.float32
@@ -195,6 +196,20 @@ class FirmwareNode:
         cfg[C.CFG_SCAT_K] = p.get("SCAT_K")
         cfg[C.CFG_TRK_A] = p.get("TRK_ALPHA")
         cfg[C.CFG_TRK_B] = p.get("TRK_BETA")
+        # RAFC gains (eqs. 21, 33-36); beta is the root of (36), solved here, not in the step.
+        k, rho, r, alpha = p.get("RAFC_K"), p.get("RAFC_RHO"), p.get("RAFC_R"), p.get("RAFC_ALPHA")
+        cfg[C.CFG_RAFC_K] = k
+        cfg[C.CFG_GAMMA1] = p.get("RAFC_GAMMA1")
+        cfg[C.CFG_GAMMA2] = p.get("RAFC_GAMMA2")
+        cfg[C.CFG_RHO] = rho
+        cfg[C.CFG_R] = r
+        cfg[C.CFG_ALPHA] = alpha
+        cfg[C.CFG_BETA] = rafc_beta(k, rho, r, alpha)
+        cfg[C.CFG_LEAK] = p.get("RAFC_LEAK")
+        cfg[C.CFG_GCAP] = p.get("RAFC_GCAP")
+        cfg[C.CFG_EPS] = p.get("RAFC_EPS")
+        cfg[C.CFG_D_F] = p.get("RAFC_D_F")
+        cfg[C.CFG_D_G] = p.get("RAFC_D_G")
         self.mode = p.get("CTL_MODE")
         self.timeout_us = p.get("NBR_TIMEOUT_MS") * 1000
         self._params_seen = p.version

@@ -32,7 +32,7 @@ class ParamDef:
 
 
 PARAMS: tuple[ParamDef, ...] = (
-    ParamDef("CTL_MODE", INT, 0, 0, 1, "", "Control law: 0 lloyd (eq. 7), 1 scat (eq. 18)"),
+    ParamDef("CTL_MODE", INT, 0, 0, 2, "", "Control law: 0 lloyd (eq. 7), 1 scat (eq. 18), 2 rafc (eq. 21)"),
     ParamDef("CTL_RATE_HZ", INT, 100, 10, 1000, "Hz", "Base rate: control step and scheduler tick", True),
     ParamDef("CTL_VMAX", REAL, 2.0, 0.01, 20.0, "m/s", "Speed limit of the velocity setpoint"),
     ParamDef("CTL_LLOYD_K", REAL, 1.0, 0.01, 100.0, "1/s", "Gain of the Lloyd law u = k M (C - z)"),
@@ -40,6 +40,18 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("SCAT_K", REAL, 20.0, 0.1, 1000.0, "1/s", "SCAT decay rate k: dE/dt = -k E (eqs. 17-19)"),
     ParamDef("TRK_ALPHA", REAL, 0.05, 0.001, 1.0, "", "Intruder tracker position gain (alpha-beta filter)"),
     ParamDef("TRK_BETA", REAL, 0.005, 0.0001, 1.0, "", "Intruder tracker velocity gain (alpha-beta filter)"),
+    # RAFC, the robust adaptive fuzzy law (eqs. 21, 33-36); paper values as defaults.
+    ParamDef("RAFC_K", REAL, 20.0, 0.1, 1000.0, "1/s", "Decay rate k of E_i (eqs. 17, 21)"),
+    ParamDef("RAFC_GAMMA1", REAL, 15.0, 0.0, 1000.0, "", "Adaptation rate gamma1 of theta_F (eq. 34)"),
+    ParamDef("RAFC_GAMMA2", REAL, 15.0, 0.0, 1000.0, "", "Adaptation rate gamma2 of theta_G (eq. 35)"),
+    ParamDef("RAFC_RHO", REAL, 0.1, 0.001, 100.0, "", "Attenuation level rho (eqs. 36-37)"),
+    ParamDef("RAFC_R", REAL, 0.015, 1e-4, 100.0, "", "Robust-term weight r (eq. 33); needs r <= 2 rho^2"),
+    ParamDef("RAFC_ALPHA", REAL, 100.0, 0.001, 1.0e4, "", "alpha of eq. (36)"),
+    ParamDef("RAFC_LEAK", REAL, 1.0, 0.0, 10.0, "1/s", "Sigma-leakage of theta_F and theta_G"),
+    ParamDef("RAFC_GCAP", REAL, 0.5, 0.0, 0.95, "", "Cap of the fuzzy correction of G-hat, x |2 M (C - z)|"),
+    ParamDef("RAFC_EPS", REAL, 1e-3, 1e-6, 1.0, "m^3", "Guard: |G-hat| below this is held at it"),
+    ParamDef("RAFC_D_F", REAL, 10.0, 0.01, 1.0e4, "", "Projection radius of theta_F (eq. 28)"),
+    ParamDef("RAFC_D_G", REAL, 10.0, 0.01, 1.0e4, "", "Projection radius of theta_G (eq. 29)"),
     ParamDef("NBR_CAPACITY", INT, 64, 1, 250, "", "Neighbour table capacity", True),
     ParamDef("NBR_TIMEOUT_MS", INT, 500, 10, 60000, "ms", "A neighbour unheard this long leaves the cell"),
     ParamDef("COM_POS_HZ", INT, 20, 1, 1000, "Hz", "LOCAL_POSITION_NED broadcast rate", True),
@@ -66,6 +78,31 @@ def param_index(name: str) -> int:
         raise ParamError(f"unknown parameter {name!r}") from None
 
 
+def _remark1(get) -> str | None:
+    """Remark 1: eq. (36) has a positive root beta for every k, alpha > 0 iff r <= 2 rho^2."""
+    r, rho = get("RAFC_R"), get("RAFC_RHO")
+    bound = 2.0 * rho * rho
+    if r > bound * (1.0 + 1e-6):  # relative slack: both are float32
+        return f"Remark 1: RAFC_R {r:g} > 2 RAFC_RHO^2 {bound:g}"
+    return None
+
+
+# Cross-parameter rules: each takes a getter (name -> value) and returns None or the reason.
+CONSISTENCY_CHECKS = (_remark1,)
+
+
+def check_consistency(values: np.ndarray) -> None:
+    """Raise :class:`ParamError` if the candidate ``values`` (one per PARAMS row) break a rule."""
+
+    def get(name: str) -> float:
+        return float(values[_BY_NAME[name]])
+
+    for rule in CONSISTENCY_CHECKS:
+        reason = rule(get)
+        if reason is not None:
+            raise ParamError(reason)
+
+
 class ParamTable:
     """Current values of :data:`PARAMS` for one robot.
 
@@ -73,14 +110,19 @@ class ParamTable:
     integers must be whole, values outside [min, max] are refused with the
     range in the message (the value is left unchanged, so a ground station
     that reads it back sees the truth). A ``check`` hook lets the node refuse
-    combinations (e.g. a rate that does not divide the base rate).
+    combinations (e.g. a rate that does not divide the base rate). Every set
+    also passes :func:`check_consistency` on the would-be table (e.g. Remark 1,
+    r <= 2 rho^2) and is refused, value unchanged, if it breaks a rule.
+    Construction overrides are checked one by one, then together, so their
+    order does not matter.
     """
 
     def __init__(self, overrides: dict[str, float] | None = None) -> None:
         self.values = np.array([p.default for p in PARAMS], dtype=np.float32)
         self.version = 0  # bumped on every accepted set; the node refreshes on change
         for name, value in (overrides or {}).items():
-            self.set(name, value)
+            self.values[param_index(name)] = self.validate(name, value)
+        check_consistency(self.values)
 
     def __len__(self) -> int:
         return len(PARAMS)
@@ -107,6 +149,10 @@ class ParamTable:
 
     def set(self, name: str, value: float) -> float:
         v = self.validate(name, value)
-        self.values[param_index(name)] = v
+        i = param_index(name)
+        candidate = self.values.copy()
+        candidate[i] = v
+        check_consistency(candidate)
+        self.values[i] = v
         self.version += 1
         return v
