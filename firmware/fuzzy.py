@@ -45,18 +45,25 @@ _POS_SLOPE = F32(3.0)  # slope of the position sigmoids
 _POS_AT = F32(1.0)  # their centres, -/+1 m
 _ML_SLOPE = F32(30.0)  # slope of the M_V / L_V sigmoids, and width of the Gaussian
 _ML_AT = F32(0.15)  # their centres, -/+0.15
+_EXP_MAX = F32(80.0)  # exp(80) is finite in float32 and 1 / (1 + exp(80)) ~ 2e-35 is 0 here
 
 
 @njit(cache=True)
 def _sigmoid_down(v, slope, at):  # pragma: no cover - compiled
-    """1 / (1 + exp(slope (v + at))): 1 well below -at, 0 well above. exp overflow gives 0, not NaN."""
-    return _ONE / (_ONE + np.exp(slope * (v + at)))
+    """1 / (1 + exp(slope (v + at))): 1 well below -at, 0 well above."""
+    a = slope * (v + at)
+    if a > _EXP_MAX:  # keeps exp finite (False for NaN: NaN in, NaN out)
+        a = _EXP_MAX
+    return _ONE / (_ONE + np.exp(a))
 
 
 @njit(cache=True)
 def _sigmoid_up(v, slope, at):  # pragma: no cover - compiled
     """1 / (1 + exp(-slope (v - at))): 0 well below at, 1 well above."""
-    return _ONE / (_ONE + np.exp(-slope * (v - at)))
+    a = -slope * (v - at)
+    if a > _EXP_MAX:
+        a = _EXP_MAX
+    return _ONE / (_ONE + np.exp(a))
 
 
 @njit(cache=True)
