@@ -133,6 +133,7 @@ class FirmwareNode:
         self.trk_x = np.zeros((self.max_det, 2), dtype=F32)  # filtered position, m
         self.trk_v = np.zeros((self.max_det, 2), dtype=F32)  # velocity estimate, m/s
         self.trk_t = np.full(self.max_det, -(2**62), dtype=np.int64)  # last accepted detection, us
+        self._det_raw = np.zeros((self.max_det, 2), dtype=F32)  # detections as given, float32
         self.rejected_inputs = 0
 
         # Control buffers.
@@ -233,11 +234,13 @@ class FirmwareNode:
         Rows that are non-finite or absurd are rejected and counted (their
         estimator is not updated); rows beyond DET_MAX are ignored (and counted).
         """
-        cfg = self.cfg
-        n, bad = track_detections(t_us, xy, F32(_POS_LIMIT_M), cfg[C.CFG_TRK_A], cfg[C.CFG_TRK_B],
+        cfg, raw = self.cfg, self._det_raw
+        m = min(len(xy), self.max_det)
+        raw[:m] = xy[:m]  # in-place cast to float32 at the edge; NaN stays NaN
+        n, bad = track_detections(t_us, raw, m, F32(_POS_LIMIT_M), cfg[C.CFG_TRK_A], cfg[C.CFG_TRK_B],
                                   self.trk_x, self.trk_v, self.trk_t, self.intr, self.intr_v)  # fmt: skip
         self.n_intr = n
-        self.rejected_inputs += bad
+        self.rejected_inputs += bad + len(xy) - m
         return n
 
     # ----------------------------------------------------------- radio side

@@ -36,23 +36,23 @@ _US = F32(1e-6)
 
 @njit(cache=True)
 def track_detections(
-    t_us, det, limit, alpha, beta, trk_x, trk_v, trk_t, intr, intr_v
+    t_us, det, n_det, limit, alpha, beta, trk_x, trk_v, trk_t, intr, intr_v
 ):  # pragma: no cover
-    """One set of detections ``det`` (k, 2) at time ``t_us``; returns (rows kept, rows rejected).
+    """Detections ``det[:n_det]`` (float32) at time ``t_us``; returns (rows kept, rows rejected).
 
     Writes the accepted rows, in order, into ``intr`` (positions as detected, for
     φ of eq. 47) and their slots' velocity estimates into ``intr_v`` (m/s), up to
     the capacity of ``intr``. Slot state: ``trk_x``/``trk_v`` (cap, 2) float32,
     ``trk_t`` (cap,) int64 time of the last accepted detection (very negative:
     never). A row is accepted when both coordinates lie in (-limit, limit) (False
-    for NaN); rows beyond the capacity are rejected.
+    for NaN); rows beyond the capacity are rejected. Row k is slot k.
     """
     cap = intr.shape[0]
     n = 0
     bad = 0
-    for k in range(det.shape[0]):
-        x = F32(det[k, 0])
-        y = F32(det[k, 1])
+    for k in range(n_det):
+        x = det[k, 0]
+        y = det[k, 1]
         if not (k < cap and n < cap and -limit < x < limit and -limit < y < limit):
             bad += 1
             continue
