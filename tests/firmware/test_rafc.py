@@ -259,16 +259,16 @@ closed_loop = pytest.mark.skipif(JIT_OFF, reason="closed-loop runs need the comp
 @pytest.mark.parametrize("name,k", [("5r1i", 40), ("5r2i", 40), ("9r3i", 20)])
 def test_rafc_covers_and_keeps_tracking_the_moving_intruders(name, k):
     # Given a paper scenario with its k from the scenario file, the whole SITL (radio, tracker, vehicles)
-    res = _run(name, 6.0)
+    res = _run(name, 10.0)
     t, E, E0 = res.t_s, res.E_true, res.E0
     assert res.nodes[0].cfg[C.CFG_RAFC_K] == k
     # Then E_true falls below 2% of E(0) within 1 s ...
     assert t[np.argmax(E < 0.02 * E0)] <= 1.0 and np.any(E < 0.02 * E0)
-    # ... and stays below it while the intruders keep moving (over 1 m of path each, at least)
+    # ... and stays below it while the intruders keep moving (over 2 m of path each)
     assert np.max(E[t >= 1.5]) < 0.02 * E0
-    assert np.mean(E[t >= 3.0]) < 1e-3 * E0
+    assert np.mean(E[t >= 5.0]) < 1e-3 * E0
     path = np.sum(np.linalg.norm(np.diff(res.intruder_xy, axis=0), axis=2), axis=0)
-    assert np.all(path > 1.0)
+    assert np.all(path > 2.0)
     # ... with every step valid and θ bounded
     for node in res.nodes:
         assert node.flags & C.FLAG_VALID and node.state[rafc.ST_REJECTED] == 0
