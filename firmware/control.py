@@ -89,7 +89,7 @@ _NAN = F32(np.nan)  # centroid of an invalid cell
 @njit(cache=True)
 def control_step(
     mode, own_id, z, pos_ok, t_now_us, timeout_us,
-    nbr_id, nbr_f, nbr_t, n_nbr,
+    nbr_id, nbr_f, nbr_t, nbr_count,
     domain, n_dom, intr, intr_v, n_intr,
     cfg, state, cell, edge_src, scratch, scratch_lab, use, out,
 ):  # pragma: no cover - compiled
@@ -100,6 +100,7 @@ def control_step(
     """
     zx = z[0]
     zy = z[1]
+    n_nbr = nbr_count[0]
     for k in range(OUT_SIZE):
         out[k] = _ZERO
     out[OUT_CX] = _NAN

@@ -25,10 +25,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from protocol import mavlink_swarmcov as mavlink
-from protocol.codec import FrameReader, endpoint, wire_index
+from protocol.codec import Encoder, FrameReader, endpoint, wire_index
 from protocol.frames import plane_to_geodetic
 
 from . import control as C
+from .comms import RX_BAD, RX_COUNTS, RX_DROPPED, RX_OK, RX_REJECTED, crc_extra_table, rx_datagram, want_table
 from .geometry import cell_capacity
 from .params import INT, PARAMS, ParamError, ParamTable, param_index
 from .rafc import rafc_beta
@@ -44,10 +45,6 @@ _PSET = mavlink.MAVLINK_MSG_ID_PARAM_SET
 _PREAD = mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ
 _PLIST = mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST
 
-_LPN_X = wire_index(mavlink.MAVLink_local_position_ned_message, "x")
-_LPN_Y = wire_index(mavlink.MAVLink_local_position_ned_message, "y")
-_COV_CX = wire_index(mavlink.MAVLink_coverage_state_message, "centroid_x")
-_COV_CY = wire_index(mavlink.MAVLink_coverage_state_message, "centroid_y")
 _PSET_SYS = wire_index(mavlink.MAVLink_param_set_message, "target_system")
 _PSET_ID = wire_index(mavlink.MAVLink_param_set_message, "param_id")
 _PSET_VAL = wire_index(mavlink.MAVLink_param_set_message, "param_value")
@@ -55,6 +52,11 @@ _PREAD_SYS = wire_index(mavlink.MAVLink_param_request_read_message, "target_syst
 _PREAD_ID = wire_index(mavlink.MAVLink_param_request_read_message, "param_id")
 _PREAD_IDX = wire_index(mavlink.MAVLink_param_request_read_message, "param_index")
 _PLIST_SYS = wire_index(mavlink.MAVLink_param_request_list_message, "target_system")
+
+_PARAM_IDS = (_PSET, _PREAD, _PLIST)
+_CRC_EXTRA = crc_extra_table()
+_WANT_POSITIONS = want_table(False, _PARAM_IDS)
+_WANT_CENTROIDS = want_table(True, _PARAM_IDS)
 
 _PARAM_TYPE = {INT: mavlink.MAV_PARAM_TYPE_INT32, "REAL32": mavlink.MAV_PARAM_TYPE_REAL32}
 
@@ -119,9 +121,8 @@ class FirmwareNode:
         self.nbr_id = np.full(cap, -1, dtype=np.int32)
         self.nbr_f = np.zeros((cap, C.NBR_COLS), dtype=F32)
         self.nbr_t = np.full((cap, C.NBRT_COLS), -(2**62), dtype=np.int64)
-        self.n_nbr = 0
+        self.nbr_count = np.zeros(1, dtype=np.int64)  # slots in use
         self._slot = np.full(256, -1, dtype=np.int16)
-        self.nbr_dropped = 0  # table full: a new neighbour could not be stored
 
         # Sensor buffers.
         self.z = np.zeros(2, dtype=F32)
@@ -153,7 +154,16 @@ class FirmwareNode:
 
         # Comms.
         self.mav = endpoint(sysid, mavlink.MAV_COMP_ID_AUTOPILOT1, radio_out)
-        self.reader = FrameReader(wanted=(_LPN, _COV, _PSET, _PREAD, _PLIST), skip_unwanted=True)
+        # Field order of these three is the wire order (checked by the encoder test).
+        self._tx_lpn = Encoder(self.mav, mavlink.MAVLink_local_position_ned_message)
+        self._tx_gpi = Encoder(self.mav, mavlink.MAVLink_global_position_int_message)
+        self._tx_cov = Encoder(self.mav, mavlink.MAVLink_coverage_state_message)
+        self.reader = FrameReader(wanted=_PARAM_IDS)  # the PARAM frames the comms task hands back
+        self.rx_counts = np.zeros(RX_COUNTS, dtype=np.int64)
+        self._pending = np.zeros((8, 2), dtype=np.int64)
+        self._pay = np.zeros(256, dtype=np.uint8)
+        self._u32 = np.zeros(1, dtype=np.uint32)
+        self._f32 = self._u32.view(F32)
         self._param_next = len(PARAMS)  # index of the next PARAM_VALUE of a list request
 
         self.ticks = 0
@@ -212,6 +222,7 @@ class FirmwareNode:
         cfg[C.CFG_D_F] = p.get("RAFC_D_F")
         cfg[C.CFG_D_G] = p.get("RAFC_D_G")
         self.mode = p.get("CTL_MODE")
+        self._want = _WANT_CENTROIDS if self.mode == C.MODE_SCAT else _WANT_POSITIONS  # SCAT needs C_j
         self.timeout_us = p.get("NBR_TIMEOUT_MS") * 1000
         self._params_seen = p.version
 
@@ -245,35 +256,39 @@ class FirmwareNode:
 
     # ----------------------------------------------------------- radio side
     def radio_in(self, t_us: int, data: bytes) -> None:
-        """MAVLink bytes from the radio. Copies what the step needs into the tables."""
-        for fr in self.reader.feed(data):
-            f = fr.fields
-            if f is None or fr.sysid == self.sysid:
-                continue
-            mid = fr.msgid
-            if mid == _LPN:
-                self._heard_position(t_us, fr.sysid, f[_LPN_Y], f[_LPN_X])  # NED -> plane
-            elif mid == _COV:
-                self._heard_centroid(t_us, fr.sysid, f[_COV_CX], f[_COV_CY])
-            else:
-                self._param_message(mid, f)
+        """One datagram from the radio. The compiled comms task copies neighbour
+        positions and centroids into the table; PARAM frames come back to Python."""
+        n_pend = rx_datagram(
+            data, self.sysid, t_us, _CRC_EXTRA, self._want, self._slot, self.nbr_id, self.nbr_f,
+            self.nbr_t, self.nbr_count, self.rx_counts, self._pending, self._pay, self._u32, self._f32,
+        )  # fmt: skip
+        for k in range(n_pend):
+            start, length = self._pending[k]
+            for fr in self.reader.feed(data[start : start + length]):
+                if fr.fields is not None:
+                    self._param_message(fr.msgid, fr.fields)
+
+    @property
+    def n_nbr(self) -> int:
+        return int(self.nbr_count[0])
 
     def _slot_for(self, sysid: int) -> int:
         s = int(self._slot[sysid])
         if s >= 0:
             return s
-        if self.n_nbr >= self.capacity:
-            self.nbr_dropped += 1
-            return -1
         s = self.n_nbr
-        self.n_nbr += 1
+        if s >= self.capacity:
+            self.rx_counts[RX_DROPPED] += 1
+            return -1
+        self.nbr_count[0] = s + 1
         self._slot[sysid] = s
         self.nbr_id[s] = sysid
         return s
 
+    # The table updates the comms task makes, for tools and tests that inject neighbours directly.
     def _heard_position(self, t_us: int, sysid: int, x: float, y: float) -> None:
         if not (-_POS_LIMIT_M < x < _POS_LIMIT_M and -_POS_LIMIT_M < y < _POS_LIMIT_M):
-            self.rejected_inputs += 1
+            self.rx_counts[RX_REJECTED] += 1
             return
         s = self._slot_for(sysid)
         if s >= 0:
@@ -353,7 +368,7 @@ class FirmwareNode:
         pos_ok = t_us - self._z_t_us <= _POS_TIMEOUT_US
         self.flags = C.control_step(
             self.mode, self.sysid, self.z, pos_ok, t_us, self.timeout_us,
-            self.nbr_id, self.nbr_f, self.nbr_t, self.n_nbr,
+            self.nbr_id, self.nbr_f, self.nbr_t, self.nbr_count,
             self.domain, self.n_dom, self.intr, self.intr_v, self.n_intr,
             self.cfg, self.state, self.cell, self.edge_src, self.scratch, self.scratch_lab, self.use, self.out,
         )  # fmt: skip
@@ -362,26 +377,27 @@ class FirmwareNode:
         return ((t_us - self.boot_us) // 1000) & 0xFFFFFFFF
 
     def _task_position(self, t_us: int) -> None:
-        z, u = self.z, self.setpoint
-        self.mav.local_position_ned_send(
-            self._boot_ms(t_us), float(z[1]), float(z[0]), 0.0, float(u[1]), float(u[0]), 0.0
-        )
+        x, y = self.z.tolist()
+        vx, vy = self.setpoint.tolist()
+        self._tx_lpn.send(self._boot_ms(t_us), y, x, 0.0, vy, vx, 0.0)  # plane -> NED
 
     def _task_global_position(self, t_us: int) -> None:
-        lat, lon, alt = plane_to_geodetic(float(self.z[0]), float(self.z[1]), self.mission.origin)
-        u = self.setpoint
-        self.mav.global_position_int_send(
-            self._boot_ms(t_us), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-            0, int(round(float(u[1]) * 100)), int(round(float(u[0]) * 100)), 0, 65535,
+        x, y = self.z.tolist()
+        vx, vy = self.setpoint.tolist()
+        lat, lon, alt = plane_to_geodetic(x, y, self.mission.origin)
+        self._tx_gpi.send(
+            self._boot_ms(t_us), round(lat * 1e7), round(lon * 1e7), round(alt * 1000), 0,
+            round(vy * 100), round(vx * 100), 0, 65535,
         )  # fmt: skip
 
     def _task_coverage(self, t_us: int) -> None:
-        o = self.out
-        self.mav.coverage_state_send(
-            self._boot_ms(t_us), float(self.z[0]), float(self.z[1]),
-            float(o[C.OUT_CX]), float(o[C.OUT_CY]), float(o[C.OUT_M]), float(o[C.OUT_E]),
-            float(o[C.OUT_UX]), float(o[C.OUT_UY]), float(o[C.OUT_THETA_F]), float(o[C.OUT_THETA_G]),
-            self.rejected_inputs & 0xFFFF, self.mode, int(o[C.OUT_NUSED]), int(o[C.OUT_NCELL]), self.flags,
+        o = self.out.tolist()
+        x, y = self.z.tolist()
+        rejected = (self.rejected_inputs + int(self.rx_counts[RX_REJECTED])) & 0xFFFF
+        self._tx_cov.send(
+            self._boot_ms(t_us), x, y, o[C.OUT_CX], o[C.OUT_CY], o[C.OUT_M], o[C.OUT_E],
+            o[C.OUT_UX], o[C.OUT_UY], o[C.OUT_THETA_F], o[C.OUT_THETA_G],
+            rejected, self.mode, int(o[C.OUT_NUSED]), int(o[C.OUT_NCELL]), self.flags,
         )  # fmt: skip
 
     def _task_heartbeat(self, t_us: int) -> None:
@@ -392,9 +408,9 @@ class FirmwareNode:
             self.mode,
             mavlink.MAV_STATE_ACTIVE,
         )
-        r = self.reader
+        rx = self.rx_counts
         self.mav.coverage_timing_send(
-            self._boot_ms(t_us), self.ticks & 0xFFFFFFFF, 0, 0, r.frames_bad & 0xFFFF, r.frames_ok & 0xFFFF
+            self._boot_ms(t_us), self.ticks & 0xFFFFFFFF, 0, 0, int(rx[RX_BAD]) & 0xFFFF, int(rx[RX_OK]) & 0xFFFF
         )
 
     def _task_params(self, t_us: int) -> None:

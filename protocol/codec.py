@@ -75,6 +75,44 @@ def endpoint(sysid: int, compid: int, out: Callable[[bytes], None]) -> mavlink.M
     return mav
 
 
+class Encoder:
+    """Sends one message type on one endpoint: pymavlink's bytes, without its per-call objects.
+
+    ``send(*values)`` takes the fields in wire order (``msg_class.ordered_fieldnames``)
+    and writes exactly the frame ``mav.send(msg_class(...))`` would (trailing zero
+    bytes trimmed, the endpoint's sequence number, CRC with CRC_EXTRA). When the
+    endpoint signs, it hands over to pymavlink so signing has one implementation.
+    """
+
+    __slots__ = ("mav", "cls", "_pack", "_extra", "_id_lo", "_id_hi", "_to_decl")
+
+    def __init__(self, mav: mavlink.MAVLink, msg_class: type) -> None:
+        self.mav = mav
+        self.cls = msg_class
+        self._pack = msg_class.unpacker.pack
+        self._extra = _EXTRA[msg_class.crc_extra]
+        self._id_lo = msg_class.id & 0xFFFF
+        self._id_hi = msg_class.id >> 16
+        wire = list(msg_class.ordered_fieldnames)
+        self._to_decl = [wire.index(f) for f in msg_class.fieldnames]
+
+    def send(self, *values) -> None:
+        mav = self.mav
+        if mav.signing.sign_outgoing or _crc16 is None:
+            mav.send(self.cls(*[values[i] for i in self._to_decl]))
+            return
+        payload = self._pack(*values).rstrip(b"\0") or b"\0"  # MAVLink 2 trims trailing zeros
+        seq = mav.seq
+        hdr = _HEADER.pack(STX, len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent, self._id_lo, self._id_hi)
+        body = hdr[1:] + payload
+        crc = _crc16(self._extra, _crc16(body))
+        frame = hdr[:1] + body + bytes((crc & 0xFF, crc >> 8))
+        mav.file.write(frame)
+        mav.seq = (seq + 1) & 0xFF
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(frame)
+
+
 def wire_index(msg_class: type, field: str) -> int:
     """Position of ``field`` in the unpacked (wire-order) payload tuple of ``msg_class``."""
     return list(msg_class.ordered_fieldnames).index(field)

@@ -154,13 +154,13 @@ _ALLOC_SCRIPT = textwrap.dedent(
         return s
 
     @njit(cache=False)
-    def step_loop(n, mode, own_id, z, pos_ok, t_us, timeout_us, nbr_id, nbr_f, nbr_t, n_nbr,
+    def step_loop(n, mode, own_id, z, pos_ok, t_us, timeout_us, nbr_id, nbr_f, nbr_t, nbr_count,
                   domain, n_dom, intr, intr_v, n_intr, cfg, state, cell, edge_src, scratch,
                   scratch_lab, use, out):
         f = 0
         for _ in range(n):
             f = control_step(mode, own_id, z, pos_ok, t_us, timeout_us, nbr_id, nbr_f, nbr_t,
-                             n_nbr, domain, n_dom, intr, intr_v, n_intr, cfg, state, cell,
+                             nbr_count, domain, n_dom, intr, intr_v, n_intr, cfg, state, cell,
                              edge_src, scratch, scratch_lab, use, out)
         return f
 
@@ -181,7 +181,7 @@ _ALLOC_SCRIPT = textwrap.dedent(
         t = 10**6
         n = node
         args = (n.mode, n.sysid, n.z, True, t, n.timeout_us + t, n.nbr_id, n.nbr_f, n.nbr_t,
-                n.n_nbr, n.domain, n.n_dom, n.intr, n.intr_v, n.n_intr, n.cfg, n.state, n.cell,
+                n.nbr_count, n.domain, n.n_dom, n.intr, n.intr_v, n.n_intr, n.cfg, n.state, n.cell,
                 n.edge_src, n.scratch, n.scratch_lab, n.use, n.out)
         step_loop(1, *args)
         kernel = allocs(step_loop, 1000, *args) - allocs(step_loop, 1, *args)

@@ -102,3 +102,38 @@ def test_skip_unwanted_drops_by_header_without_decoding():
     r = FrameReader(wanted=(LPN,), skip_unwanted=True)
     got = [f for fr in frames for f in r.feed(fr)]
     assert {f.msgid for f in got} == {LPN} and r.skipped == 6
+
+
+def test_encoder_writes_exactly_pymavlinks_bytes():
+    from protocol.codec import Encoder
+
+    rng = np.random.default_rng(11)
+    ours: list[bytes] = []
+    theirs: list[bytes] = []
+    fast = endpoint(7, 1, ours.append)
+    ref = endpoint(7, 1, theirs.append)
+    encoders = {cls: Encoder(fast, cls) for cls in (mavlink.MAVLink_local_position_ned_message,
+                                                     mavlink.MAVLink_coverage_state_message,
+                                                     mavlink.MAVLink_global_position_int_message,
+                                                     mavlink.MAVLink_heartbeat_message)}  # fmt: skip
+    for k in range(300):
+        cls = list(encoders)[k % len(encoders)]
+        vals = []
+        for name, fmt in zip(cls.ordered_fieldnames, cls.unpacker.format[1:], strict=False):
+            if fmt == "f":
+                vals.append(float(np.float32(rng.normal())) if k % 5 else 0.0)
+            else:
+                vals.append(int(rng.integers(0, 100)) if k % 7 else 0)
+        encoders[cls].send(*vals)
+        wire = list(cls.ordered_fieldnames)
+        ref.send(cls(*[vals[wire.index(f)] for f in cls.fieldnames]))
+        assert ours[-1] == theirs[-1], (cls.msgname, k)
+    assert fast.seq == ref.seq
+
+
+def test_the_firmwares_encoded_messages_take_declaration_order_on_the_wire():
+    # The node passes values in declaration order to Encoder (which wants wire order):
+    # that is only right while the two orders agree for the messages it streams.
+    for cls in (mavlink.MAVLink_local_position_ned_message, mavlink.MAVLink_global_position_int_message,
+                mavlink.MAVLink_coverage_state_message):  # fmt: skip
+        assert list(cls.fieldnames) == list(cls.ordered_fieldnames), cls.msgname

@@ -1,0 +1,203 @@
+"""The firmware's radio receive task: MAVLink 2 datagrams straight into the neighbour table.
+
+Onboard, the comms task is the hot path: every robot hears every frame of every
+neighbour. It is compiled like the control step and works only on preallocated
+buffers: it walks the frames of one datagram, checks each header and CRC (with
+the dialect's CRC_EXTRA), resyncs after garbage, and copies neighbour positions
+(LOCAL_POSITION_NED) and centroids (COVERAGE_STATE) into the table. Frames the
+node must handle in Python (the PARAM protocol) are only located and returned;
+frames it has no use for are dropped from the header. Field offsets and CRC_EXTRA
+come from the generated dialect, so the layouts have one source.
+
+Non-finite or absurd values are rejected and counted, never stored.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+from numba import njit
+
+from protocol import mavlink_swarmcov as mavlink
+
+from . import control as C
+
+# Counter slots of the ``counts`` array.
+RX_OK = 0  # valid frames
+RX_BAD = 1  # bad CRC, unknown incompatibility flag
+RX_UNKNOWN = 2  # message id outside the dialect (cannot be checked)
+RX_SKIPPED = 3  # valid header, message of no use to this node
+RX_REJECTED = 4  # values non-finite or out of domain
+RX_DROPPED = 5  # neighbour table full
+RX_PENDING_LOST = 6  # more Python-handled frames in one datagram than ``pending`` holds
+RX_COUNTS = 8
+
+# Actions of the ``want`` table, indexed by message id.
+WANT_SKIP = 0
+WANT_POSITION = 1
+WANT_CENTROID = 2
+WANT_PYTHON = 3
+
+MAX_MSGID = 1 << 16  # every id of this dialect is below this
+_STX = 0xFD
+_LIMIT = np.float32(1.0e5)
+
+
+def _offsets(cls: type) -> dict[str, int]:
+    fmt = cls.unpacker.format
+    order, off, pos = fmt[0], {}, 0
+    i = 1
+    for name in cls.ordered_fieldnames:
+        j = i
+        while fmt[j].isdigit():
+            j += 1
+        code = fmt[i : j + 1]
+        off[name] = pos
+        pos += struct.calcsize(order + code)
+        i = j + 1
+    return off
+
+
+_LPN = mavlink.MAVLink_local_position_ned_message
+_COV = mavlink.MAVLink_coverage_state_message
+LPN_X = _offsets(_LPN)["x"]  # north
+LPN_Y = _offsets(_LPN)["y"]  # east
+LPN_SIZE = _LPN.unpacker.size
+COV_CX = _offsets(_COV)["centroid_x"]
+COV_CY = _offsets(_COV)["centroid_y"]
+COV_SIZE = _COV.unpacker.size
+
+
+def crc_extra_table() -> np.ndarray:
+    """CRC_EXTRA per message id (-1: not in the dialect)."""
+    t = np.full(MAX_MSGID, -1, dtype=np.int16)
+    for mid, cls in mavlink.mavlink_map.items():
+        if mid < MAX_MSGID:
+            t[mid] = cls.crc_extra
+    return t
+
+
+def want_table(centroids: bool, python_ids: tuple[int, ...]) -> np.ndarray:
+    """What the node does with each message id."""
+    t = np.zeros(MAX_MSGID, dtype=np.int8)
+    t[_LPN.id] = WANT_POSITION
+    if centroids:
+        t[_COV.id] = WANT_CENTROID
+    for mid in python_ids:
+        t[mid] = WANT_PYTHON
+    return t
+
+
+@njit(cache=True)
+def crc16_byte(b, crc):  # pragma: no cover - compiled
+    """One step of CRC-16/MCRF4XX, MAVLink's X.25 checksum."""
+    tmp = (b ^ (crc & 0xFF)) & 0xFF
+    tmp = (tmp ^ (tmp << 4)) & 0xFF
+    return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+
+
+@njit(cache=True)
+def crc16(buf, start, stop, crc):  # pragma: no cover - compiled
+    """CRC-16/MCRF4XX of buf[start:stop], continuing ``crc``."""
+    for k in range(start, stop):
+        crc = crc16_byte(buf[k], crc)
+    return crc
+
+
+@njit(cache=True)
+def _f32_at(buf, off, u32, f32):  # pragma: no cover - compiled
+    u32[0] = np.uint32(buf[off]) | (np.uint32(buf[off + 1]) << 8) | (np.uint32(buf[off + 2]) << 16) | (
+        np.uint32(buf[off + 3]) << 24
+    )
+    return f32[0]
+
+
+@njit(cache=True)
+def rx_datagram(buf, own_sysid, t_us, extra, want, slot, nbr_id, nbr_f, nbr_t, nbr_count,
+                counts, pending, pay, u32, f32):  # pragma: no cover - compiled  # fmt: skip
+    """Process every frame in ``buf`` (one datagram). Returns the number of frames put
+    in ``pending`` (rows: start offset, length) for the node to handle in Python."""
+    n = len(buf)
+    n_pend = 0
+    i = 0
+    cap = nbr_id.shape[0]
+    while i < n:
+        if buf[i] != _STX:
+            i += 1
+            continue
+        if n - i < 12:
+            break
+        plen = buf[i + 1]
+        iflags = buf[i + 2]
+        if iflags > 1:
+            counts[RX_BAD] += 1
+            i += 1
+            continue
+        flen = 12 + plen + (13 if iflags == 1 else 0)
+        if n - i < flen:
+            counts[RX_BAD] += 1  # a datagram holds whole frames: a cut one is damaged
+            break
+        msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
+        if msgid >= MAX_MSGID or extra[msgid] < 0:
+            counts[RX_UNKNOWN] += 1
+            i += 1
+            continue
+        act = want[msgid]
+        if act == WANT_SKIP:
+            counts[RX_SKIPPED] += 1
+            i += flen
+            continue
+        end = i + 10 + plen
+        crc = crc16_byte(extra[msgid], crc16(buf, i + 1, end, 0xFFFF))
+        if crc != (buf[end] | (buf[end + 1] << 8)):
+            counts[RX_BAD] += 1
+            i += 1
+            continue
+        counts[RX_OK] += 1
+        sysid = buf[i + 5]
+        if act == WANT_PYTHON:
+            if n_pend < pending.shape[0]:
+                pending[n_pend, 0] = i
+                pending[n_pend, 1] = flen
+                n_pend += 1
+            else:
+                counts[RX_PENDING_LOST] += 1
+            i += flen
+            continue
+        if sysid == own_sysid:
+            i += flen
+            continue
+        # Zero-extend the trimmed MAVLink 2 payload.
+        size = LPN_SIZE if act == WANT_POSITION else COV_SIZE
+        for k in range(size):
+            pay[k] = buf[i + 10 + k] if k < plen else 0
+        if act == WANT_POSITION:
+            a = _f32_at(pay, LPN_Y, u32, f32)  # plane x = east
+            b = _f32_at(pay, LPN_X, u32, f32)  # plane y = north
+        else:
+            a = _f32_at(pay, COV_CX, u32, f32)
+            b = _f32_at(pay, COV_CY, u32, f32)
+        i += flen
+        if not (-_LIMIT < a < _LIMIT and -_LIMIT < b < _LIMIT):  # False for NaN
+            if act == WANT_POSITION:
+                counts[RX_REJECTED] += 1
+            continue  # a NaN centroid means "no valid cell": keep the last one
+        s = slot[sysid]
+        if s < 0:
+            s = nbr_count[0]
+            if s >= cap:
+                counts[RX_DROPPED] += 1
+                continue
+            nbr_count[0] = s + 1
+            slot[sysid] = s
+            nbr_id[s] = sysid
+        if act == WANT_POSITION:
+            nbr_f[s, C.NBR_X] = a
+            nbr_f[s, C.NBR_Y] = b
+            nbr_t[s, C.NBRT_POS] = t_us
+        else:
+            nbr_f[s, C.NBR_CX] = a
+            nbr_f[s, C.NBR_CY] = b
+            nbr_t[s, C.NBRT_CEN] = t_us
+    return n_pend

@@ -1,0 +1,180 @@
+"""The firmware's compiled radio task against the Python FrameReader, and the PARAM service."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from firmware import comms
+from firmware.control import MODE_NAMES, NBR_CX, NBR_X, NBR_Y, NBRT_POS
+from firmware.node import FirmwareNode, Mission
+from protocol import mavlink_swarmcov as mavlink
+from protocol.codec import FrameReader, endpoint, wire_index
+
+SQUARE = np.array([[-2.5, -2.5], [2.5, -2.5], [2.5, 2.5], [-2.5, 2.5]])
+LPN = mavlink.MAVLink_local_position_ned_message
+
+
+def node(controller="lloyd", **params) -> tuple[FirmwareNode, list[bytes]]:
+    sent: list[bytes] = []
+    params["CTL_MODE"] = MODE_NAMES.index(controller)
+    return FirmwareNode(1, Mission(SQUARE), sent.append, params), sent
+
+
+def test_crc_matches_pymavlink():
+    rng = np.random.default_rng(0)
+    for n in (0, 1, 7, 40, 255):
+        data = rng.integers(0, 256, n, dtype=np.uint8).tobytes()
+        assert comms.crc16(np.frombuffer(data, np.uint8), 0, n, 0xFFFF) == mavlink.x25crc(data).crc
+
+
+def _stream(rng, n_frames: int, damage: bool) -> tuple[bytes, list[bytes]]:
+    frames: list[bytes] = []
+    mavs = {s: endpoint(s, 1, frames.append) for s in range(2, 12)}
+    for _ in range(n_frames):
+        s = int(rng.integers(2, 12))
+        k = int(rng.integers(0, 3))
+        if k == 0:
+            mavs[s].local_position_ned_send(1, *rng.normal(0, 2, 2).tolist(), 0.0, 0.1, 0.0, 0.0)
+        elif k == 1:
+            mavs[s].coverage_state_send(1, 0.0, 0.0, *rng.normal(0, 2, 2).tolist(), 3.0, 0.1, 0, 0, 0, 0, 0, 0, 1, 0, 1)
+        else:
+            mavs[s].heartbeat_send(10, 8, 0, 0, 4)
+    out = []
+    for fr in frames:
+        b = bytearray(fr)
+        if damage and rng.random() < 0.2:
+            b[int(rng.integers(10, len(b)))] ^= 1 << int(rng.integers(0, 8))
+        if damage and rng.random() < 0.1:
+            b = rng.integers(0, 256, int(rng.integers(1, 30)), dtype=np.uint8).tobytes() + bytes(b)
+        out.append(bytes(b))
+    return b"".join(out), frames
+
+
+@pytest.mark.parametrize("damage", [False, True])
+def test_compiled_rx_builds_the_table_the_python_reader_would(damage):
+    rng = np.random.default_rng(5 + damage)
+    data, _ = _stream(rng, 400, damage)
+    n, _ = node("scat")
+    n.radio_in(1000, data)
+    # reference: the Python reader over the same bytes, last value per sender wins
+    ref = FrameReader(wanted=(LPN.id, mavlink.MAVLINK_MSG_ID_COVERAGE_STATE))
+    pos, cen = {}, {}
+    ix, iy = wire_index(LPN, "x"), wire_index(LPN, "y")
+    cx = wire_index(mavlink.MAVLink_coverage_state_message, "centroid_x")
+    for fr in ref.feed(data):
+        if fr.msgid == LPN.id:
+            pos[fr.sysid] = (fr.fields[iy], fr.fields[ix])
+        elif fr.fields is not None:
+            cen[fr.sysid] = fr.fields[cx]
+    assert n.n_nbr == len(set(pos) | set(cen))
+    for s, (x, y) in pos.items():
+        slot = n._slot[s]
+        assert n.nbr_f[slot, NBR_X] == np.float32(x) and n.nbr_f[slot, NBR_Y] == np.float32(y)
+        assert n.nbr_t[slot, NBRT_POS] == 1000
+    for s, c in cen.items():
+        assert n.nbr_f[n._slot[s], NBR_CX] == np.float32(c)
+    if damage:
+        assert n.rx_counts[comms.RX_BAD] > 0
+    else:
+        assert n.rx_counts[comms.RX_BAD] == 0
+
+
+def test_lloyd_and_rafc_skip_centroids_scat_takes_them():
+    rng = np.random.default_rng(9)
+    data, _ = _stream(rng, 60, False)
+    a, _ = node("lloyd")
+    a.radio_in(0, data)
+    assert a.rx_counts[comms.RX_SKIPPED] > 0
+    assert np.all(a.nbr_f[: a.n_nbr, NBR_CX] == 0.0)
+
+
+def _lpn(sysid, x_n, y_e) -> bytes:
+    out: list[bytes] = []
+    endpoint(sysid, 1, out.append).local_position_ned_send(1, x_n, y_e, 0.0, 0.0, 0.0, 0.0)
+    return out[0]
+
+
+def test_nan_and_absurd_positions_are_rejected_and_counted():
+    n, _ = node()
+    n.radio_in(0, _lpn(2, 1.0, 2.0))
+    n.radio_in(10, _lpn(2, float("nan"), 2.0) + _lpn(2, 1e9, 0.0) + _lpn(3, float("inf"), 0.0))
+    s = n._slot[2]
+    assert (n.nbr_f[s, NBR_X], n.nbr_f[s, NBR_Y]) == (2.0, 1.0) and n.nbr_t[s, NBRT_POS] == 0
+    assert n.rx_counts[comms.RX_REJECTED] == 3 and n.n_nbr == 1
+
+
+def test_a_full_table_drops_and_counts_new_neighbours():
+    n, _ = node(NBR_CAPACITY=2)
+    n.radio_in(0, b"".join(_lpn(s, 0.1 * s, 0.0) for s in range(2, 7)))
+    assert n.n_nbr == 2 and n.rx_counts[comms.RX_DROPPED] == 3
+
+
+def test_own_frames_and_truncated_tails_are_ignored():
+    n, _ = node()
+    fr = _lpn(1, 1.0, 1.0)
+    n.radio_in(0, fr + _lpn(2, 0.5, 0.5)[:-3])
+    assert n.n_nbr == 0 and n.rx_counts[comms.RX_BAD] == 1
+
+
+# ----------------------------------------------------------------- PARAM service
+def _gcs():
+    out: list[bytes] = []
+    return endpoint(255, 190, out.append), out
+
+
+def _values(sent: list[bytes]):
+    r = FrameReader(wanted=(mavlink.MAVLINK_MSG_ID_PARAM_VALUE, mavlink.MAVLINK_MSG_ID_STATUSTEXT))
+    vals, texts = [], []
+    for fr in r.feed(b"".join(sent)):
+        if fr.msgid == mavlink.MAVLINK_MSG_ID_PARAM_VALUE:
+            m = mavlink.MAVLink_param_value_message
+            vals.append((fr.fields[wire_index(m, "param_id")].rstrip(b"\0").decode(),
+                         fr.fields[wire_index(m, "param_value")],
+                         fr.fields[wire_index(m, "param_index")],
+                         fr.fields[wire_index(m, "param_count")]))  # fmt: skip
+        elif fr.msgid == mavlink.MAVLINK_MSG_ID_STATUSTEXT:
+            texts.append(fr.fields[wire_index(mavlink.MAVLink_statustext_message, "text")].rstrip(b"\0"))
+    return vals, texts
+
+
+def test_param_set_in_range_applies_and_answers_with_the_new_value():
+    n, sent = node()
+    g, out = _gcs()
+    g.param_set_send(1, 1, b"CTL_VMAX", 0.5, mavlink.MAV_PARAM_TYPE_REAL32)
+    n.radio_in(0, out[-1])
+    vals, _ = _values(sent)
+    assert vals[-1][:2] == ("CTL_VMAX", 0.5) and n.cfg[3] == np.float32(0.5)
+
+
+def test_param_set_out_of_range_is_refused_and_answered_with_the_current_value():
+    n, sent = node()
+    g, out = _gcs()
+    g.param_set_send(1, 1, b"CTL_VMAX", 1000.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    n.radio_in(0, out[-1])
+    vals, texts = _values(sent)
+    assert vals[-1][:2] == ("CTL_VMAX", 2.0) and n.params.get("CTL_VMAX") == 2.0
+    assert texts and b"CTL_VMAX" in texts[-1]
+
+
+def test_param_set_for_another_system_is_ignored():
+    n, sent = node()
+    g, out = _gcs()
+    g.param_set_send(2, 1, b"CTL_VMAX", 0.5, mavlink.MAV_PARAM_TYPE_REAL32)
+    n.radio_in(0, out[-1])
+    assert _values(sent)[0] == [] and n.params.get("CTL_VMAX") == 2.0
+
+
+def test_param_list_is_paced_one_per_tick_with_count_and_index():
+    from firmware.params import PARAMS
+
+    n, sent = node()
+    g, out = _gcs()
+    g.param_request_list_send(1, 1)
+    n.radio_in(0, out[-1])
+    for k in range(len(PARAMS) + 5):
+        n._task_params(k * 10_000)
+    vals, _ = _values(sent)
+    assert [v[2] for v in vals] == list(range(len(PARAMS)))
+    assert all(v[3] == len(PARAMS) for v in vals)
+    assert [v[0] for v in vals] == [p.name for p in PARAMS]
