@@ -494,6 +494,7 @@ class NetemLink:
         "_ui",
         "_z",
         "config",
+        "uses_distance",
     )
 
     def __init__(self, config: NetemConfig, rng: np.random.Generator) -> None:
@@ -501,6 +502,8 @@ class NetemLink:
             raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
         c = config
         self.config = c
+        # The network computes sender-receiver distances only for links that use them.
+        self.uses_distance = c.range_m is not None
         self._rng = rng
         self._u: list[float] = []
         self._ui = 0

@@ -7,6 +7,9 @@
 * SITL real-time factor: 9R3I end to end with all MAVLink traffic (every robot's
   broadcasts parsed by every other robot and by the ground station, tlog and
   CSV written), simulated seconds per wall-clock second.
+* sweep throughput: a ``swarmcov sweep`` of 9R3I, 5 simulated seconds per run,
+  over a 4-run grid (lloyd, loss 0 and 0.1, two seeds) with the default worker
+  count, runs per wall-clock minute, worker start-up included.
 
 Timings are wall-clock on a shared machine: compare numbers from one run.
 """
@@ -74,9 +77,30 @@ def sitl_realtime_factor(scenario: str = "9r3i", duration_s: float = 10.0, contr
         return sim.run().realtime_factor
 
 
+def sweep_runs_per_min(scenario: str = "9r3i", run_s: float = 5.0, workers: int | None = None) -> tuple[float, int, int]:
+    """Runs per minute of a small sweep (4 runs); returns (rate, runs, workers used)."""
+    import os
+
+    from .sweep import build_spec, run_sweep
+
+    spec = build_spec(scenario, ["lloyd"], {"loss": [0.0, 0.1]}, seeds=2, duration_s=run_s)
+    n = workers or os.cpu_count() or 1
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        res = run_sweep(spec, Path(tmp), workers=n, progress=False, figures=False)
+        wall = time.perf_counter() - t0
+    return 60.0 * res.ran / wall, res.ran, min(n, res.ran)
+
+
 def bench(steps: int = 5000, duration_s: float = 10.0) -> dict:
     ctl = {c: round(control_step_us(c, steps), 3) for c in available_controllers()}
+    rtf = round(sitl_realtime_factor("9r3i", duration_s), 2)
+    rate, runs, workers = sweep_runs_per_min("9r3i", 5.0)
     return {
         "control_step_us": ctl,
-        "sitl_realtime_factor": {"9r3i": round(sitl_realtime_factor("9r3i", duration_s), 2)},
+        "sitl_realtime_factor": {"9r3i": rtf},
+        "sweep_runs_per_min": round(rate, 1),
+        "sweep_runs": runs,
+        "sweep_run_s": 5.0,
+        "sweep_workers": workers,
     }

@@ -14,6 +14,8 @@ import sys
 
 from firmware.params import ParamError
 
+from .links import LINK_FLAGS, add_link_flags
+from .sweep import SweepError
 from .world import ScenarioError
 
 EXIT_USAGE = 2
@@ -41,16 +43,38 @@ def _param(text: str) -> tuple[str, float]:
     return name.strip().upper(), _finite_float(value)
 
 
-def _add_run_args(p: argparse.ArgumentParser) -> None:
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return v
+
+
+def _names(text: str) -> list[str]:
+    names = [t.strip() for t in text.split(",")]
+    if not names or any(not t for t in names):
+        raise argparse.ArgumentTypeError(f"expected a comma-separated list of names, got {text!r}")
+    return names
+
+
+def _add_common_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="built-in name (5r1i, 5r2i, 9r3i, 25r4i) or a TOML file")
-    p.add_argument("--controller", help="lloyd (default: the scenario's)")
     p.add_argument("--duration", type=_finite_float, metavar="SECONDS", help="simulated time")
-    p.add_argument("--seed", type=int, help="seed of every random stream")
     p.add_argument("--noise", type=_finite_float, metavar="SIGMA", help="own-position noise, m")
     p.add_argument("--detect-noise", type=_finite_float, metavar="SIGMA", help="intruder detection noise, m")
     p.add_argument("--disturbance", type=_finite_float, metavar="D", help="velocity disturbance, m/s")
     p.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                    help="firmware parameter override (repeatable)")  # fmt: skip
+
+
+def _add_run_args(p: argparse.ArgumentParser) -> None:
+    _add_common_args(p)
+    p.add_argument("--controller", help="lloyd, scat or rafc (default: the scenario's)")
+    p.add_argument("--seed", type=int, help="seed of every random stream")
+    add_link_flags(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -61,7 +85,21 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", type=pathlib.Path, default=None, metavar="DIR",
                      help="output directory (default: out/SCENARIO-CONTROLLER)")  # fmt: skip
     run.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    b = sub.add_parser("bench", help="measure control-step cost and SITL real-time factor")
+    sw = sub.add_parser("sweep", help="run a grid of controllers x link settings x seeds into sweep.csv")
+    _add_common_args(sw)
+    sw.add_argument("--controller", type=_names, metavar="NAME,...",
+                    help="controllers to compare, e.g. lloyd,scat,rafc (default: the scenario's)")  # fmt: skip
+    sw.add_argument("--seeds", type=_positive_int, default=1, metavar="N", help="seeds per grid point")
+    sw.add_argument("--seed", type=int, metavar="FIRST", help="first seed (default: the scenario's)")
+    sw.add_argument("--workers", type=_positive_int, metavar="N",
+                    help="local worker processes (default: the number of CPUs)")  # fmt: skip
+    sw.add_argument("--dask", metavar="ADDRESS", help="send the runs to a Dask scheduler (tcp://host:8786)")
+    sw.add_argument("--out", type=pathlib.Path, required=True, metavar="DIR",
+                    help="sweep.csv, sweep.json and figures/ (re-run the same command to resume)")  # fmt: skip
+    sw.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    sw.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_link_flags(sw, many=True)
+    b = sub.add_parser("bench", help="measure control-step cost, SITL real-time factor and sweep throughput")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("--steps", type=int, default=5000, help="control steps per controller")
     b.add_argument("--duration", type=_finite_float, default=10.0, help="simulated seconds of 9R3I")
@@ -84,6 +122,26 @@ def _cmd_run(a: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(a: argparse.Namespace) -> int:
+    from .sweep import build_spec, run_sweep
+
+    axes = {lf.column: getattr(a, lf.flag) for lf in LINK_FLAGS if getattr(a, lf.flag) is not None}
+    fixed = {"ge": list(a.ge)} if a.ge is not None else {}
+    spec = build_spec(a.scenario, a.controller, axes, a.seeds, a.seed, a.duration, fixed,
+                      a.noise, a.detect_noise, a.disturbance, dict(a.param))  # fmt: skip
+    try:
+        res = run_sweep(spec, a.out, workers=a.workers, dask_address=a.dask, progress=not a.quiet,
+                        figures=not a.no_figures)  # fmt: skip
+    except KeyboardInterrupt:
+        print(f"swarmcov: interrupted; finished rows are in {a.out / 'sweep.csv'}, "
+              "run the same command again to resume", file=sys.stderr)  # fmt: skip
+        return 130
+    rate = f", {res.runs_per_min:.1f} runs/min" if res.ran else ""
+    print(f"{spec.scenario_name}: {len(res.rows)} runs in {a.out / 'sweep.csv'} "
+          f"({res.ran} run now, {res.skipped} already there{rate})")  # fmt: skip
+    return 0
+
+
 def _cmd_bench(a: argparse.Namespace) -> int:
     from .bench import bench
 
@@ -95,6 +153,8 @@ def _cmd_bench(a: argparse.Namespace) -> int:
             print(f"control step {ctl:6s} {us:8.2f} us (median of {a.steps})")
         for name, f in res["sitl_realtime_factor"].items():
             print(f"sitl {name:6s} {f:8.1f}x real time")
+        print(f"sweep 9r3i {res['sweep_runs_per_min']:8.1f} runs/min "
+              f"({res['sweep_runs']} runs of {res['sweep_run_s']:g} s, {res['sweep_workers']} workers)")
     return 0
 
 
@@ -107,7 +167,7 @@ def _cmd_scenarios(a: argparse.Namespace) -> int:
     return 0
 
 
-_COMMANDS = {"run": _cmd_run, "bench": _cmd_bench, "scenarios": _cmd_scenarios}
+_COMMANDS = {"run": _cmd_run, "sweep": _cmd_sweep, "bench": _cmd_bench, "scenarios": _cmd_scenarios}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -117,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(e.code or 0)
     try:
         return _COMMANDS[a.cmd](a)
-    except (ScenarioError, ParamError) as e:
+    except (ScenarioError, ParamError, SweepError) as e:
         print(f"swarmcov: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -32,7 +32,9 @@ from firmware.node import Mission as FirmwareMission
 from groundstation.station import GroundStation
 from groundstation.station import Mission as GcsMission
 from protocol.link import LinkModel, PerfectLink
+from protocol.netem import NetemConfig, NetemLink, PartitionSchedule
 
+from .links import sysid_of
 from .scenario import Scenario
 from .world import ScenarioError
 
@@ -51,7 +53,38 @@ class RunOptions:
     detect_noise_m: float | None = None
     disturbance_mps: float | None = None
     params: dict[str, float] = field(default_factory=dict)
+    # Link settings for every link, over the scenario's [links] (the CLI's --loss, --latency ...).
+    links: dict[str, object] = field(default_factory=dict)
+    # Replaces the scenario's link models (partitions still apply): (src, dst, rng) -> model.
     link_factory: Callable[[int, int, np.random.Generator], LinkModel] | None = None
+
+
+class RadioSerializer:
+    """A sending radio's transmit queue: each frame is on the air once, for all its receivers.
+
+    netem's rate stage (``rate_bps``, ``limit_frames``) belongs to one directed link.
+    A broadcast radio serialises a frame once, whoever hears it, so with a shared
+    radio the network runs the rate stage here, once per transmitted frame, and the
+    per-receiver links (rate removed) see the frame when its last bit is on the air.
+    A frame tail-dropped here reaches nobody. This is a rate-only
+    :class:`~protocol.netem.NetemLink`, which draws no random numbers.
+    """
+
+    __slots__ = ("_link", "drops", "rate_bps")
+
+    def __init__(self, rate_bps: int, limit_frames: int) -> None:
+        self.rate_bps = rate_bps
+        self._link = NetemLink(NetemConfig(rate_bps=rate_bps, limit_frames=limit_frames),
+                               np.random.default_rng(0))  # fmt: skip
+        self.drops = 0
+
+    def send(self, t_us: int, frame: bytes) -> int | None:
+        """Time the frame's last bit leaves the radio, or None if the queue was full."""
+        out = self._link.transmit(t_us, frame, 0.0)
+        if not out:
+            self.drops += 1
+            return None
+        return out[0][0]
 
 
 class RadioNetwork:
@@ -59,16 +92,41 @@ class RadioNetwork:
 
     Addresses are robot indices 0..N-1 and :data:`GCS`. Deliveries are kept in
     a heap ordered by (time, sequence number), so ties resolve in send order.
+
+    ``partitions`` (sysids: robot i is i + 1, the ground station 255) stop a frame
+    before its link sees it. ``radios`` maps a directed link to the
+    :class:`RadioSerializer` of its sender's radio; links sharing one serialiser
+    share its air time (the frame is serialised once, then handed to each link).
     """
 
-    def __init__(self, n: int, links: dict[tuple[int, int], LinkModel]) -> None:
+    def __init__(
+        self,
+        n: int,
+        links: dict[tuple[int, int], LinkModel],
+        partitions: PartitionSchedule | None = None,
+        radios: dict[tuple[int, int], RadioSerializer] | None = None,
+    ) -> None:
         self.n = n
         self.links = links
         self.now_us = 0
         self._heap: list[tuple[int, int, int, bytes]] = []
         self._count = 0
         self.positions = np.zeros((n, 2))  # true positions, for distance-dependent links
-        self._targets = {src: [d for d in [*range(n), GCS] if d != src] for src in [*range(n), GCS]}
+        self.partitions = partitions if partitions is not None and partitions.windows else None
+        self.radios = radios or {}
+        self.blocked = 0  # (frame, receiver) pairs stopped by a partition
+        addrs = [*range(n), GCS]
+        # Per sender: groups of receivers sharing one radio serialiser (None: no shared stage).
+        self._groups: dict[int, list[tuple[RadioSerializer | None, list[tuple[int, LinkModel, int]]]]] = {}
+        for src in addrs:
+            groups: dict[int, tuple[RadioSerializer | None, list]] = {}
+            for dst in addrs:
+                if dst == src:
+                    continue
+                radio = self.radios.get((src, dst))
+                g = groups.setdefault(id(radio), (radio, []))
+                g[1].append((dst, links[(src, dst)], sysid_of(dst)))
+            self._groups[src] = list(groups.values())
 
     def sender(self, src: int) -> Callable[[bytes], None]:
         def send(frame: bytes) -> None:
@@ -85,20 +143,34 @@ class RadioNetwork:
     def transmit(self, src: int, frame: bytes) -> None:
         t = self.now_us
         heap = self._heap
-        for dst in self._targets[src]:
-            link = self.links[(src, dst)]
-            dist = self._distance(src, dst) if link.uses_distance else 0.0
-            for t_del, data in link.transmit(t, frame, dist):
-                self._count += 1
-                heapq.heappush(heap, (t_del, self._count, dst, data))
+        part = self.partitions
+        s_sys = sysid_of(src)
+        for radio, targets in self._groups[src]:
+            t_air = t
+            if radio is not None:
+                t_air = radio.send(t, frame)
+                if t_air is None:
+                    continue
+            for dst, link, d_sys in targets:
+                if part is not None and part.blocked(t, s_sys, d_sys):
+                    self.blocked += 1
+                    continue
+                dist = self._distance(src, dst) if link.uses_distance else 0.0
+                for t_del, data in link.transmit(t_air, frame, dist):
+                    self._count += 1
+                    heapq.heappush(heap, (t_del, self._count, dst, data))
 
-    def due(self, t_us: int) -> list[tuple[int, bytes]]:
-        """Pop the deliveries due at or before ``t_us``: (destination, bytes)."""
+    def due(self, t_us: int) -> dict[int, list[bytes]]:
+        """Pop the deliveries due at or before ``t_us``: destination -> datagrams in arrival order."""
         heap = self._heap
-        out = []
+        out: dict[int, list[bytes]] = {}
         while heap and heap[0][0] <= t_us:
             _, _, dst, data = heapq.heappop(heap)
-            out.append((dst, data))
+            got = out.get(dst)
+            if got is None:
+                out[dst] = [data]
+            else:
+                got.append(data)
         return out
 
 
@@ -165,13 +237,36 @@ class Simulation:
         self.rng_dist = np.random.default_rng(s_dist)
         addrs = [*range(n), GCS]
         link_seeds = s_link.spawn(len(addrs) * len(addrs))
+        plan = sc.link_plan
+        self.link_overrides = dict(opt.links)
         links: dict[tuple[int, int], LinkModel] = {}
+        radios: dict[tuple[int, int], RadioSerializer] = {}
+        shared: dict[tuple[int, int, int], RadioSerializer] = {}
+        stripped: dict[NetemConfig, NetemConfig] = {}
+        self.link_configs: dict[tuple[int, int], NetemConfig] = {}
         for a_i, a in enumerate(addrs):
             for b_i, b in enumerate(addrs):
-                if a != b:
-                    rng = np.random.default_rng(link_seeds[a_i * len(addrs) + b_i])
-                    links[(a, b)] = opt.link_factory(a, b, rng) if opt.link_factory else PerfectLink()
-        self.net = RadioNetwork(n, links)
+                if a == b:
+                    continue
+                rng = np.random.default_rng(link_seeds[a_i * len(addrs) + b_i])
+                if opt.link_factory is not None:
+                    links[(a, b)] = opt.link_factory(a, b, rng)
+                    continue
+                cfg = plan.config(sysid_of(a), sysid_of(b), self.link_overrides)
+                self.link_configs[(a, b)] = cfg
+                if plan.shared_radio and cfg.rate_bps is not None:
+                    key = (a, cfg.rate_bps, cfg.limit_frames)
+                    if key not in shared:
+                        shared[key] = RadioSerializer(cfg.rate_bps, cfg.limit_frames)
+                    radios[(a, b)] = shared[key]
+                    if cfg not in stripped:
+                        stripped[cfg] = NetemConfig.from_mapping(
+                            {k: v for k, v in cfg.to_mapping().items() if k not in ("rate_bps", "limit_frames")},
+                            "link",
+                        )
+                    cfg = stripped[cfg]
+                links[(a, b)] = PerfectLink() if cfg.is_perfect else NetemLink(cfg, rng)
+        self.net = RadioNetwork(n, links, plan.partitions, radios)
 
         fm = FirmwareMission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base, sc.origin)
         self.nodes = [FirmwareNode(i + 1, fm, self.net.sender(i), params) for i in range(n)]
@@ -219,7 +314,9 @@ class Simulation:
             t_us = k * self.period_us
             t_s = t_us * 1e-6
             net.now_us = t_us
-            for dst, data in net.due(t_us):
+            # Each receiver takes the datagrams due this tick in one pass, in arrival order.
+            for dst, datagrams in net.due(t_us).items():
+                data = b"".join(datagrams)
                 if dst == GCS:
                     gcs.receive(t_us, data)
                 else:

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from .links import cli_overrides
 from .lockstep import RunOptions, RunResult, Simulation
 from .scenario import Scenario
 
@@ -23,8 +24,32 @@ def options_from_args(a: argparse.Namespace, out_dir: pathlib.Path | None) -> Ru
     return RunOptions(
         controller=a.controller, duration_s=a.duration, seed=a.seed, out_dir=out_dir,
         noise_m=a.noise, detect_noise_m=a.detect_noise, disturbance_mps=a.disturbance,
-        params=dict(a.param),
+        params=dict(a.param), links=cli_overrides(a),
     )  # fmt: skip
+
+
+def time_to_fraction(t_s: np.ndarray, E: np.ndarray, fraction: float) -> float | None:
+    """First sample time at which E falls to ``fraction`` of E(0), or None if it never does."""
+    hit = np.flatnonzero(E <= fraction * E[0])
+    return float(t_s[hit[0]]) if len(hit) else None
+
+
+def metrics_of(res: RunResult) -> dict[str, Any]:
+    """The numbers a run is judged by (summary.json and sweep.csv share them)."""
+    half = len(res.E_true) // 2
+    gap = np.abs(res.E_reported - res.E_true)
+    return {
+        "E0": res.E0,
+        "E_final": float(res.E_true[-1]),
+        "E_reported_final": float(res.E_reported[-1]),
+        "E_mean_last_half": float(np.mean(res.E_true[half:])),
+        # What the swarm believes against the truth: robots that compute their cells
+        # from stale or missing neighbours report an E_i that is not the real one.
+        "E_gap_mean_last_half": float(np.mean(gap[half:])),
+        "E_gap_final": float(gap[-1]),
+        "t_5pct_s": time_to_fraction(res.t_s, res.E_true, 0.05),
+        "loss_measured": float(res.link["all"]["loss"]),
+    }
 
 
 def summary_of(sc: Scenario, sim: Simulation, res: RunResult) -> dict[str, Any]:
@@ -40,12 +65,12 @@ def summary_of(sc: Scenario, sim: Simulation, res: RunResult) -> dict[str, Any]:
         "noise_m": sim.noise_m,
         "detect_noise_m": sim.detect_noise_m,
         "disturbance_mps": sim.disturbance_mps,
-        "E0": res.E0,
-        "E_final": float(res.E_true[-1]),
-        "E_reported_final": float(res.E_reported[-1]),
-        "E_mean_last_half": float(np.mean(res.E_true[len(res.E_true) // 2 :])),
+        **metrics_of(res),
         "wall_s": res.wall_s,
         "realtime_factor": res.realtime_factor,
+        "link_overrides": sim.link_overrides,
+        "radio": {"partition_blocked": sim.net.blocked,
+                  "tail_drops": sum(r.drops for r in {id(r): r for r in sim.net.radios.values()}.values())},
         "link": res.link,
     }
 

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from .links import LinkPlan, parse_links
 from .world import Circle, Density, ScenarioError, Static, Trajectory, Waypoints, check_convex_polygon
 
 SCENARIO_DIR = pathlib.Path(__file__).resolve().parent / "scenarios"
@@ -41,7 +42,8 @@ class Scenario:
     wind_mps: tuple[float, float] = (0.0, 0.0)  # constant part of the disturbance
     sample_hz: int = 10  # ground-station sampling of coverage.csv / truth.csv
     params: dict[str, float] = field(default_factory=dict)  # firmware parameter overrides
-    links: dict[str, Any] = field(default_factory=dict)  # link-model tables, verbatim
+    links: dict[str, Any] = field(default_factory=dict)  # the [links] table, verbatim
+    link_plan: LinkPlan = field(default_factory=LinkPlan)  # ... validated (sitl/links.py)
     source: str = ""
 
 
@@ -217,29 +219,45 @@ def parse(data: dict, source: str = "<scenario>") -> Scenario:
         fw.done()
     links = top._get("links", False)
     if links is not None:
-        if not isinstance(links, dict):
-            raise ScenarioError(f"{source}.links: expected a table")
+        sc.link_plan = parse_links(links, source, len(robots))
         sc.links = links
+    else:
+        sc.link_plan = LinkPlan(n_robots=len(robots), source=source)
     top.done()
     return sc
 
 
-def load(spec: str) -> Scenario:
-    """Load a built-in scenario by name, or a TOML file by path."""
+def locate(spec: str) -> tuple[pathlib.Path, str]:
+    """The file of a scenario spec (built-in name or path) and the name errors use for it."""
     path = pathlib.Path(spec)
     if not path.suffix and not path.exists():
         path = SCENARIO_DIR / f"{spec.lower()}.toml"
         if not path.exists():
             raise ScenarioError(f"unknown scenario '{spec}' (built-in: {', '.join(builtin_names())})")
     shown = path.name if path.parent == SCENARIO_DIR else str(path)
+    return path, shown
+
+
+def read_text(spec: str) -> tuple[str, str]:
+    """The TOML text of a scenario spec and its shown name (what :func:`loads` takes)."""
+    path, shown = locate(spec)
     try:
-        text = path.read_text(encoding="utf-8")
+        return path.read_text(encoding="utf-8"), shown
     except FileNotFoundError:
         raise ScenarioError(f"{shown}: no such file") from None
     except (OSError, UnicodeDecodeError) as e:
         raise ScenarioError(f"{shown}: cannot read ({e.__class__.__name__})") from None
+
+
+def loads(text: str, shown: str = "<scenario>") -> Scenario:
+    """Parse and validate scenario TOML text; ``shown`` names it in errors."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"{shown}: malformed TOML: {e}") from None
     return parse(data, shown)
+
+
+def load(spec: str) -> Scenario:
+    """Load a built-in scenario by name, or a TOML file by path."""
+    return loads(*read_text(spec))
