@@ -19,6 +19,8 @@ carries it as x = north = plane y, y = east = plane x.
 
 from __future__ import annotations
 
+import math
+
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -168,6 +170,9 @@ class FirmwareNode:
 
         self.ticks = 0
         self._tasks = self._build_tasks()
+        # The schedule repeats every lcm(div) ticks: precompute which tasks run on each.
+        period = math.lcm(*(t.div for t in self._tasks))
+        self._schedule = [[t for t in self._tasks if k % t.div == t.phase] for k in range(period)]
         self.set_detections(boot_us, np.zeros((0, 2)))  # loads the tracker kernel now, too
         self._task_control(boot_us)  # loads the compiled kernels now, not in the first real step
         self.out[:] = 0.0
@@ -359,9 +364,8 @@ class FirmwareNode:
     def tick(self, t_us: int) -> None:
         """Run the tasks due on this base tick. Call exactly once per base period."""
         k = self.ticks
-        for task in self._tasks:
-            if k % task.div == task.phase:
-                task.run(t_us)
+        for task in self._schedule[k % len(self._schedule)]:
+            task.run(t_us)
         self.ticks = k + 1
 
     def _task_control(self, t_us: int) -> None:
