@@ -104,6 +104,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--steps", type=int, default=5000, help="control steps per controller")
     b.add_argument("--duration", type=_finite_float, default=10.0, help="simulated seconds of 9R3I")
     sub.add_parser("scenarios", help="list the built-in scenarios")
+    pp = sub.add_parser("paper", help="rerun the paper's scenarios and write its figures and paper.md")
+    pp.add_argument("--out", type=pathlib.Path, default=pathlib.Path("out/paper"), metavar="DIR")
+    pp.add_argument("--duration", type=_finite_float, default=10.0, help="simulated seconds per run")
     return ap
 
 
@@ -158,6 +161,16 @@ def _cmd_bench(a: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_paper(a: argparse.Namespace) -> int:
+    from .paper import run_paper
+
+    if not a.duration > 0:
+        raise ScenarioError(f"--duration must be positive, got {a.duration:g}")
+    run_paper(a.out, a.duration, progress=lambda msg: print(f"swarmcov paper: {msg}", file=sys.stderr))
+    print(f"wrote {a.out / 'paper.md'} and figures")
+    return 0
+
+
 def _cmd_scenarios(a: argparse.Namespace) -> int:
     from .scenario import builtin_names, load
 
@@ -167,7 +180,8 @@ def _cmd_scenarios(a: argparse.Namespace) -> int:
     return 0
 
 
-_COMMANDS = {"run": _cmd_run, "sweep": _cmd_sweep, "bench": _cmd_bench, "scenarios": _cmd_scenarios}
+_COMMANDS = {"run": _cmd_run, "sweep": _cmd_sweep, "bench": _cmd_bench, "scenarios": _cmd_scenarios,
+             "paper": _cmd_paper}
 
 
 def main(argv: list[str] | None = None) -> int:
