@@ -37,13 +37,17 @@ def available_controllers() -> list[str]:
 
 
 def control_step_us(controller: str, steps: int = 5000, scenario: str = "9r3i", robot: int = 3) -> float:
-    """Median cost of one control task of robot ``robot`` (index) of ``scenario``, µs."""
+    """Median cost of one control task of robot ``robot`` (index) of ``scenario``, µs.
+
+    The intruders move along their paths (so the tracker's velocity estimates are
+    non-zero and SCAT computes its density-rate term F_i); the robot and its
+    neighbours stay at their initial positions.
+    """
     sc = load(scenario)
     params = dict(sc.params)
     params["CTL_MODE"] = MODE_NAMES.index(controller)
     node = FirmwareNode(robot + 1, Mission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base),
                         lambda b: None, params)  # fmt: skip
-    intr = np.array([tr.position(0.0) for tr in sc.intruders])
     period = node.period_us
     for j, (x, y) in enumerate(sc.robots):
         if j != robot:
@@ -54,7 +58,7 @@ def control_step_us(controller: str, steps: int = 5000, scenario: str = "9r3i", 
     for k in range(steps + 200):
         t_us = k * period
         node.set_position(t_us, float(sc.robots[robot, 0]), float(sc.robots[robot, 1]))
-        node.set_detections(t_us, intr)
+        node.set_detections(t_us, np.array([tr.position(t_us * 1e-6) for tr in sc.intruders]))
         for j in range(len(sc.robots)):  # keep the neighbours fresh
             s = node._slot[j + 1]
             if s >= 0:
@@ -93,11 +97,20 @@ def sweep_runs_per_min(scenario: str = "9r3i", run_s: float = 5.0, workers: int 
 
 
 def bench(steps: int = 5000, duration_s: float = 10.0) -> dict:
+    from .paper import compiled_step_ns
+
     ctl = {c: round(control_step_us(c, steps), 3) for c in available_controllers()}
+    compiled = {c: round(compiled_step_ns(c), 1) for c in available_controllers()}
     rtf = round(sitl_realtime_factor("9r3i", duration_s), 2)
     rate, runs, workers = sweep_runs_per_min("9r3i", 5.0)
+    ratio = {}
+    if "rafc" in ctl and "scat" in ctl:
+        ratio = {"rafc_scat_step": round(ctl["rafc"] / ctl["scat"], 3),
+                 "rafc_scat_compiled": round(compiled["rafc"] / compiled["scat"], 3)}  # fmt: skip
     return {
         "control_step_us": ctl,
+        "compiled_step_ns": compiled,
+        "ratios": ratio,
         "sitl_realtime_factor": {"9r3i": rtf},
         "sweep_runs_per_min": round(rate, 1),
         "sweep_runs": runs,

@@ -153,7 +153,10 @@ def _cmd_bench(a: argparse.Namespace) -> int:
         print(json.dumps(res))
     else:
         for ctl, us in res["control_step_us"].items():
-            print(f"control step {ctl:6s} {us:8.2f} us (median of {a.steps})")
+            ns = res["compiled_step_ns"][ctl]
+            print(f"control step {ctl:6s} {us:8.2f} us (median of {a.steps}; compiled step alone {ns:.0f} ns)")
+        for name, q in res["ratios"].items():
+            print(f"ratio {name:18s} {q:8.3f}")
         for name, f in res["sitl_realtime_factor"].items():
             print(f"sitl {name:6s} {f:8.1f}x real time")
         print(f"sweep 9r3i {res['sweep_runs_per_min']:8.1f} runs/min "
