@@ -92,7 +92,7 @@ def want_table(centroids: bool, python_ids: tuple[int, ...]) -> np.ndarray:
 @njit(cache=True)
 def crc16_byte(b, crc):  # pragma: no cover - compiled
     """One step of CRC-16/MCRF4XX, MAVLink's X.25 checksum."""
-    tmp = (b ^ (crc & 0xFF)) & 0xFF
+    tmp = (np.int64(b) ^ (crc & 0xFF)) & 0xFF  # int64: no uint8/int16 wrap-around without the JIT
     tmp = (tmp ^ (tmp << 4)) & 0xFF
     return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
 
