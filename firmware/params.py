@@ -109,9 +109,7 @@ class ParamTable:
     ``set`` validates: unknown names and non-finite values are refused,
     integers must be whole, values outside [min, max] are refused with the
     range in the message (the value is left unchanged, so a ground station
-    that reads it back sees the truth). A ``check`` hook lets the node refuse
-    combinations (e.g. a rate that does not divide the base rate). Every set
-    also passes :func:`check_consistency` on the would-be table (e.g. Remark 1,
+    that reads it back sees the truth). Every set also passes :func:`check_consistency` on the would-be table (e.g. Remark 1,
     r <= 2 rho^2) and is refused, value unchanged, if it breaks a rule.
     Construction overrides are checked one by one, then together, so their
     order does not matter.
