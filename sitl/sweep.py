@@ -140,7 +140,8 @@ class SweepSpec:
         return runs
 
     def key(self, point: dict[str, Any]) -> tuple[str, ...]:
-        return tuple(fmt_value(point.get(c)) if c != "controller" else point[c] for c in self.key_columns)
+        """Resume key of a grid point (numbers) or of a sweep.csv row (their text)."""
+        return tuple(v if isinstance(v := point.get(c), str) else fmt_value(v) for c in self.key_columns)
 
     def task(self, point: dict[str, Any]) -> dict[str, Any]:
         return {
@@ -333,36 +334,41 @@ def _local(tasks: Sequence[dict], workers: int) -> Iterable[dict[str, str]]:
             for fut in done:
                 yield fut.result()
     finally:
-        if pending:  # interrupted or failed: stop now, keep what was written
-            for fut in pending:
-                fut.cancel()
-            procs = list(getattr(ex, "_processes", {}).values())
-            ex.shutdown(wait=False, cancel_futures=True)
-            for p in procs:
+        if pending:  # interrupted or failed: stop the workers now, keep what was written
+            # Terminating breaks the pool, which fails every pending future itself;
+            # cancelling them first would race with that in the pool's manager thread.
+            for p in list((getattr(ex, "_processes", None) or {}).values()):
                 p.terminate()
+            ex.shutdown(wait=False)
         else:
             ex.shutdown(wait=True)
 
 
-def _dask(tasks: Sequence[dict], address: str, timeout_s: float = 10.0) -> Iterable[dict[str, str]]:
+def _dask(tasks: Sequence[dict], address: str, timeout_s: float | None = None,
+          connect_s: float = 10.0) -> Iterable[dict[str, str]]:  # fmt: skip
+    """Connect now (a bad address is an error before anything starts); rows as they finish."""
     try:
         from distributed import Client, as_completed
     except ImportError:
         raise SweepError("--dask needs the optional dependency: pip install 'swarmcov[dask]'") from None
     try:
-        client = Client(address, timeout=f"{timeout_s}s", set_as_default=False)
+        client = Client(address, timeout=f"{connect_s}s", set_as_default=False)
     except (OSError, TimeoutError, ValueError) as e:
         raise SweepError(f"--dask {address}: cannot reach the scheduler ({e.__class__.__name__})") from None
-    futs = []
-    try:
-        futs = [client.submit(run_one, t, pure=False) for t in tasks]
-        for fut in as_completed(futs):
-            yield fut.result()
-    finally:
-        left = [f for f in futs if not f.done()]
-        if left:
-            client.cancel(left)
-        client.close()
+
+    def rows() -> Iterable[dict[str, str]]:
+        futs = []
+        try:
+            futs = [client.submit(run_one, t, pure=False) for t in tasks]
+            for fut in as_completed(futs, loop=client.loop, timeout=timeout_s):
+                yield fut.result()
+        finally:
+            left = [f for f in futs if not f.done()]
+            if left:
+                client.cancel(left)
+            client.close()
+
+    return rows()
 
 
 def run_sweep(
@@ -373,8 +379,13 @@ def run_sweep(
     progress: bool | io.TextIOBase = True,
     figures: bool = True,
     on_row: Callable[[dict[str, str]], None] | None = None,
+    dask_timeout_s: float | None = None,
 ) -> SweepResult:
-    """Run (or resume) a sweep into ``out``. Rows are appended as they finish."""
+    """Run (or resume) a sweep into ``out``. Rows are appended as they finish.
+
+    ``workers``: local processes (default: one per CPU). ``dask_address``: a Dask
+    scheduler instead (``dask_timeout_s`` bounds the wait for all runs).
+    """
     out = pathlib.Path(out)
     done_rows = prepare_dir(out, spec)
     grid = spec.grid()
@@ -383,6 +394,14 @@ def run_sweep(
     kept = [r for r in done_rows if spec.key(r) in {spec.key(p) for p in grid}]
     skipped = len(grid) - len(todo)
     cpath = out / "sweep.csv"
+    source: Iterable[dict[str, str]] = ()
+    if todo:
+        tasks = [spec.task(p) for p in todo]
+        if dask_address:
+            source = _dask(tasks, dask_address, dask_timeout_s)
+        else:
+            n = workers or os.cpu_count() or 1
+            source = _local(tasks, max(1, min(n, len(tasks))))
     bar = None
     if progress:
         bar = Progress(len(grid), skipped, None if progress is True else progress)
@@ -395,12 +414,6 @@ def run_sweep(
             w.writeheader()
             f.flush()
         if todo:
-            tasks = [spec.task(p) for p in todo]
-            if dask_address:
-                source = _dask(tasks, dask_address)
-            else:
-                n = workers or os.cpu_count() or 1
-                source = _local(tasks, max(1, min(n, len(tasks))))
             try:
                 for row in source:
                     w.writerow(row)
