@@ -7,7 +7,7 @@ A scenario says how every directed link behaves, in layers (later wins)::
     robot_to_robot = { rate_bps = 46080 }          # class tables (optional):
     robot_to_gcs = { range_m = 50 }                #   robot_to_robot, robot_to_gcs,
     gcs_to_robot = { loss = 0 }                    #   gcs_to_robot
-    shared_radio = true                            # one serialiser per sending radio (default)
+    radio = "per_sender"                           # where rate_bps serialises (see below)
 
     [[links.override]]                             # one directed link, or a fan:
     from = 3                                       #   from and/or to: a sysid 1..N or "gcs";
@@ -18,6 +18,19 @@ A scenario says how every directed link behaves, in layers (later wins)::
     start_s = 2.0                                  # hear each other in [start_s, end_s)
     end_s = 5.0
     groups = [[1, 2, 3], [4, 5]]
+
+``radio`` says where ``rate_bps`` (with ``limit_frames``) serialises frames, because
+a broadcast radio puts a frame on the air once for all its receivers:
+
+* ``"per_sender"`` (default): each sender's radio has one transmit queue; a frame is
+  serialised once, then every receiver's link (loss, delay, ...) sees it when its
+  last bit is out. Links of one sender with different rates are different radios.
+  Senders do not contend with each other (one frequency or time slot each).
+* ``"channel"``: one queue for every sender with that rate: a single shared channel
+  (an ideal TDMA or collision-free CSMA mesh), so the swarm's total traffic must
+  fit in ``rate_bps``.
+* ``"per_link"``: netem's own rate stage on each directed link, as with one
+  ``tc qdisc`` per link (each receiver has a private pipe).
 
 Layering: ``default`` < class table < every matching ``[[links.override]]`` in file
 order < command-line flags (``--loss``, ``--latency`` ...). Every field is a
@@ -43,7 +56,8 @@ from .world import ScenarioError
 
 GCS_SYSID = 255
 CLASSES = ("robot_to_robot", "robot_to_gcs", "gcs_to_robot")
-_TOP_KEYS = ("default", *CLASSES, "override", "partition", "shared_radio")
+_TOP_KEYS = ("default", *CLASSES, "override", "partition", "radio")
+RADIO_MODES = ("per_sender", "channel", "per_link")
 _OVERRIDE_ADDR = ("from", "to")
 
 
@@ -104,7 +118,7 @@ class LinkPlan:
     classes: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     overrides: tuple[LinkOverride, ...] = ()
     partitions: PartitionSchedule = field(default_factory=PartitionSchedule)
-    shared_radio: bool = True
+    radio: str = "per_sender"  # one of RADIO_MODES
     source: str = "<scenario>"
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
@@ -193,10 +207,10 @@ def parse_links(data: Any, source: str, n_robots: int) -> LinkPlan:
     if "default" in data:
         plan.default = _settings(data["default"], f"{where}.default")
     plan.classes = {c: _settings(data[c], f"{where}.{c}") for c in CLASSES if c in data}
-    shared = data.get("shared_radio", True)
-    if not isinstance(shared, bool):
-        raise ScenarioError(f"{where}.shared_radio: expected true or false, got {shared!r}")
-    plan.shared_radio = shared
+    radio = data.get("radio", "per_sender")
+    if radio not in RADIO_MODES:
+        raise ScenarioError(f"{where}.radio: expected one of {', '.join(RADIO_MODES)}, got {radio!r}")
+    plan.radio = radio
 
     items = data.get("override", [])
     if not isinstance(items, list):
@@ -353,6 +367,7 @@ __all__ = [
     "LinkFlag",
     "LinkOverride",
     "LinkPlan",
+    "RADIO_MODES",
     "add_link_flags",
     "cli_overrides",
     "describe",

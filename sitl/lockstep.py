@@ -67,7 +67,9 @@ class RadioSerializer:
     radio the network runs the rate stage here, once per transmitted frame, and the
     per-receiver links (rate removed) see the frame when its last bit is on the air.
     A frame tail-dropped here reaches nobody. This is a rate-only
-    :class:`~protocol.netem.NetemLink`, which draws no random numbers.
+    :class:`~protocol.netem.NetemLink`, which draws no random numbers. With
+    ``[links] radio = "channel"`` one serialiser serves every sender (one shared
+    channel); ``"per_link"`` leaves the rate stage on each directed link.
     """
 
     __slots__ = ("_link", "drops", "rate_bps")
@@ -241,7 +243,7 @@ class Simulation:
         self.link_overrides = dict(opt.links)
         links: dict[tuple[int, int], LinkModel] = {}
         radios: dict[tuple[int, int], RadioSerializer] = {}
-        shared: dict[tuple[int, int, int], RadioSerializer] = {}
+        shared: dict[tuple[int | None, int, int], RadioSerializer] = {}
         stripped: dict[NetemConfig, NetemConfig] = {}
         self.link_configs: dict[tuple[int, int], NetemConfig] = {}
         for a_i, a in enumerate(addrs):
@@ -254,8 +256,9 @@ class Simulation:
                     continue
                 cfg = plan.config(sysid_of(a), sysid_of(b), self.link_overrides)
                 self.link_configs[(a, b)] = cfg
-                if plan.shared_radio and cfg.rate_bps is not None:
-                    key = (a, cfg.rate_bps, cfg.limit_frames)
+                if plan.radio != "per_link" and cfg.rate_bps is not None:
+                    # per_sender: one transmit queue per sending radio; channel: one for all
+                    key = (a if plan.radio == "per_sender" else None, cfg.rate_bps, cfg.limit_frames)
                     if key not in shared:
                         shared[key] = RadioSerializer(cfg.rate_bps, cfg.limit_frames)
                     radios[(a, b)] = shared[key]

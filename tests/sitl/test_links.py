@@ -102,7 +102,7 @@ def _bad(capsys, argv) -> str:
         ("bogus = {}", "links: unknown key 'bogus'"),
         ("robot_to_robot = { reorder = 0.1 }", "links.robot_to_robot: reorder needs delay_ms > 0"),
         ("default = { rate_bps = 1.5 }", "links.default: rate_bps must be a positive whole number"),
-        ("shared_radio = 1", "links.shared_radio: expected true or false"),
+        ("radio = \"shared\"", "links.radio: expected one of per_sender, channel, per_link"),
         ("[[links.override]]\nfrom = 9\nloss = 0.1", "links.override[0].from: expected a robot sysid 1..3"),
         ("[[links.override]]\nloss = 0.1", "links.override[0]: needs 'from' and/or 'to'"),
         ("[[links.override]]\nfrom = 2\nto = 2", "links.override[0]: 'from' and 'to' are the same"),
@@ -249,10 +249,25 @@ def test_shared_radio_serialises_each_frame_once():
     sim.nodes[1].radio_in = spy  # type: ignore[method-assign]
     sim.run()
     assert times and all(t % 10_000 == 0 for t in times)  # delivered on base ticks
-    # per-link semantics are still there: shared_radio = false keeps netem's own rate stage
-    own = loads(five("[links]\nshared_radio = false\nrobot_to_robot = { rate_bps = 46080 }\n"), "r2.toml")
+    # per-link semantics are still there: radio = "per_link" keeps netem's own rate stage
+    own = loads(five("[links]\nradio = \"per_link\"\nrobot_to_robot = { rate_bps = 46080 }\n"), "r2.toml")
     sim2 = Simulation(own, RunOptions(duration_s=0.1))
     assert not sim2.net.radios and sim2.net.links[(0, 1)].config.rate_bps == 46080
+
+
+def test_one_channel_makes_the_swarm_share_its_air_time():
+    # 5 robots send ~12.7 kbit/s each: a 20 kbit/s radio per robot carries it all,
+    # one 20 kbit/s channel for the whole swarm cannot (its queue overflows).
+    links = "default = { rate_bps = 20000, limit_frames = 20 }"
+    per = Simulation(loads(five(f"[links]\n{links}\n"), "a.toml"), RunOptions(duration_s=2.0))
+    one = Simulation(loads(five(f'[links]\nradio = "channel"\n{links}\n'), "b.toml"), RunOptions(duration_s=2.0))
+    assert len({id(r) for r in per.net.radios.values()}) == 6  # 5 robots + the ground station
+    assert len({id(r) for r in one.net.radios.values()}) == 1
+    r_per, r_one = per.run(), one.run()
+    assert sum(r.drops for r in {id(r): r for r in per.net.radios.values()}.values()) == 0
+    assert r_per.link["all"]["lost"] == 0
+    drops = next(iter(one.net.radios.values())).drops
+    assert drops > 0 and r_one.link["all"]["loss"] > 0.4
 
 
 # --------------------------------------------------------------------------- firmware under degraded links
