@@ -46,6 +46,22 @@ _COV = mavlink.MAVLINK_MSG_ID_COVERAGE_STATE
 _PSET = mavlink.MAVLINK_MSG_ID_PARAM_SET
 _PREAD = mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ
 _PLIST = mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST
+_DET = mavlink.MAVLINK_MSG_ID_COVERAGE_DETECTION
+DET_SLOTS = 16  # entries of COVERAGE_DETECTION (float[16] x, y); the unpacked tuple is flat
+_DET_X = slice(1, 1 + DET_SLOTS)
+_DET_Y = slice(1 + DET_SLOTS, 1 + 2 * DET_SLOTS)
+_DET_N = 1 + 2 * DET_SLOTS
+assert mavlink.MAVLink_coverage_detection_message.array_lengths == [0, DET_SLOTS, DET_SLOTS, 0]
+_VLPN_X = wire_index(mavlink.MAVLink_local_position_ned_message, "x")  # north
+_VLPN_Y = wire_index(mavlink.MAVLink_local_position_ned_message, "y")  # east
+# SET_POSITION_TARGET_LOCAL_NED type_mask: use vx, vy, vz only (ignore position,
+# acceleration, yaw, yaw rate), as PX4 offboard and ArduPilot guided accept it.
+SETPOINT_VELOCITY_MASK = (
+    mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+)  # fmt: skip
 
 _PSET_SYS = wire_index(mavlink.MAVLink_param_set_message, "target_system")
 _PSET_ID = wire_index(mavlink.MAVLink_param_set_message, "param_id")
@@ -97,6 +113,7 @@ class FirmwareNode:
         radio_out: Callable[[bytes], None],
         params: dict[str, float] | None = None,
         boot_us: int = 0,
+        vehicle_out: Callable[[bytes], None] | None = None,
     ) -> None:
         if not 1 <= sysid <= 254:
             raise ValueError(f"sysid must be in 1..254, got {sysid}")
@@ -161,6 +178,17 @@ class FirmwareNode:
         self._tx_gpi = Encoder(self.mav, mavlink.MAVLink_global_position_int_message)
         self._tx_cov = Encoder(self.mav, mavlink.MAVLink_coverage_state_message)
         self.reader = FrameReader(wanted=_PARAM_IDS)  # the PARAM frames the comms task hands back
+        # Vehicle link (companion computer <-> autopilot): positions and detections in,
+        # velocity setpoints out, from the onboard-computer component of this system.
+        self.vehicle_out = vehicle_out
+        self.vreader = FrameReader(wanted=(_LPN, _DET))
+        self._det_in = np.zeros((DET_SLOTS, 2), dtype=F32)
+        self.vmav = self._tx_spt = None
+        if vehicle_out is not None:
+            self.vmav = endpoint(sysid, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, vehicle_out)
+            self._tx_spt = Encoder(self.vmav, mavlink.MAVLink_set_position_target_local_ned_message)
+        self.slips = 0  # set by a real-time loop: ticks started more than one period late
+        self.overruns = 0  # ... and ticks whose tasks took longer than their budget
         self.rx_counts = np.zeros(RX_COUNTS, dtype=np.int64)
         self._pending = np.zeros((8, 2), dtype=np.int64)
         self._pay = np.zeros(256, dtype=np.uint8)
@@ -189,6 +217,8 @@ class FirmwareNode:
     def _build_tasks(self) -> list[_Task]:
         """The task table. Slower tasks are phased by sysid so robots do not all talk at once."""
         tasks = [_Task("control", 1, 0, self._task_control)]
+        if self.vehicle_out is not None:
+            tasks.append(_Task("setpoint", 1, 0, self._task_setpoint))  # right after the step it carries
         for name, param, fn in (
             ("position", "COM_POS_HZ", self._task_position),
             ("global_position", "COM_GPOS_HZ", self._task_global_position),
@@ -258,6 +288,22 @@ class FirmwareNode:
         self.n_intr = n
         self.rejected_inputs += bad + len(xy) - m
         return n
+
+    def vehicle_in(self, t_us: int, data: bytes) -> None:
+        """Bytes from the vehicle link: the autopilot's LOCAL_POSITION_NED (own position)
+        and COVERAGE_DETECTION (intruders), from this robot's own system id only."""
+        for fr in self.vreader.feed(data):
+            f = fr.fields
+            if f is None or fr.sysid != self.sysid:
+                continue
+            if fr.msgid == _LPN:
+                self.set_position(t_us, f[_VLPN_Y], f[_VLPN_X])  # NED -> plane
+            else:
+                n = min(f[_DET_N], DET_SLOTS)
+                det = self._det_in
+                det[:n, 0] = f[_DET_X][:n]
+                det[:n, 1] = f[_DET_Y][:n]
+                self.set_detections(t_us, det[:n])
 
     # ----------------------------------------------------------- radio side
     def radio_in(self, t_us: int, data: bytes) -> None:
@@ -377,6 +423,14 @@ class FirmwareNode:
             self.cfg, self.state, self.cell, self.edge_src, self.scratch, self.scratch_lab, self.use, self.out,
         )  # fmt: skip
 
+    def _task_setpoint(self, t_us: int) -> None:
+        """Stream the velocity command to the autopilot (plane -> NED: vx = north, vy = east)."""
+        ux, uy = self.setpoint.tolist()
+        self._tx_spt.send(
+            self._boot_ms(t_us), 0.0, 0.0, 0.0, uy, ux, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+            SETPOINT_VELOCITY_MASK, self.sysid, mavlink.MAV_COMP_ID_AUTOPILOT1, mavlink.MAV_FRAME_LOCAL_NED,
+        )  # fmt: skip
+
     def _boot_ms(self, t_us: int) -> int:
         return ((t_us - self.boot_us) // 1000) & 0xFFFFFFFF
 
@@ -412,9 +466,13 @@ class FirmwareNode:
             self.mode,
             mavlink.MAV_STATE_ACTIVE,
         )
+        if self.vmav is not None:  # the autopilot sees its companion alive
+            self.vmav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                     mavlink.MAV_STATE_ACTIVE)  # fmt: skip
         rx = self.rx_counts
         self.mav.coverage_timing_send(
-            self._boot_ms(t_us), self.ticks & 0xFFFFFFFF, 0, 0, int(rx[RX_BAD]) & 0xFFFF, int(rx[RX_OK]) & 0xFFFF
+            self._boot_ms(t_us), self.ticks & 0xFFFFFFFF, self.slips & 0xFFFF, self.overruns & 0xFFFF,
+            int(rx[RX_BAD]) & 0xFFFF, int(rx[RX_OK]) & 0xFFFF,
         )
 
     def _task_params(self, t_us: int) -> None:

@@ -6344,6 +6344,7 @@ MAVLINK_MSG_ID_BAD_DATA = -1
 MAVLINK_MSG_ID_UNKNOWN = -2
 MAVLINK_MSG_ID_COVERAGE_STATE = 50000
 MAVLINK_MSG_ID_COVERAGE_TIMING = 50001
+MAVLINK_MSG_ID_COVERAGE_DETECTION = 50002
 MAVLINK_MSG_ID_SYS_STATUS = 1
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
 MAVLINK_MSG_ID_PING = 4
@@ -6652,6 +6653,50 @@ class MAVLink_coverage_timing_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_coverage_timing_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_coverage_detection_message(MAVLink_message):
+    """
+    Intruder detections from a robot's perception, on its vehicle
+    link, in the coverage plane (x east, y north, metres). Entry i is
+    the intruder of track id i, so each track keeps its own estimator
+    on the robot.
+    """
+
+    id = MAVLINK_MSG_ID_COVERAGE_DETECTION
+    msgname = "COVERAGE_DETECTION"
+    fieldnames = ["time_usec", "x", "y", "count"]
+    ordered_fieldnames = ["time_usec", "x", "y", "count"]
+    fieldtypes = ["uint64_t", "float", "float", "uint8_t"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {}
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "x": "m", "y": "m"}
+    native_format = bytearray(b"<QffB")
+    orders = [0, 1, 2, 3]
+    lengths = [1, 16, 16, 1]
+    array_lengths = [0, 16, 16, 0]
+    crc_extra = 253
+    unpacker = struct.Struct("<Q16f16fB")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, time_usec: int, x: Sequence[float], y: Sequence[float], count: int):
+        MAVLink_message.__init__(self, MAVLink_coverage_detection_message.id, MAVLink_coverage_detection_message.msgname)
+        self._fieldnames = MAVLink_coverage_detection_message.fieldnames
+        self._instance_field = MAVLink_coverage_detection_message.instance_field
+        self._instance_offset = MAVLink_coverage_detection_message.instance_offset
+        self.time_usec = time_usec
+        self.x = x
+        self.y = y
+        self.count = count
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.x[0], self.x[1], self.x[2], self.x[3], self.x[4], self.x[5], self.x[6], self.x[7], self.x[8], self.x[9], self.x[10], self.x[11], self.x[12], self.x[13], self.x[14], self.x[15], self.y[0], self.y[1], self.y[2], self.y[3], self.y[4], self.y[5], self.y[6], self.y[7], self.y[8], self.y[9], self.y[10], self.y[11], self.y[12], self.y[13], self.y[14], self.y[15], self.count), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_coverage_detection_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_sys_status_message(MAVLink_message):
@@ -16729,6 +16774,7 @@ setattr(MAVLink_heartbeat_message, "name", mavlink_msg_deprecated_name_property(
 mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_COVERAGE_STATE: MAVLink_coverage_state_message,
     MAVLINK_MSG_ID_COVERAGE_TIMING: MAVLink_coverage_timing_message,
+    MAVLINK_MSG_ID_COVERAGE_DETECTION: MAVLink_coverage_detection_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
     MAVLINK_MSG_ID_SYSTEM_TIME: MAVLink_system_time_message,
     MAVLINK_MSG_ID_PING: MAVLink_ping_message,
@@ -17414,6 +17460,36 @@ class MAVLink(object):
 
         """
         self.send(self.coverage_timing_encode(time_boot_ms, ticks, slips, overruns, frames_bad, frames_ok), force_mavlink1=force_mavlink1)
+
+    def coverage_detection_encode(self, time_usec: int, x: Sequence[float], y: Sequence[float], count: int) -> MAVLink_coverage_detection_message:
+        """
+        Intruder detections from a robot's perception, on its vehicle link, in
+        the coverage plane (x east, y north, metres). Entry i is the
+        intruder of track id i, so each track keeps its own estimator
+        on the robot.
+
+        time_usec                 : Timestamp of the detections (sender's clock). [us] (type:uint64_t)
+        x                         : Detected positions, x (east). [m] (type:float)
+        y                         : Detected positions, y (north). [m] (type:float)
+        count                     : Number of valid entries in x and y (0..16). (type:uint8_t)
+
+        """
+        return MAVLink_coverage_detection_message(time_usec, x, y, count)
+
+    def coverage_detection_send(self, time_usec: int, x: Sequence[float], y: Sequence[float], count: int, force_mavlink1: bool = False) -> None:
+        """
+        Intruder detections from a robot's perception, on its vehicle link, in
+        the coverage plane (x east, y north, metres). Entry i is the
+        intruder of track id i, so each track keeps its own estimator
+        on the robot.
+
+        time_usec                 : Timestamp of the detections (sender's clock). [us] (type:uint64_t)
+        x                         : Detected positions, x (east). [m] (type:float)
+        y                         : Detected positions, y (north). [m] (type:float)
+        count                     : Number of valid entries in x and y (0..16). (type:uint8_t)
+
+        """
+        self.send(self.coverage_detection_encode(time_usec, x, y, count), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """

@@ -64,5 +64,12 @@
       <field type="uint16_t" name="frames_bad">Received frames dropped for a bad CRC, bad signature or malformed header.</field>
       <field type="uint16_t" name="frames_ok">Received frames accepted (wraps).</field>
     </message>
+    <message id="50002" name="COVERAGE_DETECTION">
+      <description>Intruder detections from a robot's perception, on its vehicle link, in the coverage plane (x east, y north, metres). Entry i is the intruder of track id i, so each track keeps its own estimator on the robot.</description>
+      <field type="uint64_t" name="time_usec" units="us">Timestamp of the detections (sender's clock).</field>
+      <field type="float[16]" name="x" units="m">Detected positions, x (east).</field>
+      <field type="float[16]" name="y" units="m">Detected positions, y (north).</field>
+      <field type="uint8_t" name="count">Number of valid entries in x and y (0..16).</field>
+    </message>
   </messages>
 </mavlink>
