@@ -14,9 +14,12 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Callable, Iterable
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 from . import mavlink_swarmcov as mavlink
+
+if TYPE_CHECKING:
+    from .signing import Verifier
 
 STX = 0xFD
 HEADER_LEN = 10
@@ -127,9 +130,15 @@ class FrameReader:
     header alone, before the CRC, and counted in ``skipped`` (a robot has no use
     for its neighbours' GLOBAL_POSITION_INT). Frames of ids the dialect does not
     know cannot be checked and are counted in ``unknown``.
+
+    With a ``verifier`` (:class:`protocol.signing.Verifier`), every CRC-valid
+    frame must also pass it (signature, then timestamp); frames that fail are
+    counted in ``rejected`` (the verifier says why) and not returned. ``feed``'s
+    ``now`` is the receiver's clock as a signing timestamp.
     """
 
-    def __init__(self, wanted: Iterable[int] = (), skip_unwanted: bool = False) -> None:
+    def __init__(self, wanted: Iterable[int] = (), skip_unwanted: bool = False,
+                 verifier: Verifier | None = None) -> None:  # fmt: skip
         self._buf = bytearray()
         self._crc_extra = {mid: cls.crc_extra for mid, cls in mavlink.mavlink_map.items()}
         self._unpack = {}
@@ -142,9 +151,13 @@ class FrameReader:
         self.bytes_dropped = 0  # garbage skipped while resyncing
         self.skipped = 0  # unwanted frames dropped by header (skip_unwanted)
         self._skip = skip_unwanted
+        self.verifier = verifier
+        self.rejected = 0  # CRC-valid frames the verifier refused
+        self._now: int | None = None
 
-    def feed(self, data: bytes) -> list[Frame]:
+    def feed(self, data: bytes, now: int | None = None) -> list[Frame]:
         """Append ``data`` and return every complete valid frame now available."""
+        self._now = now
         if not self._buf and _crc16 is not None:
             fr = self._single(data)
             if fr is _SKIPPED:
@@ -187,8 +200,12 @@ class FrameReader:
                 self.frames_bad += 1
                 i += 1
                 continue
-            frames.append(self._accept(bytes(buf[i : i + flen]), msgid, plen))
+            raw = bytes(buf[i : i + flen])
             i += flen
+            if self.verifier is not None and not self.verifier.check(raw, self._now):
+                self.rejected += 1
+                continue
+            frames.append(self._accept(raw, msgid, plen))
         del buf[:i]  # what is left is the start of one incomplete frame
         return frames
 
@@ -221,4 +238,8 @@ class FrameReader:
         end = HEADER_LEN + plen
         if extra is None or _crc16(_EXTRA[extra], _crc16(data[1:end])) != data[end] | (data[end + 1] << 8):
             return None  # the general path counts it
-        return self._accept(data if type(data) is bytes else bytes(data), msgid, plen)
+        raw = data if type(data) is bytes else bytes(data)
+        if self.verifier is not None and not self.verifier.check(raw, self._now):
+            self.rejected += 1
+            return _SKIPPED
+        return self._accept(raw, msgid, plen)
