@@ -13,6 +13,12 @@ process, or on a companion computer:
 * radio side: :meth:`radio_in` (MAVLink bytes received) and the ``radio_out``
   callable given at construction (MAVLink bytes to transmit).
 
+With a ``signing`` configuration the node signs everything it sends and accepts
+only frames that pass :class:`protocol.signing.Verifier`. The compiled comms
+task has no SHA-256, so then datagrams go through a Python :class:`FrameReader`
+with the verifier, and positions and centroids reach the table through the same
+validating helpers the compiled task mirrors.
+
 The coverage plane is x east, y north (metres). MAVLink's LOCAL_POSITION_NED
 carries it as x = north = plane y, y = east = plane x.
 """
@@ -29,9 +35,13 @@ import numpy as np
 from protocol import mavlink_swarmcov as mavlink
 from protocol.codec import Encoder, FrameReader, endpoint, wire_index
 from protocol.frames import plane_to_geodetic
+from protocol.signing import SigningConfig
 
 from . import control as C
-from .comms import RX_BAD, RX_COUNTS, RX_DROPPED, RX_OK, RX_REJECTED, crc_extra_table, rx_datagram, want_table
+from .comms import (
+    RX_BAD, RX_COUNTS, RX_DROPPED, RX_OK, RX_REJECTED, RX_SKIPPED, RX_UNKNOWN, WANT_CENTROID,
+    crc_extra_table, rx_datagram, want_table,
+)  # fmt: skip
 from .geometry import cell_capacity
 from .params import INT, PARAMS, ParamError, ParamTable, param_index
 from .rafc import rafc_beta
@@ -70,6 +80,10 @@ _PREAD_SYS = wire_index(mavlink.MAVLink_param_request_read_message, "target_syst
 _PREAD_ID = wire_index(mavlink.MAVLink_param_request_read_message, "param_id")
 _PREAD_IDX = wire_index(mavlink.MAVLink_param_request_read_message, "param_index")
 _PLIST_SYS = wire_index(mavlink.MAVLink_param_request_list_message, "target_system")
+_LPN_X = wire_index(mavlink.MAVLink_local_position_ned_message, "x")  # north
+_LPN_Y = wire_index(mavlink.MAVLink_local_position_ned_message, "y")  # east
+_COV_CX = wire_index(mavlink.MAVLink_coverage_state_message, "centroid_x")
+_COV_CY = wire_index(mavlink.MAVLink_coverage_state_message, "centroid_y")
 
 _PARAM_IDS = (_PSET, _PREAD, _PLIST)
 _CRC_EXTRA = crc_extra_table()
@@ -113,6 +127,7 @@ class FirmwareNode:
         radio_out: Callable[[bytes], None],
         params: dict[str, float] | None = None,
         boot_us: int = 0,
+        signing: SigningConfig | None = None,
         vehicle_out: Callable[[bytes], None] | None = None,
     ) -> None:
         if not 1 <= sysid <= 254:
@@ -189,6 +204,12 @@ class FirmwareNode:
             self._tx_spt = Encoder(self.vmav, mavlink.MAVLink_set_position_target_local_ned_message)
         self.slips = 0  # set by a real-time loop: ticks started more than one period late
         self.overruns = 0  # ... and ticks whose tasks took longer than their budget
+        self.signing = signing
+        self.signer = self.verifier = None
+        if signing is not None:
+            self.signer = signing.attach(self.mav)
+            self.verifier = signing.verifier()
+            self.reader = FrameReader(wanted=(_LPN, _COV, *_PARAM_IDS), skip_unwanted=True, verifier=self.verifier)
         self.rx_counts = np.zeros(RX_COUNTS, dtype=np.int64)
         self._pending = np.zeros((8, 2), dtype=np.int64)
         self._pay = np.zeros(256, dtype=np.uint8)
@@ -309,6 +330,9 @@ class FirmwareNode:
     def radio_in(self, t_us: int, data: bytes) -> None:
         """One datagram from the radio. The compiled comms task copies neighbour
         positions and centroids into the table; PARAM frames come back to Python."""
+        if self.verifier is not None:
+            self._radio_in_signed(t_us, data)
+            return
         n_pend = rx_datagram(
             data, self.sysid, t_us, _CRC_EXTRA, self._want, self._slot, self.nbr_id, self.nbr_f,
             self.nbr_t, self.nbr_count, self.rx_counts, self._pending, self._pay, self._u32, self._f32,
@@ -318,6 +342,30 @@ class FirmwareNode:
             for fr in self.reader.feed(data[start : start + length]):
                 if fr.fields is not None:
                     self._param_message(fr.msgid, fr.fields)
+
+    def _radio_in_signed(self, t_us: int, data: bytes) -> None:
+        """radio_in with signing: every frame verified in Python before it is used."""
+        self.signer.at(t_us)  # PARAM answers sent from here carry this time
+        rd = self.reader
+        own = self.sysid
+        for fr in rd.feed(data, self.signing.timestamp(t_us)):
+            f = fr.fields
+            if f is None:
+                continue
+            mid = fr.msgid
+            if mid == _LPN:
+                if fr.sysid != own:
+                    self._heard_position(t_us, fr.sysid, f[_LPN_Y], f[_LPN_X])  # NED -> plane
+            elif mid == _COV:
+                if fr.sysid != own and self._want[_COV] == WANT_CENTROID:
+                    self._heard_centroid(t_us, fr.sysid, f[_COV_CX], f[_COV_CY])
+            else:
+                self._param_message(mid, f)
+        rx = self.rx_counts
+        rx[RX_OK] = rd.frames_ok
+        rx[RX_BAD] = rd.frames_bad + rd.rejected  # bad CRC or header, unsigned, badly signed, replayed
+        rx[RX_UNKNOWN] = rd.unknown
+        rx[RX_SKIPPED] = rd.skipped
 
     @property
     def n_nbr(self) -> int:
@@ -410,6 +458,8 @@ class FirmwareNode:
     def tick(self, t_us: int) -> None:
         """Run the tasks due on this base tick. Call exactly once per base period."""
         k = self.ticks
+        if self.signer is not None:
+            self.signer.at(t_us)
         for task in self._schedule[k % len(self._schedule)]:
             task.run(t_us)
         self.ticks = k + 1

@@ -6,6 +6,10 @@ statistics from MAVLink sequence numbers. When the simulator also hands it the
 truth (robot and intruder positions), it computes the true coverage error
 E_true (eq. 10) with its own geometry (:mod:`groundstation.coverage`), never
 the firmware's, so the two check each other.
+
+With a ``signing`` configuration it accepts only frames that pass
+:class:`protocol.signing.Verifier` (rejected frames are counted, never logged)
+and signs whatever it sends through :meth:`GroundStation.endpoint`.
 """
 
 from __future__ import annotations
@@ -18,7 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from protocol import mavlink_swarmcov as mavlink
-from protocol.codec import FrameReader, wire_index
+from protocol.codec import GCS_SYSID, FrameReader, endpoint, wire_index
+from protocol.signing import SigningConfig, Signer, Verifier
 
 from .coverage import coverage_error
 
@@ -80,8 +85,14 @@ class GroundStation:
     stats: dict[int, SenderStats] = field(default_factory=dict)
     reported_E: dict[int, float] = field(default_factory=dict)
     samples: list[Sample] = field(default_factory=list)
+    signing: SigningConfig | None = None
 
     def __post_init__(self) -> None:
+        self.verifier: Verifier | None = None
+        self._signers: list[Signer] = []
+        if self.signing is not None:
+            self.verifier = self.signing.verifier()
+            self.reader = FrameReader(wanted=(_COV,), verifier=self.verifier)
         # Load the compiled geometry now, so the first sample costs what every sample costs.
         m = self.mission
         coverage_error(np.zeros((1, 2)), np.zeros((1, 2)), m.domain, m.amp, m.sigma, m.base)
@@ -101,7 +112,12 @@ class GroundStation:
     def receive(self, t_us: int, data: bytes) -> None:
         """Bytes heard on the ground station's link at simulated time ``t_us``."""
         tlog = self._tlog
-        for fr in self.reader.feed(data):
+        now = None
+        if self.signing is not None:
+            now = self.signing.timestamp(t_us)
+            for s in self._signers:
+                s.at(t_us)
+        for fr in self.reader.feed(data, now):
             if tlog is not None:
                 # tlog record: 8-byte big-endian microseconds, then the raw frame. The
                 # low 2 bits are cleared: pymavlink's reader takes them as a link number.
@@ -117,6 +133,19 @@ class GroundStation:
                     self.reported_E[fr.sysid] = e
                 else:
                     self.reported_E.pop(fr.sysid, None)
+
+    def endpoint(self, out, compid: int = mavlink.MAV_COMP_ID_MISSIONPLANNER) -> mavlink.MAVLink:
+        """A sender as system 255, signed with this station's configuration when it has one.
+
+        Its signing clock follows the times given to :meth:`receive`."""
+        mav = endpoint(GCS_SYSID, compid, out)
+        if self.signing is not None:
+            self._signers.append(self.signing.attach(mav))
+        return mav
+
+    def signing_summary(self) -> dict[str, int] | None:
+        """The verifier's counters (accepted, unsigned, bad_signature, replayed, ...), or None unsigned."""
+        return None if self.verifier is None else self.verifier.counters()
 
     def E_reported(self) -> float:
         """Sum of the robots' last reported E_i (what the swarm believes)."""
