@@ -53,6 +53,16 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _signing_key(text: str) -> str:
+    from protocol.signing import SigningError, key_from_text
+
+    try:
+        key_from_text(text)
+    except SigningError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return text
+
+
 def _names(text: str) -> list[str]:
     names = [t.strip() for t in text.split(",")]
     if not names or any(not t for t in names):
@@ -85,6 +95,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", type=pathlib.Path, default=None, metavar="DIR",
                      help="output directory (default: out/SCENARIO-CONTROLLER)")  # fmt: skip
     run.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    run.add_argument("--signing-key", type=_signing_key, metavar="HEX|PASSPHRASE",
+                     help="MAVLink 2 signing on every link: 64 hex digits, or a passphrase (SHA-256)")  # fmt: skip
     sw = sub.add_parser("sweep", help="run a grid of controllers x link settings x seeds into sweep.csv")
     _add_common_args(sw)
     sw.add_argument("--controller", type=_names, metavar="NAME,...",

@@ -33,6 +33,7 @@ from groundstation.station import GroundStation
 from groundstation.station import Mission as GcsMission
 from protocol.link import LinkModel, PerfectLink
 from protocol.netem import NetemConfig, NetemLink, PartitionSchedule
+from protocol.signing import SigningConfig, SigningError
 
 from .links import sysid_of
 from .scenario import Scenario
@@ -57,6 +58,9 @@ class RunOptions:
     links: dict[str, object] = field(default_factory=dict)
     # Replaces the scenario's link models (partitions still apply): (src, dst, rng) -> model.
     link_factory: Callable[[int, int, np.random.Generator], LinkModel] | None = None
+    # MAVLink 2 signing on every link, over the scenario's [signing]: a SigningConfig,
+    # or a key as text (64 hex digits or a passphrase; the CLI's --signing-key).
+    signing: SigningConfig | str | None = None
 
 
 class RadioSerializer:
@@ -190,6 +194,7 @@ class RunResult:
     wall_s: float
     link: dict
     nodes: list[FirmwareNode]
+    signing: dict | None = None  # the ground station's verifier counters, when signed
 
     @property
     def E0(self) -> float:
@@ -271,13 +276,24 @@ class Simulation:
                 links[(a, b)] = PerfectLink() if cfg.is_perfect else NetemLink(cfg, rng)
         self.net = RadioNetwork(n, links, plan.partitions, radios)
 
+        sig = opt.signing if opt.signing is not None else sc.signing
+        if isinstance(sig, str):
+            try:
+                sig = SigningConfig.from_text(sig)
+            except SigningError as e:
+                raise ScenarioError(str(e)) from None
+        # One shared key; each party its own link id (robots their sysid, the ground station 0).
+        # Timestamps: the fixed SITL epoch plus simulated time, so signed runs repeat exactly.
+        self.signing = sig
         fm = FirmwareMission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base, sc.origin)
-        self.nodes = [FirmwareNode(i + 1, fm, self.net.sender(i), params) for i in range(n)]
+        self.nodes = [FirmwareNode(i + 1, fm, self.net.sender(i), params,
+                                   signing=None if sig is None else sig.for_link(i + 1))
+                      for i in range(n)]  # fmt: skip
         self.period_us = self.nodes[0].period_us
         self.dt = self.period_us * 1e-6
         self.vmax = float(params["CTL_VMAX"])
         self.gcs = GroundStation(GcsMission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base),
-                                 opt.out_dir)  # fmt: skip
+                                 opt.out_dir, signing=None if sig is None else sig.for_link(0))  # fmt: skip
         base_hz = self.nodes[0].base_hz
         if base_hz % sc.sample_hz:
             raise ScenarioError(f"groundstation.sample_hz={sc.sample_hz} does not divide the base rate {base_hz} Hz")
@@ -357,5 +373,5 @@ class Simulation:
             scenario=self.sc.name, controller=self.controller, seed=self.seed,
             duration_s=n_ticks * self.dt, t_s=ts[:k_sample], E_true=Et[:k_sample], E_reported=Er[:k_sample],
             robot_xy=robot_xy[:k_sample], intruder_xy=intr_xy[:k_sample], wall_s=wall,
-            link=gcs.link_summary(), nodes=nodes,
+            link=gcs.link_summary(), nodes=nodes, signing=gcs.signing_summary(),
         )  # fmt: skip

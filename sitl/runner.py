@@ -24,7 +24,7 @@ def options_from_args(a: argparse.Namespace, out_dir: pathlib.Path | None) -> Ru
     return RunOptions(
         controller=a.controller, duration_s=a.duration, seed=a.seed, out_dir=out_dir,
         noise_m=a.noise, detect_noise_m=a.detect_noise, disturbance_mps=a.disturbance,
-        params=dict(a.param), links=cli_overrides(a),
+        params=dict(a.param), links=cli_overrides(a), signing=getattr(a, "signing_key", None),
     )  # fmt: skip
 
 
@@ -72,6 +72,7 @@ def summary_of(sc: Scenario, sim: Simulation, res: RunResult) -> dict[str, Any]:
         "radio": {"partition_blocked": sim.net.blocked,
                   "tail_drops": sum(r.drops for r in {id(r): r for r in sim.net.radios.values()}.values())},
         "link": res.link,
+        "signing": res.signing,
     }
 
 

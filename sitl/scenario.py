@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from protocol.signing import SigningConfig, SigningError
+
 from .links import LinkPlan, parse_links
 from .world import Circle, Density, ScenarioError, Static, Trajectory, Waypoints, check_convex_polygon
 
@@ -44,6 +46,7 @@ class Scenario:
     params: dict[str, float] = field(default_factory=dict)  # firmware parameter overrides
     links: dict[str, Any] = field(default_factory=dict)  # the [links] table, verbatim
     link_plan: LinkPlan = field(default_factory=LinkPlan)  # ... validated (sitl/links.py)
+    signing: SigningConfig | None = None  # the [signing] table: every party signs and verifies
     source: str = ""
 
 
@@ -162,6 +165,20 @@ def _intruder(t: _Table) -> Trajectory:
     return traj
 
 
+def _signing(t: _Table) -> SigningConfig:
+    """``[signing]``: ``key`` (64 hex digits or a passphrase), ``window_s``, ``allow_unsigned`` (message names)."""
+    key = t.string("key")
+    window = t.number("window_s", 60.0, 0.0, 86400.0)
+    allow = t._get("allow_unsigned", False) or []
+    if not isinstance(allow, list) or not all(isinstance(m, str) for m in allow):
+        raise ScenarioError(f"{t.where}.allow_unsigned: expected a list of message names, e.g. [\"RADIO_STATUS\"]")
+    t.done()
+    try:
+        return SigningConfig.from_text(key, allow_unsigned=allow, window_s=window)
+    except SigningError as e:
+        raise ScenarioError(f"{t.where}: {e}") from None
+
+
 def parse(data: dict, source: str = "<scenario>") -> Scenario:
     """Validate a scenario mapping (the parsed TOML) into a :class:`Scenario`."""
     top = _Table(data, source)
@@ -217,6 +234,9 @@ def parse(data: dict, source: str = "<scenario>") -> Scenario:
         for k in fw.data:
             sc.params[k] = fw.number(k)
         fw.done()
+    sig = top.table("signing")
+    if sig is not None:
+        sc.signing = _signing(sig)
     links = top._get("links", False)
     if links is not None:
         sc.link_plan = parse_links(links, source, len(robots))
