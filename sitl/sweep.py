@@ -215,7 +215,7 @@ class Progress:
 
     def _line(self) -> str:
         frac = self.done / self.total if self.total else 1.0
-        fill = int(round(frac * self.width))
+        fill = round(frac * self.width)
         bar = "#" * fill + "." * (self.width - fill)
         rate = ""
         ran = self.done - self.start_done
@@ -248,7 +248,7 @@ class Progress:
 
 
 def _hms(s: float) -> str:
-    s = int(round(s))
+    s = round(s)
     return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
 
 

@@ -19,7 +19,6 @@ from protocol.netem import NetemConfig
 from sitl.cli import main
 from sitl.lockstep import GCS, RunOptions, Simulation
 from sitl.scenario import load, loads
-from sitl.world import ScenarioError
 
 Z = 5.0
 

@@ -101,7 +101,7 @@ def test_an_interrupted_sweep_keeps_its_rows_and_resumes(tmp_path):
         f.write("lloyd,0.4,,2,1.2")
     res = run_sweep(spec, out, workers=2, progress=False, figures=False)
     assert res.skipped == 2 and res.ran == 4
-    header, rows = _rows(out / "sweep.csv")
+    _header, rows = _rows(out / "sweep.csv")
     keys = [_key(r) for r in rows]
     assert len(keys) == 6 and len(set(keys)) == 6  # every row once
     assert {(r["loss"], r["seed"]) for r in rows} == {(lo, s) for lo in ("0", "0.2", "0.4") for s in ("1", "2")}
