@@ -38,23 +38,43 @@ TRUTH_COLUMNS = ("t_s", "kind", "id", "x_m", "y_m")
 
 @dataclass
 class SenderStats:
-    """Frames heard from one MAVLink system, and those its sequence numbers say were lost."""
+    """Frames heard from one MAVLink system, and those its sequence numbers say were lost.
+
+    A gap in the 8-bit sequence counts the skipped numbers as lost; a frame that
+    arrives late (at most 127 behind the newest) and fills such a gap takes its
+    loss back and counts as reordered, so jitter and reordering are not loss.
+    """
 
     received: int = 0
     lost: int = 0
     duplicates: int = 0
+    reordered: int = 0
     last_seq: int = -1
+    missing: set[int] = field(default_factory=set)
 
     def update(self, seq: int) -> None:
         self.received += 1
-        if self.last_seq >= 0:
-            gap = (seq - self.last_seq) & 0xFF
-            if gap == 0:
-                self.duplicates += 1
-                return
-            if gap < 128:  # a larger jump backwards is a late (reordered) frame
-                self.lost += gap - 1
-        self.last_seq = seq
+        last = self.last_seq
+        if last < 0:
+            self.last_seq = seq
+            return
+        gap = (seq - last) & 0xFF
+        if gap == 0:
+            self.duplicates += 1
+        elif gap < 128:
+            missing = self.missing
+            for k in range(1, gap + 1):
+                missing.discard((last + k) & 0xFF)  # numbers reused since they went missing
+            for k in range(1, gap):
+                missing.add((last + k) & 0xFF)
+            self.lost += gap - 1
+            self.last_seq = seq
+        elif seq in self.missing:  # late: it was counted lost
+            self.missing.discard(seq)
+            self.lost -= 1
+            self.reordered += 1
+        else:
+            self.duplicates += 1  # late and already seen
 
 
 @dataclass
@@ -176,6 +196,7 @@ class GroundStation:
             lost += st.lost
             total = st.received + st.lost
             out[str(sysid)] = {"received": st.received, "lost": st.lost, "duplicates": st.duplicates,
+                               "reordered": st.reordered,
                                "loss": st.lost / total if total else 0.0}  # fmt: skip
         out["all"] = {"received": rx, "lost": lost, "loss": lost / (rx + lost) if rx + lost else 0.0,
                       "crc_bad": self.reader.frames_bad, "unknown": self.reader.unknown}  # fmt: skip

@@ -70,3 +70,17 @@ def test_mavlogdump_prints_the_positions(tlog):
     assert p.returncode == 0, p.stderr[-500:]
     lines = [ln for ln in p.stdout.splitlines() if "LOCAL_POSITION_NED" in ln]
     assert len(lines) >= 5 * 2 * 20 * 0.9  # 5 robots, 2 s, 20 Hz
+
+
+def test_sequence_statistics_tell_loss_from_reordering_and_duplicates():
+    from groundstation.station import SenderStats
+
+    st = SenderStats()
+    for seq in [0, 1, 3, 2, 4, 4, 7, 8, 5]:  # 2 late, 4 doubled, 5 late, 6 lost
+        st.update(seq)
+    assert (st.received, st.lost, st.reordered, st.duplicates) == (9, 1, 2, 1)
+    st = SenderStats()
+    for k in range(600):  # wrap-around with every tenth frame lost
+        if k % 10:
+            st.update(k & 0xFF)
+    assert st.lost == 59 and st.reordered == 0 and st.duplicates == 0
