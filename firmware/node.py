@@ -224,6 +224,7 @@ class FirmwareNode:
         self._schedule = [[t for t in self._tasks if k % t.div == t.phase] for k in range(period)]
         self.set_detections(boot_us, np.zeros((0, 2)))  # loads the tracker kernel now, too
         self._task_control(boot_us)  # loads the compiled kernels now, not in the first real step
+        self.radio_in(boot_us, b"")  # ... and the comms task, not at the first datagram
         self.out[:] = 0.0
         self.state[:] = 0.0
         self.flags = 0

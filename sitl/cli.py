@@ -15,6 +15,9 @@ import sys
 from firmware.params import ParamError
 
 from .links import LINK_FLAGS, add_link_flags
+from .cli_realtime import COMMANDS as _RT_COMMANDS
+from .cli_realtime import USAGE_ERRORS as _RT_USAGE_ERRORS
+from .cli_realtime import add_parsers as _add_realtime_parsers
 from .sweep import SweepError
 from .world import ScenarioError
 
@@ -119,6 +122,9 @@ def build_parser() -> argparse.ArgumentParser:
     pp = sub.add_parser("paper", help="rerun the paper's scenarios and write its figures and paper.md")
     pp.add_argument("--out", type=pathlib.Path, default=pathlib.Path("out/paper"), metavar="DIR")
     pp.add_argument("--duration", type=_finite_float, default=10.0, help="simulated seconds per run")
+    run.add_argument("--record", type=pathlib.Path, metavar="DIR",
+                     help="record every robot's inputs and outputs to DIR/robot-N.swcrec (swarmcov replay)")  # fmt: skip
+    _add_realtime_parsers(sub, _add_run_args, _finite_float)
     return ap
 
 
@@ -196,7 +202,7 @@ def _cmd_scenarios(a: argparse.Namespace) -> int:
 
 
 _COMMANDS = {"run": _cmd_run, "sweep": _cmd_sweep, "bench": _cmd_bench, "scenarios": _cmd_scenarios,
-             "paper": _cmd_paper}
+             "paper": _cmd_paper, **_RT_COMMANDS}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -206,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(e.code or 0)
     try:
         return _COMMANDS[a.cmd](a)
-    except (ScenarioError, ParamError, SweepError) as e:
+    except (ScenarioError, ParamError, SweepError, *_RT_USAGE_ERRORS) as e:
         print(f"swarmcov: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -29,6 +29,7 @@ import numpy as np
 from firmware.control import MODE_NAMES
 from firmware.node import FirmwareNode
 from firmware.node import Mission as FirmwareMission
+from firmware.record import RecordingNode
 from groundstation.station import GroundStation
 from groundstation.station import Mission as GcsMission
 from protocol.link import LinkModel, PerfectLink
@@ -61,6 +62,12 @@ class RunOptions:
     # MAVLink 2 signing on every link, over the scenario's [signing]: a SigningConfig,
     # or a key as text (64 hex digits or a passphrase; the CLI's --signing-key).
     signing: SigningConfig | str | None = None
+    # Record every robot's inputs and outputs to DIR/robot-N.swcrec (``swarmcov replay``).
+    record_dir: pathlib.Path | None = None
+
+
+def _discard(data: bytes) -> None:
+    """A vehicle link nobody listens to (lockstep moves the vehicle from ``setpoint``)."""
 
 
 class RadioSerializer:
@@ -116,6 +123,9 @@ class RadioNetwork:
         self.links = links
         self.now_us = 0
         self._heap: list[tuple[int, int, int, bytes]] = []
+        # Deliveries of perfect links (due at their send time, unchanged) skip the heap:
+        # they are appended in send order, which is also (time, count) order.
+        self._instant: list[tuple[int, int, int, bytes]] = []
         self._count = 0
         self.positions = np.zeros((n, 2))  # true positions, for distance-dependent links
         self.partitions = partitions if partitions is not None and partitions.windows else None
@@ -131,7 +141,8 @@ class RadioNetwork:
                     continue
                 radio = self.radios.get((src, dst))
                 g = groups.setdefault(id(radio), (radio, []))
-                g[1].append((dst, links[(src, dst)], sysid_of(dst)))
+                link = links[(src, dst)]
+                g[1].append((dst, link, sysid_of(dst), isinstance(link, PerfectLink)))
             self._groups[src] = list(groups.values())
 
     def sender(self, src: int) -> Callable[[bytes], None]:
@@ -151,15 +162,20 @@ class RadioNetwork:
         heap = self._heap
         part = self.partitions
         s_sys = sysid_of(src)
+        instant = self._instant
         for radio, targets in self._groups[src]:
             t_air = t
             if radio is not None:
                 t_air = radio.send(t, frame)
                 if t_air is None:
                     continue
-            for dst, link, d_sys in targets:
+            for dst, link, d_sys, perfect in targets:
                 if part is not None and part.blocked(t, s_sys, d_sys):
                     self.blocked += 1
+                    continue
+                if perfect and t_air == t:
+                    self._count += 1
+                    instant.append((t, self._count, dst, frame))
                     continue
                 dist = self._distance(src, dst) if link.uses_distance else 0.0
                 for t_del, data in link.transmit(t_air, frame, dist):
@@ -169,14 +185,38 @@ class RadioNetwork:
     def due(self, t_us: int) -> dict[int, list[bytes]]:
         """Pop the deliveries due at or before ``t_us``: destination -> datagrams in arrival order."""
         heap = self._heap
+        inst = self._instant
         out: dict[int, list[bytes]] = {}
-        while heap and heap[0][0] <= t_us:
-            _, _, dst, data = heapq.heappop(heap)
+        if not heap or heap[0][0] > t_us:  # only perfect links due: already in order
+            for _, _, dst, data in inst:
+                got = out.get(dst)
+                if got is None:
+                    out[dst] = [data]
+                else:
+                    got.append(data)
+            inst.clear()
+            return out
+        i = 0
+        n_inst = len(inst)
+        while True:  # merge the heap and the instant list in (time, count) order
+            take_heap = heap and heap[0][0] <= t_us
+            take_inst = i < n_inst and inst[i][0] <= t_us
+            if take_heap and take_inst:
+                take_inst = inst[i][:2] < heap[0][:2]
+                take_heap = not take_inst
+            if take_inst:
+                _, _, dst, data = inst[i]
+                i += 1
+            elif take_heap:
+                _, _, dst, data = heapq.heappop(heap)
+            else:
+                break
             got = out.get(dst)
             if got is None:
                 out[dst] = [data]
             else:
                 got.append(data)
+        del inst[:i]
         return out
 
 
@@ -289,6 +329,13 @@ class Simulation:
         self.nodes = [FirmwareNode(i + 1, fm, self.net.sender(i), params,
                                    signing=None if sig is None else sig.for_link(i + 1))
                       for i in range(n)]  # fmt: skip
+        if opt.record_dir is not None:
+            if getattr(self, "signing", None) is not None:
+                raise ScenarioError("--record: recordings of signed runs are not supported (the key is not recorded)")
+            opt.record_dir.mkdir(parents=True, exist_ok=True)
+            self.nodes = [RecordingNode(opt.record_dir / f"robot-{i + 1}.swcrec", i + 1, fm, self.net.sender(i),
+                                        params, vehicle_out=_discard, meta={"scenario": sc.name, "seed": self.seed})
+                          for i in range(n)]  # fmt: skip  # the setpoint stream is recorded and replayed too
         self.period_us = self.nodes[0].period_us
         self.dt = self.period_us * 1e-6
         self.vmax = float(params["CTL_VMAX"])
@@ -369,6 +416,9 @@ class Simulation:
         wall = time.perf_counter() - wall0
         self.z = z
         gcs.close()
+        for node in nodes:
+            if isinstance(node, RecordingNode):
+                node.close()
         return RunResult(
             scenario=self.sc.name, controller=self.controller, seed=self.seed,
             duration_s=n_ticks * self.dt, t_s=ts[:k_sample], E_true=Et[:k_sample], E_reported=Er[:k_sample],

@@ -25,6 +25,7 @@ def options_from_args(a: argparse.Namespace, out_dir: pathlib.Path | None) -> Ru
         controller=a.controller, duration_s=a.duration, seed=a.seed, out_dir=out_dir,
         noise_m=a.noise, detect_noise_m=a.detect_noise, disturbance_mps=a.disturbance,
         params=dict(a.param), links=cli_overrides(a), signing=getattr(a, "signing_key", None),
+        record_dir=getattr(a, "record", None),
     )  # fmt: skip
 
 

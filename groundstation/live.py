@@ -1,0 +1,132 @@
+"""The ground station as its own program: listen to a live swarm, write what ``swarmcov run`` writes.
+
+It hears only MAVLink: every frame goes to ``telemetry.tlog`` (µs since the program
+started), the robots' reported E_i are summed into ``E_reported``, and at
+``sample_hz`` the ground station evaluates eq. (10) with its own geometry at the
+positions the robots report (COVERAGE_STATE ``pos_x``/``pos_y``, the estimate each
+control step used). Without the simulator there is no truth: the ``E_true`` column
+of ``coverage.csv`` is that *E from reported positions*. Intruders are not on the
+radio, so its density is the background of eq. (47) (``base``, no intruder
+Gaussians) unless intruder positions are given. The reported positions are written
+to ``positions.csv`` (the ``truth.csv`` columns), and figures like ``swarmcov run``'s.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from protocol import mavlink_swarmcov as mavlink
+from protocol.codec import FrameReader, wire_index
+from protocol.transport import open_link
+
+from .station import GroundStation, Mission
+
+_COV = mavlink.MAVLINK_MSG_ID_COVERAGE_STATE
+_COV_X = wire_index(mavlink.MAVLink_coverage_state_message, "pos_x")
+_COV_Y = wire_index(mavlink.MAVLink_coverage_state_message, "pos_y")
+_HB = mavlink.MAVLINK_MSG_ID_HEARTBEAT
+_MAX_SYSID = 250  # robots; 255 and other ground stations are not drawn
+
+
+def run_gcs(
+    listen: str,
+    out_dir: pathlib.Path,
+    mission: Mission,
+    duration_s: float | None = None,
+    sample_hz: int = 10,
+    figures: bool = True,
+    title: str = "live swarm",
+    stop: Callable[[], bool] | None = None,
+) -> dict:
+    """Collect until ``duration_s`` has passed (or ``stop()``); write the outputs; return the summary."""
+    link = open_link(listen)
+    gs = GroundStation(mission, out_dir)
+    reader = FrameReader(wanted=(_COV,))
+    pos: dict[int, tuple[float, float]] = {}
+    heartbeats: dict[int, int] = {}
+    t_s_list: list[float] = []
+    rows: list[dict[int, tuple[float, float]]] = []
+    E_true: list[float] = []
+    E_rep: list[float] = []
+    period_us = 1_000_000 // sample_hz
+    t0 = time.monotonic_ns() // 1000
+    end = None if duration_s is None else t0 + round(duration_s * 1e6)
+    k = 0
+    wall0 = time.perf_counter()
+    try:
+        while not (stop is not None and stop()):
+            now = time.monotonic_ns() // 1000
+            if end is not None and now >= end:
+                break
+            for data in link.recv_all():
+                t = time.monotonic_ns() // 1000 - t0
+                gs.receive(t, data)
+                for fr in reader.feed(data):
+                    if fr.sysid > _MAX_SYSID:
+                        continue
+                    if fr.msgid == _HB:
+                        heartbeats[fr.sysid] = heartbeats.get(fr.sysid, 0) + 1
+                    elif fr.msgid == _COV and fr.fields is not None:
+                        x, y = fr.fields[_COV_X], fr.fields[_COV_Y]
+                        if math.isfinite(x) and math.isfinite(y):
+                            pos[fr.sysid] = (x, y)
+            if now - t0 >= k * period_us:
+                t_s = k * period_us * 1e-6
+                ids = sorted(pos)
+                xy = np.array([pos[i] for i in ids], dtype=float).reshape(-1, 2)
+                if len(ids):
+                    s = gs.sample(t_s, xy, np.zeros((0, 2)))  # coverage.csv row (E from reported positions)
+                    E_true.append(s.E_true)
+                else:
+                    E_true.append(math.nan)
+                E_rep.append(gs.E_reported())
+                t_s_list.append(t_s)
+                rows.append(dict(pos))
+                k += 1
+            time.sleep(0.001)
+    finally:
+        gs.close()
+        link.close()
+    truth = out_dir / "truth.csv"
+    if truth.exists():
+        truth.replace(out_dir / "positions.csv")
+    ids = sorted({i for r in rows for i in r})
+    T = len(rows)
+    robot_xy = np.full((T, len(ids), 2), np.nan)
+    for t, r in enumerate(rows):
+        for j, i in enumerate(ids):
+            if i in r:
+                robot_xy[t, j] = r[i]
+    ts = np.array(t_s_list)
+    Et, Er = np.array(E_true), np.array(E_rep)
+    link_stats = gs.link_summary()
+    finite = Et[np.isfinite(Et)]
+    summary = {
+        "listen": listen, "duration_s": float(ts[-1]) if T else 0.0, "robots": ids,
+        "heartbeats": {str(i): heartbeats[i] for i in sorted(heartbeats)},
+        "E_from_reported_positions": "E_true column: eq. (10) at the reported positions, intruders unknown",
+        "E_first": float(finite[0]) if len(finite) else None, "E_final": float(finite[-1]) if len(finite) else None,
+        "E_reported_final": float(Er[-1]) if T else None, "wall_s": time.perf_counter() - wall0,
+        "link": link_stats,
+    }  # fmt: skip
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if figures and T and ids:
+        from . import figures as fig
+
+        d = out_dir / "figures"
+        d.mkdir(parents=True, exist_ok=True)
+        snaps = [t for t in (0.0, 0.2, 1.0, 3.0, 6.0, 10.0) if t <= ts[-1]] or [float(ts[-1])]
+        if snaps[-1] < ts[-1]:
+            snaps.append(float(ts[-1]))
+        fig.plot_snapshots(d / "snapshots.png", mission.domain, ts, robot_xy, np.zeros((T, 0, 2)), snaps, title)
+        fig.plot_error(d / "coverage_error.png", {"E (reported positions)": (ts, Et), "E_reported": (ts, Er)},
+                       None, None, f"{title}: coverage error")  # fmt: skip
+        per = {int(s): (v["received"], v["lost"]) for s, v in link_stats.items() if s != "all"}
+        fig.plot_link_stats(d / "link_loss.png", per)
+    return summary

@@ -1,0 +1,241 @@
+"""The real-time subcommands of ``swarmcov``: firmware, sitl, gcs, replay.
+
+``swarmcov firmware`` is one robot as it runs on a companion computer;
+``swarmcov sitl SCENARIO --realtime`` the world on the wall clock (robots in this
+process or, with ``--processes``, as ``swarmcov firmware`` processes);
+``swarmcov gcs`` the ground station listening to a live swarm; ``swarmcov replay``
+re-runs a firmware on its recording and checks every byte it sends.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import signal
+import sys
+import tomllib
+from collections.abc import Callable
+
+from firmware.params import ParamError
+
+from .world import ScenarioError
+
+
+class UsageError(ValueError):
+    """Bad input to a real-time command (an unusable recording or connection string)."""
+
+
+#: Errors of these commands that are bad input: one line, exit status 2.
+USAGE_ERRORS: tuple[type[Exception], ...] = (UsageError,)
+
+
+def _usage_errors(cmd: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """Turn the lazily imported modules' input errors into :class:`UsageError`."""
+
+    def run(a: argparse.Namespace) -> int:
+        from firmware.record import RecordingError
+        from protocol.transport import TransportError
+
+        try:
+            return cmd(a)
+        except (RecordingError, TransportError) as e:
+            raise UsageError(str(e)) from None
+
+    return run
+
+
+def _sysid(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if not 1 <= v <= 250:
+        raise argparse.ArgumentTypeError(f"sysid must be in 1..250, got {v}")
+    return v
+
+
+def _port_offset(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if not 0 <= v <= 50000:
+        raise argparse.ArgumentTypeError(f"port offset must be in 0..50000, got {v}")
+    return v
+
+
+def add_parsers(sub, add_run_args: Callable, finite_float: Callable) -> None:
+    """Add the real-time subcommands to the ``swarmcov`` subparsers."""
+    fw = sub.add_parser("firmware", help="run one robot in real time on a vehicle link and a radio link")
+    fw.add_argument("--sysid", type=_sysid, required=True, help="MAVLink system id of this robot (1..250)")
+    fw.add_argument("--vehicle", required=True, metavar="URL",
+                    help="link to the autopilot or simulator (udpin:, udpout:, tcp:, tcpin:, serial device)")  # fmt: skip
+    fw.add_argument("--radio", required=True, metavar="URL", help="link to the swarm radio and ground station")
+    fw.add_argument("--mission", required=True, metavar="SCENARIO|FILE",
+                    help="domain Q, density and origin: a scenario name or TOML file, or a mission JSON file")  # fmt: skip
+    fw.add_argument("--params", type=pathlib.Path, metavar="FILE",
+                    help="parameter overrides, NAME = value (TOML) or {\"NAME\": value} (JSON)")  # fmt: skip
+    fw.add_argument("--duration", type=finite_float, metavar="SECONDS", help="stop after this long")
+    fw.add_argument("--record", type=pathlib.Path, metavar="FILE", help="record inputs and outputs for replay")
+    fw.add_argument("--stats", action="store_true", help="print the loop statistics as JSON at exit")
+
+    st = sub.add_parser("sitl", help="run a scenario on the wall clock over real UDP sockets")
+    add_run_args(st)
+    st.add_argument("--realtime", action="store_true", help="wall-clock world, robots on real sockets")
+    st.add_argument("--processes", action="store_true", help="every robot a `swarmcov firmware` process")
+    st.add_argument("--port-offset", type=_port_offset, default=0, metavar="K",
+                    help="add K to every public port (ground station 14550, API 14540+i)")  # fmt: skip
+    st.add_argument("--out", type=pathlib.Path, default=None, metavar="DIR",
+                    help="output directory (default: out/SCENARIO-CONTROLLER-realtime)")  # fmt: skip
+    st.add_argument("--record", type=pathlib.Path, metavar="DIR", help="record every robot to DIR/robot-N.swcrec")
+    st.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+
+    g = sub.add_parser("gcs", help="ground station: listen to a live swarm, write tlog, coverage.csv, figures")
+    g.add_argument("--listen", default="udpin:0.0.0.0:14550", metavar="URL",
+                   help="where to listen (default udpin:0.0.0.0:14550)")  # fmt: skip
+    g.add_argument("--out", type=pathlib.Path, required=True, metavar="DIR")
+    g.add_argument("--scenario", required=True, metavar="NAME|FILE", help="the swarm's scenario: Q and density")
+    g.add_argument("--duration", type=finite_float, metavar="SECONDS", help="stop after this long (default: Ctrl-C)")
+    g.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+
+    rp = sub.add_parser("replay", help="re-run a recorded firmware and check every byte it sends")
+    rp.add_argument("file", type=pathlib.Path, metavar="FILE")
+
+
+def _load_mission(text: str):
+    from firmware.node import Mission
+
+    from .scenario import load
+
+    p = pathlib.Path(text)
+    if p.suffix == ".json":
+        try:
+            d = json.loads(p.read_text())
+            import numpy as np
+
+            return Mission(np.array(d["domain"], dtype=float), float(d.get("amp", 0.64)),
+                           float(d.get("sigma", 0.5)), float(d.get("base", 1.0)),
+                           tuple(d.get("origin", Mission.origin)))  # fmt: skip
+        except OSError as e:
+            raise ScenarioError(f"{p}: {e.strerror or e}") from None
+        except (ValueError, KeyError, TypeError) as e:
+            raise ScenarioError(f"{p}: bad mission file ({e})") from None
+    sc = load(text)
+    return Mission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base, sc.origin)
+
+
+def _load_params(path: pathlib.Path | None) -> dict[str, float]:
+    if path is None:
+        return {}
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise ParamError(f"{path}: {e.strerror or e}") from None
+    try:
+        d = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
+    except (ValueError, tomllib.TOMLDecodeError) as e:
+        raise ParamError(f"{path}: {e}") from None
+    if not isinstance(d, dict) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                          for v in d.values()):  # fmt: skip
+        raise ParamError(f"{path}: expected NAME = number entries")
+    return {str(k).upper(): float(v) for k, v in d.items()}
+
+
+def cmd_firmware(a: argparse.Namespace) -> int:
+    from firmware.runtime import FirmwareRuntime
+    from protocol.transport import open_link
+
+    mission = _load_mission(a.mission)
+    params = _load_params(a.params)
+    stopping = [False]
+
+    def _stop(signum, frame) -> None:  # SIGTERM from a simulator or a service manager: finish the tick
+        stopping[0] = True
+
+    signal.signal(signal.SIGTERM, _stop)
+    vehicle = open_link(a.vehicle)
+    try:
+        radio = open_link(a.radio)
+    except Exception:
+        vehicle.close()
+        raise
+    try:
+        rt = FirmwareRuntime(a.sysid, mission, vehicle, radio, params, record=a.record)
+    except Exception:
+        vehicle.close()
+        radio.close()
+        raise
+    try:
+        stats = rt.run(a.duration, stop=lambda: stopping[0])
+    except KeyboardInterrupt:
+        stats = rt.stats
+    finally:
+        rt.close()
+    if a.stats:
+        print(json.dumps({"sysid": a.sysid, **stats.as_dict()}), flush=True)
+    return 0
+
+
+def cmd_sitl(a: argparse.Namespace) -> int:
+    from .runner import options_from_args
+    from .scenario import load
+
+    sc = load(a.scenario)
+    if not a.realtime:
+        if a.processes:
+            raise ScenarioError("--processes needs --realtime")
+        from .runner import run_and_write
+
+        out = a.out or pathlib.Path("out") / f"{sc.name}-{a.controller or sc.controller}"
+        s = run_and_write(sc, out, a, figures=not a.no_figures)
+        print(f"{s['scenario']} {s['controller']}: E0={s['E0']:.4g} E_final={s['E_final']:.4g} -> {out}")
+        return 0
+    from .realtime import RealtimeError, RealtimeOptions, run_realtime
+
+    out = a.out or pathlib.Path("out") / f"{sc.name}-{a.controller or sc.controller}-realtime"
+    opt = options_from_args(a, out)
+    opt.record_dir = None  # the real-time robots record themselves
+    rt = RealtimeOptions(processes=a.processes, port_offset=a.port_offset, record_dir=a.record)
+    try:
+        s = run_realtime(sc, out, opt, rt, figures=not a.no_figures)
+    except RealtimeError as e:  # a firmware failed or never started: the swarm was stopped
+        print(f"swarmcov: error: {e}", file=sys.stderr)
+        return 1
+    r = s["realtime"]
+    loops = r["firmware_loops"].values()
+    slips = sum(v.get("slips", 0) for v in loops)
+    overruns = sum(v.get("overruns", 0) for v in loops)
+    print(f"{s['scenario']} {s['controller']} real time ({r['mode']}): E0={s['E0']:.4g} "
+          f"E_final={s['E_final']:.4g} over {s['duration_s']:g} s; firmware slips {slips}, overruns {overruns}, "
+          f"world slips {r['world_loop']['slips']}; ground station port {r['ports']['gcs']} -> {out}")  # fmt: skip
+    return 0
+
+
+def cmd_gcs(a: argparse.Namespace) -> int:
+    from groundstation.live import run_gcs
+    from groundstation.station import Mission
+
+    from .scenario import load
+
+    sc = load(a.scenario)
+    mission = Mission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base)
+    try:
+        s = run_gcs(a.listen, a.out, mission, a.duration, sc.sample_hz, figures=not a.no_figures,
+                    title=f"{sc.name.upper()} live")  # fmt: skip
+    except KeyboardInterrupt:
+        return 130
+    print(f"gcs: {len(s['robots'])} robots heard over {s['duration_s']:g} s -> {a.out}")
+    return 0
+
+
+def cmd_replay(a: argparse.Namespace) -> int:
+    from firmware.record import load, replay
+
+    res = replay(load(a.file))
+    print(res.message, file=sys.stdout if res.match else sys.stderr)
+    return 0 if res.match else 1
+
+
+COMMANDS = {name: _usage_errors(cmd) for name, cmd in
+            (("firmware", cmd_firmware), ("sitl", cmd_sitl), ("gcs", cmd_gcs), ("replay", cmd_replay))}

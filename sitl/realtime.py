@@ -1,0 +1,457 @@
+"""Real-time SITL: the lockstep world on the wall clock, robots on real UDP sockets.
+
+One thread runs the world: vehicles (eq. 1) and intruders at the firmware's base
+rate, an autopilot-like vehicle link per robot (LOCAL_POSITION_NED and
+COVERAGE_DETECTION out, SET_POSITION_TARGET_LOCAL_NED in), and a radio hub that
+forwards real datagrams between robots and to the ground station through the
+scenario's link models (the lockstep :class:`~sitl.lockstep.RadioNetwork`, timed in
+wall-clock microseconds since the start). The robots are either
+:class:`~firmware.runtime.FirmwareRuntime` instances stepped by the same thread
+(in-process endpoints, still on their own sockets) or ``swarmcov firmware``
+processes, one per robot, started and stopped here.
+
+Public ports (PX4 multi-vehicle convention, all shifted by ``port_offset``): the hub
+sends every robot's frames, after the robot-to-ground links, to UDP 14550, where a
+ground station (QGroundControl, MAVSDK, ``swarmcov gcs``) listens; robot ``i``
+(0-based, sysid i + 1) is also mirrored, without a link model, to its API port
+14540 + i (14550 is skipped: robot 10 is on 14551). What a client sends back to
+those ports reaches the robots (from 14550 through the ground-to-robot links, as a
+broadcast; from an API port to that robot alone). The hub's own sockets are
+ephemeral, so a client can bind the public ports and two swarms with different
+offsets never meet.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import pathlib
+import selectors
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from firmware.node import DET_SLOTS
+from firmware.node import Mission as FirmwareMission
+from firmware.runtime import FirmwareRuntime, LoopStats, monotonic_us
+from protocol import mavlink_swarmcov as mavlink
+from protocol.codec import FrameReader, endpoint, wire_index
+from protocol.transport import open_link
+
+from .lockstep import GCS, RunOptions, RunResult, Simulation, _controller_mode
+from .scenario import Scenario
+from .world import ScenarioError
+
+GCS_PORT = 14550
+API_PORT = 14540
+LOCALHOST = "127.0.0.1"
+SETPOINT_TIMEOUT_US = 500_000  # a vehicle whose setpoint stream stops this long holds still (offboard loss)
+STARTUP_TIMEOUT_S = 90.0  # firmware processes must stream setpoints within this
+
+_SPT = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
+_SPT_VX = wire_index(mavlink.MAVLink_set_position_target_local_ned_message, "vx")  # north
+_SPT_VY = wire_index(mavlink.MAVLink_set_position_target_local_ned_message, "vy")  # east
+_SPT_MASK = wire_index(mavlink.MAVLink_set_position_target_local_ned_message, "type_mask")
+_SPT_FRAME = wire_index(mavlink.MAVLink_set_position_target_local_ned_message, "coordinate_frame")
+_SPT_TSYS = wire_index(mavlink.MAVLink_set_position_target_local_ned_message, "target_system")
+_VEL_IGNORED = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE)
+
+
+class RealtimeError(RuntimeError):
+    """The real-time run could not start or a firmware failed; the message says which."""
+
+
+def api_port(index: int, offset: int = 0) -> int:
+    """API port of robot ``index`` (0-based): 14540 + index, skipping the ground station's 14550."""
+    p = API_PORT + index
+    return (p + 1 if p >= GCS_PORT else p) + offset
+
+
+def gcs_port(offset: int = 0) -> int:
+    return GCS_PORT + offset
+
+
+@dataclass
+class RealtimeOptions:
+    processes: bool = False
+    port_offset: int = 0
+    record_dir: pathlib.Path | None = None  # one recording per robot: robot-N.swcrec
+    startup_timeout_s: float = STARTUP_TIMEOUT_S
+    extra: dict = field(default_factory=dict)
+
+
+def _udp(bind_host: str = LOCALHOST) -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind((bind_host, 0))
+    s.setblocking(False)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+    return s
+
+
+def _drain(sock: socket.socket) -> list[tuple[bytes, tuple]]:
+    out = []
+    while True:
+        try:
+            out.append(sock.recvfrom(65535))
+        except (BlockingIOError, InterruptedError):
+            return out
+        except OSError:  # ICMP errors of an earlier send (nobody listening): ignore
+            continue
+
+
+def _send(sock: socket.socket, data: bytes, addr: tuple | None) -> None:
+    if addr is None:
+        return
+    try:
+        sock.sendto(data, addr)
+    except OSError:  # nobody listening, buffer full: a radio drops it too
+        pass
+
+
+class _Vehicle:
+    """The autopilot end of one robot's vehicle link."""
+
+    def __init__(self, sysid: int) -> None:
+        self.sysid = sysid
+        self.sock = _udp()
+        self.port = self.sock.getsockname()[1]
+        self.addr: tuple | None = None  # the firmware's address, learnt from its first frame
+        self.reader = FrameReader(wanted=(_SPT,))
+        self._out: list[bytes] = []
+        self.ap = endpoint(sysid, mavlink.MAV_COMP_ID_AUTOPILOT1, self._out.append)
+        self.cam = endpoint(sysid, mavlink.MAV_COMP_ID_CAMERA, self._out.append)
+        self.u = np.zeros(2)
+        self.t_setpoint_us = -(2**62)
+        self.setpoints = 0
+        self.refused = 0  # setpoints that were not velocity-only in MAV_FRAME_LOCAL_NED
+
+    def receive(self, t_us: int) -> None:
+        for data, addr in _drain(self.sock):
+            self.addr = addr
+            for fr in self.reader.feed(data):
+                f = fr.fields
+                if f is None or fr.sysid != self.sysid or f[_SPT_TSYS] not in (0, self.sysid):
+                    continue
+                if f[_SPT_FRAME] != mavlink.MAV_FRAME_LOCAL_NED or f[_SPT_MASK] & _VEL_IGNORED:
+                    self.refused += 1
+                    continue
+                self.u[0] = f[_SPT_VY]  # east -> plane x
+                self.u[1] = f[_SPT_VX]  # north -> plane y
+                self.t_setpoint_us = t_us
+                self.setpoints += 1
+
+    def command(self, t_us: int) -> np.ndarray:
+        return self.u if t_us - self.t_setpoint_us <= SETPOINT_TIMEOUT_US else np.zeros(2)
+
+    def send_sensors(self, t_us: int, z: np.ndarray, u: np.ndarray, det: np.ndarray) -> None:
+        ms = (t_us // 1000) & 0xFFFFFFFF
+        self.ap.local_position_ned_send(ms, float(z[1]), float(z[0]), 0.0, float(u[1]), float(u[0]), 0.0)
+        m = min(len(det), DET_SLOTS)
+        xs = [0.0] * DET_SLOTS
+        ys = [0.0] * DET_SLOTS
+        for i in range(m):
+            xs[i], ys[i] = float(det[i, 0]), float(det[i, 1])
+        self.cam.coverage_detection_send(t_us, xs, ys, m)
+        _send(self.sock, b"".join(self._out), self.addr)
+        self._out.clear()
+
+
+class RealtimeSwarm:
+    """A scenario on the wall clock. :meth:`run` blocks for the duration and cleans up."""
+
+    def __init__(self, sc: Scenario, opt: RunOptions | None = None, rt: RealtimeOptions | None = None) -> None:
+        self.opt = opt or RunOptions()
+        self.rt = rt or RealtimeOptions()
+        # The lockstep simulation is the world: the same vehicles, intruders, noise streams,
+        # link models and ground station; its in-memory firmware nodes are not used here.
+        self.sim = Simulation(sc, self.opt)
+        self.sc = sc
+        n = self.n = self.sim.n
+        params = dict(sc.params)
+        params.update(self.opt.params)
+        params["CTL_MODE"] = _controller_mode(self.sim.controller)
+        params.setdefault("CTL_VMAX", sc.vmax_mps)
+        self.params = {k: float(v) for k, v in params.items()}
+        self.mission = FirmwareMission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base, sc.origin)
+        off = self.rt.port_offset
+        if off < 0 or max(api_port(n - 1, off), gcs_port(off)) > 65535:
+            raise ScenarioError(f"port offset {off} puts ports outside 1..65535")
+        self.gcs_addr = (LOCALHOST, gcs_port(off))
+        self.api_addrs = [(LOCALHOST, api_port(i, off)) for i in range(n)]
+        self.runtimes: list[FirmwareRuntime] = []
+        self.procs: list[subprocess.Popen] = []
+        self.loop_stats: dict[int, dict] = {}
+        self.world_stats = LoopStats()
+        self._socks: list[socket.socket] = []
+
+    # ---------------------------------------------------------------- set-up
+    def _open(self) -> None:
+        n = self.n
+        self.vehicles = [_Vehicle(i + 1) for i in range(n)]
+        self.radio = [_udp() for _ in range(n)]  # robot i's radio link ends here
+        self.radio_addr: list[tuple | None] = [None] * n
+        self.api = [_udp() for _ in range(n)]  # mirrors robot i to its API port
+        self.gcs_sock = _udp()  # sends to 14550, hears the ground station's replies
+        self._socks = [v.sock for v in self.vehicles] + self.radio + self.api + [self.gcs_sock]
+        self.sel = selectors.DefaultSelector()
+        for i in range(n):
+            self.sel.register(self.radio[i], selectors.EVENT_READ, ("radio", i))
+            self.sel.register(self.api[i], selectors.EVENT_READ, ("api", i))
+            self.sel.register(self.vehicles[i].sock, selectors.EVENT_READ, ("vehicle", i))
+        self.sel.register(self.gcs_sock, selectors.EVENT_READ, ("gcs", -1))
+
+    def _record_path(self, i: int) -> pathlib.Path | None:
+        d = self.rt.record_dir
+        if d is None:
+            return None
+        d.mkdir(parents=True, exist_ok=True)
+        return d / f"robot-{i + 1}.swcrec"
+
+    def _start_inprocess(self) -> None:
+        for i in range(self.n):
+            veh = open_link(f"udpout:{LOCALHOST}:{self.vehicles[i].port}")
+            rad = open_link(f"udpout:{LOCALHOST}:{self.radio[i].getsockname()[1]}")
+            self.runtimes.append(FirmwareRuntime(i + 1, self.mission, veh, rad, self.params,
+                                                 record=self._record_path(i)))  # fmt: skip
+
+    def _start_processes(self, duration_s: float) -> None:
+        self._tmp = tempfile.TemporaryDirectory(prefix="swarmcov-rt-")
+        tmp = pathlib.Path(self._tmp.name)
+        pfile = tmp / "params.json"
+        pfile.write_text(json.dumps(self.params))
+        mfile = tmp / "mission.json"
+        m = self.mission
+        mfile.write_text(json.dumps({"domain": np.asarray(m.domain).tolist(), "amp": m.amp, "sigma": m.sigma,
+                                     "base": m.base, "origin": list(m.origin)}))  # fmt: skip
+        # A firmware never outlives its bound, even if this process is killed outright.
+        bound = self.rt.startup_timeout_s + duration_s + 10.0
+        for i in range(self.n):
+            argv = [sys.executable, "-m", "sitl.cli", "firmware", "--sysid", str(i + 1),
+                    "--vehicle", f"udpout:{LOCALHOST}:{self.vehicles[i].port}",
+                    "--radio", f"udpout:{LOCALHOST}:{self.radio[i].getsockname()[1]}",
+                    "--params", str(pfile), "--mission", str(mfile), "--duration", f"{bound:g}",
+                    "--stats"]  # fmt: skip
+            rec = self._record_path(i)
+            if rec is not None:
+                argv += ["--record", str(rec)]
+            self.procs.append(subprocess.Popen(argv, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL,
+                                               start_new_session=True))  # fmt: skip
+        # Wait until every firmware streams setpoints: its loop is running.
+        t_end = time.monotonic() + self.rt.startup_timeout_s
+        while not all(v.setpoints for v in self.vehicles):
+            self._check_procs()
+            if time.monotonic() > t_end:
+                missing = [v.sysid for v in self.vehicles if not v.setpoints]
+                raise RealtimeError(f"firmware of robots {missing} did not start within "
+                                    f"{self.rt.startup_timeout_s:g} s")  # fmt: skip
+            for key, _ in self.sel.select(0.05):
+                kind, i = key.data
+                if kind == "vehicle":
+                    self.vehicles[i].receive(0)
+                else:
+                    _drain(key.fileobj)  # before the start: nothing is forwarded
+        for v in self.vehicles:
+            v.setpoints = 0
+            v.t_setpoint_us = -(2**62)
+
+    def _check_procs(self) -> None:
+        for i, p in enumerate(self.procs):
+            code = p.poll()
+            if code is not None:
+                raise RealtimeError(f"firmware of robot {i + 1} exited with status {code}")
+
+    def _stop_processes(self) -> None:
+        procs = [p for p in self.procs if p.poll() is None]
+        for p in procs:
+            try:
+                os.killpg(p.pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + 5.0
+        for p in procs:
+            try:
+                p.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                try:
+                    os.killpg(p.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                p.wait()
+        for i, p in enumerate(self.procs):
+            out = p.stdout.read() if p.stdout is not None else b""
+            if p.stdout is not None:
+                p.stdout.close()
+            for line in out.decode(errors="replace").splitlines():
+                if line.startswith("{"):
+                    try:
+                        self.loop_stats[i + 1] = json.loads(line)
+                    except ValueError:
+                        pass
+
+    def _close(self) -> None:
+        if self.procs:
+            self._stop_processes()
+        for r in self.runtimes:
+            self.loop_stats[r.sysid] = r.stats.as_dict()
+            r.close()
+        if hasattr(self, "sel"):
+            self.sel.close()
+        for s in self._socks:
+            s.close()
+        self._socks = []
+        tmp = getattr(self, "_tmp", None)
+        if tmp is not None:
+            tmp.cleanup()
+
+    # ------------------------------------------------------------------ run
+    def run(self, duration_s: float | None = None) -> RunResult:
+        sim = self.sim
+        duration_s = sim.duration_s if duration_s is None else duration_s
+        if not (duration_s > 0 and math.isfinite(duration_s)):
+            raise ScenarioError(f"duration must be a positive number of seconds, got {duration_s}")
+        try:
+            self._open()
+            if self.rt.processes:
+                self._start_processes(duration_s)
+            else:
+                self._start_inprocess()
+            return self._loop(duration_s)
+        finally:
+            self._close()
+
+    def _hub(self, kind: str, i: int, t_us: int) -> None:
+        net = self.sim.net
+        net.now_us = t_us
+        if kind == "vehicle":
+            self.vehicles[i].receive(t_us)
+        elif kind == "radio":
+            for data, addr in _drain(self.radio[i]):
+                self.radio_addr[i] = addr
+                _send(self.api[i], data, self.api_addrs[i])  # API port: a direct, perfect link
+                net.transmit(i, data)
+        elif kind == "api":
+            for data, _ in _drain(self.api[i]):
+                _send(self.radio[i], data, self.radio_addr[i])
+        else:
+            for data, _ in _drain(self.gcs_sock):
+                net.transmit(GCS, data)
+
+    def _deliver(self, t_us: int) -> None:
+        for dst, datagrams in self.sim.net.due(t_us).items():
+            if dst == GCS:
+                for d in datagrams:
+                    self.sim.gcs.receive(t_us, d)
+                    _send(self.gcs_sock, d, self.gcs_addr)
+            else:
+                for d in datagrams:
+                    _send(self.radio[dst], d, self.radio_addr[dst])
+
+    def _loop(self, duration_s: float) -> RunResult:
+        sim, n = self.sim, self.n
+        period = sim.period_us
+        n_ticks = int(round(duration_s * 1e6 / period))
+        m = len(sim.sc.intruders)
+        T = n_ticks // sim.sample_div + 1
+        robot_xy, intr_xy = np.zeros((T, n, 2)), np.zeros((T, m, 2))
+        ts, Et, Er = np.zeros(T), np.zeros(T), np.zeros(T)
+        k_sample = 0
+        z = sim.z
+        ws = self.world_stats
+        heap = sim.net._heap
+        t0 = monotonic_us()
+        for r in self.runtimes:
+            r.start(t0)
+        wall0 = time.perf_counter()
+        k = 0
+        check_at = 0
+        while k <= n_ticks:
+            now = monotonic_us() - t0
+            nxt = k * period
+            if heap:
+                nxt = min(nxt, heap[0][0])
+            for r in self.runtimes:
+                nxt = min(nxt, r.deadline_us - t0)
+            wait = nxt - now
+            for key, _ in self.sel.select(max(wait, 0) * 1e-6 if wait > 0 else 0):
+                kind, i = key.data
+                self._hub(kind, i, monotonic_us() - t0)
+            now = monotonic_us() - t0
+            self._deliver(now)
+            for r in self.runtimes:
+                if r.deadline_us - t0 <= now:
+                    r.step()
+            if now < k * period:
+                continue
+            # World tick k (t = k * period): sample, sensors out, integrate (as lockstep does).
+            late = now - k * period
+            if late > period:
+                ws.slips += 1
+            ws.max_late_us = max(ws.max_late_us, late)
+            ws.ticks += 1
+            t_us = k * period
+            t_s = t_us * 1e-6
+            intr = sim.intruders_at(t_s)
+            if k % sim.sample_div == 0:
+                s = sim.gcs.sample(t_s, z, intr)
+                ts[k_sample], Et[k_sample], Er[k_sample] = t_s, s.E_true, s.E_reported
+                robot_xy[k_sample], intr_xy[k_sample] = z, intr
+                k_sample += 1
+            if k == n_ticks:
+                break
+            zm = z + sim.rng_pos.normal(0.0, sim.noise_m, z.shape) if sim.noise_m > 0 else z
+            det = intr + sim.rng_det.normal(0.0, sim.detect_noise_m, intr.shape) if sim.detect_noise_m > 0 else intr
+            u = np.empty((n, 2))
+            for i, v in enumerate(self.vehicles):
+                u[i] = v.command(t_us)
+                v.send_sensors(t_us, zm[i], u[i], det)
+            sp = np.hypot(u[:, 0], u[:, 1])
+            over = sp > sim.vmax
+            if over.any():
+                u[over] *= (sim.vmax / sp[over])[:, None]
+            z = z + (u + sim._disturbance()) * sim.dt
+            sim.net.positions = z
+            k += 1
+            if self.procs and k >= check_at:
+                self._check_procs()
+                check_at = k + 10
+        wall = time.perf_counter() - wall0
+        sim.z = z
+        sim.gcs.close()
+        return RunResult(
+            scenario=sim.sc.name, controller=sim.controller, seed=sim.seed, duration_s=n_ticks * sim.dt,
+            t_s=ts[:k_sample], E_true=Et[:k_sample], E_reported=Er[:k_sample], robot_xy=robot_xy[:k_sample],
+            intruder_xy=intr_xy[:k_sample], wall_s=wall, link=sim.gcs.link_summary(),
+            nodes=[r.node for r in self.runtimes],
+        )  # fmt: skip
+
+    def realtime_summary(self) -> dict:
+        return {
+            "mode": "processes" if self.rt.processes else "in-process",
+            "ports": {"gcs": self.gcs_addr[1], "api": {str(i + 1): a[1] for i, a in enumerate(self.api_addrs)}},
+            "world_loop": self.world_stats.as_dict(),
+            "firmware_loops": {str(k): v for k, v in sorted(self.loop_stats.items())},
+            "setpoints_refused": sum(v.refused for v in self.vehicles) if hasattr(self, "vehicles") else 0,
+        }
+
+
+def run_realtime(sc: Scenario, out: pathlib.Path, opt: RunOptions, rt: RealtimeOptions,
+                 figures: bool = True) -> dict:  # fmt: skip
+    """Run in real time and write what ``swarmcov run`` writes (plus a ``realtime`` section)."""
+    from .runner import summary_of, write_figures
+
+    out.mkdir(parents=True, exist_ok=True)
+    swarm = RealtimeSwarm(sc, opt, rt)
+    res = swarm.run(opt.duration_s)
+    summary = summary_of(sc, swarm.sim, res)
+    summary["realtime"] = swarm.realtime_summary()
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if figures:
+        write_figures(out, sc, res)
+    return summary
