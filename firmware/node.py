@@ -39,7 +39,7 @@ from protocol.signing import SigningConfig
 
 from . import control as C
 from .comms import (
-    RX_BAD, RX_COUNTS, RX_DROPPED, RX_OK, RX_REJECTED, RX_SKIPPED, RX_UNKNOWN, WANT_CENTROID,
+    RX_BAD, RX_COUNTS, RX_DROPPED, RX_OK, RX_REJECTED, RX_SKIPPED, RX_UNKNOWN,
     crc_extra_table, rx_datagram, want_table,
 )  # fmt: skip
 from .geometry import cell_capacity
@@ -209,7 +209,7 @@ class FirmwareNode:
         if signing is not None:
             self.signer = signing.attach(self.mav)
             self.verifier = signing.verifier()
-            self.reader = FrameReader(wanted=(_LPN, _COV, *_PARAM_IDS), skip_unwanted=True, verifier=self.verifier)
+            self.reader = FrameReader(wanted=self._signed_ids(), skip_unwanted=True, verifier=self.verifier)
         self.rx_counts = np.zeros(RX_COUNTS, dtype=np.int64)
         self._pending = np.zeros((8, 2), dtype=np.int64)
         self._pay = np.zeros(256, dtype=np.uint8)
@@ -280,6 +280,8 @@ class FirmwareNode:
         cfg[C.CFG_D_G] = p.get("RAFC_D_G")
         self.mode = p.get("CTL_MODE")
         self._want = _WANT_CENTROIDS if self.mode == C.MODE_SCAT else _WANT_POSITIONS  # SCAT needs C_j
+        if getattr(self, "verifier", None) is not None:
+            self.reader.set_wanted(self._signed_ids())
         self.timeout_us = p.get("NBR_TIMEOUT_MS") * 1000
         self._params_seen = p.version
 
@@ -344,6 +346,10 @@ class FirmwareNode:
                 if fr.fields is not None:
                     self._param_message(fr.msgid, fr.fields)
 
+    def _signed_ids(self) -> tuple[int, ...]:
+        """What the signed receive path verifies and uses (the compiled path's want table)."""
+        return (_LPN, _COV, *_PARAM_IDS) if self.mode == C.MODE_SCAT else (_LPN, *_PARAM_IDS)
+
     def _radio_in_signed(self, t_us: int, data: bytes) -> None:
         """radio_in with signing: every frame verified in Python before it is used."""
         self.signer.at(t_us)  # PARAM answers sent from here carry this time
@@ -358,7 +364,7 @@ class FirmwareNode:
                 if fr.sysid != own:
                     self._heard_position(t_us, fr.sysid, f[_LPN_Y], f[_LPN_X])  # NED -> plane
             elif mid == _COV:
-                if fr.sysid != own and self._want[_COV] == WANT_CENTROID:
+                if fr.sysid != own:
                     self._heard_centroid(t_us, fr.sysid, f[_COV_CX], f[_COV_CY])
             else:
                 self._param_message(mid, f)

@@ -126,10 +126,12 @@ class FrameReader:
 
     ``wanted``: message ids to unpack (others are still CRC-checked when the
     dialect knows them, and returned with ``fields=None``). With
-    ``skip_unwanted``, single-frame datagrams of other ids are dropped from the
-    header alone, before the CRC, and counted in ``skipped`` (a robot has no use
-    for its neighbours' GLOBAL_POSITION_INT). Frames of ids the dialect does not
-    know cannot be checked and are counted in ``unknown``.
+    ``skip_unwanted``, frames of other ids are dropped and counted in ``skipped``
+    (a robot has no use for its neighbours' GLOBAL_POSITION_INT): single-frame
+    datagrams from the header alone, before the CRC; frames inside a longer
+    buffer after their CRC (so resync stays exact), before any verifier. Frames
+    of ids the dialect does not know cannot be checked and are counted in
+    ``unknown``.
 
     With a ``verifier`` (:class:`protocol.signing.Verifier`), every CRC-valid
     frame must also pass it (signature, then timestamp); frames that fail are
@@ -142,9 +144,7 @@ class FrameReader:
         self._buf = bytearray()
         self._crc_extra = {mid: cls.crc_extra for mid, cls in mavlink.mavlink_map.items()}
         self._unpack = {}
-        for mid in wanted:
-            cls = mavlink.mavlink_map[mid]
-            self._unpack[mid] = (cls.unpacker.unpack_from, cls.unpacker.size)
+        self.set_wanted(wanted)
         self.frames_ok = 0
         self.frames_bad = 0  # CRC failures and malformed headers
         self.unknown = 0  # frames with an id outside the dialect
@@ -154,6 +154,13 @@ class FrameReader:
         self.verifier = verifier
         self.rejected = 0  # CRC-valid frames the verifier refused
         self._now: int | None = None
+
+    def set_wanted(self, wanted: Iterable[int]) -> None:
+        """Change the ids to unpack (and, with ``skip_unwanted``, the ids kept)."""
+        self._unpack = {}
+        for mid in wanted:
+            cls = mavlink.mavlink_map[mid]
+            self._unpack[mid] = (cls.unpacker.unpack_from, cls.unpacker.size)
 
     def feed(self, data: bytes, now: int | None = None) -> list[Frame]:
         """Append ``data`` and return every complete valid frame now available."""
@@ -199,6 +206,10 @@ class FrameReader:
             if _crc(memoryview(buf)[i + 1 : end], extra) != crc:
                 self.frames_bad += 1
                 i += 1
+                continue
+            if self._skip and msgid not in self._unpack:
+                self.skipped += 1
+                i += flen
                 continue
             raw = bytes(buf[i : i + flen])
             i += flen

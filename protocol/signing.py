@@ -112,6 +112,11 @@ class SigningConfig:
         """The same key and options for another party."""
         return dataclasses.replace(self, link_id=link_id)
 
+    def on_wall_clock(self, t_us_now: int = 0) -> SigningConfig:
+        """The same configuration for a real-time party whose local clock reads ``t_us_now``
+        now: its timestamps then follow the wall clock (never use this in lockstep)."""
+        return dataclasses.replace(self, epoch=wall_timestamp() - t_us_now // 10)
+
     def timestamp(self, t_us: int) -> int:
         """Signing timestamp (10 µs units since 2015) at local time ``t_us``."""
         return self.epoch + t_us // 10

@@ -337,3 +337,25 @@ def test_the_cli_signing_key(capsys, tmp_path):
     assert main(["run", str(p), "--signing-key", " ", "--no-figures", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("swarmcov: error:") and "signing" in err[0]
+
+
+def test_a_signed_reader_skips_unwanted_ids_before_verifying():
+    v = SigningConfig(KEY).verifier()
+    rd = FrameReader(wanted=(LPN,), skip_unwanted=True, verifier=v)
+    mav, signer, out = _our_sender(SigningConfig(KEY, link_id=2), sysid=2)
+    signer.at(0)
+    mav.heartbeat_send(0, 0, 0, 0, 0)
+    _lpn(mav, 0, 1.0, 2.0)
+    mav.heartbeat_send(0, 0, 0, 0, 0)
+    (fr,) = rd.feed(b"".join(out), now=SITL_EPOCH)
+    assert fr.msgid == LPN and rd.skipped == 2 and v.accepted == 1
+
+
+def test_a_signed_scat_run_fills_centroids_through_the_verified_path():
+    from sitl.lockstep import RunOptions, Simulation
+    from sitl.scenario import load
+
+    res = Simulation(load("5r1i"), RunOptions(controller="scat", duration_s=1.0, signing="swarm key")).run()
+    node = res.nodes[0]
+    assert node.n_nbr == 4 and (node.nbr_t[:4, C.NBRT_CEN] > 0).all()
+    assert np.isfinite(node.nbr_f[:4, C.NBR_CX]).all() and node.verifier.rejected == 0
