@@ -39,9 +39,17 @@ from protocol.signing import SigningConfig
 
 from . import control as C
 from .comms import (
-    RX_BAD, RX_COUNTS, RX_DROPPED, RX_OK, RX_REJECTED, RX_SKIPPED, RX_UNKNOWN,
-    crc_extra_table, rx_datagram, want_table,
-)  # fmt: skip
+    RX_BAD,
+    RX_COUNTS,
+    RX_DROPPED,
+    RX_OK,
+    RX_REJECTED,
+    RX_SKIPPED,
+    RX_UNKNOWN,
+    crc_extra_table,
+    rx_datagram,
+    want_table,
+)
 from .geometry import cell_capacity
 from .params import INT, PARAMS, ParamError, ParamTable, param_index
 from .rafc import rafc_beta

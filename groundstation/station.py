@@ -23,7 +23,7 @@ import numpy as np
 
 from protocol import mavlink_swarmcov as mavlink
 from protocol.codec import GCS_SYSID, FrameReader, endpoint, wire_index
-from protocol.signing import SigningConfig, Signer, Verifier
+from protocol.signing import Signer, SigningConfig, Verifier
 
 from .coverage import coverage_error
 

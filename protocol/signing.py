@@ -136,7 +136,7 @@ class Signer:
     increase however many frames share one 10 µs tick.
     """
 
-    __slots__ = ("mav", "cfg")
+    __slots__ = ("cfg", "mav")
 
     def __init__(self, mav: mavlink.MAVLink, cfg: SigningConfig) -> None:
         self.mav = mav
@@ -148,10 +148,8 @@ class Signer:
         s.sign_outgoing = True
 
     def at(self, t_us: int) -> None:
-        ts = self.cfg.epoch + t_us // 10
         s = self.mav.signing
-        if ts > s.timestamp:
-            s.timestamp = ts
+        s.timestamp = max(s.timestamp, self.cfg.epoch + t_us // 10)
 
 
 class Verifier:

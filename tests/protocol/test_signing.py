@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-import struct
 
 import numpy as np
 import pytest
@@ -282,7 +281,8 @@ def test_two_signed_runs_with_one_seed_give_byte_identical_tlogs(tmp_path):
     from sitl.lockstep import RunOptions, Simulation
     from sitl.scenario import load
 
-    kw = dict(duration_s=1.5, noise_m=0.01, detect_noise_m=0.02, disturbance_mps=0.1, seed=7, signing="swarm key")
+    kw = {"duration_s": 1.5, "noise_m": 0.01, "detect_noise_m": 0.02, "disturbance_mps": 0.1, "seed": 7,
+          "signing": "swarm key"}
     tlogs = []
     for name in ("a", "b"):
         Simulation(load("5r2i"), RunOptions(out_dir=tmp_path / name, **kw)).run()
