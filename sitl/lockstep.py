@@ -398,12 +398,16 @@ class Simulation:
                     progress(t_s / self.duration_s)
             if k == n_ticks:
                 break
-            zm = z + self.rng_pos.normal(0.0, self.noise_m, z.shape) if self.noise_m > 0 else z
-            det = intr + self.rng_det.normal(0.0, self.detect_noise_m, intr.shape) if self.detect_noise_m > 0 else intr
+            zm = (z + self.rng_pos.normal(0.0, self.noise_m, z.shape) if self.noise_m > 0 else z).tolist()
+            if self.detect_noise_m > 0:  # every robot's detector has its own noise
+                det = intr + self.rng_det.normal(0.0, self.detect_noise_m, (n, *intr.shape))
+            else:
+                det = (intr,) * n
             u = np.empty((n, 2))
             for i, node in enumerate(nodes):
-                node.set_position(t_us, zm[i, 0], zm[i, 1])
-                node.set_detections(t_us, det)
+                x, y = zm[i]
+                node.set_position(t_us, x, y)
+                node.set_detections(t_us, det[i])
                 node.tick(t_us)
                 u[i] = node.setpoint
             # Vehicle: single integrator (eq. 1) with the vehicle's own speed limit.
