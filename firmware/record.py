@@ -193,7 +193,7 @@ def load(path: pathlib.Path | str) -> Recording:
         header = json.loads(data[i : i + hlen])
         if header.get("format") != FORMAT:
             raise RecordingError(f"{path}: recording format {header.get('format')!r}, expected {FORMAT}")
-        header["sysid"], header["mission"]["domain"]  # noqa: B018 - required keys
+        header["sysid"], header["mission"]["domain"]  # required keys
     except (ValueError, KeyError, TypeError) as e:
         raise RecordingError(f"{path}: bad header ({e})") from None
     i += hlen

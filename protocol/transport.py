@@ -15,7 +15,6 @@ every transport.
 
 from __future__ import annotations
 
-import socket
 
 from pymavlink import mavutil
 
@@ -99,7 +98,7 @@ class Link:
         for _ in range(limit):
             try:
                 data = self.conn.recv(UDP_MAX) if self.udp else self.conn.recv()
-            except (OSError, socket.error):
+            except OSError:
                 break
             if not data:
                 break

@@ -250,7 +250,8 @@ class RealtimeSwarm:
             if time.monotonic() > t_end:
                 missing = [v.sysid for v in self.vehicles if not v.setpoints]
                 raise RealtimeError(f"firmware of robots {missing} did not start within "
-                                    f"{self.rt.startup_timeout_s:g} s")  # fmt: skip
+                                    f"{self.rt.startup_timeout_s:g} s (a machine this busy, or firmware "
+                                    "sources changed under the run, so every process compiles its kernels)")  # fmt: skip
             for key, _ in self.sel.select(0.05):
                 kind, i = key.data
                 if kind == "vehicle":
@@ -356,7 +357,7 @@ class RealtimeSwarm:
     def _loop(self, duration_s: float) -> RunResult:
         sim, n = self.sim, self.n
         period = sim.period_us
-        n_ticks = int(round(duration_s * 1e6 / period))
+        n_ticks = round(duration_s * 1e6 / period)
         m = len(sim.sc.intruders)
         T = n_ticks // sim.sample_div + 1
         robot_xy, intr_xy = np.zeros((T, n, 2)), np.zeros((T, m, 2))
@@ -406,11 +407,14 @@ class RealtimeSwarm:
             if k == n_ticks:
                 break
             zm = z + sim.rng_pos.normal(0.0, sim.noise_m, z.shape) if sim.noise_m > 0 else z
-            det = intr + sim.rng_det.normal(0.0, sim.detect_noise_m, intr.shape) if sim.detect_noise_m > 0 else intr
+            if sim.detect_noise_m > 0:  # every robot's detector has its own noise, as in lockstep
+                det = intr + sim.rng_det.normal(0.0, sim.detect_noise_m, (n, *intr.shape))
+            else:
+                det = (intr,) * n
             u = np.empty((n, 2))
             for i, v in enumerate(self.vehicles):
                 u[i] = v.command(t_us)
-                v.send_sensors(t_us, zm[i], u[i], det)
+                v.send_sensors(t_us, zm[i], u[i], det[i])
             sp = np.hypot(u[:, 0], u[:, 1])
             over = sp > sim.vmax
             if over.any():

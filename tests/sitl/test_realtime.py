@@ -82,13 +82,14 @@ class Listener(threading.Thread):
         self.sock.bind(("127.0.0.1", port))
         self.sock.settimeout(0.05)
         self.until = time.monotonic() + seconds
+        self.stop = threading.Event()
         self.reader = FrameReader(wanted=(_PV, _HB))
         self.frames = []
         self.peer = None
         self.on_first = None
 
     def run(self) -> None:
-        while time.monotonic() < self.until:
+        while time.monotonic() < self.until and not self.stop.is_set():
             try:
                 data, addr = self.sock.recvfrom(65535)
             except TimeoutError:
@@ -124,7 +125,7 @@ def test_firmware_process_sends_what_its_replay_sends(tmp_path):
         setpoints: list[bytes] = []
         radio_frames: list[bytes] = []
         veh_addr = rad_addr = None
-        t_end = time.monotonic() + 15
+        t_end = time.monotonic() + 60  # start-up (a cold kernel cache compiles first), then ~1.5 s
         z = np.array([-0.5, 0.4])
         k = 0
         while time.monotonic() < t_end and len(setpoints) < 150:
@@ -178,8 +179,9 @@ def test_inprocess_swarm_serves_standard_ports_and_writes_the_run_outputs(tmp_pa
     # robot 3's API port that asks for a parameter when it first hears the robot
     off = 21000
     sc = load("5r1i")
-    gcs = Listener(gcs_port(off), 4.0)
-    api = Listener(api_port(2, off), 4.0)
+    swarm = RealtimeSwarm(sc, RunOptions(duration_s=2.0, out_dir=tmp_path), RealtimeOptions(port_offset=off))
+    gcs = Listener(gcs_port(off), 30.0)
+    api = Listener(api_port(2, off), 30.0)
 
     def ask(sock, addr):
         out: list[bytes] = []
@@ -189,10 +191,10 @@ def test_inprocess_swarm_serves_standard_ports_and_writes_the_run_outputs(tmp_pa
     api.on_first = ask
     gcs.start()
     api.start()
-    swarm = RealtimeSwarm(sc, RunOptions(duration_s=2.0, out_dir=tmp_path), RealtimeOptions(port_offset=off))
     res = swarm.run(2.0)
-    gcs.join(5)
-    api.join(5)
+    for li in (gcs, api):
+        li.stop.set()
+        li.join(5)
     # Then every robot's HEARTBEAT reaches 14550 (+offset), robot 3 answers PARAM on its API port
     assert gcs.sysids(_HB) == {1, 2, 3, 4, 5}
     assert api.sysids(_HB) == {3}
@@ -216,7 +218,7 @@ def test_processes_swarm_exits_by_itself_and_leaves_nothing_behind(tmp_path):
     off = 21100
     argv = [sys.executable, "-m", "sitl.cli", "sitl", str(sc), "--realtime", "--processes", "--duration", "1.5",
             "--port-offset", str(off), "--out", str(tmp_path / "out"), "--no-figures"]  # fmt: skip
-    p = subprocess.run(argv, env=_env(mark), capture_output=True, text=True, timeout=60)
+    p = subprocess.run(argv, env=_env(mark), check=False, capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
     assert "real time (processes)" in p.stdout
     # Then nothing it started is still running, and its ports can be bound
@@ -231,7 +233,7 @@ def test_two_swarms_run_side_by_side_with_different_port_offsets(tmp_path):
     sc = tmp_path / "tiny.toml"
     sc.write_text(TINY)
     offs = (21200, 21300)
-    listeners = [Listener(gcs_port(o), 6.0) for o in offs]
+    listeners = [Listener(gcs_port(o), 60.0) for o in offs]
     for li in listeners:
         li.start()
     mark = uuid.uuid4().hex
@@ -246,9 +248,11 @@ def test_two_swarms_run_side_by_side_with_different_port_offsets(tmp_path):
             if p.poll() is None:
                 p.kill()
                 p.wait()
+    for li in listeners:
+        li.stop.set()
+        li.join(5)
     assert codes == [0, 0], [p.stderr.read() for p in procs]
     for li in listeners:
-        li.join(8)
         assert li.sysids(_HB) == {1, 2}
     assert _procs_with(mark) == []
 
@@ -257,12 +261,13 @@ def test_gcs_program_collects_a_live_swarm_into_a_tlog_mavlogdump_reads(tmp_path
     # Given `swarmcov gcs` listening where a real-time swarm sends its ground-station traffic
     off = 21400
     out = tmp_path / "gcs"
+    swarm = RealtimeSwarm(load("5r1i"), RunOptions(duration_s=2.0), RealtimeOptions(port_offset=off))
     g = subprocess.Popen([sys.executable, "-m", "sitl.cli", "gcs", "--listen", f"udpin:127.0.0.1:{gcs_port(off)}",
-                          "--out", str(out), "--scenario", "5r1i", "--duration", "5", "--no-figures"],
+                          "--out", str(out), "--scenario", "5r1i", "--duration", "6", "--no-figures"],
                          env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
     try:
         time.sleep(2.0)  # the ground station is up before the swarm starts
-        RealtimeSwarm(load("5r1i"), RunOptions(duration_s=2.0), RealtimeOptions(port_offset=off)).run(2.0)
+        swarm.run(2.0)
         assert g.wait(30) == 0, g.stderr.read()
     finally:
         if g.poll() is None:
@@ -273,7 +278,7 @@ def test_gcs_program_collects_a_live_swarm_into_a_tlog_mavlogdump_reads(tmp_path
 
     dump = pathlib.Path(pymavlink.__file__).parent / "tools" / "mavlogdump.py"
     d = subprocess.run([sys.executable, str(dump), "--types", "HEARTBEAT", str(out / "telemetry.tlog")],
-                       capture_output=True, text=True, timeout=60)  # fmt: skip
+                       check=False, capture_output=True, text=True, timeout=60)  # fmt: skip
     assert d.returncode == 0 and d.stdout.count("HEARTBEAT") >= 5, d.stderr
     rows = [r.split(",") for r in (out / "coverage.csv").read_text().splitlines()[1:]]
     assert rows and all(np.isfinite(float(r[1])) for r in rows)
