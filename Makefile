@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/swarmcov run 9r3i --out $(OUT)
+	$(BIN)/swarmcov run 9r3i --controller rafc --out $(OUT)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
