@@ -26,9 +26,9 @@ carries it as x = north = plane y, y = east = plane x.
 from __future__ import annotations
 
 import math
-
 from collections.abc import Callable
 from dataclasses import dataclass
+from importlib import metadata
 
 import numpy as np
 
@@ -51,7 +51,7 @@ from .comms import (
     want_table,
 )
 from .geometry import cell_capacity
-from .params import INT, PARAMS, ParamError, ParamTable, param_index
+from .params import INT, PARAMS, ParamError, ParamTable, decode_value, encode_value, param_index
 from .rafc import rafc_beta
 from .tracker import track_detections
 
@@ -64,6 +64,8 @@ _COV = mavlink.MAVLINK_MSG_ID_COVERAGE_STATE
 _PSET = mavlink.MAVLINK_MSG_ID_PARAM_SET
 _PREAD = mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ
 _PLIST = mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST
+_CMDL = mavlink.MAVLINK_MSG_ID_COMMAND_LONG
+_CMDI = mavlink.MAVLINK_MSG_ID_COMMAND_INT
 _DET = mavlink.MAVLINK_MSG_ID_COVERAGE_DETECTION
 DET_SLOTS = 16  # entries of COVERAGE_DETECTION (float[16] x, y); the unpacked tuple is flat
 _DET_X = slice(1, 1 + DET_SLOTS)
@@ -84,6 +86,17 @@ SETPOINT_VELOCITY_MASK = (
 _PSET_SYS = wire_index(mavlink.MAVLink_param_set_message, "target_system")
 _PSET_ID = wire_index(mavlink.MAVLink_param_set_message, "param_id")
 _PSET_VAL = wire_index(mavlink.MAVLink_param_set_message, "param_value")
+_PSET_COMP = wire_index(mavlink.MAVLink_param_set_message, "target_component")
+_PSET_TYPE = wire_index(mavlink.MAVLink_param_set_message, "param_type")
+_PREAD_COMP = wire_index(mavlink.MAVLink_param_request_read_message, "target_component")
+_PLIST_COMP = wire_index(mavlink.MAVLink_param_request_list_message, "target_component")
+# COMMAND_LONG and COMMAND_INT: (target_system, target_component, command, param1) positions.
+_CMD_FIELDS = {
+    mid: tuple(wire_index(cls, n) for n in ("target_system", "target_component", "command", "param1"))
+    for mid, cls in ((_CMDL, mavlink.MAVLink_command_long_message), (_CMDI, mavlink.MAVLink_command_int_message))
+}
+_OWN_COMP = (0, mavlink.MAV_COMP_ID_AUTOPILOT1)  # target_component values this node answers to
+_INDEX = {p.name: i for i, p in enumerate(PARAMS)}
 _PREAD_SYS = wire_index(mavlink.MAVLink_param_request_read_message, "target_system")
 _PREAD_ID = wire_index(mavlink.MAVLink_param_request_read_message, "param_id")
 _PREAD_IDX = wire_index(mavlink.MAVLink_param_request_read_message, "param_index")
@@ -93,12 +106,28 @@ _LPN_Y = wire_index(mavlink.MAVLink_local_position_ned_message, "y")  # east
 _COV_CX = wire_index(mavlink.MAVLink_coverage_state_message, "centroid_x")
 _COV_CY = wire_index(mavlink.MAVLink_coverage_state_message, "centroid_y")
 
-_PARAM_IDS = (_PSET, _PREAD, _PLIST)
+_PARAM_IDS = (_PSET, _PREAD, _PLIST, _CMDL, _CMDI)  # handled in Python: PARAM and command protocols
 _CRC_EXTRA = crc_extra_table()
 _WANT_POSITIONS = want_table(False, _PARAM_IDS)
 _WANT_CENTROIDS = want_table(True, _PARAM_IDS)
 
 _PARAM_TYPE = {INT: mavlink.MAV_PARAM_TYPE_INT32, "REAL32": mavlink.MAV_PARAM_TYPE_REAL32}
+# AUTOPILOT_VERSION.capabilities: MAVLink 2 only; INT32 parameters encoded bytewise
+# (firmware.params.encode_value), as MAVSDK and QGroundControl read a non-ArduPilot autopilot.
+CAPABILITIES = mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+
+
+def _sw_version() -> int:
+    """flight_sw_version, PX4 layout: major << 24 | minor << 16 | patch << 8 | FIRMWARE_VERSION_TYPE."""
+    try:
+        parts = [int(x) for x in metadata.version("swarmcov").split(".")[:3]]
+    except (metadata.PackageNotFoundError, ValueError):
+        parts = [0, 0, 0]
+    major, minor, patch = (parts + [0, 0, 0])[:3]
+    return (major & 0xFF) << 24 | (minor & 0xFF) << 16 | (patch & 0xFF) << 8 | mavlink.FIRMWARE_VERSION_TYPE_DEV
+
+
+SW_VERSION = _sw_version()
 
 
 @dataclass(frozen=True)
@@ -352,7 +381,7 @@ class FirmwareNode:
             start, length = self._pending[k]
             for fr in self.reader.feed(data[start : start + length]):
                 if fr.fields is not None:
-                    self._param_message(fr.msgid, fr.fields)
+                    self._param_message(fr.msgid, fr.fields, fr.sysid, fr.compid)
 
     def _signed_ids(self) -> tuple[int, ...]:
         """What the signed receive path verifies and uses (the compiled path's want table)."""
@@ -375,7 +404,7 @@ class FirmwareNode:
                 if fr.sysid != own:
                     self._heard_centroid(t_us, fr.sysid, f[_COV_CX], f[_COV_CY])
             else:
-                self._param_message(mid, f)
+                self._param_message(mid, f, fr.sysid, fr.compid)
         rx = self.rx_counts
         rx[RX_OK] = rd.frames_ok
         rx[RX_BAD] = rd.frames_bad + rd.rejected  # bad CRC or header, unsigned, badly signed, replayed
@@ -420,40 +449,86 @@ class FirmwareNode:
             self.nbr_t[s, C.NBRT_CEN] = t_us
 
     # --------------------------------------------------------------- params
-    def _param_message(self, mid: int, f: tuple) -> None:
-        if mid == _PLIST and f[_PLIST_SYS] in (0, self.sysid):
-            self._param_next = 0
-        elif mid == _PREAD and f[_PREAD_SYS] in (0, self.sysid):
+    def _param_message(self, mid: int, f: tuple, src_sys: int = 0, src_comp: int = 0) -> None:
+        """The PARAM protocol (https://mavlink.io/en/services/parameter.html) and the few
+        commands a ground station sends at connection; ``src_*`` is the sender, for answers."""
+        if mid == _PLIST and f[_PLIST_SYS] in (0, self.sysid) and f[_PLIST_COMP] in _OWN_COMP:
+            self._param_next = 0  # (re)start the paced list at index 0
+        elif mid == _PREAD and f[_PREAD_SYS] in (0, self.sysid) and f[_PREAD_COMP] in _OWN_COMP:
             idx = f[_PREAD_IDX]
-            if idx < 0:
-                name = f[_PREAD_ID].split(b"\0", 1)[0].decode("ascii", "replace")
+            name = f[_PREAD_ID].split(b"\0", 1)[0].decode("ascii", "replace")
+            if idx < 0:  # -1: by name; otherwise the name is ignored
                 try:
                     idx = param_index(name)
                 except ParamError:
+                    self._param_error(src_sys, src_comp, name, -1, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
                     return
             if 0 <= idx < len(PARAMS):
                 self._send_param(idx)
-        elif mid == _PSET and f[_PSET_SYS] == self.sysid:
+            else:
+                self._param_error(src_sys, src_comp, "", idx, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
+        elif mid == _PSET and f[_PSET_SYS] == self.sysid and f[_PSET_COMP] in _OWN_COMP:
             name = f[_PSET_ID].split(b"\0", 1)[0].decode("ascii", "replace")
-            self.set_param(name, f[_PSET_VAL])
+            value = decode_value(f[_PSET_TYPE], f[_PSET_VAL])
+            if value is None:  # a 64-bit type does not fit the float field: refuse, answer the value
+                self._status(mavlink.MAV_SEVERITY_WARNING, f"{name}: param_type {f[_PSET_TYPE]} not supported")
+                if name in _INDEX:
+                    self._send_param(_INDEX[name])
+                return
+            self.set_param(name, value, (src_sys, src_comp))
+        elif mid in _CMD_FIELDS:
+            self._command(mid, f, src_sys, src_comp)
 
-    def set_param(self, name: str, value: float) -> bool:
+    def _param_error(self, src_sys: int, src_comp: int, name: str, idx: int, error: int) -> None:
+        """PARAM_ERROR to the requester: why a read or set failed (a set also gets PARAM_VALUE)."""
+        self.mav.param_error_send(src_sys, src_comp, name.encode("ascii", "replace")[:16], idx, error)
+
+    def _command(self, mid: int, f: tuple, src_sys: int, src_comp: int) -> None:
+        """COMMAND_LONG / COMMAND_INT: AUTOPILOT_VERSION on request (MAV_CMD_REQUEST_MESSAGE or
+        MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES); a request for any other message is DENIED and
+        every other command UNSUPPORTED, so a client stops retrying."""
+        i_sys, i_comp, i_cmd, i_p1 = _CMD_FIELDS[mid]
+        if f[i_sys] != self.sysid or f[i_comp] not in _OWN_COMP:
+            return
+        cmd, p1 = f[i_cmd], f[i_p1]
+        if (cmd == mavlink.MAV_CMD_REQUEST_MESSAGE and p1 == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION) or (
+            cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES and p1 == 1
+        ):
+            self.mav.command_ack_send(cmd, mavlink.MAV_RESULT_ACCEPTED, 0, 0, src_sys, src_comp)
+            self._send_autopilot_version()
+        elif cmd in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            self.mav.command_ack_send(cmd, mavlink.MAV_RESULT_DENIED, 0, 0, src_sys, src_comp)  # no such message
+        else:
+            self.mav.command_ack_send(cmd, mavlink.MAV_RESULT_UNSUPPORTED, 0, 0, src_sys, src_comp)
+
+    def _send_autopilot_version(self) -> None:
+        z8 = [0] * 8
+        self.mav.autopilot_version_send(CAPABILITIES, SW_VERSION, 0, 0, 0, z8, z8, z8, 0, 0, self.sysid)
+
+    def set_param(self, name: str, value: float, src: tuple[int, int] | None = None) -> bool:
         """Validate and apply a parameter; always answer with the current value.
 
-        Refused sets (unknown name, out of range, boot-only) leave the value as it
-        was and explain why in a STATUSTEXT.
+        Refused sets (unknown name, out of range, Remark 1, boot-only) leave the value as
+        it was and explain why in a STATUSTEXT; with ``src`` (the requester's sysid and
+        compid) a PARAM_ERROR goes to it first, for clients that know that message.
         """
         try:
             idx = param_index(name)
         except ParamError as e:
             self._status(mavlink.MAV_SEVERITY_WARNING, str(e))
+            if src is not None:
+                self._param_error(*src, name, -1, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
             return False
+        error = mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE
         try:
             if PARAMS[idx].reboot:
+                error = mavlink.MAV_PARAM_ERROR_READ_ONLY
                 raise ParamError(f"{name}: read at boot only")
             self.params.set(name, value)
         except ParamError as e:
             self._status(mavlink.MAV_SEVERITY_WARNING, str(e))
+            if src is not None:
+                self._param_error(*src, name, -1, error)
             self._send_param(idx)
             return False
         self._refresh()
@@ -462,9 +537,8 @@ class FirmwareNode:
 
     def _send_param(self, idx: int) -> None:
         p = PARAMS[idx]
-        self.mav.param_value_send(
-            p.name.encode("ascii"), float(self.params.values[idx]), _PARAM_TYPE[p.kind], len(PARAMS), idx
-        )
+        value = encode_value(p.kind, self.params.values[idx])  # INT32 bytewise
+        self.mav.param_value_send(p.name.encode("ascii"), value, _PARAM_TYPE[p.kind], len(PARAMS), idx)
 
     def _status(self, severity: int, text: str) -> None:
         self.mav.statustext_send(severity, text.encode("ascii", "replace")[:50])

@@ -9,6 +9,7 @@ control configuration on a set event, never by name inside the step.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,9 +62,40 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("DET_MAX", INT, 8, 1, 64, "", "Intruder detections kept per step", True),
 )
 
+# PARAM_VALUE / PARAM_SET carry every value in one float field. Integers are encoded
+# bytewise (PX4 style, MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE): the integer's
+# little-endian bytes fill the start of the field, as MAVSDK and QGroundControl read a
+# non-ArduPilot autopilot. MAV_PARAM_TYPE -> struct format of the integer in the field.
+MAV_PARAM_TYPE_REAL32 = 9
+MAV_PARAM_TYPE_INT32 = 6
+_BYTEWISE = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}  # UINT8 .. INT32
+_F32 = struct.Struct("<f")
+
+
+def encode_value(kind: str, value: float) -> float:
+    """The PARAM_VALUE ``param_value`` float of a parameter of ``kind`` (INT32 bytewise)."""
+    if kind == INT:
+        return _F32.unpack(struct.pack("<i", int(value)))[0]
+    return float(value)
+
+
+def decode_value(param_type: int, wire: float) -> float | None:
+    """The value a PARAM_SET of ``param_type`` carries in ``wire``; None for a type not handled
+    (64-bit types do not fit the field)."""
+    if param_type == MAV_PARAM_TYPE_REAL32:
+        return float(wire)
+    fmt = _BYTEWISE.get(param_type)
+    if fmt is None:
+        return None
+    raw = _F32.pack(wire)
+    return float(struct.unpack_from(fmt, raw)[0])
+
+
 _BY_NAME = {p.name: i for i, p in enumerate(PARAMS)}
 assert all(len(p.name) <= 16 for p in PARAMS), "MAVLink param_id holds 16 characters"
 assert len(_BY_NAME) == len(PARAMS), "parameter names are unique"
+# Every integer in range is a finite float bit pattern (no NaN, which a float may not carry intact).
+assert all(p.kind != INT or 0 <= p.lo <= p.hi < 0x7F800000 for p in PARAMS), "INT32 ranges fit bytewise"
 
 
 class ParamError(ValueError):
