@@ -5,6 +5,7 @@ Truth lives here in float64; robots see it only through noisy sensors.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -112,26 +113,28 @@ class Waypoints(Trajectory):
         self.points = np.asarray(points, dtype=float)
         self.speed = float(speed)
         seg = np.roll(self.points, -1, axis=0) - self.points
-        self._len = np.hypot(seg[:, 0], seg[:, 1])
-        self._dir = seg / np.where(self._len > 0, self._len, 1.0)[:, None]
-        self._cum = np.concatenate([[0.0], np.cumsum(self._len)])
+        length = np.hypot(seg[:, 0], seg[:, 1])
+        direction = seg / np.where(length > 0, length, 1.0)[:, None]
+        # Plain floats: evaluated every tick, one point at a time.
+        self._start = [tuple(p) for p in self.points.tolist()]
+        self._dir = [tuple(d) for d in direction.tolist()]
+        self._cum = np.concatenate([[0.0], np.cumsum(length)]).tolist()
         self.loop_m = float(self._cum[-1])
 
     def _locate(self, t: float) -> tuple[int, float]:
         s = (self.speed * t) % self.loop_m
-        k = int(np.searchsorted(self._cum, s, side="right") - 1)
-        k = min(max(k, 0), len(self._len) - 1)
+        k = min(max(bisect.bisect_right(self._cum, s) - 1, 0), len(self._dir) - 1)
         return k, s - self._cum[k]
 
     def position(self, t: float) -> tuple[float, float]:
         k, s = self._locate(t)
-        p = self.points[k] + s * self._dir[k]
-        return float(p[0]), float(p[1])
+        (px, py), (dx, dy) = self._start[k], self._dir[k]
+        return px + s * dx, py + s * dy
 
     def velocity(self, t: float) -> tuple[float, float]:
         k, _ = self._locate(t)
-        v = self.speed * self._dir[k]
-        return float(v[0]), float(v[1])
+        dx, dy = self._dir[k]
+        return self.speed * dx, self.speed * dy
 
 
 def density_at(q: np.ndarray, intruders: np.ndarray, d: Density) -> np.ndarray:
