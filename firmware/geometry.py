@@ -169,6 +169,48 @@ def voronoi_cell(zx, zy, own_id, nbr_xy, nbr_id, use, n_nbr, domain, n_dom, cell
 
 
 @njit(cache=True)
+def edge_gauss(ax, ay, ex, ey, sigma, inv2s2):  # pragma: no cover - compiled
+    """Edge integrals of one Gaussian along q(t) = a + t e, t in [0, 1], a relative to its centre.
+
+    Returns (∫ psi dt, ∫ g dt, ∫ g q_x dt, ∫ g q_y dt) with g = exp(-|q|^2 / 2 sigma^2)
+    and psi = sigma^2 (1 - g) / |q|^2 (the polar mass kernel, 1/2 at q = 0).
+    Gauss-Legendre on segments of length sigma near the centre, growing with the
+    distance from it, where psi and g vary on the scale of that distance.
+    """
+    elen = np.sqrt(ex * ex + ey * ey)
+    tproj = -(ax * ex + ay * ey) / (elen * elen + _TINY)
+    tproj = min(max(tproj, _ZERO), _ONE)
+    hx = ax + tproj * ex
+    hy = ay + tproj * ey
+    scale = _SEG_SIGMA * sigma + _SEG_DIST * np.sqrt(hx * hx + hy * hy)
+    nseg = int(elen / scale) + 1
+    hs = _ONE / F32(nseg)
+    psum = _ZERO
+    gsum = _ZERO
+    gxs = _ZERO
+    gys = _ZERO
+    for s in range(nseg):
+        t0 = F32(s) * hs
+        for g in range(GL_N):
+            t = t0 + GL_T[g] * hs
+            qx = ax + t * ex
+            qy = ay + t * ey
+            x = (qx * qx + qy * qy) * inv2s2
+            w = GL_W[g] * hs
+            gv = np.exp(-x)
+            if x < _SERIES_X:
+                psi = _HALF * (_ONE - x * (_HALF - x * (_SIXTH - x * _C24)))
+            else:
+                psi = _HALF * (_ONE - gv) / x
+            psum += w * psi
+            wg = w * gv
+            gsum += wg
+            gxs += wg * qx
+            gys += wg * qy
+    return psum, gsum, gxs, gys
+
+
+@njit(cache=True)
 def cell_moments(cell, n, intr, n_intr, amp, sigma, base, out):  # pragma: no cover
     """Moments of phi (eq. 47) over the convex CCW polygon ``cell[:n]``.
 
@@ -222,33 +264,7 @@ def cell_moments(cell, n, intr, n_intr, amp, sigma, base, out):  # pragma: no co
             ex = cell[k1, 0] - px - ax
             ey = cell[k1, 1] - py - ay
             cr = ax * ey - ay * ex  # = cross(a, b)
-            elen = np.sqrt(ex * ex + ey * ey)
-            # Segment length: sigma near p_k, growing with the distance from p_k, where
-            # psi and g vary on the scale of that distance.
-            tproj = -(ax * ex + ay * ey) / (elen * elen + _TINY)
-            tproj = min(max(tproj, _ZERO), _ONE)
-            hx = ax + tproj * ex
-            hy = ay + tproj * ey
-            scale = _SEG_SIGMA * sigma + _SEG_DIST * np.sqrt(hx * hx + hy * hy)
-            nseg = int(elen / scale) + 1
-            hs = _ONE / F32(nseg)
-            psum = _ZERO
-            gsum = _ZERO
-            for s in range(nseg):
-                t0 = F32(s) * hs
-                for g in range(GL_N):
-                    t = t0 + GL_T[g] * hs
-                    qx = ax + t * ex
-                    qy = ay + t * ey
-                    x = (qx * qx + qy * qy) * inv2s2
-                    w = GL_W[g] * hs
-                    gv = np.exp(-x)
-                    if x < _SERIES_X:
-                        psi = _HALF * (_ONE - x * (_HALF - x * (_SIXTH - x * _C24)))
-                    else:
-                        psi = _HALF * (_ONE - gv) / x
-                    psum += w * psi
-                    gsum += w * gv
+            psum, gsum, _, _ = edge_gauss(ax, ay, ex, ey, sigma, inv2s2)
             mg += cr * psum
             bnx += ey * gsum  # outward normal ds = (dy, -dx) dt on a CCW polygon
             bny -= ex * gsum

@@ -79,7 +79,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .geometry import GL_N, GL_T, GL_W
+from .geometry import COINCIDENT_M as _COINCIDENT_M
+from .geometry import GL_N, GL_T, GL_W, edge_gauss
 
 F32 = np.float32
 
@@ -90,13 +91,6 @@ _ZERO = F32(0.0)
 _HALF = F32(0.5)
 _ONE = F32(1.0)
 _TWO = F32(2.0)
-_SIXTH = F32(1.0 / 6.0)
-_C24 = F32(1.0 / 24.0)
-_SERIES_X = F32(1e-2)
-_TINY = F32(1e-30)
-_SEG_SIGMA = F32(1.0)
-_SEG_DIST = F32(0.5)
-_COINCIDENT_M = F32(1e-6)
 _GUARD_SQ = F32(100.0) * SCAT_EPS * SCAT_EPS
 
 # Slots of cfg[], out[], the neighbour table and the flag bit, as laid out in
@@ -241,36 +235,7 @@ def density_rate_term(
             ex = cell[k1, 0] - px - ax
             ey = cell[k1, 1] - py - ay
             cr = ax * ey - ay * ex
-            elen = np.sqrt(ex * ex + ey * ey)
-            tproj = -(ax * ex + ay * ey) / (elen * elen + _TINY)
-            tproj = min(max(tproj, _ZERO), _ONE)
-            hx = ax + tproj * ex
-            hy = ay + tproj * ey
-            scale = _SEG_SIGMA * sigma + _SEG_DIST * np.sqrt(hx * hx + hy * hy)
-            nseg = int(elen / scale) + 1
-            hs = _ONE / F32(nseg)
-            psum = _ZERO
-            gsum = _ZERO
-            wxs = _ZERO
-            wys = _ZERO
-            for s in range(nseg):
-                t0 = F32(s) * hs
-                for g in range(GL_N):
-                    t = t0 + GL_T[g] * hs
-                    qx = ax + t * ex
-                    qy = ay + t * ey
-                    x = (qx * qx + qy * qy) * inv2s2
-                    w = GL_W[g] * hs
-                    gv = np.exp(-x)
-                    if x < _SERIES_X:
-                        psi = _HALF * (_ONE - x * (_HALF - x * (_SIXTH - x * _C24)))
-                    else:
-                        psi = _HALF * (_ONE - gv) / x
-                    psum += w * psi
-                    wg = w * gv
-                    gsum += wg
-                    wxs += wg * qx
-                    wys += wg * qy
+            psum, gsum, wxs, wys = edge_gauss(ax, ay, ex, ey, sigma, inv2s2)
             mg += cr * psum
             nv = ey * vx - ex * vy  # (n ds).v on a CCW polygon, per unit of the edge parameter
             bg += nv * gsum
