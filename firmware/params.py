@@ -173,7 +173,7 @@ class ParamTable:
             raise ParamError(f"{name}: value {value!r} is not finite")
         if p.kind == INT and v != round(v):
             raise ParamError(f"{name}: {value!r} is not an integer")
-        if not (p.lo <= v <= p.hi):
+        if not (np.float32(p.lo) <= np.float32(v) <= np.float32(p.hi)):  # in float32: the wire's and the table's
             raise ParamError(f"{name}: {value!r} is outside [{p.lo:g}, {p.hi:g}] {p.unit}".rstrip())
         return float(np.float32(v))
 

@@ -332,3 +332,15 @@ def test_signed_node_runs_the_same_protocols():
     msgs = gcs.parse(sent)
     assert int_of(of(msgs, "PARAM_VALUE")[0]) == 900 and n.timeout_us == 900_000
     assert of(msgs, "COMMAND_ACK")[0].result == common.MAV_RESULT_ACCEPTED and of(msgs, "AUTOPILOT_VERSION")
+
+
+def test_the_float32_of_a_range_limit_is_in_range(gcs):
+    # 0.01 has no float32; a client sends the nearest float32, just below the limit
+    n, sent = make()
+    gcs.mav.param_set_send(1, 1, b"CTL_VMAX", 0.01, common.MAV_PARAM_TYPE_REAL32)
+    gcs.mav.param_set_send(1, 1, b"RAFC_EPS", 1e-6, common.MAV_PARAM_TYPE_REAL32)
+    for fr in gcs.out:
+        n.radio_in(0, fr)
+    msgs = gcs.parse(sent)
+    assert of(msgs, "PARAM_ERROR") == [] and n.params.get("CTL_VMAX") == pytest.approx(0.01)
+    assert n.params.get("RAFC_EPS") == pytest.approx(1e-6)
