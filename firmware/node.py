@@ -14,7 +14,8 @@ process, or on a companion computer:
   callable given at construction (MAVLink bytes to transmit).
 
 With a ``signing`` configuration the node signs everything it sends and accepts
-only frames that pass :class:`protocol.signing.Verifier`. The compiled comms
+only frames that pass :class:`protocol.signing.Verifier`, on the radio and, when it
+has one, on the vehicle link (there with link id ``COMPANION_LINK_ID``). The compiled comms
 task has no SHA-256, so then datagrams go through a Python :class:`FrameReader`
 with the verifier, and positions and centroids reach the table through the same
 validating helpers the compiled task mirrors.
@@ -35,7 +36,7 @@ import numpy as np
 from protocol import mavlink_swarmcov as mavlink
 from protocol.codec import Encoder, FrameReader, endpoint, wire_index
 from protocol.frames import plane_to_geodetic
-from protocol.signing import SigningConfig
+from protocol.signing import COMPANION_LINK_ID, SigningConfig
 
 from . import control as C
 from .comms import (
@@ -247,6 +248,11 @@ class FirmwareNode:
             self.signer = signing.attach(self.mav)
             self.verifier = signing.verifier()
             self.reader = FrameReader(wanted=self._signed_ids(), skip_unwanted=True, verifier=self.verifier)
+        self.vsigner = self.vverifier = None
+        if signing is not None and vehicle_out is not None:  # the vehicle link is signed too, own link id
+            self.vsigner = signing.for_link(COMPANION_LINK_ID).attach(self.vmav)
+            self.vverifier = signing.verifier()
+            self.vreader = FrameReader(wanted=(_LPN, _DET), verifier=self.vverifier)
         self.rx_counts = np.zeros(RX_COUNTS, dtype=np.int64)
         self._pending = np.zeros((8, 2), dtype=np.int64)
         self._pay = np.zeros(256, dtype=np.uint8)
@@ -353,7 +359,7 @@ class FirmwareNode:
     def vehicle_in(self, t_us: int, data: bytes) -> None:
         """Bytes from the vehicle link: the autopilot's LOCAL_POSITION_NED (own position)
         and COVERAGE_DETECTION (intruders), from this robot's own system id only."""
-        for fr in self.vreader.feed(data):
+        for fr in self.vreader.feed(data, None if self.vverifier is None else self.signing.timestamp(t_us)):
             f = fr.fields
             if f is None or fr.sysid != self.sysid:
                 continue
@@ -549,6 +555,8 @@ class FirmwareNode:
         k = self.ticks
         if self.signer is not None:
             self.signer.at(t_us)
+            if self.vsigner is not None:
+                self.vsigner.at(t_us)
         for task in self._schedule[k % len(self._schedule)]:
             task.run(t_us)
         self.ticks = k + 1

@@ -7,6 +7,13 @@ slip and overrun counters (the only inputs a real-time loop adds), every tick, a
 the parameters and mission the node was built with. It also holds every byte the
 node sent, so a replay can check itself.
 
+A signed firmware's recording holds its signing *parameters* (link id, the epoch
+its timestamps count from, the verifier's options) and a fingerprint of the key
+(:func:`protocol.signing.key_fingerprint`), never the key: its frames' timestamps
+follow from the epoch and the tick times, so a replay given the same key again
+(``swarmcov replay FILE --signing-key KEY``) signs and verifies exactly as the
+original did, and a replay with a missing or different key is refused.
+
 :func:`replay` builds the same firmware from the header, feeds it the inputs in
 order, and compares every byte it sends with the recording. The node is
 deterministic (no wall clock, no global RNG), so a healthy firmware reproduces the
@@ -27,6 +34,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+
+from protocol.signing import SigningConfig, key_fingerprint
 
 from .node import FirmwareNode, Mission
 
@@ -59,6 +68,32 @@ def _mission_to_json(m: Mission) -> dict:
             "base": float(m.base), "origin": [float(v) for v in m.origin]}  # fmt: skip
 
 
+def _signing_to_json(cfg: SigningConfig) -> dict:
+    """What a replay needs to sign and verify as the recorded firmware did, except the key."""
+    return {"key_fingerprint": key_fingerprint(cfg.key), "link_id": cfg.link_id, "epoch": cfg.epoch,
+            "require": cfg.require, "allow_unsigned": sorted(cfg.allow_unsigned), "window_s": cfg.window_s}  # fmt: skip
+
+
+def signing_from_header(header: dict, key: bytes | None) -> SigningConfig | None:
+    """The recorded firmware's signing configuration with ``key``; refuses a missing or wrong key."""
+    d = header.get("signing")
+    if d is None:
+        if key is not None:
+            raise RecordingError("the recording is of an unsigned firmware: replay it without a signing key")
+        return None
+    if key is None:
+        raise RecordingError(f"the recording is of a signed firmware (key {d.get('key_fingerprint')}): "
+                             "give its signing key (--signing-key)")  # fmt: skip
+    if key_fingerprint(key) != d.get("key_fingerprint"):
+        raise RecordingError(f"signing key {key_fingerprint(key)} is not the recording's "
+                             f"(key {d.get('key_fingerprint')})")  # fmt: skip
+    try:
+        return SigningConfig(key, link_id=d["link_id"], epoch=d["epoch"], require=d["require"],
+                             allow_unsigned=frozenset(d["allow_unsigned"]), window_s=d["window_s"])  # fmt: skip
+    except (ValueError, KeyError, TypeError) as e:
+        raise RecordingError(f"bad signing header ({e})") from None
+
+
 def _mission_from_json(d: dict) -> Mission:
     return Mission(np.array(d["domain"], dtype=float), d["amp"], d["sigma"], d["base"], tuple(d["origin"]))
 
@@ -82,12 +117,15 @@ class RecordingNode:
         boot_us: int = 0,
         vehicle_out: Callable[[bytes], None] | None = None,
         meta: dict | None = None,
+        signing: SigningConfig | None = None,
     ) -> None:
         self._f = open(path, "wb")  # noqa: SIM115 - closed by close()
         params = {k: float(v) for k, v in (params or {}).items()}
         header = {"format": FORMAT, "sysid": sysid, "boot_us": boot_us, "params": params,
                   "mission": _mission_to_json(mission), "vehicle_link": vehicle_out is not None,
                   "meta": meta or {}}  # fmt: skip
+        if signing is not None:
+            header["signing"] = _signing_to_json(signing)
         hb = json.dumps(header, sort_keys=True).encode()
         self._f.write(MAGIC + struct.pack("<I", len(hb)) + hb)
         self._now = boot_us
@@ -95,7 +133,7 @@ class RecordingNode:
         self._radio_out = radio_out
         self._vehicle_out = vehicle_out
         vout = None if vehicle_out is None else self._send_vehicle
-        self.node = FirmwareNode(sysid, mission, self._send_radio, params, boot_us, vehicle_out=vout)
+        self.node = FirmwareNode(sysid, mission, self._send_radio, params, boot_us, signing=signing, vehicle_out=vout)
 
     def _rec(self, kind: int, t_us: int, payload: bytes = b"") -> None:
         self._f.write(_REC.pack(kind, t_us, len(payload)))
@@ -226,9 +264,13 @@ def _describe(frame: bytes) -> str:
     return f"{len(frame)} B"
 
 
-def replay(rec: Recording) -> ReplayResult:
-    """Re-run the recorded firmware on its inputs; compare every byte it sends."""
+def replay(rec: Recording, key: bytes | None = None) -> ReplayResult:
+    """Re-run the recorded firmware on its inputs; compare every byte it sends.
+
+    A signed firmware's recording needs its ``key`` (checked against the recorded
+    fingerprint; :class:`RecordingError` if missing or wrong)."""
     h = rec.header
+    signing = signing_from_header(h, key)
     produced: list[tuple[int, int, bytes]] = []
     now = [h.get("boot_us", 0)]
 
@@ -237,7 +279,8 @@ def replay(rec: Recording) -> ReplayResult:
 
     try:
         node = FirmwareNode(h["sysid"], _mission_from_json(h["mission"]), out(RADIO_OUT), h.get("params") or {},
-                            h.get("boot_us", 0), vehicle_out=out(VEHICLE_OUT) if h.get("vehicle_link") else None)  # fmt: skip
+                            h.get("boot_us", 0), signing=signing,
+                            vehicle_out=out(VEHICLE_OUT) if h.get("vehicle_link") else None)  # fmt: skip
     except (ValueError, KeyError, TypeError) as e:
         raise RecordingError(f"cannot build the recorded firmware: {e}") from None
     expected = [e for e in rec.events if e[0] in OUTPUTS]
@@ -274,5 +317,6 @@ def replay(rec: Recording) -> ReplayResult:
         return ReplayResult(False, ticks, k, f"mismatch: the recording has {len(expected)} outputs, "
                                              f"the replay sent {len(produced)}")  # fmt: skip
     n_radio = sum(1 for e in expected if e[0] == RADIO_OUT)
+    signed = "" if signing is None else f", signed with key {key_fingerprint(signing.key)}"
     return ReplayResult(True, ticks, len(expected), f"match: sysid {rec.sysid}, {ticks} ticks, {len(expected)} "
-                        f"frames ({n_radio} radio, {len(expected) - n_radio} vehicle) identical")  # fmt: skip
+                        f"frames ({n_radio} radio, {len(expected) - n_radio} vehicle) identical{signed}")  # fmt: skip

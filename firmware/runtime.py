@@ -14,6 +14,15 @@ deadline is a slip; a tick whose tasks take longer than ``budget_us`` is an over
 Both are counted (ArduPilot ``AP_Scheduler`` style) and published in COVERAGE_TIMING.
 A loop that falls more than ``resync_periods`` behind (a suspended process) drops
 the backlog instead of bursting through it.
+
+With a ``signing`` configuration both links are signed and verified (the radio with
+the configuration's link id, the vehicle link with ``COMPANION_LINK_ID``). Signing
+timestamps follow the wall clock: the configuration's epoch is set, when the
+runtime is built, to the wall clock's signing timestamp at firmware time 0, and a
+frame's timestamp is that epoch plus its tick's firmware time. A tick never runs
+before its deadline, so the timestamps never run ahead of the wall clock, and a
+restarted firmware starts above everything it sent before. A recording stores the
+epoch (not the key), so a replay with the key reproduces every signed byte.
 """
 
 from __future__ import annotations
@@ -23,6 +32,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from protocol.signing import SigningConfig
 from protocol.transport import Link
 
 from .node import FirmwareNode, Mission
@@ -66,14 +76,16 @@ class FirmwareRuntime:
         budget_us: int | None = None,
         resync_periods: int = 100,
         clock: Callable[[], int] = monotonic_us,
+        signing: SigningConfig | None = None,
     ) -> None:
         self.vehicle = vehicle
         self.radio = radio
+        self.signing = signing = None if signing is None else signing.on_wall_clock()
         if record is not None:
             self.node = RecordingNode(record, sysid, mission, radio.send, params, vehicle_out=vehicle.send,
-                                      meta={"radio": radio.url, "vehicle": vehicle.url})  # fmt: skip
+                                      meta={"radio": radio.url, "vehicle": vehicle.url}, signing=signing)  # fmt: skip
         else:
-            self.node = FirmwareNode(sysid, mission, radio.send, params, vehicle_out=vehicle.send)
+            self.node = FirmwareNode(sysid, mission, radio.send, params, signing=signing, vehicle_out=vehicle.send)
         self.sysid = sysid
         self.period_us = self.node.period_us
         self.budget_us = self.period_us // 2 if budget_us is None else budget_us
@@ -131,6 +143,13 @@ class FirmwareRuntime:
                 time.sleep(wait * 1e-6)
             self.step()
         return self.stats
+
+    def signing_counters(self) -> dict[str, dict[str, int]] | None:
+        """The radio and vehicle verifiers' counters, or None unsigned."""
+        node = self.node
+        if node.verifier is None:
+            return None
+        return {"radio": node.verifier.counters(), "vehicle": node.vverifier.counters()}
 
     def close(self) -> None:
         close = getattr(self.node, "close", None)

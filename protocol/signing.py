@@ -37,6 +37,13 @@ UNIX_2015 = 1_420_070_400  # 2015-01-01 00:00:00 UTC, the signing epoch
 # Lockstep SITL: simulated t = 0 is 2025-01-01 00:00:00 UTC. Fixed, so signed runs repeat exactly.
 SITL_EPOCH = (1_735_689_600 - UNIX_2015) * TICKS_PER_S
 DEFAULT_WINDOW_S = 60.0  # the spec: a new stream may be at most one minute behind the receiver
+# Link ids, each party its own: on the radio the ground station is 0 and robot i its sysid
+# (1..250); on a robot's vehicle link the firmware (companion side) and the autopilot or
+# simulator have these two.
+GCS_LINK_ID = 0
+COMPANION_LINK_ID = 251
+AUTOPILOT_LINK_ID = 252
+FINGERPRINT_LEN = 8  # bytes of a key fingerprint (16 hex digits)
 _TS_MAX = (1 << 48) - 1
 
 
@@ -55,6 +62,15 @@ def key_from_text(text: str) -> bytes:
         except ValueError:
             pass
     return hashlib.sha256(text.encode("utf-8")).digest()
+
+
+def key_fingerprint(key: bytes) -> str:
+    """A short public name of a key (16 hex digits): SHA-256 of a fixed prefix and the key.
+
+    Recordings of signed runs store this instead of the key, so a replay can tell a
+    wrong key from a damaged recording. It reveals no more than the signed frames
+    next to it, which already let anyone test a guessed key."""
+    return hashlib.sha256(b"swarmcov signing key fingerprint\0" + bytes(key)).digest()[:FINGERPRINT_LEN].hex()
 
 
 def wall_timestamp() -> int:
