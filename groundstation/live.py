@@ -9,6 +9,10 @@ of ``coverage.csv`` is that *E from reported positions*. Intruders are not on th
 radio, so its density is the background of eq. (47) (``base``, no intruder
 Gaussians) unless intruder positions are given. The reported positions are written
 to ``positions.csv`` (the ``truth.csv`` columns), and figures like ``swarmcov run``'s.
+
+With ``signing`` it verifies every frame (link id 0, the wall clock as its signing
+clock): unsigned, badly signed and replayed frames are counted in the summary's
+``signing`` section and neither logged nor used.
 """
 
 from __future__ import annotations
@@ -22,7 +26,8 @@ from collections.abc import Callable
 import numpy as np
 
 from protocol import mavlink_swarmcov as mavlink
-from protocol.codec import FrameReader, wire_index
+from protocol.codec import wire_index
+from protocol.signing import GCS_LINK_ID, SigningConfig
 from protocol.transport import open_link
 
 from .station import GroundStation, Mission
@@ -43,11 +48,13 @@ def run_gcs(
     figures: bool = True,
     title: str = "live swarm",
     stop: Callable[[], bool] | None = None,
+    signing: SigningConfig | None = None,
 ) -> dict:
     """Collect until ``duration_s`` has passed (or ``stop()``); write the outputs; return the summary."""
     link = open_link(listen)
-    gs = GroundStation(mission, out_dir)
-    reader = FrameReader(wanted=(_COV,))
+    if signing is not None:
+        signing = signing.for_link(GCS_LINK_ID)
+    gs = GroundStation(mission, out_dir, signing=signing)
     pos: dict[int, tuple[float, float]] = {}
     heartbeats: dict[int, int] = {}
     t_s_list: list[float] = []
@@ -56,6 +63,8 @@ def run_gcs(
     E_rep: list[float] = []
     period_us = 1_000_000 // sample_hz
     t0 = time.monotonic_ns() // 1000
+    if signing is not None:  # signing clock: the wall clock at t = 0
+        gs.signing = signing.on_wall_clock()
     end = None if duration_s is None else t0 + round(duration_s * 1e6)
     k = 0
     wall0 = time.perf_counter()
@@ -66,8 +75,7 @@ def run_gcs(
                 break
             for data in link.recv_all():
                 t = time.monotonic_ns() // 1000 - t0
-                gs.receive(t, data)
-                for fr in reader.feed(data):
+                for fr in gs.receive(t, data):  # only what the station accepted (verified, when signed)
                     if fr.sysid > _MAX_SYSID:
                         continue
                     if fr.msgid == _HB:
@@ -113,7 +121,7 @@ def run_gcs(
         "E_from_reported_positions": "E_true column: eq. (10) at the reported positions, intruders unknown",
         "E_first": float(finite[0]) if len(finite) else None, "E_final": float(finite[-1]) if len(finite) else None,
         "E_reported_final": float(Er[-1]) if T else None, "wall_s": time.perf_counter() - wall0,
-        "link": link_stats,
+        "link": link_stats, "signing": gs.signing_summary(),
     }  # fmt: skip
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if figures and T and ids:

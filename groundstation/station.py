@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from protocol import mavlink_swarmcov as mavlink
-from protocol.codec import GCS_SYSID, FrameReader, endpoint, wire_index
+from protocol.codec import GCS_SYSID, Frame, FrameReader, endpoint, wire_index
 from protocol.signing import Signer, SigningConfig, Verifier
 
 from .coverage import coverage_error
@@ -129,15 +129,17 @@ class GroundStation:
             self._truth_w.writerow(TRUTH_COLUMNS)
 
     # ------------------------------------------------------------ MAVLink in
-    def receive(self, t_us: int, data: bytes) -> None:
-        """Bytes heard on the ground station's link at simulated time ``t_us``."""
+    def receive(self, t_us: int, data: bytes) -> list[Frame]:
+        """Bytes heard on the ground station's link at simulated time ``t_us``; returns the
+        frames it accepted (CRC-valid and, when signed, verified)."""
         tlog = self._tlog
         now = None
         if self.signing is not None:
             now = self.signing.timestamp(t_us)
             for s in self._signers:
                 s.at(t_us)
-        for fr in self.reader.feed(data, now):
+        frames = self.reader.feed(data, now)
+        for fr in frames:
             if tlog is not None:
                 # tlog record: 8-byte big-endian microseconds, then the raw frame. The
                 # low 2 bits are cleared: pymavlink's reader takes them as a link number.
@@ -153,6 +155,7 @@ class GroundStation:
                     self.reported_E[fr.sysid] = e
                 else:
                     self.reported_E.pop(fr.sysid, None)
+        return frames
 
     def endpoint(self, out, compid: int = mavlink.MAV_COMP_ID_MISSIONPLANNER) -> mavlink.MAVLink:
         """A sender as system 255, signed with this station's configuration when it has one.

@@ -5,6 +5,11 @@
 process or, with ``--processes``, as ``swarmcov firmware`` processes);
 ``swarmcov gcs`` the ground station listening to a live swarm; ``swarmcov replay``
 re-runs a firmware on its recording and checks every byte it sends.
+
+``--signing-key`` (64 hex digits or a passphrase) or ``--signing-key-file`` (the key
+on the file's first line, or a ``[signing]`` table in a ``.toml`` file, as in a
+scenario) turn on MAVLink 2 signing; a replay of a signed recording needs the key
+again, and a key whose fingerprint is not the recording's is refused.
 """
 
 from __future__ import annotations
@@ -65,6 +70,54 @@ def _port_offset(text: str) -> int:
     return v
 
 
+def _signing_key(text: str) -> str:
+    from protocol.signing import SigningError, key_from_text
+
+    try:
+        key_from_text(text)
+    except SigningError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return text
+
+
+def _add_signing_args(p: argparse.ArgumentParser, what: str, key_file: bool = True) -> None:
+    g = p.add_mutually_exclusive_group() if key_file else p
+    g.add_argument("--signing-key", type=_signing_key, metavar="HEX|PASSPHRASE",
+                   help=f"MAVLink 2 signing key {what}: 64 hex digits, or a passphrase (SHA-256)")  # fmt: skip
+    if key_file:
+        g.add_argument("--signing-key-file", type=pathlib.Path, metavar="FILE",
+                       help="the signing key from a file: its first line, or a [signing] table (FILE.toml)")  # fmt: skip
+
+
+def signing_from_args(a: argparse.Namespace):
+    """The SigningConfig of ``--signing-key`` / ``--signing-key-file``, or None."""
+    from protocol.signing import SigningConfig, SigningError
+
+    from .scenario import parse_signing
+
+    text, path = getattr(a, "signing_key", None), getattr(a, "signing_key_file", None)
+    if text is None and path is None:
+        return None
+    try:
+        if path is None:
+            return SigningConfig.from_text(text)
+        try:
+            raw = path.read_text()
+        except OSError as e:
+            raise UsageError(f"{path}: {e.strerror or e}") from None
+        if path.suffix != ".toml":
+            return SigningConfig.from_text(raw.split("\n", 1)[0].rstrip("\r"))
+        try:
+            table = tomllib.loads(raw).get("signing")
+        except tomllib.TOMLDecodeError as e:
+            raise UsageError(f"{path}: {e}") from None
+        if not isinstance(table, dict):
+            raise UsageError(f"{path}: expected a [signing] table")
+        return parse_signing(table, f"{path} [signing]")
+    except SigningError as e:
+        raise UsageError(str(e)) from None
+
+
 def add_parsers(sub, add_run_args: Callable, finite_float: Callable) -> None:
     """Add the real-time subcommands to the ``swarmcov`` subparsers."""
     fw = sub.add_parser("firmware", help="run one robot in real time on a vehicle link and a radio link")
@@ -79,6 +132,7 @@ def add_parsers(sub, add_run_args: Callable, finite_float: Callable) -> None:
     fw.add_argument("--duration", type=finite_float, metavar="SECONDS", help="stop after this long")
     fw.add_argument("--record", type=pathlib.Path, metavar="FILE", help="record inputs and outputs for replay")
     fw.add_argument("--stats", action="store_true", help="print the loop statistics as JSON at exit")
+    _add_signing_args(fw, "on both links (radio link id = sysid)")
 
     st = sub.add_parser("sitl", help="run a scenario on the wall clock over real UDP sockets")
     add_run_args(st)
@@ -90,6 +144,7 @@ def add_parsers(sub, add_run_args: Callable, finite_float: Callable) -> None:
                     help="output directory (default: out/SCENARIO-CONTROLLER-realtime)")  # fmt: skip
     st.add_argument("--record", type=pathlib.Path, metavar="DIR", help="record every robot to DIR/robot-N.swcrec")
     st.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    _add_signing_args(st, "on every link, over the scenario's [signing]", key_file=False)
 
     g = sub.add_parser("gcs", help="ground station: listen to a live swarm, write tlog, coverage.csv, figures")
     g.add_argument("--listen", default="udpin:0.0.0.0:14550", metavar="URL",
@@ -98,9 +153,11 @@ def add_parsers(sub, add_run_args: Callable, finite_float: Callable) -> None:
     g.add_argument("--scenario", required=True, metavar="NAME|FILE", help="the swarm's scenario: Q and density")
     g.add_argument("--duration", type=finite_float, metavar="SECONDS", help="stop after this long (default: Ctrl-C)")
     g.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    _add_signing_args(g, "the swarm signs with: unsigned, badly signed and replayed frames are dropped")
 
     rp = sub.add_parser("replay", help="re-run a recorded firmware and check every byte it sends")
     rp.add_argument("file", type=pathlib.Path, metavar="FILE")
+    _add_signing_args(rp, "of a signed recording (checked against the recorded key fingerprint)")
 
 
 def _load_mission(text: str):
@@ -148,6 +205,9 @@ def cmd_firmware(a: argparse.Namespace) -> int:
 
     mission = _load_mission(a.mission)
     params = _load_params(a.params)
+    signing = signing_from_args(a)
+    if signing is not None:
+        signing = signing.for_link(a.sysid)
     stopping = [False]
 
     def _stop(signum, frame) -> None:  # SIGTERM from a simulator or a service manager: finish the tick
@@ -161,7 +221,7 @@ def cmd_firmware(a: argparse.Namespace) -> int:
         vehicle.close()
         raise
     try:
-        rt = FirmwareRuntime(a.sysid, mission, vehicle, radio, params, record=a.record)
+        rt = FirmwareRuntime(a.sysid, mission, vehicle, radio, params, record=a.record, signing=signing)
     except Exception:
         vehicle.close()
         radio.close()
@@ -173,7 +233,9 @@ def cmd_firmware(a: argparse.Namespace) -> int:
     finally:
         rt.close()
     if a.stats:
-        print(json.dumps({"sysid": a.sysid, **stats.as_dict()}), flush=True)
+        counters = rt.signing_counters()
+        extra = {} if counters is None else {"signing": counters}
+        print(json.dumps({"sysid": a.sysid, **stats.as_dict(), **extra}), flush=True)
     return 0
 
 
@@ -220,19 +282,28 @@ def cmd_gcs(a: argparse.Namespace) -> int:
 
     sc = load(a.scenario)
     mission = Mission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base)
-    try:
-        s = run_gcs(a.listen, a.out, mission, a.duration, sc.sample_hz, figures=not a.no_figures,
-                    title=f"{sc.name.upper()} live")  # fmt: skip
-    except KeyboardInterrupt:
-        return 130
-    print(f"gcs: {len(s['robots'])} robots heard over {s['duration_s']:g} s -> {a.out}")
+    signing = signing_from_args(a)
+    stopping = [False]
+
+    def _stop(signum, frame) -> None:  # SIGTERM or Ctrl-C: stop listening, write the outputs
+        stopping[0] = True
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    s = run_gcs(a.listen, a.out, mission, a.duration, sc.sample_hz, figures=not a.no_figures,
+                title=f"{sc.name.upper()} live", stop=lambda: stopping[0], signing=signing)  # fmt: skip
+    sig = s.get("signing")
+    signed = "" if sig is None else (f"; signed: {sig['accepted']} accepted, "
+                                     f"{sig['unsigned'] + sig['bad_signature'] + sig['replayed']} rejected")  # fmt: skip
+    print(f"gcs: {len(s['robots'])} robots heard over {s['duration_s']:g} s{signed} -> {a.out}")
     return 0
 
 
 def cmd_replay(a: argparse.Namespace) -> int:
     from firmware.record import load, replay
 
-    res = replay(load(a.file))
+    sig = signing_from_args(a)
+    res = replay(load(a.file), None if sig is None else sig.key)
     print(res.message, file=sys.stdout if res.match else sys.stderr)
     return 0 if res.match else 1
 

@@ -29,12 +29,13 @@ import numpy as np
 from firmware.control import MODE_NAMES
 from firmware.node import FirmwareNode
 from firmware.node import Mission as FirmwareMission
+from firmware.params import ParamError, ParamTable
 from firmware.record import RecordingNode
 from groundstation.station import GroundStation
 from groundstation.station import Mission as GcsMission
 from protocol.link import LinkModel, PerfectLink
 from protocol.netem import NetemConfig, NetemLink, PartitionSchedule
-from protocol.signing import SigningConfig, SigningError
+from protocol.signing import GCS_LINK_ID, SigningConfig, SigningError
 
 from .links import sysid_of
 from .scenario import Scenario
@@ -182,6 +183,13 @@ class RadioNetwork:
                     self._count += 1
                     heapq.heappush(heap, (t_del, self._count, dst, data))
 
+    def next_due_us(self) -> int | None:
+        """Time of the earliest delivery still pending (None: nothing in flight)."""
+        heap, inst = self._heap, self._instant
+        if inst:
+            return min(inst[0][0], heap[0][0]) if heap else inst[0][0]
+        return heap[0][0] if heap else None
+
     def due(self, t_us: int) -> dict[int, list[bytes]]:
         """Pop the deliveries due at or before ``t_us``: destination -> datagrams in arrival order."""
         heap = self._heap
@@ -252,10 +260,56 @@ def _controller_mode(name: str) -> int:
         raise ScenarioError(f"unknown controller '{name}' (one of: {', '.join(MODE_NAMES)})") from None
 
 
-class Simulation:
-    """A scenario instantiated: N firmware nodes, a ground station, vehicles, intruders."""
+def build_network(
+    sc: Scenario, opt: RunOptions, n: int, link_seed: np.random.SeedSequence
+) -> tuple[RadioNetwork, dict[tuple[int, int], NetemConfig]]:
+    """The radio network of ``n`` robots and the ground station, from the scenario's [links]
+    and the run's overrides (or ``opt.link_factory``); every directed link draws from its own
+    child of ``link_seed``. Also returns each link's configuration (empty with a factory)."""
+    addrs = [*range(n), GCS]
+    link_seeds = link_seed.spawn(len(addrs) * len(addrs))
+    plan = sc.link_plan
+    links: dict[tuple[int, int], LinkModel] = {}
+    radios: dict[tuple[int, int], RadioSerializer] = {}
+    shared: dict[tuple[int | None, int, int], RadioSerializer] = {}
+    stripped: dict[NetemConfig, NetemConfig] = {}
+    link_configs: dict[tuple[int, int], NetemConfig] = {}
+    for a_i, a in enumerate(addrs):
+        for b_i, b in enumerate(addrs):
+            if a == b:
+                continue
+            rng = np.random.default_rng(link_seeds[a_i * len(addrs) + b_i])
+            if opt.link_factory is not None:
+                links[(a, b)] = opt.link_factory(a, b, rng)
+                continue
+            cfg = plan.config(sysid_of(a), sysid_of(b), opt.links)
+            link_configs[(a, b)] = cfg
+            if plan.radio != "per_link" and cfg.rate_bps is not None:
+                # per_sender: one transmit queue per sending radio; channel: one for all
+                key = (a if plan.radio == "per_sender" else None, cfg.rate_bps, cfg.limit_frames)
+                if key not in shared:
+                    shared[key] = RadioSerializer(cfg.rate_bps, cfg.limit_frames)
+                radios[(a, b)] = shared[key]
+                if cfg not in stripped:
+                    stripped[cfg] = NetemConfig.from_mapping(
+                        {k: v for k, v in cfg.to_mapping().items() if k not in ("rate_bps", "limit_frames")},
+                        "link",
+                    )
+                cfg = stripped[cfg]
+            links[(a, b)] = PerfectLink() if cfg.is_perfect else NetemLink(cfg, rng)
+    return RadioNetwork(n, links, plan.partitions, radios), link_configs
 
-    def __init__(self, sc: Scenario, opt: RunOptions | None = None) -> None:
+
+class World:
+    """A scenario instantiated without its firmware: the run's options resolved, the random
+    streams, the radio network, the ground station, vehicles and intruders.
+
+    Lockstep (:class:`Simulation`) adds N in-memory firmware nodes; the real-time swarm
+    (:mod:`sitl.realtime`) puts its robots on sockets. ``wall_clock``: the ground station
+    signs and verifies on the wall clock (real time), not on the fixed SITL epoch.
+    """
+
+    def __init__(self, sc: Scenario, opt: RunOptions | None = None, wall_clock: bool = False) -> None:
         opt = opt or RunOptions()
         self.sc = sc
         self.controller = opt.controller or sc.controller
@@ -277,44 +331,22 @@ class Simulation:
         params["CTL_MODE"] = _controller_mode(self.controller)
         params.setdefault("CTL_VMAX", sc.vmax_mps)
 
+        self.params = params
+        base_hz = ParamTable(params).get("CTL_RATE_HZ")
+        if 1_000_000 % base_hz:
+            raise ParamError(f"CTL_RATE_HZ: {base_hz} Hz is not a whole number of microseconds")
+        self.base_hz = base_hz
+        self.period_us = 1_000_000 // base_hz
+        self.dt = self.period_us * 1e-6
+        self.vmax = float(params["CTL_VMAX"])
+
         ss = np.random.SeedSequence(self.seed)
         s_veh, s_det, s_dist, s_link = ss.spawn(4)
         self.rng_pos = np.random.default_rng(s_veh)
         self.rng_det = np.random.default_rng(s_det)
         self.rng_dist = np.random.default_rng(s_dist)
-        addrs = [*range(n), GCS]
-        link_seeds = s_link.spawn(len(addrs) * len(addrs))
-        plan = sc.link_plan
         self.link_overrides = dict(opt.links)
-        links: dict[tuple[int, int], LinkModel] = {}
-        radios: dict[tuple[int, int], RadioSerializer] = {}
-        shared: dict[tuple[int | None, int, int], RadioSerializer] = {}
-        stripped: dict[NetemConfig, NetemConfig] = {}
-        self.link_configs: dict[tuple[int, int], NetemConfig] = {}
-        for a_i, a in enumerate(addrs):
-            for b_i, b in enumerate(addrs):
-                if a == b:
-                    continue
-                rng = np.random.default_rng(link_seeds[a_i * len(addrs) + b_i])
-                if opt.link_factory is not None:
-                    links[(a, b)] = opt.link_factory(a, b, rng)
-                    continue
-                cfg = plan.config(sysid_of(a), sysid_of(b), self.link_overrides)
-                self.link_configs[(a, b)] = cfg
-                if plan.radio != "per_link" and cfg.rate_bps is not None:
-                    # per_sender: one transmit queue per sending radio; channel: one for all
-                    key = (a if plan.radio == "per_sender" else None, cfg.rate_bps, cfg.limit_frames)
-                    if key not in shared:
-                        shared[key] = RadioSerializer(cfg.rate_bps, cfg.limit_frames)
-                    radios[(a, b)] = shared[key]
-                    if cfg not in stripped:
-                        stripped[cfg] = NetemConfig.from_mapping(
-                            {k: v for k, v in cfg.to_mapping().items() if k not in ("rate_bps", "limit_frames")},
-                            "link",
-                        )
-                    cfg = stripped[cfg]
-                links[(a, b)] = PerfectLink() if cfg.is_perfect else NetemLink(cfg, rng)
-        self.net = RadioNetwork(n, links, plan.partitions, radios)
+        self.net, self.link_configs = build_network(sc, opt, n, s_link)
 
         sig = opt.signing if opt.signing is not None else sc.signing
         if isinstance(sig, str):
@@ -323,25 +355,13 @@ class Simulation:
             except SigningError as e:
                 raise ScenarioError(str(e)) from None
         # One shared key; each party its own link id (robots their sysid, the ground station 0).
-        # Timestamps: the fixed SITL epoch plus simulated time, so signed runs repeat exactly.
+        # Timestamps: the fixed SITL epoch plus simulated time, so signed runs repeat exactly
+        # (real time: the wall clock).
         self.signing = sig
-        fm = FirmwareMission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base, sc.origin)
-        self.nodes = [FirmwareNode(i + 1, fm, self.net.sender(i), params,
-                                   signing=None if sig is None else sig.for_link(i + 1))
-                      for i in range(n)]  # fmt: skip
-        if opt.record_dir is not None:
-            if getattr(self, "signing", None) is not None:
-                raise ScenarioError("--record: recordings of signed runs are not supported (the key is not recorded)")
-            opt.record_dir.mkdir(parents=True, exist_ok=True)
-            self.nodes = [RecordingNode(opt.record_dir / f"robot-{i + 1}.swcrec", i + 1, fm, self.net.sender(i),
-                                        params, vehicle_out=_discard, meta={"scenario": sc.name, "seed": self.seed})
-                          for i in range(n)]  # fmt: skip  # the setpoint stream is recorded and replayed too
-        self.period_us = self.nodes[0].period_us
-        self.dt = self.period_us * 1e-6
-        self.vmax = float(params["CTL_VMAX"])
+        self.wall_clock = wall_clock
+        self.mission = FirmwareMission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base, sc.origin)
         self.gcs = GroundStation(GcsMission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base),
-                                 opt.out_dir, signing=None if sig is None else sig.for_link(0))  # fmt: skip
-        base_hz = self.nodes[0].base_hz
+                                 opt.out_dir, signing=self.signing_for(GCS_LINK_ID))  # fmt: skip
         if base_hz % sc.sample_hz:
             raise ScenarioError(f"groundstation.sample_hz={sc.sample_hz} does not divide the base rate {base_hz} Hz")
         self.sample_div = base_hz // sc.sample_hz
@@ -349,10 +369,18 @@ class Simulation:
         self.wind = np.array(sc.wind_mps, dtype=float)
         self._dist_state = np.zeros((n, 2))
 
+    def signing_for(self, link_id: int) -> SigningConfig | None:
+        """The run's signing configuration for the party with ``link_id`` (None unsigned)."""
+        sig = self.signing
+        if sig is None:
+            return None
+        sig = sig.for_link(link_id)
+        return sig.on_wall_clock() if self.wall_clock else sig
+
     def intruders_at(self, t_s: float) -> np.ndarray:
         return np.array([tr.position(t_s) for tr in self.sc.intruders], dtype=float).reshape(-1, 2)
 
-    def _disturbance(self) -> np.ndarray:
+    def disturbance(self) -> np.ndarray:
         """Constant wind plus a first-order Gauss-Markov gust (time constant 1 s), m/s."""
         if self.disturbance_mps == 0.0:
             return self.wind
@@ -361,6 +389,27 @@ class Simulation:
             self.rng_dist.standard_normal(self._dist_state.shape)
         )
         return self.wind + self._dist_state
+
+
+class Simulation(World):
+    """A scenario instantiated for lockstep: the world and N firmware nodes on its radio network."""
+
+    def __init__(self, sc: Scenario, opt: RunOptions | None = None) -> None:
+        opt = opt or RunOptions()
+        super().__init__(sc, opt)
+        n, fm, params = self.n, self.mission, self.params
+        if opt.record_dir is not None:
+            opt.record_dir.mkdir(parents=True, exist_ok=True)
+            meta = {"scenario": sc.name, "seed": self.seed}
+            # The setpoint stream is recorded and replayed too; a signed recording holds the
+            # signing parameters and a key fingerprint, never the key.
+            self.nodes = [RecordingNode(opt.record_dir / f"robot-{i + 1}.swcrec", i + 1, fm, self.net.sender(i),
+                                        params, vehicle_out=_discard, meta=meta, signing=self.signing_for(i + 1))
+                          for i in range(n)]  # fmt: skip
+        else:
+            self.nodes = [FirmwareNode(i + 1, fm, self.net.sender(i), params, signing=self.signing_for(i + 1))
+                          for i in range(n)]  # fmt: skip
+        assert self.nodes[0].period_us == self.period_us
 
     def run(self, progress: Callable[[float], None] | None = None) -> RunResult:
         n, nodes, net, gcs = self.n, self.nodes, self.net, self.gcs
@@ -415,7 +464,7 @@ class Simulation:
             over = sp > vmax
             if over.any():
                 u[over] *= (vmax / sp[over])[:, None]
-            z = z + (u + self._disturbance()) * self.dt
+            z = z + (u + self.disturbance()) * self.dt
             net.positions = z
         wall = time.perf_counter() - wall0
         self.z = z

@@ -19,6 +19,14 @@ those ports reaches the robots (from 14550 through the ground-to-robot links, as
 broadcast; from an API port to that robot alone). The hub's own sockets are
 ephemeral, so a client can bind the public ports and two swarms with different
 offsets never meet.
+
+With signing (the scenario's ``[signing]`` or ``RunOptions.signing``) every party
+signs and verifies with the wall clock as its timestamp source: each firmware on
+its radio (link id = sysid) and its vehicle link (``COMPANION_LINK_ID``), each
+simulated autopilot (``AUTOPILOT_LINK_ID``) and the ground station inside the world
+(``GCS_LINK_ID``). The hub is the radio medium: it forwards bytes and neither signs
+nor checks, so what a client sends to 14550 or an API port reaches the robots as it
+was sent, and the robots reject what is not signed with the swarm's key.
 """
 
 from __future__ import annotations
@@ -43,9 +51,10 @@ from firmware.node import Mission as FirmwareMission
 from firmware.runtime import FirmwareRuntime, LoopStats, monotonic_us
 from protocol import mavlink_swarmcov as mavlink
 from protocol.codec import FrameReader, endpoint, wire_index
+from protocol.signing import AUTOPILOT_LINK_ID, GCS_LINK_ID, SigningConfig
 from protocol.transport import open_link
 
-from .lockstep import GCS, RunOptions, RunResult, Simulation, _controller_mode
+from .lockstep import GCS, RunOptions, RunResult, World
 from .scenario import Scenario
 from .world import ScenarioError
 
@@ -118,24 +127,38 @@ def _send(sock: socket.socket, data: bytes, addr: tuple | None) -> None:
 class _Vehicle:
     """The autopilot end of one robot's vehicle link."""
 
-    def __init__(self, sysid: int) -> None:
+    def __init__(self, sysid: int, signing: SigningConfig | None = None) -> None:
         self.sysid = sysid
         self.sock = _udp()
         self.port = self.sock.getsockname()[1]
         self.addr: tuple | None = None  # the firmware's address, learnt from its first frame
-        self.reader = FrameReader(wanted=(_SPT,))
         self._out: list[bytes] = []
         self.ap = endpoint(sysid, mavlink.MAV_COMP_ID_AUTOPILOT1, self._out.append)
         self.cam = endpoint(sysid, mavlink.MAV_COMP_ID_CAMERA, self._out.append)
+        self.verifier = None
+        self.sign(signing)
         self.u = np.zeros(2)
         self.t_setpoint_us = -(2**62)
         self.setpoints = 0
         self.refused = 0  # setpoints that were not velocity-only in MAV_FRAME_LOCAL_NED
 
+    def sign(self, signing: SigningConfig | None) -> None:
+        """Sign and verify with ``signing`` from now on (its epoch: the world's time 0)."""
+        self.signing = signing
+        self._signers = []
+        if signing is None:
+            self.reader = FrameReader(wanted=(_SPT,))
+            return
+        if self.verifier is None:  # stream state and counters carry over a re-based clock
+            self.verifier = signing.verifier()
+        self.reader = FrameReader(wanted=(_SPT,), verifier=self.verifier)
+        self._signers = [signing.attach(self.ap), signing.attach(self.cam)]
+
     def receive(self, t_us: int) -> None:
+        now = None if self.signing is None else self.signing.timestamp(t_us)
         for data, addr in _drain(self.sock):
             self.addr = addr
-            for fr in self.reader.feed(data):
+            for fr in self.reader.feed(data, now):
                 f = fr.fields
                 if f is None or fr.sysid != self.sysid or f[_SPT_TSYS] not in (0, self.sysid):
                     continue
@@ -152,6 +175,8 @@ class _Vehicle:
 
     def send_sensors(self, t_us: int, z: np.ndarray, u: np.ndarray, det: np.ndarray) -> None:
         ms = (t_us // 1000) & 0xFFFFFFFF
+        for s in self._signers:
+            s.at(t_us)
         self.ap.local_position_ned_send(ms, float(z[1]), float(z[0]), 0.0, float(u[1]), float(u[0]), 0.0)
         m = min(len(det), DET_SLOTS)
         xs = [0.0] * DET_SLOTS
@@ -169,17 +194,14 @@ class RealtimeSwarm:
     def __init__(self, sc: Scenario, opt: RunOptions | None = None, rt: RealtimeOptions | None = None) -> None:
         self.opt = opt or RunOptions()
         self.rt = rt or RealtimeOptions()
-        # The lockstep simulation is the world: the same vehicles, intruders, noise streams,
-        # link models and ground station; its in-memory firmware nodes are not used here.
-        self.sim = Simulation(sc, self.opt)
+        # The lockstep world: the same vehicles, intruders, noise streams, link models and
+        # ground station (signing on the wall clock); the robots are on sockets.
+        self.world = World(sc, self.opt, wall_clock=True)
         self.sc = sc
-        n = self.n = self.sim.n
-        params = dict(sc.params)
-        params.update(self.opt.params)
-        params["CTL_MODE"] = _controller_mode(self.sim.controller)
-        params.setdefault("CTL_VMAX", sc.vmax_mps)
-        self.params = {k: float(v) for k, v in params.items()}
-        self.mission = FirmwareMission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base, sc.origin)
+        n = self.n = self.world.n
+        self.params = {k: float(v) for k, v in self.world.params.items()}
+        self.mission: FirmwareMission = self.world.mission
+        self.signing = self.world.signing
         off = self.rt.port_offset
         if off < 0 or max(api_port(n - 1, off), gcs_port(off)) > 65535:
             raise ScenarioError(f"port offset {off} puts ports outside 1..65535")
@@ -194,7 +216,7 @@ class RealtimeSwarm:
     # ---------------------------------------------------------------- set-up
     def _open(self) -> None:
         n = self.n
-        self.vehicles = [_Vehicle(i + 1) for i in range(n)]
+        self.vehicles = [_Vehicle(i + 1, self.world.signing_for(AUTOPILOT_LINK_ID)) for i in range(n)]
         self.radio = [_udp() for _ in range(n)]  # robot i's radio link ends here
         self.radio_addr: list[tuple | None] = [None] * n
         self.api = [_udp() for _ in range(n)]  # mirrors robot i to its API port
@@ -219,7 +241,8 @@ class RealtimeSwarm:
             veh = open_link(f"udpout:{LOCALHOST}:{self.vehicles[i].port}")
             rad = open_link(f"udpout:{LOCALHOST}:{self.radio[i].getsockname()[1]}")
             self.runtimes.append(FirmwareRuntime(i + 1, self.mission, veh, rad, self.params,
-                                                 record=self._record_path(i)))  # fmt: skip
+                                                 record=self._record_path(i),
+                                                 signing=self.world.signing_for(i + 1)))  # fmt: skip
 
     def _start_processes(self, duration_s: float) -> None:
         self._tmp = tempfile.TemporaryDirectory(prefix="swarmcov-rt-")
@@ -230,6 +253,12 @@ class RealtimeSwarm:
         m = self.mission
         mfile.write_text(json.dumps({"domain": np.asarray(m.domain).tolist(), "amp": m.amp, "sigma": m.sigma,
                                      "base": m.base, "origin": list(m.origin)}))  # fmt: skip
+        sig_args: list[str] = []
+        if self.signing is not None:  # the key in a file only this user reads, never on a command line
+            sfile = tmp / "signing.toml"
+            sfile.touch(mode=0o600)
+            sfile.write_text(signing_toml(self.signing))
+            sig_args = ["--signing-key-file", str(sfile)]
         # A firmware never outlives its bound, even if this process is killed outright.
         bound = self.rt.startup_timeout_s + duration_s + 10.0
         for i in range(self.n):
@@ -237,7 +266,7 @@ class RealtimeSwarm:
                     "--vehicle", f"udpout:{LOCALHOST}:{self.vehicles[i].port}",
                     "--radio", f"udpout:{LOCALHOST}:{self.radio[i].getsockname()[1]}",
                     "--params", str(pfile), "--mission", str(mfile), "--duration", f"{bound:g}",
-                    "--stats"]  # fmt: skip
+                    "--stats", *sig_args]  # fmt: skip
             rec = self._record_path(i)
             if rec is not None:
                 argv += ["--record", str(rec)]
@@ -300,7 +329,10 @@ class RealtimeSwarm:
         if self.procs:
             self._stop_processes()
         for r in self.runtimes:
-            self.loop_stats[r.sysid] = r.stats.as_dict()
+            st = self.loop_stats[r.sysid] = r.stats.as_dict()
+            counters = r.signing_counters()
+            if counters is not None:
+                st["signing"] = counters
             r.close()
         if hasattr(self, "sel"):
             self.sel.close()
@@ -313,8 +345,8 @@ class RealtimeSwarm:
 
     # ------------------------------------------------------------------ run
     def run(self, duration_s: float | None = None) -> RunResult:
-        sim = self.sim
-        duration_s = sim.duration_s if duration_s is None else duration_s
+        world = self.world
+        duration_s = world.duration_s if duration_s is None else duration_s
         if not (duration_s > 0 and math.isfinite(duration_s)):
             raise ScenarioError(f"duration must be a positive number of seconds, got {duration_s}")
         try:
@@ -328,7 +360,7 @@ class RealtimeSwarm:
             self._close()
 
     def _hub(self, kind: str, i: int, t_us: int) -> None:
-        net = self.sim.net
+        net = self.world.net
         net.now_us = t_us
         if kind == "vehicle":
             self.vehicles[i].receive(t_us)
@@ -345,28 +377,32 @@ class RealtimeSwarm:
                 net.transmit(GCS, data)
 
     def _deliver(self, t_us: int) -> None:
-        for dst, datagrams in self.sim.net.due(t_us).items():
+        for dst, datagrams in self.world.net.due(t_us).items():
             if dst == GCS:
                 for d in datagrams:
-                    self.sim.gcs.receive(t_us, d)
+                    self.world.gcs.receive(t_us, d)
                     _send(self.gcs_sock, d, self.gcs_addr)
             else:
                 for d in datagrams:
                     _send(self.radio[dst], d, self.radio_addr[dst])
 
     def _loop(self, duration_s: float) -> RunResult:
-        sim, n = self.sim, self.n
-        period = sim.period_us
+        world, n = self.world, self.n
+        period = world.period_us
         n_ticks = round(duration_s * 1e6 / period)
-        m = len(sim.sc.intruders)
-        T = n_ticks // sim.sample_div + 1
+        m = len(world.sc.intruders)
+        T = n_ticks // world.sample_div + 1
         robot_xy, intr_xy = np.zeros((T, n, 2)), np.zeros((T, m, 2))
         ts, Et, Er = np.zeros(T), np.zeros(T), np.zeros(T)
         k_sample = 0
-        z = sim.z
+        z = world.z
         ws = self.world_stats
-        heap = sim.net._heap
+        net = world.net
         t0 = monotonic_us()
+        if self.signing is not None:  # the world's parties: signing timestamps from the wall clock at t0
+            world.gcs.signing = world.signing_for(GCS_LINK_ID)
+            for v in self.vehicles:
+                v.sign(world.signing_for(AUTOPILOT_LINK_ID))
         for r in self.runtimes:
             r.start(t0)
         wall0 = time.perf_counter()
@@ -375,8 +411,9 @@ class RealtimeSwarm:
         while k <= n_ticks:
             now = monotonic_us() - t0
             nxt = k * period
-            if heap:
-                nxt = min(nxt, heap[0][0])
+            t_net = net.next_due_us()
+            if t_net is not None:
+                nxt = min(nxt, t_net)
             for r in self.runtimes:
                 nxt = min(nxt, r.deadline_us - t0)
             wait = nxt - now
@@ -398,17 +435,17 @@ class RealtimeSwarm:
             ws.ticks += 1
             t_us = k * period
             t_s = t_us * 1e-6
-            intr = sim.intruders_at(t_s)
-            if k % sim.sample_div == 0:
-                s = sim.gcs.sample(t_s, z, intr)
+            intr = world.intruders_at(t_s)
+            if k % world.sample_div == 0:
+                s = world.gcs.sample(t_s, z, intr)
                 ts[k_sample], Et[k_sample], Er[k_sample] = t_s, s.E_true, s.E_reported
                 robot_xy[k_sample], intr_xy[k_sample] = z, intr
                 k_sample += 1
             if k == n_ticks:
                 break
-            zm = z + sim.rng_pos.normal(0.0, sim.noise_m, z.shape) if sim.noise_m > 0 else z
-            if sim.detect_noise_m > 0:  # every robot's detector has its own noise, as in lockstep
-                det = intr + sim.rng_det.normal(0.0, sim.detect_noise_m, (n, *intr.shape))
+            zm = z + world.rng_pos.normal(0.0, world.noise_m, z.shape) if world.noise_m > 0 else z
+            if world.detect_noise_m > 0:  # every robot's detector has its own noise, as in lockstep
+                det = intr + world.rng_det.normal(0.0, world.detect_noise_m, (n, *intr.shape))
             else:
                 det = (intr,) * n
             u = np.empty((n, 2))
@@ -416,23 +453,23 @@ class RealtimeSwarm:
                 u[i] = v.command(t_us)
                 v.send_sensors(t_us, zm[i], u[i], det[i])
             sp = np.hypot(u[:, 0], u[:, 1])
-            over = sp > sim.vmax
+            over = sp > world.vmax
             if over.any():
-                u[over] *= (sim.vmax / sp[over])[:, None]
-            z = z + (u + sim._disturbance()) * sim.dt
-            sim.net.positions = z
+                u[over] *= (world.vmax / sp[over])[:, None]
+            z = z + (u + world.disturbance()) * world.dt
+            world.net.positions = z
             k += 1
             if self.procs and k >= check_at:
                 self._check_procs()
                 check_at = k + 10
         wall = time.perf_counter() - wall0
-        sim.z = z
-        sim.gcs.close()
+        world.z = z
+        world.gcs.close()
         return RunResult(
-            scenario=sim.sc.name, controller=sim.controller, seed=sim.seed, duration_s=n_ticks * sim.dt,
+            scenario=world.sc.name, controller=world.controller, seed=world.seed, duration_s=n_ticks * world.dt,
             t_s=ts[:k_sample], E_true=Et[:k_sample], E_reported=Er[:k_sample], robot_xy=robot_xy[:k_sample],
-            intruder_xy=intr_xy[:k_sample], wall_s=wall, link=sim.gcs.link_summary(),
-            nodes=[r.node for r in self.runtimes],
+            intruder_xy=intr_xy[:k_sample], wall_s=wall, link=world.gcs.link_summary(),
+            nodes=[r.node for r in self.runtimes], signing=world.gcs.signing_summary(),
         )  # fmt: skip
 
     def realtime_summary(self) -> dict:
@@ -442,7 +479,24 @@ class RealtimeSwarm:
             "world_loop": self.world_stats.as_dict(),
             "firmware_loops": {str(k): v for k, v in sorted(self.loop_stats.items())},
             "setpoints_refused": sum(v.refused for v in self.vehicles) if hasattr(self, "vehicles") else 0,
+            "signing": self.signing_summary(),
         }
+
+    def signing_summary(self) -> dict | None:
+        """Every verifier's counters: the ground station in the world, each simulated autopilot,
+        and each firmware's radio and vehicle links (from ``--stats`` for processes)."""
+        if self.signing is None:
+            return None
+        robots = {str(k): v["signing"] for k, v in sorted(self.loop_stats.items()) if v.get("signing")}
+        vehicles = {str(v.sysid): v.verifier.counters() for v in getattr(self, "vehicles", ())}
+        return {"gcs": self.world.gcs.signing_summary(), "autopilots": vehicles, "firmware": robots}
+
+
+def signing_toml(cfg: SigningConfig) -> str:
+    """A ``[signing]`` table (as in a scenario) for ``swarmcov firmware --signing-key-file``."""
+    names = sorted(mavlink.mavlink_map[m].msgname for m in cfg.allow_unsigned)
+    allow = ", ".join(json.dumps(n) for n in names)
+    return f'[signing]\nkey = "{cfg.key.hex()}"\nwindow_s = {cfg.window_s!r}\nallow_unsigned = [{allow}]\n'
 
 
 def run_realtime(sc: Scenario, out: pathlib.Path, opt: RunOptions, rt: RealtimeOptions,
@@ -453,7 +507,7 @@ def run_realtime(sc: Scenario, out: pathlib.Path, opt: RunOptions, rt: RealtimeO
     out.mkdir(parents=True, exist_ok=True)
     swarm = RealtimeSwarm(sc, opt, rt)
     res = swarm.run(opt.duration_s)
-    summary = summary_of(sc, swarm.sim, res)
+    summary = summary_of(sc, swarm.world, res)
     summary["realtime"] = swarm.realtime_summary()
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if figures:

@@ -179,6 +179,11 @@ def _signing(t: _Table) -> SigningConfig:
         raise ScenarioError(f"{t.where}: {e}") from None
 
 
+def parse_signing(data: dict, where: str) -> SigningConfig:
+    """A ``[signing]`` table on its own (``swarmcov firmware --signing-key-file FILE.toml``)."""
+    return _signing(_Table(data, where))
+
+
 def parse(data: dict, source: str = "<scenario>") -> Scenario:
     """Validate a scenario mapping (the parsed TOML) into a :class:`Scenario`."""
     top = _Table(data, source)
