@@ -230,3 +230,36 @@ def test_signed_processes_swarm_verifies_every_link(tmp_path):
             assert c["accepted"] > 10 and c["unsigned"] + c["bad_signature"] + c["replayed"] == 0, links
     for c in [sig["gcs"], *sig["autopilots"].values()]:
         assert c["accepted"] > 50 and c["unsigned"] + c["bad_signature"] + c["replayed"] == 0, c
+    # and nothing it started is still running
+    time.sleep(0.2)
+    assert [d for d in pathlib.Path("/proc").iterdir() if d.name.isdigit() and _environ_has(d, mark)] == []
+
+
+def _environ_has(d: pathlib.Path, marker: str) -> bool:
+    try:
+        return marker.encode() in (d / "environ").read_bytes()
+    except OSError:
+        return False
+
+
+def test_key_files_give_the_key_and_the_scenario_options(tmp_path):
+    import argparse
+
+    from sitl.cli_realtime import signing_from_args
+
+    plain = tmp_path / "key"
+    plain.write_text(KEY + "\n")
+    table = tmp_path / "signing.toml"
+    table.write_text(f'[signing]\nkey = "{KEY}"\nwindow_s = 5.0\nallow_unsigned = ["RADIO_STATUS"]\n')
+    want = SigningConfig.from_text(KEY)
+    got = signing_from_args(argparse.Namespace(signing_key=None, signing_key_file=plain))
+    assert got.key == want.key
+    got = signing_from_args(argparse.Namespace(signing_key=None, signing_key_file=table))
+    assert got.key == want.key and got.window_s == 5.0
+    assert got.allow_unsigned == {mavlink.MAVLINK_MSG_ID_RADIO_STATUS}
+    # A key file that is not there, or a table without a key, is bad input: one line, status 2
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[signing]\nwindow_s = 5.0\n")
+    for f in (tmp_path / "missing", bad):
+        assert main(["firmware", "--sysid", "1", "--mission", "5r1i", "--vehicle", "udpout:127.0.0.1:9",
+                     "--radio", "udpout:127.0.0.1:9", "--duration", "0.1", "--signing-key-file", str(f)]) == 2  # fmt: skip
