@@ -18,6 +18,7 @@ from .links import LINK_FLAGS, add_link_flags
 from .cli_realtime import COMMANDS as _RT_COMMANDS
 from .cli_realtime import USAGE_ERRORS as _RT_USAGE_ERRORS
 from .cli_realtime import add_parsers as _add_realtime_parsers
+from .cli_realtime import signing_key as _signing_key
 from .sweep import SweepError
 from .world import ScenarioError
 
@@ -54,16 +55,6 @@ def _positive_int(text: str) -> int:
     if v < 1:
         raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
     return v
-
-
-def _signing_key(text: str) -> str:
-    from protocol.signing import SigningError, key_from_text
-
-    try:
-        key_from_text(text)
-    except SigningError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-    return text
 
 
 def _names(text: str) -> list[str]:

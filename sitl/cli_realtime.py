@@ -70,7 +70,8 @@ def _port_offset(text: str) -> int:
     return v
 
 
-def _signing_key(text: str) -> str:
+def signing_key(text: str) -> str:
+    """argparse type of --signing-key: 64 hex digits or a passphrase, checked now."""
     from protocol.signing import SigningError, key_from_text
 
     try:
@@ -82,7 +83,7 @@ def _signing_key(text: str) -> str:
 
 def _add_signing_args(p: argparse.ArgumentParser, what: str, key_file: bool = True) -> None:
     g = p.add_mutually_exclusive_group() if key_file else p
-    g.add_argument("--signing-key", type=_signing_key, metavar="HEX|PASSPHRASE",
+    g.add_argument("--signing-key", type=signing_key, metavar="HEX|PASSPHRASE",
                    help=f"MAVLink 2 signing key {what}: 64 hex digits, or a passphrase (SHA-256)")  # fmt: skip
     if key_file:
         g.add_argument("--signing-key-file", type=pathlib.Path, metavar="FILE",

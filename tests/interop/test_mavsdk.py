@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 import pathlib
-import socket
 import subprocess
 import sys
 import threading
@@ -35,22 +34,12 @@ from protocol.frames import geodetic_to_plane
 from sitl.lockstep import RunOptions
 from sitl.realtime import RealtimeOptions, RealtimeSwarm, gcs_port
 from sitl.scenario import load
+from tests.netutil import bindable
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 OFFSET = 22000  # ground station on UDP 36550
 DURATION_S = 12.0
 N = 5
-
-
-def _bindable(port: int) -> bool:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("127.0.0.1", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
 
 
 def _until(cond, timeout_s: float, step_s: float = 0.02):
@@ -117,7 +106,7 @@ def live(tmp_path_factory):
         client.close()
         t.join(DURATION_S + 30)
         assert not t.is_alive(), "the real-time swarm did not stop by itself"
-        assert _bindable(gcs_port(OFFSET)), "the ground-station port is still bound"
+        assert bindable(gcs_port(OFFSET)), "the ground-station port is still bound"
 
 
 def _truth(swarm: RealtimeSwarm, sysid: int) -> np.ndarray:

@@ -6,7 +6,6 @@ is bounded in time and leaves no process behind.
 
 from __future__ import annotations
 
-import os
 import pathlib
 import socket
 import subprocess
@@ -25,6 +24,7 @@ from protocol.codec import FrameReader, endpoint
 from sitl.lockstep import RunOptions
 from sitl.realtime import RealtimeOptions, RealtimeSwarm, api_port, gcs_port
 from sitl.scenario import load
+from tests.netutil import bindable, env, procs_with
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 TINY = """
@@ -40,37 +40,6 @@ start = [0.5, 0.5]
 _HB = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 _PV = mavlink.MAVLINK_MSG_ID_PARAM_VALUE
 _SPT = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
-
-
-def _env(marker: str | None = None) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    if marker:
-        env["SWARMCOV_TEST_MARK"] = marker
-    return env
-
-
-def _procs_with(marker: str) -> list[int]:
-    """Live processes whose environment carries ``marker`` (children inherit it)."""
-    found = []
-    for d in pathlib.Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                if marker.encode() in (d / "environ").read_bytes():
-                    found.append(int(d.name))
-            except OSError:
-                pass
-    return found
-
-
-def _bindable(port: int) -> bool:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("127.0.0.1", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
 
 
 class Listener(threading.Thread):
@@ -116,7 +85,7 @@ def test_firmware_process_sends_what_its_replay_sends(tmp_path):
     argv = [sys.executable, "-m", "sitl.cli", "firmware", "--sysid", "2", "--mission", "5r1i",
             "--vehicle", f"udpout:127.0.0.1:{veh.getsockname()[1]}",
             "--radio", f"udpout:127.0.0.1:{rad.getsockname()[1]}", "--duration", "12", "--record", str(rec)]  # fmt: skip
-    p = subprocess.Popen(argv, env=_env(), stdout=subprocess.DEVNULL, start_new_session=True)
+    p = subprocess.Popen(argv, env=env(), stdout=subprocess.DEVNULL, start_new_session=True)
     try:
         sent_out: list[bytes] = []
         ap = endpoint(2, mavlink.MAV_COMP_ID_AUTOPILOT1, sent_out.append)
@@ -207,7 +176,7 @@ def test_inprocess_swarm_serves_standard_ports_and_writes_the_run_outputs(tmp_pa
     loops = swarm.realtime_summary()["firmware_loops"]
     assert set(loops) == {"1", "2", "3", "4", "5"} and all(v["ticks"] >= 199 for v in loops.values())
     # and the public ports are free again
-    assert _bindable(gcs_port(off)) and all(_bindable(api_port(i, off)) for i in range(5))
+    assert bindable(gcs_port(off)) and all(bindable(api_port(i, off)) for i in range(5))
 
 
 def test_processes_swarm_exits_by_itself_and_leaves_nothing_behind(tmp_path):
@@ -218,13 +187,13 @@ def test_processes_swarm_exits_by_itself_and_leaves_nothing_behind(tmp_path):
     off = 21100
     argv = [sys.executable, "-m", "sitl.cli", "sitl", str(sc), "--realtime", "--processes", "--duration", "1.5",
             "--port-offset", str(off), "--out", str(tmp_path / "out"), "--no-figures"]  # fmt: skip
-    p = subprocess.run(argv, env=_env(mark), check=False, capture_output=True, text=True, timeout=60)
+    p = subprocess.run(argv, env=env(mark), check=False, capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
     assert "real time (processes)" in p.stdout
     # Then nothing it started is still running, and its ports can be bound
     time.sleep(0.2)
-    assert _procs_with(mark) == []
-    assert _bindable(gcs_port(off)) and _bindable(api_port(0, off)) and _bindable(api_port(1, off))
+    assert procs_with(mark) == []
+    assert bindable(gcs_port(off)) and bindable(api_port(0, off)) and bindable(api_port(1, off))
     summary = (tmp_path / "out" / "summary.json").read_text()
     assert '"mode": "processes"' in summary and '"1":' in summary and '"2":' in summary
 
@@ -239,7 +208,7 @@ def test_two_swarms_run_side_by_side_with_different_port_offsets(tmp_path):
     mark = uuid.uuid4().hex
     procs = [subprocess.Popen([sys.executable, "-m", "sitl.cli", "sitl", str(sc), "--realtime", "--duration", "2",
                                "--port-offset", str(o), "--out", str(tmp_path / f"o{o}"), "--no-figures"],
-                              env=_env(mark), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                              env=env(mark), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
              for o in offs]  # fmt: skip
     try:
         codes = [p.wait(60) for p in procs]
@@ -254,7 +223,7 @@ def test_two_swarms_run_side_by_side_with_different_port_offsets(tmp_path):
     assert codes == [0, 0], [p.stderr.read() for p in procs]
     for li in listeners:
         assert li.sysids(_HB) == {1, 2}
-    assert _procs_with(mark) == []
+    assert procs_with(mark) == []
 
 
 def test_gcs_program_collects_a_live_swarm_into_a_tlog_mavlogdump_reads(tmp_path):
@@ -264,7 +233,7 @@ def test_gcs_program_collects_a_live_swarm_into_a_tlog_mavlogdump_reads(tmp_path
     swarm = RealtimeSwarm(load("5r1i"), RunOptions(duration_s=2.0), RealtimeOptions(port_offset=off))
     g = subprocess.Popen([sys.executable, "-m", "sitl.cli", "gcs", "--listen", f"udpin:127.0.0.1:{gcs_port(off)}",
                           "--out", str(out), "--scenario", "5r1i", "--duration", "6", "--no-figures"],
-                         env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+                         env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
     try:
         time.sleep(2.0)  # the ground station is up before the swarm starts
         swarm.run(2.0)

@@ -7,7 +7,6 @@ stops what it started.
 from __future__ import annotations
 
 import json
-import os
 import pathlib
 import socket
 import subprocess
@@ -26,6 +25,7 @@ from sitl.cli import main
 from sitl.lockstep import RunOptions
 from sitl.realtime import RealtimeOptions, RealtimeSwarm, api_port, gcs_port
 from sitl.scenario import load
+from tests.netutil import bindable, env, procs_with
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 KEY = "real-time swarm key"
@@ -42,24 +42,6 @@ start = [0.5, 0.5]
 """
 _LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 N_UNSIGNED, N_BAD = 5, 3
-
-
-def _env(marker: str | None = None) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    if marker:
-        env["SWARMCOV_TEST_MARK"] = marker
-    return env
-
-
-def _bound(port: int) -> bool:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("127.0.0.1", port))
-        return False
-    except OSError:
-        return True
-    finally:
-        s.close()
 
 
 class Injector(threading.Thread):
@@ -109,11 +91,11 @@ def signed_run(tmp_path_factory):
     out = tmp / "gcs"
     g = subprocess.Popen([sys.executable, "-m", "sitl.cli", "gcs", "--listen", f"udpin:127.0.0.1:{gcs_port(OFF)}",
                           "--out", str(out), "--scenario", "5r1i", "--duration", "30", "--no-figures",
-                          "--signing-key", KEY], env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                          "--signing-key", KEY], env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          start_new_session=True)  # fmt: skip
     try:
         t_end = time.monotonic() + 20.0
-        while not _bound(gcs_port(OFF)):  # the ground station is listening before the swarm starts
+        while bindable(gcs_port(OFF)):  # the ground station is listening before the swarm starts
             assert g.poll() is None and time.monotonic() < t_end, "swarmcov gcs did not start"
             time.sleep(0.05)
         swarm = RealtimeSwarm(load("5r1i"), RunOptions(duration_s=3.0, out_dir=tmp / "run", signing=KEY),
@@ -219,7 +201,7 @@ def test_signed_processes_swarm_verifies_every_link(tmp_path):
     argv = [sys.executable, "-m", "sitl.cli", "sitl", str(sc), "--realtime", "--processes", "--duration", "1.5",
             "--port-offset", str(OFF + 100), "--out", str(tmp_path / "out"), "--no-figures",
             "--signing-key", KEY]  # fmt: skip
-    p = subprocess.run(argv, env=_env(mark), check=False, capture_output=True, text=True, timeout=60)
+    p = subprocess.run(argv, env=env(mark), check=False, capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
     # Then both firmware processes verified frames on both links and rejected none, and so did
     # the world's ground station and autopilots
@@ -232,14 +214,7 @@ def test_signed_processes_swarm_verifies_every_link(tmp_path):
         assert c["accepted"] > 50 and c["unsigned"] + c["bad_signature"] + c["replayed"] == 0, c
     # and nothing it started is still running
     time.sleep(0.2)
-    assert [d for d in pathlib.Path("/proc").iterdir() if d.name.isdigit() and _environ_has(d, mark)] == []
-
-
-def _environ_has(d: pathlib.Path, marker: str) -> bool:
-    try:
-        return marker.encode() in (d / "environ").read_bytes()
-    except OSError:
-        return False
+    assert procs_with(mark) == []
 
 
 def test_key_files_give_the_key_and_the_scenario_options(tmp_path):

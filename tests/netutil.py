@@ -1,0 +1,44 @@
+"""Helpers for the tests that use real sockets and processes (loopback only)."""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import socket
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+MARK_VAR = "SWARMCOV_TEST_MARK"
+
+
+def env(marker: str | None = None) -> dict:
+    """Environment for a child process: the repo importable, and an optional marker that
+    every descendant inherits, so :func:`procs_with` can find leftovers."""
+    e = dict(os.environ, PYTHONPATH=str(ROOT))
+    if marker:
+        e[MARK_VAR] = marker
+    return e
+
+
+def procs_with(marker: str) -> list[int]:
+    """Live processes whose environment carries ``marker``."""
+    found = []
+    for d in pathlib.Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if marker.encode() in (d / "environ").read_bytes():
+                    found.append(int(d.name))
+            except OSError:
+                pass
+    return found
+
+
+def bindable(port: int) -> bool:
+    """Whether UDP ``port`` on 127.0.0.1 is free."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind(("127.0.0.1", port))
+        return True
+    except OSError:
+        return False
+    finally:
+        s.close()
