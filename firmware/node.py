@@ -73,8 +73,6 @@ _DET_X = slice(1, 1 + DET_SLOTS)
 _DET_Y = slice(1 + DET_SLOTS, 1 + 2 * DET_SLOTS)
 _DET_N = 1 + 2 * DET_SLOTS
 assert mavlink.MAVLink_coverage_detection_message.array_lengths == [0, DET_SLOTS, DET_SLOTS, 0]
-_VLPN_X = wire_index(mavlink.MAVLink_local_position_ned_message, "x")  # north
-_VLPN_Y = wire_index(mavlink.MAVLink_local_position_ned_message, "y")  # east
 # SET_POSITION_TARGET_LOCAL_NED type_mask: use vx, vy, vz only (ignore position,
 # acceleration, yaw, yaw rate), as PX4 offboard and ArduPilot guided accept it.
 SETPOINT_VELOCITY_MASK = (
@@ -321,7 +319,10 @@ class FirmwareNode:
         cfg[C.CFG_EPS] = p.get("RAFC_EPS")
         cfg[C.CFG_D_F] = p.get("RAFC_D_F")
         cfg[C.CFG_D_G] = p.get("RAFC_D_G")
-        self.mode = p.get("CTL_MODE")
+        mode = p.get("CTL_MODE")
+        if mode != getattr(self, "mode", mode):
+            self.state[:] = 0.0  # a new law starts from its initial state (RAFC: theta = 0)
+        self.mode = mode
         self._want = _WANT_CENTROIDS if self.mode == C.MODE_SCAT else _WANT_POSITIONS  # SCAT needs C_j
         if getattr(self, "verifier", None) is not None:
             self.reader.set_wanted(self._signed_ids())
@@ -364,7 +365,7 @@ class FirmwareNode:
             if f is None or fr.sysid != self.sysid:
                 continue
             if fr.msgid == _LPN:
-                self.set_position(t_us, f[_VLPN_Y], f[_VLPN_X])  # NED -> plane
+                self.set_position(t_us, f[_LPN_Y], f[_LPN_X])  # NED -> plane
             else:
                 n = min(f[_DET_N], DET_SLOTS)
                 det = self._det_in

@@ -178,3 +178,15 @@ def test_param_list_is_paced_one_per_tick_with_count_and_index():
     assert [v[2] for v in vals] == list(range(len(PARAMS)))
     assert all(v[3] == len(PARAMS) for v in vals)
     assert [v[0] for v in vals] == [p.name for p in PARAMS]
+
+
+def test_switching_the_law_starts_it_from_its_initial_state():
+    from tests.firmware.test_properties import drive
+
+    n, _ = node("rafc")
+    drive(n, 30)
+    assert np.any(n.state != 0.0)  # RAFC adapted its weights
+    assert n.set_param("CTL_MODE", MODE_NAMES.index("lloyd"))
+    assert np.all(n.state == 0.0)
+    assert n.set_param("CTL_MODE", MODE_NAMES.index("rafc"))
+    assert np.all(n.state == 0.0)
