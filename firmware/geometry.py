@@ -168,7 +168,7 @@ def voronoi_cell(zx, zy, own_id, nbr_xy, nbr_id, use, n_nbr, domain, n_dom, cell
     return n
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def edge_gauss(ax, ay, ex, ey, sigma, inv2s2):  # pragma: no cover - compiled
     """Edge integrals of one Gaussian along q(t) = a + t e, t in [0, 1], a relative to its centre.
 
