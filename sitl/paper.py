@@ -39,6 +39,7 @@ NOISE_LEVELS = (0.0, 0.01, 0.05)
 DISTURBANCE = 0.1
 SIMILAR = 3.0  # "very similar": mean errors within this factor of each other
 MUCH_LOWER = 0.5  # "much lower": RAFC costs at most this fraction of SCAT
+FRESH_PARAMS = {"COM_COV_HZ": 100, "COM_POS_HZ": 100}
 
 
 @njit(cache=False)
@@ -149,6 +150,11 @@ def run_paper(out: pathlib.Path, duration_s: float = 10.0, progress=print) -> di
         robust[(c, f"disturbance {DISTURBANCE:g} m/s")] = r.mean_last_half()
 
     # Figures 1-4.
+    fresh = None
+    if "scat" in ctls:  # SCAT with its neighbours' data at the control rate, for reference
+        progress("scat with 100 Hz neighbour data")
+        fresh = Row("9r3i", "scat", Simulation(sc9, RunOptions(controller="scat", duration_s=duration_s,
+                                                               params=FRESH_PARAMS)).run())  # fmt: skip
     progress("figures")
     fig_names = {"5r1i": "fig1_5r1i.png", "5r2i": "fig2_5r2i.png", "9r3i": "fig3_9r3i.png"}
     main = "rafc" if "rafc" in ctls else ctls[-1]
@@ -166,13 +172,13 @@ def run_paper(out: pathlib.Path, duration_s: float = 10.0, progress=print) -> di
     figures.plot_error(out / "fig4_9r3i_error.png", series, k9, rows[("9r3i", main)].E0,
                        f"9R3I coverage error, bound E(0) e^(-{k9:g} t)")  # fmt: skip
 
-    md = _report(rows, ctls, cost_us, cost_ns, robust, duration_s)
+    md = _report(rows, ctls, cost_us, cost_ns, robust, duration_s, fresh)
     (out / "paper.md").write_text(md)
     return {"rows": {f"{s}/{c}": r.mean_last_half() for (s, c), r in rows.items()}, "cost_us": cost_us,
             "cost_ns": cost_ns}  # fmt: skip
 
 
-def _report(rows, ctls, cost_us, cost_ns, robust, duration_s) -> str:
+def _report(rows, ctls, cost_us, cost_ns, robust, duration_s, fresh=None) -> str:
     L = ["# The paper's experiments, as measured by swarmcov", ""]
     L += [f"Every number below comes from one `swarmcov paper` run ({duration_s:g} s per scenario, "
           "lockstep SITL over simulated MAVLink, default seed). E is E_true: eq. (10) computed by the "
@@ -205,7 +211,12 @@ def _report(rows, ctls, cost_us, cost_ns, robust, duration_s) -> str:
               + ("**Holds.**" if similar else "**Does not hold** on " + ", ".join(off) + ".")]
         L += ["", "SCAT needs its neighbours' centroids C_j (eq. 14); they arrive in COVERAGE_STATE at "
               "COM_COV_HZ (10 Hz by default), so its boundary term works with centroids up to 100 ms old "
-              "while RAFC needs none. Raise COM_COV_HZ and COM_POS_HZ to study SCAT with fresher data."]
+              "while RAFC needs none."]
+        if fresh is not None:
+            q = rows[("9r3i", "rafc")].mean_last_half() / fresh.mean_last_half()
+            L += [f"With COM_COV_HZ = COM_POS_HZ = 100 (neighbour data every control step), SCAT's mean E "
+                  f"over the last half on 9R3I is {fresh.mean_last_half():.3g} (time to 1 % of E(0) "
+                  f"{_fmt(fresh.t_below(0.01))} s); RAFC/SCAT is then {q:.3g}."]
         t_s = {n: (rows[(n, "scat")].t_below(0.01), rows[(n, "rafc")].t_below(0.01)) for n in SCENARIOS}
         L += ["", "Time to 1 % of E(0), SCAT vs RAFC: "
               + ", ".join(f"{n.upper()} {_fmt(a)} s vs {_fmt(b)} s" for n, (a, b) in t_s.items()) + "."]
