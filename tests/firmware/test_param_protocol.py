@@ -223,6 +223,21 @@ def test_set_float_applies_in_the_next_control_step(gcs):
     assert np.hypot(*n.setpoint) == pytest.approx(0.3, rel=1e-5)
 
 
+def test_a_new_gain_scales_the_very_next_command(gcs):
+    # Given a robot alone, 2 cm from the centroid of Q: Lloyd commands k M (C - z), below the limit
+    n, sent = make()
+    n.set_position(0, 0.02, 0.0)
+    n._task_control(0)
+    before = n.setpoint.copy()
+    assert 0.1 < np.hypot(*before) < 1.0
+    # When the Lloyd gain is doubled between two steps
+    gcs.mav.param_set_send(1, 1, b"CTL_LLOYD_K", 2.0, common.MAV_PARAM_TYPE_REAL32)
+    n.radio_in(5000, gcs.frame())
+    # Then the next step's command is twice the last one
+    n._task_control(10_000)
+    assert n.setpoint == pytest.approx(2.0 * before, rel=1e-5)
+
+
 def _refused(gcs: Gcs, n: FirmwareNode, sent: list[bytes], name: bytes, wire: float, ptype: int):
     gcs.mav.param_set_send(1, 1, name, wire, ptype)
     n.radio_in(0, gcs.frame())
