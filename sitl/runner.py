@@ -77,9 +77,21 @@ def summary_of(sc: Scenario, sim: Simulation, res: RunResult) -> dict[str, Any]:
     }
 
 
+def reference_k(sc: Scenario, res: RunResult) -> float:
+    """k of the reference bound E(0) e^(-kt) (eq. 19): the law's own k (SCAT_K, RAFC_K);
+    Lloyd has none, so its plot shows the scenario's RAFC_K, the paper's k."""
+    from firmware.params import ParamTable
+
+    nodes = getattr(res, "nodes", None)
+    params = nodes[0].params if nodes else ParamTable(sc.params)
+    return float(params.get("SCAT_K" if res.controller == "scat" else "RAFC_K"))
+
+
 def write_figures(out: pathlib.Path, sc: Scenario, res: RunResult, k: float | None = None) -> list[pathlib.Path]:
     from groundstation import figures
 
+    if k is None:
+        k = reference_k(sc, res)
     fig_dir = out / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     snaps = [t for t in SNAPSHOT_TIMES if t <= res.duration_s + 1e-9]
