@@ -348,9 +348,13 @@ class FirmwareNode:
         Rows that are non-finite or absurd are rejected and counted (their
         estimator is not updated); rows beyond DET_MAX are ignored (and counted).
         """
-        cfg, raw = self.cfg, self._det_raw
+        cfg = self.cfg
         m = min(len(xy), self.max_det)
-        raw[:m] = xy[:m]  # in-place cast to float32 at the edge; NaN stays NaN
+        if isinstance(xy, np.ndarray) and xy.dtype == F32 and xy.flags.c_contiguous and xy.shape[1:] == (2,):
+            raw = xy  # already the kernel's type: no copy
+        else:
+            raw = self._det_raw
+            raw[:m] = xy[:m]  # in-place cast to float32 at the edge; NaN stays NaN
         n, bad = track_detections(t_us, raw, m, F32(_POS_LIMIT_M), cfg[C.CFG_TRK_A], cfg[C.CFG_TRK_B],
                                   self.trk_x, self.trk_v, self.trk_t, self.intr, self.intr_v)  # fmt: skip
         self.n_intr = n

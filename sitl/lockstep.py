@@ -449,9 +449,9 @@ class Simulation(World):
                 break
             zm = (z + self.rng_pos.normal(0.0, self.noise_m, z.shape) if self.noise_m > 0 else z).tolist()
             if self.detect_noise_m > 0:  # every robot's detector has its own noise
-                det = intr + self.rng_det.normal(0.0, self.detect_noise_m, (n, *intr.shape))
+                det = (intr + self.rng_det.normal(0.0, self.detect_noise_m, (n, *intr.shape))).astype(np.float32)
             else:
-                det = (intr,) * n
+                det = (intr.astype(np.float32),) * n  # the sensors' float32, converted once
             u = np.empty((n, 2))
             for i, node in enumerate(nodes):
                 x, y = zm[i]
