@@ -365,6 +365,16 @@ class World:
         if base_hz % sc.sample_hz:
             raise ScenarioError(f"groundstation.sample_hz={sc.sample_hz} does not divide the base rate {base_hz} Hz")
         self.sample_div = base_hz // sc.sample_hz
+        # Robot clocks: boot offset (us) and rate error (ppm) per robot, from their own stream
+        # (spawned after the others, so switching clocks on changes no other draw).
+        self.clock_offset_us = [0] * n
+        self.clock_drift_ppm = [0.0] * n
+        if sc.clock_offset_ms > 0 or sc.clock_drift_ppm > 0:
+            rng_clk = np.random.default_rng(ss.spawn(1)[0])
+            off = rng_clk.uniform(0.0, sc.clock_offset_ms * 1000.0, n)
+            drift = rng_clk.uniform(-sc.clock_drift_ppm, sc.clock_drift_ppm, n)
+            self.clock_offset_us = [int(round(v)) for v in off]
+            self.clock_drift_ppm = [float(v) for v in drift]
         self.z = np.array(sc.robots, dtype=float)
         self.wind = np.array(sc.wind_mps, dtype=float)
         self._dist_state = np.zeros((n, 2))
@@ -404,10 +414,12 @@ class Simulation(World):
             # The setpoint stream is recorded and replayed too; a signed recording holds the
             # signing parameters and a key fingerprint, never the key.
             self.nodes = [RecordingNode(opt.record_dir / f"robot-{i + 1}.swcrec", i + 1, fm, self.net.sender(i),
-                                        params, vehicle_out=_discard, meta=meta, signing=self.signing_for(i + 1))
+                                        params, boot_us=self.clock_offset_us[i], vehicle_out=_discard, meta=meta,
+                                        signing=self.signing_for(i + 1))
                           for i in range(n)]  # fmt: skip
         else:
-            self.nodes = [FirmwareNode(i + 1, fm, self.net.sender(i), params, signing=self.signing_for(i + 1))
+            self.nodes = [FirmwareNode(i + 1, fm, self.net.sender(i), params, boot_us=self.clock_offset_us[i],
+                                       signing=self.signing_for(i + 1))
                           for i in range(n)]  # fmt: skip
         assert self.nodes[0].period_us == self.period_us
 
@@ -423,6 +435,13 @@ class Simulation(World):
         Er = np.zeros(T)
         z = self.z
         vmax = self.vmax
+        clocks = any(self.clock_offset_us) or any(self.clock_drift_ppm)
+        offs, drifts = self.clock_offset_us, self.clock_drift_ppm
+
+        def local(i: int, t: int) -> int:
+            """Robot i's clock (us) at world time t: boot offset plus a rate error in ppm."""
+            return offs[i] + t + int(round(t * drifts[i] * 1e-6))
+
         wall0 = time.perf_counter()
         k_sample = 0
         for k in range(n_ticks + 1):
@@ -435,7 +454,7 @@ class Simulation(World):
                 if dst == GCS:
                     gcs.receive(t_us, data)
                 else:
-                    nodes[dst].radio_in(t_us, data)
+                    nodes[dst].radio_in(local(dst, t_us) if clocks else t_us, data)
             intr = self.intruders_at(t_s)
             if k % self.sample_div == 0:
                 s = gcs.sample(t_s, z, intr)
@@ -455,9 +474,16 @@ class Simulation(World):
             u = np.empty((n, 2))
             for i, node in enumerate(nodes):
                 x, y = zm[i]
-                node.set_position(t_us, x, y)
-                node.set_detections(t_us, det[i])
-                node.tick(t_us)
+                if not clocks:
+                    node.set_position(t_us, x, y)
+                    node.set_detections(t_us, det[i])
+                    node.tick(t_us)
+                else:  # the robot's own clock: 0, 1 or 2 of its ticks fall in this world tick
+                    while node.ticks * self.period_us <= local(i, t_us) - self.clock_offset_us[i]:
+                        t_loc = self.clock_offset_us[i] + node.ticks * self.period_us
+                        node.set_position(t_loc, x, y)
+                        node.set_detections(t_loc, det[i])
+                        node.tick(t_loc)
                 u[i] = node.setpoint
             # Vehicle: single integrator (eq. 1) with the vehicle's own speed limit.
             sp = np.hypot(u[:, 0], u[:, 1])

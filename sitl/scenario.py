@@ -43,6 +43,8 @@ class Scenario:
     disturbance_mps: float = 0.0  # additive velocity disturbance amplitude
     wind_mps: tuple[float, float] = (0.0, 0.0)  # constant part of the disturbance
     sample_hz: int = 10  # ground-station sampling of coverage.csv / truth.csv
+    clock_offset_ms: float = 0.0  # robots boot up to this much apart (uniform, seeded)
+    clock_drift_ppm: float = 0.0  # each robot's clock runs fast or slow by up to this (uniform, seeded)
     params: dict[str, float] = field(default_factory=dict)  # firmware parameter overrides
     links: dict[str, Any] = field(default_factory=dict)  # the [links] table, verbatim
     link_plan: LinkPlan = field(default_factory=LinkPlan)  # ... validated (sitl/links.py)
@@ -226,6 +228,11 @@ def parse(data: dict, source: str = "<scenario>") -> Scenario:
         if "wind_mps" in veh.data:
             sc.wind_mps = tuple(veh.point("wind_mps"))  # type: ignore[assignment]
         veh.done()
+    clk = top.table("clocks")
+    if clk is not None:
+        sc.clock_offset_ms = clk.number("offset_ms", 0.0, 0.0, 1e6)
+        sc.clock_drift_ppm = clk.number("drift_ppm", 0.0, 0.0, 1e5)
+        clk.done()
     sen = top.table("sensors")
     if sen is not None:
         sc.detect_noise_m = sen.number("detect_noise_m", 0.0, 0.0, 10.0)
