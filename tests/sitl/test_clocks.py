@@ -61,3 +61,11 @@ def test_bad_clock_tables_are_one_line_errors(tmp_path, capsys, table):
     assert main(["run", str(p), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "clocks" in err
+
+
+def test_a_robot_on_its_own_clock_replays_bit_for_bit(tmp_path, capsys):
+    sc = load("5r1i")
+    sc.clock_offset_ms, sc.clock_drift_ppm = 25.0, 3000.0
+    Simulation(sc, RunOptions(duration_s=1.5, record_dir=tmp_path)).run()
+    assert main(["replay", str(tmp_path / "robot-2.swcrec")]) == 0
+    assert "match" in capsys.readouterr().out
