@@ -190,3 +190,33 @@ def test_switching_the_law_starts_it_from_its_initial_state():
     assert np.all(n.state == 0.0)
     assert n.set_param("CTL_MODE", MODE_NAMES.index("rafc"))
     assert np.all(n.state == 0.0)
+
+
+def test_hostile_datagrams_never_crash_the_compiled_task_or_corrupt_the_table():
+    # Given valid frames, then every kind of damage: truncation, random bytes, flipped
+    # bits anywhere (header included), lengths that lie, and concatenations of those
+    rng = np.random.default_rng(1234)
+    _, frames = _stream(rng, 200, False)
+    n, _ = node("scat", NBR_CAPACITY=8)
+    for k in range(20_000):
+        f = bytearray(frames[k % len(frames)])
+        kind = k % 5
+        if kind == 0:
+            f = f[: int(rng.integers(0, len(f)))]
+        elif kind == 1:
+            f = bytearray(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8).tobytes())
+            f[0] = 0xFD
+        elif kind == 2:
+            for _ in range(int(rng.integers(1, 4))):
+                f[int(rng.integers(0, len(f)))] ^= 1 << int(rng.integers(0, 8))
+        elif kind == 3:
+            f[1] = int(rng.integers(0, 256))  # a lying length byte
+        else:
+            f = f + bytearray(frames[int(rng.integers(0, len(frames)))])[: int(rng.integers(1, 40))]
+        n.radio_in(k, bytes(f))
+    # Then the table holds only real senders (sysids 2..11) at finite, plausible positions
+    ids = n.nbr_id[: n.n_nbr]
+    assert n.n_nbr <= 8 and all(2 <= s <= 11 for s in ids)
+    xy = n.nbr_f[: n.n_nbr, :2]
+    assert np.all(np.isfinite(xy)) and np.all(np.abs(xy) < 1e5)
+    assert n.rx_counts[comms.RX_BAD] > 1000 and n.rx_counts[comms.RX_OK] > 1000
