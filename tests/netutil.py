@@ -8,6 +8,17 @@ import socket
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 MARK_VAR = "SWARMCOV_TEST_MARK"
+# A two-robot scenario small enough for real-time tests.
+TINY = """
+name = "tiny"
+robots = [[-1.0, 0.5], [1.0, -0.5]]
+duration_s = 2.0
+[domain]
+vertices = [[-2.0, -2.0], [2.0, -2.0], [2.0, 2.0], [-2.0, 2.0]]
+[[intruders]]
+model = "static"
+start = [0.5, 0.5]
+"""
 
 
 def env(marker: str | None = None) -> dict:

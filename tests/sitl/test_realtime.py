@@ -24,19 +24,9 @@ from protocol.codec import FrameReader, endpoint
 from sitl.lockstep import RunOptions
 from sitl.realtime import RealtimeOptions, RealtimeSwarm, api_port, gcs_port
 from sitl.scenario import load
-from tests.netutil import bindable, env, procs_with
+from tests.netutil import TINY, bindable, env, procs_with
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
-TINY = """
-name = "tiny"
-robots = [[-1.0, 0.5], [1.0, -0.5]]
-duration_s = 2.0
-[domain]
-vertices = [[-2.0, -2.0], [2.0, -2.0], [2.0, 2.0], [-2.0, 2.0]]
-[[intruders]]
-model = "static"
-start = [0.5, 0.5]
-"""
 _HB = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 _PV = mavlink.MAVLINK_MSG_ID_PARAM_VALUE
 _SPT = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
