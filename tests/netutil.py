@@ -8,6 +8,14 @@ import socket
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 MARK_VAR = "SWARMCOV_TEST_MARK"
+# Every port offset a test uses is shifted by this (default 0), so two checkouts can run
+# their network tests side by side on one machine.
+PORT_SHIFT = int(os.environ.get("SWARMCOV_TEST_PORT_SHIFT", "0"))
+
+
+def port_offset(base: int) -> int:
+    """A test's port offset: its own ``base`` plus the machine-wide :data:`PORT_SHIFT`."""
+    return base + PORT_SHIFT
 # A two-robot scenario small enough for real-time tests.
 TINY = """
 name = "tiny"

@@ -34,10 +34,10 @@ from protocol.frames import geodetic_to_plane
 from sitl.lockstep import RunOptions
 from sitl.realtime import RealtimeOptions, RealtimeSwarm, gcs_port
 from sitl.scenario import load
-from tests.netutil import bindable
+from tests.netutil import bindable, port_offset
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
-OFFSET = 22000  # ground station on UDP 36550
+OFFSET = port_offset(22000)  # ground station on UDP 36550 (+ SWARMCOV_TEST_PORT_SHIFT)
 DURATION_S = 12.0
 N = 5
 

@@ -24,7 +24,7 @@ from protocol.codec import FrameReader, endpoint
 from sitl.lockstep import RunOptions
 from sitl.realtime import RealtimeOptions, RealtimeSwarm, api_port, gcs_port
 from sitl.scenario import load
-from tests.netutil import TINY, bindable, env, procs_with
+from tests.netutil import TINY, bindable, env, port_offset, procs_with
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 _HB = mavlink.MAVLINK_MSG_ID_HEARTBEAT
@@ -136,7 +136,7 @@ def test_firmware_process_sends_what_its_replay_sends(tmp_path):
 def test_inprocess_swarm_serves_standard_ports_and_writes_the_run_outputs(tmp_path):
     # Given 5R1I in real time, in-process, with a client on the ground-station port and one on
     # robot 3's API port that asks for a parameter when it first hears the robot
-    off = 21000
+    off = port_offset(21000)
     sc = load("5r1i")
     swarm = RealtimeSwarm(sc, RunOptions(duration_s=2.0, out_dir=tmp_path), RealtimeOptions(port_offset=off))
     gcs = Listener(gcs_port(off), 30.0)
@@ -174,7 +174,7 @@ def test_processes_swarm_exits_by_itself_and_leaves_nothing_behind(tmp_path):
     sc = tmp_path / "tiny.toml"
     sc.write_text(TINY)
     mark = uuid.uuid4().hex
-    off = 21100
+    off = port_offset(21100)
     argv = [sys.executable, "-m", "sitl.cli", "sitl", str(sc), "--realtime", "--processes", "--duration", "1.5",
             "--port-offset", str(off), "--out", str(tmp_path / "out"), "--no-figures"]  # fmt: skip
     p = subprocess.run(argv, env=env(mark), check=False, capture_output=True, text=True, timeout=60)
@@ -191,7 +191,7 @@ def test_processes_swarm_exits_by_itself_and_leaves_nothing_behind(tmp_path):
 def test_two_swarms_run_side_by_side_with_different_port_offsets(tmp_path):
     sc = tmp_path / "tiny.toml"
     sc.write_text(TINY)
-    offs = (21200, 21300)
+    offs = (port_offset(21200), port_offset(21300))
     listeners = [Listener(gcs_port(o), 60.0) for o in offs]
     for li in listeners:
         li.start()
@@ -218,7 +218,7 @@ def test_two_swarms_run_side_by_side_with_different_port_offsets(tmp_path):
 
 def test_gcs_program_collects_a_live_swarm_into_a_tlog_mavlogdump_reads(tmp_path):
     # Given `swarmcov gcs` listening where a real-time swarm sends its ground-station traffic
-    off = 21400
+    off = port_offset(21400)
     out = tmp_path / "gcs"
     swarm = RealtimeSwarm(load("5r1i"), RunOptions(duration_s=2.0), RealtimeOptions(port_offset=off))
     g = subprocess.Popen([sys.executable, "-m", "sitl.cli", "gcs", "--listen", f"udpin:127.0.0.1:{gcs_port(off)}",

@@ -25,11 +25,11 @@ from sitl.cli import main
 from sitl.lockstep import RunOptions
 from sitl.realtime import RealtimeOptions, RealtimeSwarm, api_port, gcs_port
 from sitl.scenario import load
-from tests.netutil import TINY, bindable, env, procs_with
+from tests.netutil import TINY, bindable, env, port_offset, procs_with
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 KEY = "real-time swarm key"
-OFF = 21600
+OFF = port_offset(21600)
 _LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 N_UNSIGNED, N_BAD = 5, 3
 
