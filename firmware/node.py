@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 from importlib import metadata
 
 import numpy as np
@@ -89,11 +90,24 @@ _PSET_COMP = wire_index(mavlink.MAVLink_param_set_message, "target_component")
 _PSET_TYPE = wire_index(mavlink.MAVLink_param_set_message, "param_type")
 _PREAD_COMP = wire_index(mavlink.MAVLink_param_request_read_message, "target_component")
 _PLIST_COMP = wire_index(mavlink.MAVLink_param_request_list_message, "target_component")
-# COMMAND_LONG and COMMAND_INT: (target_system, target_component, command, param1) positions.
+# COMMAND_LONG and COMMAND_INT: positions of (target_system, target_component, command,
+# confirmation, param1..param7) in the wire tuple. COMMAND_INT's x, y (params 5, 6) are int32
+# and it has no confirmation field (-1).
 _CMD_FIELDS = {
-    mid: tuple(wire_index(cls, n) for n in ("target_system", "target_component", "command", "param1"))
-    for mid, cls in ((_CMDL, mavlink.MAVLink_command_long_message), (_CMDI, mavlink.MAVLink_command_int_message))
-}
+    mid: tuple(wire_index(cls, n) if n in cls.ordered_fieldnames else -1 for n in names)
+    for mid, cls, names in (
+        (_CMDL, mavlink.MAVLink_command_long_message,
+         ("target_system", "target_component", "command", "confirmation", *(f"param{k}" for k in range(1, 8)))),
+        (_CMDI, mavlink.MAVLink_command_int_message,
+         ("target_system", "target_component", "command", "confirmation", "param1", "param2", "param3",
+          "param4", "x", "y", "z")),
+    )
+}  # fmt: skip
+_RDS = mavlink.MAVLINK_MSG_ID_REQUEST_DATA_STREAM
+_RDS_SYS, _RDS_COMP, _RDS_ID, _RDS_RATE, _RDS_START = (
+    wire_index(mavlink.MAVLink_request_data_stream_message, n)
+    for n in ("target_system", "target_component", "req_stream_id", "req_message_rate", "start_stop")
+)
 _OWN_COMP = (0, mavlink.MAV_COMP_ID_AUTOPILOT1)  # target_component values this node answers to
 _INDEX = {p.name: i for i, p in enumerate(PARAMS)}
 _PREAD_SYS = wire_index(mavlink.MAVLink_param_request_read_message, "target_system")
@@ -105,7 +119,7 @@ _LPN_Y = wire_index(mavlink.MAVLink_local_position_ned_message, "y")  # east
 _COV_CX = wire_index(mavlink.MAVLink_coverage_state_message, "centroid_x")
 _COV_CY = wire_index(mavlink.MAVLink_coverage_state_message, "centroid_y")
 
-_PARAM_IDS = (_PSET, _PREAD, _PLIST, _CMDL, _CMDI)  # handled in Python: PARAM and command protocols
+_PARAM_IDS = (_PSET, _PREAD, _PLIST, _CMDL, _CMDI, _RDS)  # handled in Python: PARAM, commands, streams
 _CRC_EXTRA = crc_extra_table()
 _WANT_POSITIONS = want_table(False, _PARAM_IDS)
 _WANT_CENTROIDS = want_table(True, _PARAM_IDS)
@@ -148,9 +162,62 @@ class Mission:
 @dataclass
 class _Task:
     name: str
-    div: int  # runs every ``div`` base ticks
+    div: int  # runs every ``div`` base ticks; 0: not scheduled (a stream turned off)
     phase: int  # ... on ticks with ``tick % div == phase``
     run: Callable[[int], None]
+
+
+@dataclass(frozen=True)
+class _StreamDef:
+    """One telemetry message the robot streams on its own (the telemetry service,
+    https://mavlink.io/en/services/telemetry.html): its rate parameter gives the default
+    rate; ``swarm``: neighbours read it, so a ground station may make it faster, never
+    slower than the parameter; ``fixed``: not changeable at run time (HEARTBEAT)."""
+
+    msgid: int
+    task: str
+    param: str
+    data_stream: int  # its REQUEST_DATA_STREAM group (MAV_DATA_STREAM), ArduPilot style
+    swarm: bool = False
+    fixed: bool = False
+
+
+STREAMS: tuple[_StreamDef, ...] = (
+    _StreamDef(_LPN, "position", "COM_POS_HZ", mavlink.MAV_DATA_STREAM_POSITION, swarm=True),
+    _StreamDef(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, "global_position", "COM_GPOS_HZ",
+               mavlink.MAV_DATA_STREAM_POSITION),
+    _StreamDef(_COV, "coverage", "COM_COV_HZ", mavlink.MAV_DATA_STREAM_EXTRA3, swarm=True),  # SCAT reads C_j
+    _StreamDef(mavlink.MAVLINK_MSG_ID_HEARTBEAT, "heartbeat", "COM_HB_HZ", -1, fixed=True),
+    _StreamDef(mavlink.MAVLINK_MSG_ID_COVERAGE_TIMING, "timing", "COM_HB_HZ", mavlink.MAV_DATA_STREAM_EXTRA3),
+)  # fmt: skip
+_STREAM_OF = {d.msgid: d for d in STREAMS}
+
+
+class Command(NamedTuple):
+    """One COMMAND_LONG or COMMAND_INT as a handler sees it (https://mavlink.io/en/services/command.html).
+
+    ``params`` are param1..param7; from COMMAND_INT, params 5 and 6 are its int32 x, y.
+    ``broadcast``: sent to target_system 0. ``src_*``: the sender, to whom the ack goes.
+    """
+
+    command: int
+    params: tuple
+    src_sys: int
+    src_comp: int
+    t_us: int
+    msgid: int  # MAVLINK_MSG_ID_COMMAND_LONG or _COMMAND_INT
+    confirmation: int
+    broadcast: bool
+
+
+class Ack(NamedTuple):
+    """What a command handler answers: the COMMAND_ACK result and ``result_param2`` (a
+    command-specific reason, 0 if none), and ``then``: what to send after the ack (e.g. the
+    requested message), or None."""
+
+    result: int
+    param2: int = 0
+    then: Callable[[], None] | None = None
 
 
 class FirmwareNode:
@@ -260,9 +327,8 @@ class FirmwareNode:
 
         self.ticks = 0
         self._tasks = self._build_tasks()
-        # The schedule repeats every lcm(div) ticks: precompute which tasks run on each.
-        period = math.lcm(*(t.div for t in self._tasks))
-        self._schedule = [[t for t in self._tasks if k % t.div == t.phase] for k in range(period)]
+        self._commands = self._command_table()
+        self._reschedule()
         self.set_detections(boot_us, np.zeros((0, 2)))  # loads the tracker kernel now, too
         self._task_control(boot_us)  # loads the compiled kernels now, not in the first real step
         self.radio_in(boot_us, b"")  # ... and the comms task, not at the first datagram
@@ -278,20 +344,76 @@ class FirmwareNode:
         return self.base_hz // hz
 
     def _build_tasks(self) -> list[_Task]:
-        """The task table. Slower tasks are phased by sysid so robots do not all talk at once."""
+        """The task table. Slower tasks are phased by sysid so robots do not all talk at once;
+        the telemetry tasks (:data:`STREAMS`) start at their parameters' rates and may be
+        changed at run time (:meth:`set_stream_div`)."""
         tasks = [_Task("control", 1, 0, self._task_control)]
         if self.vehicle_out is not None:
             tasks.append(_Task("setpoint", 1, 0, self._task_setpoint))  # right after the step it carries
-        for name, param, fn in (
-            ("position", "COM_POS_HZ", self._task_position),
-            ("global_position", "COM_GPOS_HZ", self._task_global_position),
-            ("coverage", "COM_COV_HZ", self._task_coverage),
-            ("heartbeat", "COM_HB_HZ", self._task_heartbeat),
-        ):
-            div = self._rate_div(param)
-            tasks.append(_Task(name, div, self.sysid % div, fn))
+        run = {"position": self._task_position, "global_position": self._task_global_position,
+               "coverage": self._task_coverage, "timing": self._task_timing, "heartbeat": self._task_heartbeat}
+        self._stream_task: dict[int, _Task] = {}
+        self._stream_default: dict[int, int] = {}  # msgid -> div at the parameter's rate
+        for d in STREAMS:
+            div = self._rate_div(d.param)
+            t = _Task(d.task, div, self.sysid % div, run[d.task])
+            tasks.append(t)
+            self._stream_task[d.msgid] = t
+            self._stream_default[d.msgid] = div
         tasks.append(_Task("params", 1, 0, self._task_params))
         return tasks
+
+    def _reschedule(self) -> None:
+        """Precompute which tasks run on each tick of the schedule's period, lcm(div) ticks
+        (every div divides the base rate, so at most CTL_RATE_HZ lists). Runs at init and on a
+        rate change, never in a tick."""
+        live = [t for t in self._tasks if t.div > 0]
+        period = math.lcm(*(t.div for t in live))
+        self._schedule = [[t for t in live if k % t.div == t.phase] for k in range(period)]
+
+    # ------------------------------------------------------- stream rates
+    def stream_interval_us(self, msgid: int) -> int:
+        """The interval of one of the robot's streams, as MESSAGE_INTERVAL reports it:
+        > 0 µs, -1 turned off, 0 not a stream of this robot."""
+        t = self._stream_task.get(msgid)
+        if t is None:
+            return 0
+        return t.div * self.period_us if t.div > 0 else -1
+
+    def stream_div_for(self, msgid: int, interval_us: int) -> tuple[int, str | None]:
+        """The task divider for ``interval_us`` (SET_MESSAGE_INTERVAL's param2: 0 default,
+        -1 off), or (-1, why not). The base-rate rule: the rate must divide CTL_RATE_HZ, i.e.
+        the interval is a whole number of base periods that divides the base rate; a swarm
+        message may not become slower than its parameter's rate."""
+        d = _STREAM_OF.get(msgid)
+        name = mavlink.mavlink_map[msgid].msgname if msgid in mavlink.mavlink_map else f"message {msgid}"
+        if d is None:
+            return -1, f"{name} is not streamed by this robot"
+        if d.fixed:
+            return -1, f"{name} rate is fixed ({d.param})"
+        default = self._stream_default[msgid]
+        if interval_us == 0:
+            return default, None
+        if interval_us == -1:
+            div = 0
+        elif interval_us < -1:
+            return -1, f"{name}: interval {interval_us} us is not valid"
+        elif interval_us % self.period_us or self.base_hz % (interval_us // self.period_us):
+            return -1, (f"{name}: {interval_us} us is not a base period times a divisor of "
+                        f"CTL_RATE_HZ={self.base_hz}")  # fmt: skip
+        else:
+            div = interval_us // self.period_us
+        if d.swarm and (div == 0 or div > default):
+            hz = self.base_hz // default
+            return -1, f"{name}: neighbours need >= {hz} Hz ({d.param})"
+        return div, None
+
+    def set_stream_div(self, msgid: int, div: int) -> None:
+        """Run the stream of ``msgid`` every ``div`` base ticks (0: off), phased by sysid."""
+        t = self._stream_task[msgid]
+        t.div = div
+        t.phase = self.sysid % div if div > 0 else 0
+        self._reschedule()
 
     def _refresh(self) -> None:
         """Copy parameters into the control configuration (on a set event, never in the step)."""
@@ -392,7 +514,7 @@ class FirmwareNode:
             start, length = self._pending[k]
             for fr in self.reader.feed(data[start : start + length]):
                 if fr.fields is not None:
-                    self._param_message(fr.msgid, fr.fields, fr.sysid, fr.compid)
+                    self._param_message(fr.msgid, fr.fields, fr.sysid, fr.compid, t_us)
 
     def _signed_ids(self) -> tuple[int, ...]:
         """What the signed receive path verifies and uses (the compiled path's want table)."""
@@ -415,7 +537,7 @@ class FirmwareNode:
                 if fr.sysid != own:
                     self._heard_centroid(t_us, fr.sysid, f[_COV_CX], f[_COV_CY])
             else:
-                self._param_message(mid, f, fr.sysid, fr.compid)
+                self._param_message(mid, f, fr.sysid, fr.compid, t_us)
         rx = self.rx_counts
         rx[RX_OK] = rd.frames_ok
         rx[RX_BAD] = rd.frames_bad + rd.rejected  # bad CRC or header, unsigned, badly signed, replayed
@@ -460,9 +582,9 @@ class FirmwareNode:
             self.nbr_t[s, C.NBRT_CEN] = t_us
 
     # --------------------------------------------------------------- params
-    def _param_message(self, mid: int, f: tuple, src_sys: int = 0, src_comp: int = 0) -> None:
-        """The PARAM protocol (https://mavlink.io/en/services/parameter.html) and the few
-        commands a ground station sends at connection; ``src_*`` is the sender, for answers."""
+    def _param_message(self, mid: int, f: tuple, src_sys: int = 0, src_comp: int = 0, t_us: int = 0) -> None:
+        """The PARAM protocol (https://mavlink.io/en/services/parameter.html), commands and
+        REQUEST_DATA_STREAM; ``src_*`` is the sender, for answers."""
         if mid == _PLIST and f[_PLIST_SYS] in (0, self.sysid) and f[_PLIST_COMP] in _OWN_COMP:
             self._param_next = 0  # (re)start the paced list at index 0
         elif mid == _PREAD and f[_PREAD_SYS] in (0, self.sysid) and f[_PREAD_COMP] in _OWN_COMP:
@@ -488,29 +610,131 @@ class FirmwareNode:
                 return
             self.set_param(name, value, (src_sys, src_comp))
         elif mid in _CMD_FIELDS:
-            self._command(mid, f, src_sys, src_comp)
+            self._command(mid, f, src_sys, src_comp, t_us)
+        elif mid == _RDS and self._for_me(f[_RDS_SYS], f[_RDS_COMP]):
+            self._request_data_stream(f[_RDS_ID], f[_RDS_RATE], f[_RDS_START])
 
     def _param_error(self, src_sys: int, src_comp: int, name: str, idx: int, error: int) -> None:
         """PARAM_ERROR to the requester: why a read or set failed (a set also gets PARAM_VALUE)."""
         self.mav.param_error_send(src_sys, src_comp, name.encode("ascii", "replace")[:16], idx, error)
 
-    def _command(self, mid: int, f: tuple, src_sys: int, src_comp: int) -> None:
-        """COMMAND_LONG / COMMAND_INT: AUTOPILOT_VERSION on request (MAV_CMD_REQUEST_MESSAGE or
-        MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES); a request for any other message is DENIED and
-        every other command UNSUPPORTED, so a client stops retrying."""
-        i_sys, i_comp, i_cmd, i_p1 = _CMD_FIELDS[mid]
-        if f[i_sys] != self.sysid or f[i_comp] not in _OWN_COMP:
+    # ------------------------------------------------------------- commands
+    def _for_me(self, target_sys: int, target_comp: int) -> bool:
+        """MAVLink routing (https://mavlink.io/en/guide/routing.html): process a message sent
+        to every system (target_system 0), or to this system and every or this component."""
+        return target_sys == 0 or (target_sys == self.sysid and target_comp in _OWN_COMP)
+
+    def _command_table(self) -> dict[int, Callable[[Command], Ack]]:
+        """MAV_CMD -> handler. A handler validates its parameters and returns the :class:`Ack`;
+        add a command by adding its handler here. Commands not in the table are acked
+        MAV_RESULT_UNSUPPORTED, so a client stops retrying."""
+        return {
+            mavlink.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
+            mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_capabilities,
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
+            mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
+        }
+
+    def _command(self, mid: int, f: tuple, src_sys: int, src_comp: int, t_us: int = 0) -> None:
+        """COMMAND_LONG / COMMAND_INT (the command protocol): every command addressed to this
+        node, or broadcast, gets exactly one COMMAND_ACK to its sender, then what the handler
+        sends after it."""
+        i_sys, i_comp, i_cmd, i_conf, *i_par = _CMD_FIELDS[mid]
+        if not self._for_me(f[i_sys], f[i_comp]):
             return
-        cmd, p1 = f[i_cmd], f[i_p1]
-        if (cmd == mavlink.MAV_CMD_REQUEST_MESSAGE and p1 == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION) or (
-            cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES and p1 == 1
-        ):
-            self.mav.command_ack_send(cmd, mavlink.MAV_RESULT_ACCEPTED, 0, 0, src_sys, src_comp)
-            self._send_autopilot_version()
-        elif cmd in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-            self.mav.command_ack_send(cmd, mavlink.MAV_RESULT_DENIED, 0, 0, src_sys, src_comp)  # no such message
-        else:
-            self.mav.command_ack_send(cmd, mavlink.MAV_RESULT_UNSUPPORTED, 0, 0, src_sys, src_comp)
+        cmd = Command(f[i_cmd], tuple(f[i] for i in i_par), src_sys, src_comp, t_us, mid,
+                      f[i_conf] if i_conf >= 0 else 0, f[i_sys] == 0)  # fmt: skip
+        handler = self._commands.get(cmd.command)
+        ack = handler(cmd) if handler is not None else Ack(mavlink.MAV_RESULT_UNSUPPORTED)
+        self.mav.command_ack_send(cmd.command, ack.result, 0, ack.param2, src_sys, src_comp)
+        if ack.then is not None:
+            ack.then()
+
+    def _refuse(self, why: str, result: int = mavlink.MAV_RESULT_DENIED, param: int = 0) -> Ack:
+        """A refusal with its reason in a STATUSTEXT (the ack has no text); ``param``: which
+        command parameter was refused, in result_param2."""
+        self._status(mavlink.MAV_SEVERITY_WARNING, why)
+        return Ack(result, param)
+
+    def _requestable(self, msgid: int, p2: float, t_us: int) -> Callable[[], None] | None:
+        """What MAV_CMD_REQUEST_MESSAGE can send once: AUTOPILOT_VERSION, MESSAGE_INTERVAL
+        (of message ``p2``) and every message the robot streams; None otherwise."""
+        if msgid == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return self._send_autopilot_version
+        if msgid == mavlink.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
+            return lambda: self._send_interval(int(p2))
+        t = self._stream_task.get(msgid)
+        if t is not None:
+            return lambda: t.run(t_us)
+        return None
+
+    def _cmd_request_message(self, c: Command) -> Ack:
+        """MAV_CMD_REQUEST_MESSAGE: ack, then the message once; an unknown one is DENIED."""
+        msgid = c.params[0]
+        then = self._requestable(int(msgid), c.params[1], c.t_us) if msgid == int(msgid) else None
+        if then is None:
+            return Ack(mavlink.MAV_RESULT_DENIED)  # no such message here
+        return Ack(mavlink.MAV_RESULT_ACCEPTED, then=then)
+
+    def _cmd_request_capabilities(self, c: Command) -> Ack:
+        """MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES (param1 1): AUTOPILOT_VERSION after the ack."""
+        if c.params[0] != 1:
+            return Ack(mavlink.MAV_RESULT_DENIED)
+        return Ack(mavlink.MAV_RESULT_ACCEPTED, then=self._send_autopilot_version)
+
+    def _cmd_set_message_interval(self, c: Command) -> Ack:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: param1 message id, param2 interval µs (0 default,
+        -1 off), param7 response target (0 or 1: this link; 2, broadcast, is this link too:
+        the radio is one broadcast channel). Refusals say why in a STATUSTEXT; result_param2
+        names the refused parameter (1 message id, 2 interval, 7 response target)."""
+        p1, p2, p7 = c.params[0], c.params[1], c.params[6]
+        if p1 != int(p1) or not 0 <= p1 < 1 << 24:
+            return self._refuse(f"SET_MESSAGE_INTERVAL: message id {p1:g} not valid", param=1)
+        if p2 != int(p2):
+            return self._refuse(f"SET_MESSAGE_INTERVAL: interval {p2:g} us is not whole", param=2)
+        if p7 not in (0, 1, 2):
+            return self._refuse(f"SET_MESSAGE_INTERVAL: response target {p7:g} not supported", param=7)
+        div, why = self.stream_div_for(int(p1), int(p2))
+        if why is not None:
+            return self._refuse(why, param=1 if int(p1) not in _STREAM_OF else 2)
+        self.set_stream_div(int(p1), div)
+        return Ack(mavlink.MAV_RESULT_ACCEPTED)
+
+    def _cmd_get_message_interval(self, c: Command) -> Ack:
+        """MAV_CMD_GET_MESSAGE_INTERVAL: ack, then MESSAGE_INTERVAL (0 µs: not streamed here)."""
+        p1 = c.params[0]
+        if p1 != int(p1) or not 0 <= p1 < 1 << 16:
+            return self._refuse(f"GET_MESSAGE_INTERVAL: message id {p1:g} not valid", param=1)
+        return Ack(mavlink.MAV_RESULT_ACCEPTED, then=lambda: self._send_interval(int(p1)))
+
+    def _send_interval(self, msgid: int) -> None:
+        self.mav.message_interval_send(msgid & 0xFFFF, self.stream_interval_us(msgid))
+
+    def _request_data_stream(self, stream_id: int, rate_hz: int, start: int) -> None:
+        """REQUEST_DATA_STREAM (deprecated; what MAVProxy sends, ArduPilot's rules): the
+        streams of group ``stream_id`` (MAV_DATA_STREAM_ALL: every group) at ``rate_hz``;
+        start_stop 0 or rate 0 turns them off. It has no ack: each refused message gets a
+        STATUSTEXT saying why and keeps its rate."""
+        defs = [d for d in STREAMS if not d.fixed and stream_id in (mavlink.MAV_DATA_STREAM_ALL, d.data_stream)]
+        if not defs:
+            self._status(mavlink.MAV_SEVERITY_WARNING, f"REQUEST_DATA_STREAM: no stream {stream_id} here")
+            return
+        on = start != 0 and rate_hz > 0
+        if on and (rate_hz > self.base_hz or self.base_hz % rate_hz):
+            self._status(mavlink.MAV_SEVERITY_WARNING,
+                         f"stream rate {rate_hz} Hz does not divide CTL_RATE_HZ={self.base_hz}")  # fmt: skip
+            return
+        interval = self.period_us * (self.base_hz // rate_hz) if on else -1
+        changed = False
+        for d in defs:
+            div, why = self.stream_div_for(d.msgid, interval)
+            if why is not None:
+                self._status(mavlink.MAV_SEVERITY_WARNING, why)
+                continue
+            t = self._stream_task[d.msgid]
+            t.div, t.phase, changed = div, (self.sysid % div if div > 0 else 0), True
+        if changed:
+            self._reschedule()
 
     def _send_autopilot_version(self) -> None:
         z8 = [0] * 8
@@ -621,6 +845,9 @@ class FirmwareNode:
         if self.vmav is not None:  # the autopilot sees its companion alive
             self.vmav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                                      mavlink.MAV_STATE_ACTIVE)  # fmt: skip
+
+    def _task_timing(self, t_us: int) -> None:
+        """COVERAGE_TIMING: scheduler health and receive counters."""
         rx = self.rx_counts
         self.mav.coverage_timing_send(
             self._boot_ms(t_us), self.ticks & 0xFFFFFFFF, self.slips & 0xFFFF, self.overruns & 0xFFFF,

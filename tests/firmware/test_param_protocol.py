@@ -322,7 +322,7 @@ def test_request_autopilot_capabilities_is_answered_too(gcs):
 @pytest.mark.parametrize("command, p1, result", [
     (common.MAV_CMD_REQUEST_MESSAGE, common.MAVLINK_MSG_ID_CAMERA_INFORMATION, common.MAV_RESULT_DENIED),
     (common.MAV_CMD_COMPONENT_ARM_DISARM, 1, common.MAV_RESULT_UNSUPPORTED),
-    (common.MAV_CMD_SET_MESSAGE_INTERVAL, 32, common.MAV_RESULT_UNSUPPORTED),
+    (common.MAV_CMD_DO_SET_SERVO, 1, common.MAV_RESULT_UNSUPPORTED),
 ])  # fmt: skip
 def test_other_commands_are_acked_so_the_client_stops_retrying(gcs, command, p1, result):
     n, sent = make()
