@@ -24,6 +24,7 @@ MODE_SCAT = 1
 MODE_RAFC = 2
 MODE_NAMES = ("lloyd", "scat", "rafc")
 
+
 # Status flags (COVERAGE_STATE_FLAGS in protocol/swarmcov.xml).
 FLAG_VALID = 1
 FLAG_SATURATED = 2
@@ -31,25 +32,25 @@ FLAG_NO_POSITION = 4
 FLAG_GAIN_GUARD = 8
 
 # cfg[] layout: control configuration copied from the parameter table on change.
-CFG_A = 0  # density amplitude A (eq. 47)
+CFG_A = 0  # density amplitude A (eq. (47))
 CFG_SIGMA = 1  # density width sigma, m
-CFG_BASE = 2  # density floor (the "+ 1" of eq. 47)
+CFG_BASE = 2  # density floor (the "+ 1" of eq. (47))
 CFG_VMAX = 3  # speed limit, m/s
 CFG_LLOYD_K = 4  # Lloyd gain
 CFG_DT = 5  # control period, s
-CFG_SCAT_K = 6  # decay rate k of eqs. (17)-(18), 1/s
+CFG_SCAT_K = 6  # decay rate k of eqs. (17)–(18), 1/s
 CFG_RAFC_K = 7  # decay rate k of eq. (21), 1/s
-CFG_GAMMA1 = 8  # adaptation rate of theta_F (eq. 34)
-CFG_GAMMA2 = 9  # adaptation rate of theta_G (eq. 35)
-CFG_RHO = 10  # attenuation level rho (eq. 36)
-CFG_R = 11  # robust-term weight r (eq. 33)
+CFG_GAMMA1 = 8  # adaptation rate of theta_F (eq. (34))
+CFG_GAMMA2 = 9  # adaptation rate of theta_G (eq. (35))
+CFG_RHO = 10  # attenuation level rho (eq. (36))
+CFG_R = 11  # robust-term weight r (eq. (33))
 CFG_ALPHA = 12  # alpha of eq. (36)
 CFG_BETA = 13  # beta, the positive root of eq. (36) (derived, recomputed on a gain change)
 CFG_LEAK = 14  # sigma-leakage of the adaptive weights
 CFG_GCAP = 15  # cap of the fuzzy correction of G-hat, fraction of the known part
 CFG_EPS = 16  # guard on |G-hat| -> 0
-CFG_D_F = 17  # projection radius of theta_F (eq. 28)
-CFG_D_G = 18  # projection radius of theta_G (eq. 29)
+CFG_D_F = 17  # projection radius of theta_F (eq. (28))
+CFG_D_G = 18  # projection radius of theta_G (eq. (29))
 CFG_TRK_A = 19  # intruder tracker gains (alpha-beta filter)
 CFG_TRK_B = 20
 CFG_SIZE = 32
@@ -58,12 +59,12 @@ CFG_SIZE = 32
 STATE_SIZE = 256
 
 # out[] layout: what the step computed.
-OUT_M = 0  # M_V (eq. 4)
-OUT_LX = 1  # L_V (eq. 5)
+OUT_M = 0  # M_V (eq. (4))
+OUT_LX = 1  # L_V (eq. (5))
 OUT_LY = 2
-OUT_CX = 3  # C_V (eq. 6)
+OUT_CX = 3  # C_V (eq. (6))
 OUT_CY = 4
-OUT_E = 5  # E_i (eq. 9)
+OUT_E = 5  # E_i (eq. (9))
 OUT_UX = 6  # velocity setpoint, m/s
 OUT_UY = 7
 OUT_NCELL = 8  # cell vertex count
@@ -116,6 +117,7 @@ def control_step(
     out[OUT_NUSED] = F32(n_used)
     n = voronoi_cell(zx, zy, own_id, nbr_f, nbr_id, use, n_nbr, domain, n_dom, cell, edge_src, scratch, scratch_lab)
     out[OUT_NCELL] = F32(n)
+    # eq. (4) and eq. (5) over the cell, density of eq. (47)
     if not cell_moments(cell, n, intr, n_intr, cfg[CFG_A], cfg[CFG_SIGMA], cfg[CFG_BASE], out):
         return 0
     mass = out[OUT_M]
@@ -129,10 +131,10 @@ def control_step(
     flags = FLAG_VALID
     u = out[OUT_UX : OUT_UY + 1]
     if mode == MODE_LLOYD:
-        lloyd_law(mass, cx, cy, zx, zy, cfg[CFG_LLOYD_K], u)
-    elif mode == MODE_SCAT:
+        lloyd_law(mass, cx, cy, zx, zy, cfg[CFG_LLOYD_K], u)  # eq. (7)
+    elif mode == MODE_SCAT:  # eq. (18)
         flags |= scat_law(zx, zy, cell, edge_src, n, nbr_f, nbr_t, use, intr, intr_v, n_intr, cfg, out, u)
-    elif mode == MODE_RAFC:
+    elif mode == MODE_RAFC:  # eq. (21)
         flags |= rafc_law(zx, zy, cfg, state, out, u)
     vmax = cfg[CFG_VMAX]
     sp2 = u[0] * u[0] + u[1] * u[1]

@@ -1,7 +1,7 @@
-"""The 13-rule fuzzy basis of the RAFC approximators (paper Sect. 5, eqs. 23-25).
+"""The 13-rule fuzzy basis of the RAFC approximators (paper Sect. 5, eqs. (23)–(25)).
 
-Inputs: the robot's position z = (x, y) (m), the cell mass M_V (eq. 4) and a
-scalar reading of the first moment L_V (eq. 5). L_V is a 2-vector but the
+Inputs: the robot's position z = (x, y) (m), the cell mass M_V (eq. (4)) and a
+scalar reading of the first moment L_V (eq. (5)). L_V is a 2-vector but the
 printed memberships take a scalar; we use its norm, ``l = |L_V|``.
 
 Memberships, exactly as printed (slope 3 at -/+1 for position, slope 30 at
@@ -18,7 +18,7 @@ i = 1, 2, j = 3, 4" would apply a y-set to x). Our reading:
   (low, low), (low, high), (high, low), (high, high);
 * rules 4..12: {M neg, zero, pos} x {|L| neg, zero, pos}, rule 4 + 3 iM + iL.
 
-ζ_k = w_k / Σ_j w_j over all 13 rules (eq. 25), w_k the product of the rule's
+ζ_k = w_k / Σ_j w_j over all 13 rules (eq. (25)), w_k the product of the rule's
 memberships (product inference).
 
 Note. M_V >= area of the cell (phi >= 1), about 1-3 in the paper's scenarios,
@@ -68,7 +68,7 @@ def _sigmoid_up(v, slope, at):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def fuzzy_basis(x, y, mass, l_norm, zeta):  # pragma: no cover - compiled
-    """Write the 13 normalised basis values ζ(x, y, M_V, |L_V|) (eq. 25) into ``zeta[0:13]``.
+    """Write the 13 normalised basis values ζ(x, y, M_V, |L_V|) (eq. (25)) into ``zeta[0:13]``.
 
     Returns the normaliser Σ w_k (> 0 for finite inputs; NaN in, NaN out).
     """
@@ -76,6 +76,7 @@ def fuzzy_basis(x, y, mass, l_norm, zeta):  # pragma: no cover - compiled
     xh = _sigmoid_up(x, _POS_SLOPE, _POS_AT)
     yl = _sigmoid_down(y, _POS_SLOPE, _POS_AT)
     yh = _sigmoid_up(y, _POS_SLOPE, _POS_AT)
+    # eq. (25), numerators: product inference over each rule's memberships (Sect. 5)
     zeta[0] = xl * yl
     zeta[1] = xl * yh
     zeta[2] = xh * yl
@@ -100,5 +101,5 @@ def fuzzy_basis(x, y, mass, l_norm, zeta):  # pragma: no cover - compiled
         s += zeta[k]
     inv = _ONE / s
     for k in range(N_RULES):
-        zeta[k] *= inv
+        zeta[k] *= inv  # eq. (25)
     return s

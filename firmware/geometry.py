@@ -12,7 +12,7 @@ the lower sysid keeps ``x <= z_x``, the higher keeps ``x >= z_x``. The ground
 station applies the same rule with its own code.
 
 Moments. phi(q) = base + A * sum_k g_k(q), g_k = exp(-|q - p_k|^2 / (2 sigma^2))
-(paper eq. 47). The constant part is integrated exactly (shoelace). Each
+(paper eq. (47)). The constant part is integrated exactly (shoelace). Each
 Gaussian is integrated through the boundary of the exact cell polygon:
 
 * mass: for the triangle (p_k, a, b) in polar coordinates around p_k,
@@ -132,7 +132,7 @@ def voronoi_cell(zx, zy, own_id, nbr_xy, nbr_id, use, n_nbr, domain, n_dom, cell
     ``nbr_xy[j]`` / ``nbr_id[j]`` for ``j < n_nbr`` with ``use[j]`` true are the
     neighbours to clip against. ``edge_src[k]`` tells where the edge from
     vertex k to k+1 comes from: ``j >= 0`` is the bisector with neighbour slot
-    j (the shared edge l_ij of eqs. 14-16), ``-1 - e`` is edge e of Q.
+    j (the shared edge l_ij of eqs. (14)–(16)), ``-1 - e`` is edge e of Q.
     ``scratch``/``scratch_lab`` have the shapes of ``cell``/``edge_src``.
     """
     for k in range(n_dom):
@@ -212,9 +212,9 @@ def edge_gauss(ax, ay, ex, ey, sigma, inv2s2):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def cell_moments(cell, n, intr, n_intr, amp, sigma, base, out):  # pragma: no cover
-    """Moments of phi (eq. 47) over the convex CCW polygon ``cell[:n]``.
+    """Moments of phi (eq. (47)) over the convex CCW polygon ``cell[:n]``.
 
-    Writes out[0] = M (eq. 4), out[1:3] = L (eq. 5); returns False (and zeros)
+    Writes out[0] = M (eq. (4)), out[1:3] = L (eq. (5)); returns False (and zeros)
     when the polygon is degenerate. Coordinates are taken relative to the first
     vertex so float32 keeps its precision far from the origin.
     """
@@ -244,8 +244,8 @@ def cell_moments(cell, n, intr, n_intr, amp, sigma, base, out):  # pragma: no co
     area = _HALF * area2
     if not area > _ZERO:
         return False
-    mass = base * area
-    lx = base * (mx6 * _SIXTH + ox * area)
+    mass = base * area  # eq. (4), the "+ 1" of eq. (47)
+    lx = base * (mx6 * _SIXTH + ox * area)  # eq. (5)
     ly = base * (my6 * _SIXTH + oy * area)
     inv2s2 = _ONE / (_TWO * sigma * sigma)
     s2 = sigma * sigma
@@ -268,8 +268,8 @@ def cell_moments(cell, n, intr, n_intr, amp, sigma, base, out):  # pragma: no co
             mg += cr * psum
             bnx += ey * gsum  # outward normal ds = (dy, -dx) dt on a CCW polygon
             bny -= ex * gsum
-        mass += amp * mg
-        lx += amp * (px * mg - s2 * bnx)
+        mass += amp * mg  # eq. (4), the Gaussians of eq. (47)
+        lx += amp * (px * mg - s2 * bnx)  # eq. (5)
         ly += amp * (py * mg - s2 * bny)
     out[0] = mass
     out[1] = lx

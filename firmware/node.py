@@ -427,7 +427,7 @@ class FirmwareNode:
         cfg[C.CFG_SCAT_K] = p.get("SCAT_K")
         cfg[C.CFG_TRK_A] = p.get("TRK_ALPHA")
         cfg[C.CFG_TRK_B] = p.get("TRK_BETA")
-        # RAFC gains (eqs. 21, 33-36); beta is the root of (36), solved here, not in the step.
+        # RAFC gains (eqs. (21), (33)–(36)); beta is the root of (36), solved here, not in the step.
         k, rho, r, alpha = p.get("RAFC_K"), p.get("RAFC_RHO"), p.get("RAFC_R"), p.get("RAFC_ALPHA")
         cfg[C.CFG_RAFC_K] = k
         cfg[C.CFG_GAMMA1] = p.get("RAFC_GAMMA1")
@@ -435,7 +435,7 @@ class FirmwareNode:
         cfg[C.CFG_RHO] = rho
         cfg[C.CFG_R] = r
         cfg[C.CFG_ALPHA] = alpha
-        cfg[C.CFG_BETA] = rafc_beta(k, rho, r, alpha)
+        cfg[C.CFG_BETA] = rafc_beta(k, rho, r, alpha)  # eq. (36)
         cfg[C.CFG_LEAK] = p.get("RAFC_LEAK")
         cfg[C.CFG_GCAP] = p.get("RAFC_GCAP")
         cfg[C.CFG_EPS] = p.get("RAFC_EPS")

@@ -33,26 +33,26 @@ class ParamDef:
 
 
 PARAMS: tuple[ParamDef, ...] = (
-    ParamDef("CTL_MODE", INT, 0, 0, 2, "", "Control law: 0 lloyd (eq. 7), 1 scat (eq. 18), 2 rafc (eq. 21)"),
+    ParamDef("CTL_MODE", INT, 0, 0, 2, "", "Control law: 0 lloyd (eq. (7)), 1 scat (eq. (18)), 2 rafc (eq. (21))"),
     ParamDef("CTL_RATE_HZ", INT, 100, 10, 1000, "Hz", "Base rate: control step and scheduler tick", True),
     ParamDef("CTL_VMAX", REAL, 2.0, 0.01, 20.0, "m/s", "Speed limit of the velocity setpoint"),
     ParamDef("CTL_LLOYD_K", REAL, 1.0, 0.01, 100.0, "1/s", "Gain of the Lloyd law u = k M (C - z)"),
-    # SCAT, the exact law (eq. 18), and the intruder tracker that feeds its F_i (eq. 12).
-    ParamDef("SCAT_K", REAL, 20.0, 0.1, 1000.0, "1/s", "SCAT decay rate k: dE/dt = -k E (eqs. 17-19)"),
+    # SCAT, the exact law (eq. (18)), and the intruder tracker that feeds its F_i (eq. (12)).
+    ParamDef("SCAT_K", REAL, 20.0, 0.1, 1000.0, "1/s", "SCAT decay rate k: dE/dt = -k E (eqs. (17)–(19))"),
     ParamDef("TRK_ALPHA", REAL, 0.05, 0.001, 1.0, "", "Intruder tracker position gain (alpha-beta filter)"),
     ParamDef("TRK_BETA", REAL, 0.005, 0.0001, 1.0, "", "Intruder tracker velocity gain (alpha-beta filter)"),
-    # RAFC, the robust adaptive fuzzy law (eqs. 21, 33-36); paper values as defaults.
-    ParamDef("RAFC_K", REAL, 20.0, 0.1, 1000.0, "1/s", "Decay rate k of E_i (eqs. 17, 21)"),
-    ParamDef("RAFC_GAMMA1", REAL, 15.0, 0.0, 1000.0, "", "Adaptation rate gamma1 of theta_F (eq. 34)"),
-    ParamDef("RAFC_GAMMA2", REAL, 15.0, 0.0, 1000.0, "", "Adaptation rate gamma2 of theta_G (eq. 35)"),
-    ParamDef("RAFC_RHO", REAL, 0.1, 0.001, 100.0, "", "Attenuation level rho (eqs. 36-37)"),
-    ParamDef("RAFC_R", REAL, 0.015, 1e-4, 100.0, "", "Robust-term weight r (eq. 33); needs r <= 2 rho^2"),
+    # RAFC, the robust adaptive fuzzy law (eqs. (21), (33)–(36)); paper values as defaults.
+    ParamDef("RAFC_K", REAL, 20.0, 0.1, 1000.0, "1/s", "Decay rate k of E_i (eqs. (17), (21))"),
+    ParamDef("RAFC_GAMMA1", REAL, 15.0, 0.0, 1000.0, "", "Adaptation rate gamma1 of theta_F (eq. (34))"),
+    ParamDef("RAFC_GAMMA2", REAL, 15.0, 0.0, 1000.0, "", "Adaptation rate gamma2 of theta_G (eq. (35))"),
+    ParamDef("RAFC_RHO", REAL, 0.1, 0.001, 100.0, "", "Attenuation level rho (eqs. (36)–(37))"),
+    ParamDef("RAFC_R", REAL, 0.015, 1e-4, 100.0, "", "Robust-term weight r (eq. (33)); needs r <= 2 rho^2"),
     ParamDef("RAFC_ALPHA", REAL, 100.0, 0.001, 1.0e4, "", "alpha of eq. (36)"),
     ParamDef("RAFC_LEAK", REAL, 1.0, 0.0, 10.0, "1/s", "Sigma-leakage of theta_F and theta_G"),
     ParamDef("RAFC_GCAP", REAL, 0.5, 0.0, 0.95, "", "Cap of the fuzzy correction of G-hat, x |2 M (C - z)|"),
     ParamDef("RAFC_EPS", REAL, 1e-3, 1e-6, 1.0, "m^3", "Guard: |G-hat| below this is held at it"),
-    ParamDef("RAFC_D_F", REAL, 10.0, 0.01, 1.0e4, "", "Projection radius of theta_F (eq. 28)"),
-    ParamDef("RAFC_D_G", REAL, 10.0, 0.01, 1.0e4, "", "Projection radius of theta_G (eq. 29)"),
+    ParamDef("RAFC_D_F", REAL, 10.0, 0.01, 1.0e4, "", "Projection radius of theta_F (eq. (28))"),
+    ParamDef("RAFC_D_G", REAL, 10.0, 0.01, 1.0e4, "", "Projection radius of theta_G (eq. (29))"),
     ParamDef("NBR_CAPACITY", INT, 64, 1, 250, "", "Neighbour table capacity", True),
     ParamDef("NBR_TIMEOUT_MS", INT, 500, 10, 60000, "ms", "A neighbour unheard this long leaves the cell"),
     ParamDef("COM_POS_HZ", INT, 20, 1, 1000, "Hz", "LOCAL_POSITION_NED broadcast rate", True),

@@ -1,7 +1,7 @@
 """Robust adaptive fuzzy coverage law, paper eqs. (21), (33)-(36) ("Method II").
 
 One robot, decentralised: it uses only its own cell moments and coverage
-error E_i (eq. 9), never the swarm's E of (21). The signs are the consistent
+error E_i (eq. (9)), never the swarm's E of (21). The signs are the consistent
 set derived in ``docs/controllers.md`` (the printed (21), (31)-(36) disagree
 with each other); every deviation from the printed paper is listed there.
 
@@ -11,9 +11,9 @@ With e = C_V - z (m) and ζ the 13-rule basis of :mod:`firmware.fuzzy`:
   local part plus a fuzzy correction for -2 R_i, capped at GCAP |2 M_V e|)
 * F̂_i = eᵀ Θ_Fᵀ ζ                       (approximates F_i of (12), which is
   linear in e; Θ_F is 13 x 2)
-* u_ai = +(β / r) E_i                    (eq. 33, sign corrected)
-* u_i = Ĝ_i (-F̂_i - k E_i - u_ai) / max(|Ĝ_i|², ε²)   (eq. 21, sign corrected)
-* Θ̇_F = γ₁ β E_i ζ eᵀ - σ Θ_F,  Θ̇_G = γ₂ β E_i ζ u_iᵀ - σ Θ_G   (eqs. 34-35)
+* u_ai = +(β / r) E_i                    (eq. (33), sign corrected)
+* u_i = Ĝ_i (-F̂_i - k E_i - u_ai) / max(|Ĝ_i|², ε²)   (eq. (21), sign corrected)
+* Θ̇_F = γ₁ β E_i ζ eᵀ - σ Θ_F,  Θ̇_G = γ₂ β E_i ζ u_iᵀ - σ Θ_G   (eqs. (34)–(35))
 
 then the speed limit, explicit Euler with dt = CFG_DT, and projection onto
 |Θ_F| <= D_F, |Θ_G| <= D_G (Frobenius norms; the sets (28)-(29)).
@@ -75,7 +75,7 @@ _TWO = F32(2.0)
 
 
 def rafc_beta(k: float, rho: float, r: float, alpha: float) -> float:
-    """β > 0 solving (2/r - 1/ρ²) β² + 2 k β - α = 0 (eq. 36 with consistent signs).
+    """β > 0 solving (2/r - 1/ρ²) β² + 2 k β - α = 0 (eq. (36) with consistent signs).
 
     Derivation in docs/controllers.md. For r <= 2ρ² (Remark 1) the leading
     coefficient is >= 0 and exactly one root is positive. Raises ValueError
@@ -84,7 +84,7 @@ def rafc_beta(k: float, rho: float, r: float, alpha: float) -> float:
     """
     if not (k > 0 and rho > 0 and r > 0 and alpha > 0):
         raise ValueError("rafc_beta: k, rho, r and alpha must be > 0")
-    return _positive_root(2.0 / r - 1.0 / (rho * rho), 2.0 * k, -alpha)
+    return _positive_root(2.0 / r - 1.0 / (rho * rho), 2.0 * k, -alpha)  # eq. (36), signs fixed
 
 
 def rafc_beta_printed(k: float, rho: float, r: float, alpha: float) -> float:
@@ -92,7 +92,7 @@ def rafc_beta_printed(k: float, rho: float, r: float, alpha: float) -> float:
 
     Multiplied by -1 it is the consistent quadratic with k replaced by -k.
     """
-    return _positive_root(2.0 / r - 1.0 / (rho * rho), -2.0 * k, -alpha)
+    return _positive_root(2.0 / r - 1.0 / (rho * rho), -2.0 * k, -alpha)  # eq. (36) as printed
 
 
 def _positive_root(a: float, b: float, c: float) -> float:
@@ -133,18 +133,20 @@ def rafc_law(zx, zy, cfg, state, out, u):  # pragma: no cover - compiled
     e_i = out[_OUT_E]  # eq. (9), own cell only (decentralised E_i replaces E of (21))
     lx = out[_OUT_LX]
     ly = out[_OUT_LY]
-    fuzzy_basis(zx, zy, mass, np.sqrt(lx * lx + ly * ly), state[ST_ZETA : ST_ZETA + N_RULES])
+    ln = np.sqrt(lx * lx + ly * ly)
+    fuzzy_basis(zx, zy, mass, ln, state[ST_ZETA : ST_ZETA + N_RULES])  # eq. (25)
 
-    # Approximators: F̂ = eᵀ Θ_Fᵀ ζ, correction d = Θ_Gᵀ ζ (eq. 24 per output).
+    # Approximators: F̂ = eᵀ Θ_Fᵀ ζ, correction d = Θ_Gᵀ ζ (eq. (24) per output).
     f_hat = _ZERO
     dx = _ZERO
     dy = _ZERO
     for k in range(N_RULES):
         z_k = state[ST_ZETA + k]
+        # eq. (24): F̂ = eᵀ Θ_Fᵀ ζ and d = Θ_Gᵀ ζ
         f_hat += z_k * (state[ST_THETA_F + 2 * k] * ex + state[ST_THETA_F + 2 * k + 1] * ey)
-        dx += z_k * state[ST_THETA_G + 2 * k]
+        dx += z_k * state[ST_THETA_G + 2 * k]  # eq. (24)
         dy += z_k * state[ST_THETA_G + 2 * k + 1]
-    g0x = -_TWO * mass * ex  # known local part of G_i (eq. 13 without R_i)
+    g0x = -_TWO * mass * ex  # known local part of G_i (eq. (13) without R_i)
     g0y = -_TWO * mass * ey
     cap = cfg[_CFG_GCAP] * np.sqrt(g0x * g0x + g0y * g0y)
     dn = np.sqrt(dx * dx + dy * dy)
@@ -155,16 +157,16 @@ def rafc_law(zx, zy, cfg, state, out, u):  # pragma: no cover - compiled
     gx = g0x + dx
     gy = g0y + dy
 
-    # Robust term and control (eqs. 33, 21 with consistent signs).
+    # Robust term and control (eqs. (33), (21) with consistent signs).
     beta = cfg[_CFG_BETA]
-    u_a = beta / cfg[_CFG_R] * e_i
+    u_a = beta / cfg[_CFG_R] * e_i  # eq. (33), sign corrected
     num = -f_hat - cfg[_CFG_K] * e_i - u_a
     den = gx * gx + gy * gy
     eps = cfg[_CFG_EPS]
     if den < eps * eps:  # guard on |Ĝ| -> 0: u stays bounded by |num| / eps
         den = eps * eps
         flags |= _FLAG_GAIN_GUARD
-    ux = gx * num / den
+    ux = gx * num / den  # eq. (21), -k E_i: sign corrected, own cell
     uy = gy * num / den
     vmax = cfg[_CFG_VMAX]
     sp2 = ux * ux + uy * uy
@@ -181,7 +183,7 @@ def rafc_law(zx, zy, cfg, state, out, u):  # pragma: no cover - compiled
     u[0] = ux
     u[1] = uy
 
-    # Adaptation (eqs. 34-35, consistent signs), sigma-leakage, explicit Euler.
+    # Adaptation (eqs. (34)–(35), consistent signs), sigma-leakage, explicit Euler.
     dt = cfg[_CFG_DT]
     keep = _ONE - cfg[_CFG_LEAK] * dt
     a_f = cfg[_CFG_GAMMA1] * beta * e_i * dt
@@ -191,24 +193,24 @@ def rafc_law(zx, zy, cfg, state, out, u):  # pragma: no cover - compiled
     for k in range(N_RULES):
         z_k = state[ST_ZETA + k]
         i = ST_THETA_F + 2 * k
-        state[i] = keep * state[i] + a_f * z_k * ex
+        state[i] = keep * state[i] + a_f * z_k * ex  # eq. (34), sign corrected
         state[i + 1] = keep * state[i + 1] + a_f * z_k * ey
         nf2 += state[i] * state[i] + state[i + 1] * state[i + 1]
         j = ST_THETA_G + 2 * k
-        state[j] = keep * state[j] + a_g * z_k * ux
+        state[j] = keep * state[j] + a_g * z_k * ux  # eq. (35), sign corrected
         state[j + 1] = keep * state[j + 1] + a_g * z_k * uy
         ng2 += state[j] * state[j] + state[j + 1] * state[j + 1]
-    # Projection onto Ω_F, Ω_G (eqs. 28-29): radial scaling back onto the ball.
+    # Projection onto Ω_F, Ω_G (eqs. (28)–(29)): radial scaling back onto the ball.
     nf = np.sqrt(nf2)
     ng = np.sqrt(ng2)
     d_f = cfg[_CFG_D_F]
     d_g = cfg[_CFG_D_G]
-    if nf > d_f:
+    if nf > d_f:  # eq. (28)
         s = d_f / nf
         for i in range(ST_THETA_F, ST_THETA_F + 2 * N_RULES):
             state[i] *= s
         nf = d_f
-    if ng > d_g:
+    if ng > d_g:  # eq. (29)
         s = d_g / ng
         for j in range(ST_THETA_G, ST_THETA_G + 2 * N_RULES):
             state[j] *= s

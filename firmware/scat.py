@@ -5,17 +5,17 @@ estimates in; a velocity out. float32 throughout, no allocation, no clock.
 
 What the law needs (paper Sect. 3)
 -----------------------------------
-E = Σ_i E_i, E_i = M_i |C_i - z_i|^2 (eqs. 9-10). Along the closed loop
-(eq. 11, 20)
+E = Σ_i E_i, E_i = M_i |C_i - z_i|^2 (eqs. (9)–(10)). Along the closed loop
+(eqs. (11), (20))
 
     dE/dt = Σ_i (F_i + G_i^T u_i),
 
-with F_i = ∂E_i/∂t at fixed positions (eq. 12) and G_i = ∂E/∂z_i the
-gradient of the WHOLE swarm's error with respect to this robot (eq. 13).
+with F_i = ∂E_i/∂t at fixed positions (eq. (12)) and G_i = ∂E/∂z_i the
+gradient of the WHOLE swarm's error with respect to this robot (eq. (13)).
 
-* G_i = -2 (L_i + R_i - M_i z_i) (eq. 13). The local part -2 M_i (C_i - z_i)
+* G_i = -2 (L_i + R_i - M_i z_i) (eq. (13)). The local part -2 M_i (C_i - z_i)
   is what Lloyd uses; R_i collects what moving z_i does to the cells of the
-  neighbours through the shared Voronoi edges l_ij (eqs. 14-16), read as
+  neighbours through the shared Voronoi edges l_ij (eqs. (14)–(16)), read as
 
       R_i = Σ_j [ 1/2 M_ij (C_i^T C_i - C_j^T C_j) - L_ij^T (C_i - C_j) ],
       M_ij = ∫_{l_ij} φ (q - z_i) / |z_j - z_i| ds          (2-vector),
@@ -34,7 +34,7 @@ gradient of the WHOLE swarm's error with respect to this robot (eq. 13).
 
   which is translation invariant and avoids the cancellation between the two
   terms of (14) in float32.
-* F_i = (C_i - z_i)^T ∫_{V_i} (2q - C_i - z_i) φ' dq (eq. 12), with
+* F_i = (C_i - z_i)^T ∫_{V_i} (2q - C_i - z_i) φ' dq (eq. (12)), with
   φ' = Σ_k A g_k (q - p_k).v_k / σ^2 from eq. (47) and v_k the robot's own
   estimate of intruder k's velocity (firmware/tracker.py). The cell integrals
   of g_k w and g_k w w^T (w = q - p_k) become boundary integrals:
@@ -42,9 +42,9 @@ gradient of the WHOLE swarm's error with respect to this robot (eq. 13).
 
 The law and its sign
 --------------------
-Eq. (17) asks for dE_i/dt = -k E_i, k > 0. With dE/dt as above, choosing
+The paper's eq. (17) asks for dE_i/dt = -k E_i, k > 0. With dE/dt as above, choosing
 
-    u_i = -G_i (k E_i + F_i) / |G_i|^2                                (eq. 18)
+    u_i = -G_i (k E_i + F_i) / |G_i|^2                                (eq. (18))
 
 gives G_i^T u_i = -(k E_i + F_i), hence dE/dt = Σ_i (F_i - k E_i - F_i) = -k E.
 The printed (18) is the same law: it writes L_i + R_i - M_i z_i = -G_i/2, and
@@ -52,7 +52,7 @@ The printed (18) is the same law: it writes L_i + R_i - M_i z_i = -G_i/2, and
 
 Note what is and is not guaranteed: G_i is the full gradient, so robot i's
 move also changes its neighbours' E_j; the per-robot split is of the decay
-target, not of the dynamics. The sum E decays as E(0) e^(-kt) (eq. 19); an
+target, not of the dynamics. The sum E decays as E(0) e^(-kt) (eq. (19)); an
 individual E_i need not. Using ∂E_i/∂z_i instead of G_i would make each E_i
 decay on its own only if the others stood still, and is not what (11) and
 (13) say.
@@ -117,7 +117,7 @@ _NBRT_CEN = 1
 def boundary_term(
     zx, zy, cx, cy, cell, edge_src, n, nbr_f, nbr_t, intr, n_intr, amp, sigma, base
 ):  # pragma: no cover
-    """R_i of eqs. (14)-(16) over the shared edges of ``cell[:n]``; returns (R_x, R_y).
+    """R_i of eqs. (14)–(16) over the shared edges of ``cell[:n]``; returns (R_x, R_y).
 
     ``edge_src[k] = j >= 0`` marks the edge from vertex k to k+1 as l_ij with
     neighbour slot j (z_j = nbr_f[j, NBR_X:NBR_Y+1], C_j = nbr_f[j, NBR_CX:NBR_CY+1]).
@@ -172,10 +172,11 @@ def boundary_term(
                     px = qx + zx - intr[i, 0]
                     py = qy + zy - intr[i, 1]
                     phi += amp * np.exp(-(px * px + py * py) * inv2s2)  # eq. (47)
+                # eq. (14), the integrands of eq. (15) and eq. (16) folded into one:
                 c = GL_W[g] * phi * (dcx * (mx - qx) + dcy * (my - qy))
                 sx += c * qx
                 sy += c * qy
-        rx += wlen * sx
+        rx += wlen * sx  # eq. (14): sum over the shared edges l_ij
         ry += wlen * sy
     return rx, ry
 
@@ -184,7 +185,7 @@ def boundary_term(
 def coverage_gradient(
     zx, zy, cell, edge_src, n, nbr_f, nbr_t, intr, n_intr, cfg, out
 ):  # pragma: no cover
-    """G_i = ∂E/∂z_i = -2 (L_i + R_i - M_i z_i) (eq. 13); returns (G_x, G_y).
+    """G_i = ∂E/∂z_i = -2 (L_i + R_i - M_i z_i) (eq. (13)); returns (G_x, G_y).
 
     Needs out[OUT_M], out[OUT_CX], out[OUT_CY] of this cell.
     """
@@ -194,7 +195,7 @@ def coverage_gradient(
     rx, ry = boundary_term(zx, zy, cx, cy, cell, edge_src, n, nbr_f, nbr_t, intr, n_intr,
                            cfg[_CFG_A], cfg[_CFG_SIGMA], cfg[_CFG_BASE])  # fmt: skip
     # L_i - M_i z_i = M_i (C_i - z_i), computed from the difference for float32.
-    gx = -_TWO * (mass * (cx - zx) + rx)
+    gx = -_TWO * (mass * (cx - zx) + rx)  # eq. (13)
     gy = -_TWO * (mass * (cy - zy) + ry)
     return gx, gy
 
@@ -203,7 +204,7 @@ def coverage_gradient(
 def density_rate_term(
     zx, zy, cx, cy, cell, n, intr, intr_v, n_intr, amp, sigma
 ):  # pragma: no cover
-    """F_i = (C_i - z_i)^T ∫_{V_i} (2q - C_i - z_i) φ' dq (eq. 12), φ' from velocities ``intr_v``.
+    """F_i = (C_i - z_i)^T ∫_{V_i} (2q - C_i - z_i) φ' dq (eq. (12)), φ' from velocities ``intr_v``.
 
     Per intruder k, with w = q - p_k and b = 2 p_k - C_i - z_i:
     (A/σ^2) ∫ (2w + b) (w.v_k) g_k = A [2 v_k ∫g_k - 2 ∮ w (n.v_k) g_k ds - b ∮ (n.v_k) g_k ds].
@@ -243,7 +244,7 @@ def density_rate_term(
             bwy += nv * wys
         bx = _TWO * px - cx - zx
         by = _TWO * py - cy - zy
-        jx += amp * (_TWO * vx * mg - _TWO * bwx - bx * bg)
+        jx += amp * (_TWO * vx * mg - _TWO * bwx - bx * bg)  # eq. (12), the integral
         jy += amp * (_TWO * vy * mg - _TWO * bwy - by * bg)
     return (cx - zx) * jx + (cy - zy) * jy  # eq. (12)
 
@@ -252,7 +253,7 @@ def density_rate_term(
 def scat_law(
     zx, zy, cell, edge_src, n, nbr_f, nbr_t, use, intr, intr_v, n_intr, cfg, out, u
 ):  # pragma: no cover
-    """Write u_i = -G_i (k E_i + F_i) / (|G_i|^2 + SCAT_EPS^2) (eq. 18) into ``u``; return flags.
+    """Write u_i = -G_i (k E_i + F_i) / (|G_i|^2 + SCAT_EPS^2) (eq. (18)) into ``u``; return flags.
 
     Called after the control step filled out[OUT_M], out[OUT_LX:OUT_LY+1],
     out[OUT_CX:OUT_CY+1] and out[OUT_E]; ``use`` is already reflected in
@@ -263,7 +264,7 @@ def scat_law(
                           cfg[_CFG_A], cfg[_CFG_SIGMA])  # fmt: skip
     g2 = gx * gx + gy * gy
     s = -(cfg[_CFG_SCAT_K] * out[_OUT_E] + f) / (g2 + SCAT_EPS * SCAT_EPS)  # eq. (18)
-    u[0] = s * gx
+    u[0] = s * gx  # eq. (18)
     u[1] = s * gy
     if g2 < _GUARD_SQ:
         return _FLAG_GAIN_GUARD

@@ -1,6 +1,6 @@
 """Intruder velocity estimates from the robot's own noisy detections.
 
-SCAT's F_i (eq. 12) needs φ', hence the intruders' velocities; a robot only
+SCAT's F_i (eq. (12)) needs φ', hence the intruders' velocities; a robot only
 sees noisy detected positions. One alpha-beta filter per detection slot (the
 slot is the row of the detection array: the sensor's track id) turns them into
 velocity estimates:
@@ -41,7 +41,7 @@ def track_detections(
     """Detections ``det[:n_det]`` (float32) at time ``t_us``; returns (rows kept, rows rejected).
 
     Writes the accepted rows, in order, into ``intr`` (positions as detected, for
-    φ of eq. 47) and their slots' velocity estimates into ``intr_v`` (m/s), up to
+    φ of eq. (47)) and their slots' velocity estimates into ``intr_v`` (m/s), up to
     the capacity of ``intr``. Slot state: ``trk_x``/``trk_v`` (cap, 2) float32,
     ``trk_t`` (cap,) int64 time of the last accepted detection (very negative:
     never). A row is accepted when both coordinates lie in (-limit, limit) (False

@@ -6,14 +6,14 @@ geometry and integrals written separately from the firmware, so the two check ea
 
 Method, chosen to differ from the firmware's where it can:
 
-* Voronoi cells ``V_i ∩ Q`` (paper eq. 3) by clipping the convex domain Q with the
+* Voronoi cells ``V_i ∩ Q`` (V_i of Sect. 2) by clipping the convex domain Q with the
   bisector half-planes of robot i (Sutherland–Hodgman, convex case). A Qhull diagram with
   generators mirrored across Q's edges was considered and rejected: it needs special
   handling for robots on or outside Q's boundary (a mirror image coincides with the robot)
   and for coincident robots, and one Qhull call already costs more than the whole
   ground-station budget of ~150 µs per E(t) sample.
-* Cell moments M_i, L_i (eqs. 4–5) by AREA quadrature: fan triangulation of the convex cell,
-  then a conical-product Gauss rule on each triangle (Gauss–Jacobi(1,0) × Gauss–Legendre)
+* Cell moments M_i, L_i (eqs. (4)–(5)) by AREA quadrature: fan triangulation of the convex
+  cell, then a conical-product Gauss rule on each triangle (Gauss–Jacobi(1,0) × Gauss–Legendre)
   whose order and uniform subdivision are chosen from the triangle's diameter measured in
   units of σ. The firmware integrates along cell boundaries instead.
 
@@ -154,7 +154,7 @@ def _clip_halfplane(src, n, dst, nx, ny, c):
 
 @njit(cache=True)
 def _cells_kernel(pos, dom, tol):
-    """Bounded Voronoi cells V_i ∩ Q (eq. 3). Returns (buf (N, cap, 2), counts (N,))."""
+    """Bounded Voronoi cells V_i ∩ Q (V_i of Sect. 2). Returns (buf (N, cap, 2), counts (N,))."""
     n_rob = pos.shape[0]
     k = dom.shape[0]
     cap = k + n_rob + 1
@@ -260,7 +260,7 @@ def _triangle_rule(ax, ay, bx, by, cx, cy, intr, sigma, hmax):
 
 @njit(cache=True)
 def _gauss_nodes(cells, cnt, intr, sigma, lam, w, off, hmax):
-    """Quadrature nodes for the Gaussian parts of φ (eq. 47) over every cell, and the
+    """Quadrature nodes for the Gaussian parts of φ (eq. (47)) over every cell, and the
     exact moments of the constant part.
 
     φ is linear in its parts, so the constant is integrated exactly per fan triangle
@@ -371,7 +371,7 @@ def _gauss_nodes(cells, cnt, intr, sigma, lam, w, off, hmax):
 
 @njit(cache=True)
 def _reduce(const, starts, xs, ys, wt, g, amp, base, pos):
-    """Moments M, L (eqs. 4–5), centroids (6) and E_i (9).
+    """Moments M, L (eqs. (4)–(5)), centroids (eq. (6)) and E_i (eq. (9)).
 
     g (m, P) holds exp(arg): the intruders' Gaussians at the nodes.
     """
@@ -413,7 +413,8 @@ def _moments(cells, cnt, intr, amp, sigma, base, pos):
     """(mom (N, 3), C (N, 2), E_i (N,)) for cells[:, :cnt] — the numba/numpy pipeline."""
     lam, w, off, hmax = _rule_table()
     const, starts, xs, ys, wt, arg = _gauss_nodes(cells, cnt, intr, sigma, lam, w, off, hmax)
-    np.exp(arg, out=arg)  # vectorised: several times faster than numba's scalar exp
+    # eq. (47), the Gaussians; vectorised: several times faster than numba's scalar exp
+    np.exp(arg, out=arg)
     return _reduce(const, starts, xs, ys, wt, arg, amp, base, pos)
 
 
@@ -447,7 +448,7 @@ def _domain(domain: np.ndarray) -> np.ndarray:
 
 
 def voronoi_cells(positions: np.ndarray, domain: np.ndarray) -> list[np.ndarray]:
-    """Bounded Voronoi cells V_i ∩ Q (eq. 3) of robots ``positions`` in convex CCW ``domain``.
+    """Bounded Voronoi cells V_i ∩ Q (V_i of Sect. 2) of robots ``positions`` in convex CCW ``domain``.
 
     Returns one (n_i, 2) CCW vertex array per robot, (0, 2) when the cell is empty.
     Coincident robots follow the vertical-line rule of the module docstring.
@@ -464,7 +465,7 @@ def cell_moments(
     sigma: float = PAPER_SIGMA,
     base: float = PAPER_BASE,
 ) -> tuple[float, np.ndarray]:
-    """M = ∫φ (eq. 4) and L = ∫qφ (eq. 5) over a convex polygon, by area quadrature.
+    """M = ∫φ (eq. (4)) and L = ∫qφ (eq. (5)) over a convex polygon, by area quadrature.
 
     φ(q) = base + Σ_k A exp(−|q − p_k|² / (2σ²)) is eq. (47). Either orientation is
     accepted. Relative accuracy is better than 1e-6 (typically ~1e-10) for cells several
@@ -488,7 +489,7 @@ def coverage_error(
     sigma: float = PAPER_SIGMA,
     base: float = PAPER_BASE,
 ) -> CoverageResult:
-    """True coverage error E = Σ_i M_i |C_i − z_i|² (eqs. 9–10) from true positions.
+    """True coverage error E = Σ_i M_i |C_i − z_i|² (eqs. (9)–(10)) from true positions.
 
     ``intruders`` may lie anywhere (also outside Q); only their Gaussians' parts inside
     Q count. Cost for 9 robots and 3 intruders is about 0.1 ms of CPU after warm-up.
