@@ -14,6 +14,7 @@ from numba import njit
 
 from .geometry import cell_moments, voronoi_cell
 from .lloyd import lloyd_law
+from .params import PARAMS, param_index
 from .rafc import rafc_law
 from .scat import scat_law
 
@@ -23,6 +24,12 @@ MODE_LLOYD = 0
 MODE_SCAT = 1
 MODE_RAFC = 2
 MODE_NAMES = ("lloyd", "scat", "rafc")
+
+
+def available_controllers() -> list[str]:
+    """Controllers the firmware accepts: the laws CTL_MODE's range selects."""
+    hi = int(PARAMS[param_index("CTL_MODE")].hi)
+    return list(MODE_NAMES[: hi + 1])
 
 
 # Status flags (COVERAGE_STATE_FLAGS in protocol/swarmcov.xml).

@@ -3,7 +3,8 @@
 * control step: one robot of 9R3I at its initial position, its neighbour table
   filled with the other eight, three intruder detections; the node's control
   task (Python call plus compiled kernel) timed call by call after warm-up;
-  the median over ``steps`` calls, in microseconds.
+  the median over ``steps`` calls, in microseconds; and the compiled step alone,
+  in nanoseconds (both measured by ``sitl.timing``, which ``swarmcov paper`` uses too).
 * SITL real-time factor: 9R3I end to end with all MAVLink traffic (every robot's
   broadcasts parsed by every other robot and by the ground station, tlog and
   CSV written), simulated seconds per wall-clock second.
@@ -16,60 +17,17 @@ Timings are wall-clock on a shared machine: compare numbers from one run.
 
 from __future__ import annotations
 
+import os
 import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
-from firmware.control import MODE_NAMES
-from firmware.node import FirmwareNode, Mission
-from firmware.params import PARAMS, param_index
+from firmware.control import available_controllers
 
 from .lockstep import RunOptions, Simulation
 from .scenario import load
-
-
-def available_controllers() -> list[str]:
-    """Controllers the firmware accepts (CTL_MODE's range)."""
-    hi = int(PARAMS[param_index("CTL_MODE")].hi)
-    return list(MODE_NAMES[: hi + 1])
-
-
-def control_step_us(controller: str, steps: int = 5000, scenario: str = "9r3i", robot: int = 3) -> float:
-    """Median cost of one control task of robot ``robot`` (index) of ``scenario``, µs.
-
-    The intruders move along their paths (so the tracker's velocity estimates are
-    non-zero and SCAT computes its density-rate term F_i); the robot and its
-    neighbours stay at their initial positions.
-    """
-    sc = load(scenario)
-    params = dict(sc.params)
-    params["CTL_MODE"] = MODE_NAMES.index(controller)
-    node = FirmwareNode(robot + 1, Mission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base),
-                        lambda b: None, params)  # fmt: skip
-    period = node.period_us
-    for j, (x, y) in enumerate(sc.robots):
-        if j != robot:
-            node._heard_position(0, j + 1, float(x), float(y))
-            node._heard_centroid(0, j + 1, float(x), float(y))
-    times = np.empty(steps, dtype=np.int64)
-    clock = time.perf_counter_ns
-    for k in range(steps + 200):
-        t_us = k * period
-        node.set_position(t_us, float(sc.robots[robot, 0]), float(sc.robots[robot, 1]))
-        node.set_detections(t_us, np.array([tr.position(t_us * 1e-6) for tr in sc.intruders]))
-        for j in range(len(sc.robots)):  # keep the neighbours fresh
-            s = node._slot[j + 1]
-            if s >= 0:
-                node.nbr_t[s, 0] = t_us
-                node.nbr_t[s, 1] = t_us
-        t0 = clock()
-        node._task_control(t_us)
-        t1 = clock()
-        if k >= 200:
-            times[k - 200] = t1 - t0
-    return float(np.median(times)) / 1000.0
+from .sweep import build_spec, run_sweep
+from .timing import compiled_step_ns, control_step_us
 
 
 def sitl_realtime_factor(scenario: str = "9r3i", duration_s: float = 10.0, controller: str = "lloyd") -> float:
@@ -83,10 +41,6 @@ def sitl_realtime_factor(scenario: str = "9r3i", duration_s: float = 10.0, contr
 
 def sweep_runs_per_min(scenario: str = "9r3i", run_s: float = 5.0, workers: int | None = None) -> tuple[float, int, int]:
     """Runs per minute of a small sweep (4 runs); returns (rate, runs, workers used)."""
-    import os
-
-    from .sweep import build_spec, run_sweep
-
     spec = build_spec(scenario, ["lloyd"], {"loss": [0.0, 0.1]}, seeds=2, duration_s=run_s)
     n = workers or os.cpu_count() or 1
     with tempfile.TemporaryDirectory() as tmp:
@@ -97,8 +51,6 @@ def sweep_runs_per_min(scenario: str = "9r3i", run_s: float = 5.0, workers: int 
 
 
 def bench(steps: int = 5000, duration_s: float = 10.0) -> dict:
-    from .paper import compiled_step_ns
-
     ctl = {c: round(control_step_us(c, steps), 3) for c in available_controllers()}
     compiled = {c: round(compiled_step_ns(c), 1) for c in available_controllers()}
     rtf = round(sitl_realtime_factor("9r3i", duration_s), 2)

@@ -23,15 +23,14 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
-from firmware.control import MODE_NAMES, control_step
-from firmware.node import FirmwareNode, Mission
+from firmware.control import available_controllers
+from firmware.params import ParamTable
 
-from .bench import available_controllers, control_step_us
 from .lockstep import RunOptions, RunResult, Simulation
 from .runner import SNAPSHOT_TIMES
 from .scenario import Scenario, load
+from .timing import compiled_step_ns, control_step_us
 
 SCENARIOS = ("5r1i", "5r2i", "9r3i")
 REPORT_TIMES = (0.1, 0.5, 1.0, 2.0, 5.0)
@@ -40,51 +39,6 @@ DISTURBANCE = 0.1
 SIMILAR = 3.0  # "very similar": mean errors within this factor of each other
 MUCH_LOWER = 0.5  # "much lower": RAFC costs at most this fraction of SCAT
 FRESH_PARAMS = {"COM_COV_HZ": 100, "COM_POS_HZ": 100}
-
-
-@njit(cache=False)
-def _step_loop(n, mode, own_id, z, pos_ok, t_us, timeout_us, nbr_id, nbr_f, nbr_t, nbr_count,
-               domain, n_dom, intr, intr_v, n_intr, cfg, state, cell, edge_src, scratch,
-               scratch_lab, use, out):  # pragma: no cover - compiled  # fmt: skip
-    f = 0
-    for _ in range(n):
-        f = control_step(mode, own_id, z, pos_ok, t_us, timeout_us, nbr_id, nbr_f, nbr_t, nbr_count,
-                         domain, n_dom, intr, intr_v, n_intr, cfg, state, cell, edge_src, scratch,
-                         scratch_lab, use, out)  # fmt: skip
-    return f
-
-
-def compiled_step_ns(controller: str, scenario: str = "9r3i", robot: int = 3, n: int = 2000, reps: int = 7) -> float:
-    """Cost of the compiled control step alone (no Python call overhead), ns per step.
-
-    Robot ``robot`` of ``scenario`` at its initial position, neighbours heard, the
-    intruders at their start and moving (so SCAT's F_i term is computed); the median
-    over ``reps`` batches of ``n`` steps run inside compiled code.
-    """
-    sc = load(scenario)
-    params = dict(sc.params)
-    params["CTL_MODE"] = MODE_NAMES.index(controller)
-    node = FirmwareNode(robot + 1, Mission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base),
-                        lambda b: None, params)  # fmt: skip
-    for j, (x, y) in enumerate(sc.robots):
-        if j != robot:
-            node._heard_position(0, j + 1, float(x), float(y))
-            node._heard_centroid(0, j + 1, float(x), float(y))
-    for k in range(20):  # detections over time: the tracker estimates the intruders' velocities
-        t = k * node.period_us
-        node.set_detections(t, np.array([tr.position(t * 1e-6) for tr in sc.intruders]))
-    node.set_position(t, float(sc.robots[robot, 0]), float(sc.robots[robot, 1]))
-    nd = node
-    args = (nd.mode, nd.sysid, nd.z, True, t, nd.timeout_us, nd.nbr_id, nd.nbr_f, nd.nbr_t, nd.nbr_count,
-            nd.domain, nd.n_dom, nd.intr, nd.intr_v, nd.n_intr, nd.cfg, nd.state, nd.cell, nd.edge_src,
-            nd.scratch, nd.scratch_lab, nd.use, nd.out)  # fmt: skip
-    _step_loop(1, *args)
-    times = []
-    for _ in range(reps):
-        t0 = time.perf_counter_ns()
-        _step_loop(n, *args)
-        times.append((time.perf_counter_ns() - t0) / n)
-    return float(np.median(times))
 
 
 @dataclass
@@ -114,8 +68,6 @@ def _k_of(sc: Scenario, controller: str) -> float | None:
     key = {"scat": "SCAT_K", "rafc": "RAFC_K"}.get(controller)
     if key is None:
         return None
-    from firmware.params import ParamTable
-
     return float(ParamTable(sc.params).get(key))
 
 

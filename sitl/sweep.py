@@ -527,10 +527,9 @@ def build_spec(
     params: dict[str, float] | None = None,
 ) -> SweepSpec:
     """Validate everything a sweep needs before a single run starts (one-line errors)."""
-    from firmware.control import MODE_NAMES
+    from firmware.control import MODE_NAMES, available_controllers
     from firmware.params import ParamTable
 
-    from .bench import available_controllers
     from .scenario import loads, read_text
 
     text, shown = read_text(scenario)

@@ -37,7 +37,7 @@ def _run(jit: bool, controllers: list[str]) -> dict:
 
 @pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT") == "1", reason="compares against the JIT run")
 def test_the_same_run_with_and_without_the_jit():
-    from sitl.bench import available_controllers
+    from firmware.control import available_controllers
 
     ctls = available_controllers()
     jit, py = _run(True, ctls), _run(False, ctls)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from groundstation.coverage import coverage_error
-from sitl.bench import available_controllers
+from firmware.control import available_controllers
 from sitl.cli import main
 from sitl.scenario import load
 

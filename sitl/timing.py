@@ -1,0 +1,103 @@
+"""What one control step costs: the measuring used by ``swarmcov bench`` and ``swarmcov paper``.
+
+Both time one robot of a scenario at its initial position, its neighbour table
+filled with the others (positions and centroids) and the intruders detected;
+``timing_node`` builds that node once, the two timers measure it:
+
+* ``control_step_us``: the node's control task (Python call plus compiled kernel),
+  call by call after warm-up, the median in microseconds;
+* ``compiled_step_ns``: the compiled control step alone, in batches run inside
+  compiled code, the median per step in nanoseconds.
+
+Timings are wall-clock on a shared machine: compare numbers from one run.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from numba import njit
+
+from firmware.control import MODE_NAMES, control_step
+from firmware.node import FirmwareNode, Mission
+
+from .scenario import Scenario, load
+
+
+def timing_node(controller: str, scenario: str = "9r3i", robot: int = 3) -> tuple[FirmwareNode, Scenario]:
+    """Robot ``robot`` (index) of ``scenario`` running ``controller``, every neighbour heard at t = 0."""
+    sc = load(scenario)
+    params = dict(sc.params)
+    params["CTL_MODE"] = MODE_NAMES.index(controller)
+    mission = Mission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base)
+    node = FirmwareNode(robot + 1, mission, lambda b: None, params)
+    for j, (x, y) in enumerate(sc.robots):
+        if j != robot:
+            node._heard_position(0, j + 1, float(x), float(y))
+            node._heard_centroid(0, j + 1, float(x), float(y))
+    return node, sc
+
+
+def control_step_us(controller: str, steps: int = 5000, scenario: str = "9r3i", robot: int = 3) -> float:
+    """Median cost of one control task of robot ``robot`` (index) of ``scenario``, µs.
+
+    The intruders move along their paths (so the tracker's velocity estimates are
+    non-zero and SCAT computes its density-rate term F_i); the robot and its
+    neighbours stay at their initial positions.
+    """
+    node, sc = timing_node(controller, scenario, robot)
+    period = node.period_us
+    times = np.empty(steps, dtype=np.int64)
+    clock = time.perf_counter_ns
+    for k in range(steps + 200):
+        t_us = k * period
+        node.set_position(t_us, float(sc.robots[robot, 0]), float(sc.robots[robot, 1]))
+        node.set_detections(t_us, np.array([tr.position(t_us * 1e-6) for tr in sc.intruders]))
+        for j in range(len(sc.robots)):  # keep the neighbours fresh
+            s = node._slot[j + 1]
+            if s >= 0:
+                node.nbr_t[s, 0] = t_us
+                node.nbr_t[s, 1] = t_us
+        t0 = clock()
+        node._task_control(t_us)
+        t1 = clock()
+        if k >= 200:
+            times[k - 200] = t1 - t0
+    return float(np.median(times)) / 1000.0
+
+
+@njit(cache=False)
+def _step_loop(n, mode, own_id, z, pos_ok, t_us, timeout_us, nbr_id, nbr_f, nbr_t, nbr_count,
+               domain, n_dom, intr, intr_v, n_intr, cfg, state, cell, edge_src, scratch,
+               scratch_lab, use, out):  # pragma: no cover - compiled  # fmt: skip
+    f = 0
+    for _ in range(n):
+        f = control_step(mode, own_id, z, pos_ok, t_us, timeout_us, nbr_id, nbr_f, nbr_t, nbr_count,
+                         domain, n_dom, intr, intr_v, n_intr, cfg, state, cell, edge_src, scratch,
+                         scratch_lab, use, out)  # fmt: skip
+    return f
+
+
+def compiled_step_ns(controller: str, scenario: str = "9r3i", robot: int = 3, n: int = 2000, reps: int = 7) -> float:
+    """Cost of the compiled control step alone (no Python call overhead), ns per step.
+
+    Robot ``robot`` of ``scenario`` at its initial position, neighbours heard, the
+    intruders at their start and moving (so SCAT's F_i term is computed); the median
+    over ``reps`` batches of ``n`` steps run inside compiled code.
+    """
+    nd, sc = timing_node(controller, scenario, robot)
+    for k in range(20):  # detections over time: the tracker estimates the intruders' velocities
+        t = k * nd.period_us
+        nd.set_detections(t, np.array([tr.position(t * 1e-6) for tr in sc.intruders]))
+    nd.set_position(t, float(sc.robots[robot, 0]), float(sc.robots[robot, 1]))
+    args = (nd.mode, nd.sysid, nd.z, True, t, nd.timeout_us, nd.nbr_id, nd.nbr_f, nd.nbr_t, nd.nbr_count,
+            nd.domain, nd.n_dom, nd.intr, nd.intr_v, nd.n_intr, nd.cfg, nd.state, nd.cell, nd.edge_src,
+            nd.scratch, nd.scratch_lab, nd.use, nd.out)  # fmt: skip
+    _step_loop(1, *args)
+    times = []
+    for _ in range(reps):
+        t0 = time.perf_counter_ns()
+        _step_loop(n, *args)
+        times.append((time.perf_counter_ns() - t0) / n)
+    return float(np.median(times))
