@@ -1,7 +1,12 @@
 <?xml version="1.0"?>
 <!-- swarmcov MAVLink 2 dialect: coverage-control telemetry on top of common.
-     Message ids sit in 50000-50099, clear of common (0-299, 300-10000) and
-     ArduPilot (11000-11999). Regenerate with `python -m protocol.generate`. -->
+     Message ids sit in 59000-59099: no message of any dialect shipped with pymavlink
+     2.4.50 uses them (tests/protocol/test_dialect.py walks every one), and they are
+     outside every range all.xml allocates (common 0-10000, uAvionix 10001-10999,
+     ArduPilot 11000-11999, ASLUAV, icarous 42000-42999, Herelink/CubePilot
+     50000-50099, csAirLink 52000-52099, storm32/AVSSUAS 60000-60099; new allocations
+     grow up from 52100). Private use, not an allocated range.
+     Regenerate with `python -m protocol.generate`. -->
 <mavlink>
   <include>common.xml</include>
   <version>3</version>
@@ -36,7 +41,7 @@
     </enum>
   </enums>
   <messages>
-    <message id="50000" name="COVERAGE_STATE">
+    <message id="59000" name="COVERAGE_STATE">
       <description>One robot's view of its Voronoi cell and control law, in the coverage plane (x east, y north, metres).</description>
       <field type="uint32_t" name="time_boot_ms" units="ms">Timestamp (time since robot boot).</field>
       <field type="float" name="pos_x" units="m">Own position estimate used by the control step, x (east).</field>
@@ -55,7 +60,7 @@
       <field type="uint8_t" name="cell_vertices">Vertices of the cell polygon.</field>
       <field type="uint8_t" name="flags" enum="COVERAGE_STATE_FLAGS" display="bitmask">Status bits.</field>
     </message>
-    <message id="50001" name="COVERAGE_TIMING">
+    <message id="59001" name="COVERAGE_TIMING">
       <description>Scheduler health of one robot: task slips and overruns (ArduPilot AP_Scheduler style).</description>
       <field type="uint32_t" name="time_boot_ms" units="ms">Timestamp (time since robot boot).</field>
       <field type="uint32_t" name="ticks">Base-rate ticks executed since boot.</field>
@@ -64,7 +69,7 @@
       <field type="uint16_t" name="frames_bad">Received frames dropped for a bad CRC, bad signature or malformed header.</field>
       <field type="uint16_t" name="frames_ok">Received frames accepted (wraps).</field>
     </message>
-    <message id="50002" name="COVERAGE_DETECTION">
+    <message id="59002" name="COVERAGE_DETECTION">
       <description>Intruder detections from a robot's perception, on its vehicle link, in the coverage plane (x east, y north, metres). Entry i is the intruder of track id i, so each track keeps its own estimator on the robot.</description>
       <field type="uint64_t" name="time_usec" units="us">Timestamp of the detections (sender's clock).</field>
       <field type="float[16]" name="x" units="m">Detected positions, x (east).</field>
