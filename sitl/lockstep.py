@@ -35,8 +35,9 @@ from groundstation.station import GroundStation
 from groundstation.station import Mission as GcsMission
 from protocol.link import LinkModel, PerfectLink
 from protocol.netem import NetemConfig, NetemLink, PartitionSchedule
-from protocol.signing import GCS_LINK_ID, SigningConfig, SigningError
+from protocol.signing import AUTOPILOT_LINK_ID, GCS_LINK_ID, SigningConfig, SigningError
 
+from .autopilot import SimAutopilot
 from .links import sysid_of
 from .scenario import Scenario
 from .world import ScenarioError
@@ -378,6 +379,42 @@ class World:
         self.z = np.array(sc.robots, dtype=float)
         self.wind = np.array(sc.wind_mps, dtype=float)
         self._dist_state = np.zeros((n, 2))
+        self._autopilot_setup(sc, n)
+
+    # ------------------------------------------------------------ autopilots
+    def _autopilot_setup(self, sc: Scenario, n: int) -> None:
+        """Each robot's autopilot profile, EKF-origin offset and random stream.
+
+        Drawn from their own seed sequence (spawn key 0xA7), so adding autopilots changes
+        no other random draw and "ideal" runs are exactly what they were.
+        """
+        self.autopilots = list(sc.autopilots) if sc.autopilots else ["ideal"] * n
+        self.ekf_offsets = np.zeros((n, 2))
+        self._ap_rngs: list[np.random.Generator | None] = [None] * n
+        if all(a == "ideal" for a in self.autopilots):
+            return
+        ss = np.random.SeedSequence(self.seed, spawn_key=(0xA7,))
+        s_off, s_ap = ss.spawn(2)
+        if sc.ekf_offset_m > 0:  # uniform over the disc of radius ekf_offset_m
+            rng = np.random.default_rng(s_off)
+            r = sc.ekf_offset_m * np.sqrt(rng.uniform(0.0, 1.0, n))
+            a = rng.uniform(0.0, 2.0 * math.pi, n)
+            self.ekf_offsets = np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
+        self._ap_rngs = [np.random.default_rng(s) for s in s_ap.spawn(n)]
+
+    def make_autopilot(self, i: int, send: Callable[[bytes], None]) -> SimAutopilot | None:
+        """Robot ``i``'s simulated autopilot sending to ``send`` (None: an ideal vehicle)."""
+        prof = self.autopilots[i]
+        if prof == "ideal":
+            return None
+        sc = self.sc
+        return SimAutopilot(
+            i + 1, prof, send, xy_m=tuple(self.z[i]), mission_origin=sc.origin,
+            ekf_offset_m=tuple(self.ekf_offsets[i]), start=sc.start, alt_m=sc.alt_m, vmax_mps=self.vmax,
+            rng=self._ap_rngs[i], noise_m=self.noise_m, signing=self.signing_for(AUTOPILOT_LINK_ID),
+            tau_s=sc.tau_s, climb_mps=sc.climb_mps, descent_mps=sc.descent_mps,
+            params=sc.autopilot_params.get(prof),
+        )  # fmt: skip
 
     def signing_for(self, link_id: int) -> SigningConfig | None:
         """The run's signing configuration for the party with ``link_id`` (None unsigned)."""
@@ -408,18 +445,25 @@ class Simulation(World):
         opt = opt or RunOptions()
         super().__init__(sc, opt)
         n, fm, params = self.n, self.mission, self.params
+        # Robots with a simulated autopilot talk to it in bytes on their vehicle link: what the
+        # node sends collects in veh_out[i] (to the autopilot), what the autopilot sends in ap_out[i].
+        self.veh_out: list[list[bytes]] = [[] for _ in range(n)]
+        self.ap_out: list[list[bytes]] = [[] for _ in range(n)]
+        self.aps = [self.make_autopilot(i, self.ap_out[i].append) for i in range(n)]
+        vouts = [_discard if ap is None else self.veh_out[i].append for i, ap in enumerate(self.aps)]
         if opt.record_dir is not None:
             opt.record_dir.mkdir(parents=True, exist_ok=True)
             meta = {"scenario": sc.name, "seed": self.seed}
             # The setpoint stream is recorded and replayed too; a signed recording holds the
             # signing parameters and a key fingerprint, never the key.
             self.nodes = [RecordingNode(opt.record_dir / f"robot-{i + 1}.swcrec", i + 1, fm, self.net.sender(i),
-                                        params, boot_us=self.clock_offset_us[i], vehicle_out=_discard, meta=meta,
+                                        params, boot_us=self.clock_offset_us[i], vehicle_out=vouts[i], meta=meta,
                                         signing=self.signing_for(i + 1))
                           for i in range(n)]  # fmt: skip
         else:
             self.nodes = [FirmwareNode(i + 1, fm, self.net.sender(i), params, boot_us=self.clock_offset_us[i],
-                                       signing=self.signing_for(i + 1))
+                                       signing=self.signing_for(i + 1),
+                                       vehicle_out=None if self.aps[i] is None else vouts[i])
                           for i in range(n)]  # fmt: skip
         assert self.nodes[0].period_us == self.period_us
 
@@ -442,6 +486,7 @@ class Simulation(World):
             """Robot i's clock (us) at world time t: boot offset plus a rate error in ppm."""
             return offs[i] + t + int(round(t * drifts[i] * 1e-6))
 
+        aps_any = any(ap is not None for ap in self.aps)
         wall0 = time.perf_counter()
         k_sample = 0
         for k in range(n_ticks + 1):
@@ -471,6 +516,10 @@ class Simulation(World):
                 det = (intr + self.rng_det.normal(0.0, self.detect_noise_m, (n, *intr.shape))).astype(np.float32)
             else:
                 det = (intr.astype(np.float32),) * n  # the sensors' float32, converted once
+            if aps_any:
+                z = self._step_autopilots(t_us, z, zm, det, local if clocks else None)
+                net.positions = z
+                continue
             u = np.empty((n, 2))
             for i, node in enumerate(nodes):
                 x, y = zm[i]
@@ -504,3 +553,55 @@ class Simulation(World):
             robot_xy=robot_xy[:k_sample], intruder_xy=intr_xy[:k_sample], wall_s=wall,
             link=gcs.link_summary(), nodes=nodes, signing=gcs.signing_summary(),
         )  # fmt: skip
+
+    def _step_autopilots(self, t_us: int, z: np.ndarray, zm: list, det, local: Callable[[int, int], int] | None
+                         ) -> np.ndarray:  # fmt: skip
+        """One base tick with simulated autopilots (CONTRACT order): the node hears what its
+        autopilot sent since the last tick, ticks, the autopilot hears what the node sent and
+        flies. Ideal robots in a mixed swarm move as in :meth:`run` (eq. 1)."""
+        nodes, aps, vmax, dt = self.nodes, self.aps, self.vmax, self.dt
+        dist = self.disturbance()
+        per_robot = dist.ndim == 2
+        z = z.copy()
+        for i, node in enumerate(nodes):
+            ap = aps[i]
+            if ap is None:
+                x, y = zm[i]
+                if local is None:
+                    node.set_position(t_us, x, y)
+                    node.set_detections(t_us, det[i])
+                    node.tick(t_us)
+                else:
+                    while node.ticks * self.period_us <= local(i, t_us) - self.clock_offset_us[i]:
+                        t_loc = self.clock_offset_us[i] + node.ticks * self.period_us
+                        node.set_position(t_loc, x, y)
+                        node.set_detections(t_loc, det[i])
+                        node.tick(t_loc)
+                u = node.setpoint.astype(float)
+                sp = math.hypot(u[0], u[1])
+                if sp > vmax:
+                    u *= vmax / sp
+                z[i] = z[i] + (u + (dist[i] if per_robot else dist)) * dt
+                continue
+            vin = self.ap_out[i]
+            if local is None:
+                if vin:
+                    node.vehicle_in(t_us, b"".join(vin))
+                    vin.clear()
+                node.set_detections(t_us, det[i])
+                node.tick(t_us)
+            else:
+                while node.ticks * self.period_us <= local(i, t_us) - self.clock_offset_us[i]:
+                    t_loc = self.clock_offset_us[i] + node.ticks * self.period_us
+                    if vin:
+                        node.vehicle_in(t_loc, b"".join(vin))
+                        vin.clear()
+                    node.set_detections(t_loc, det[i])
+                    node.tick(t_loc)
+            vout = self.veh_out[i]
+            if vout:
+                ap.receive(t_us, b"".join(vout))
+                vout.clear()
+            ap.step(t_us, dt, dist[i] if per_robot else dist)
+            z[i] = ap.xy
+        return z

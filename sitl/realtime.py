@@ -42,7 +42,9 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
@@ -54,6 +56,7 @@ from protocol.codec import FrameReader, endpoint, wire_index
 from protocol.signing import AUTOPILOT_LINK_ID, GCS_LINK_ID, SigningConfig
 from protocol.transport import open_link
 
+from .autopilot import SimAutopilot
 from .lockstep import GCS, RunOptions, RunResult, World
 from .scenario import Scenario
 from .world import ScenarioError
@@ -127,12 +130,17 @@ def _send(sock: socket.socket, data: bytes, addr: tuple | None) -> None:
 class _Vehicle:
     """The autopilot end of one robot's vehicle link."""
 
-    def __init__(self, sysid: int, signing: SigningConfig | None = None) -> None:
+    def __init__(self, sysid: int, signing: SigningConfig | None = None,
+                 autopilot: Callable[[Callable[[bytes], None]], SimAutopilot | None] | None = None) -> None:  # fmt: skip
         self.sysid = sysid
         self.sock = _udp()
         self.port = self.sock.getsockname()[1]
         self.addr: tuple | None = None  # the firmware's address, learnt from its first frame
         self._out: list[bytes] = []
+        self.datagrams = 0  # datagrams heard from the firmware
+        # A simulated autopilot (sitl/autopilot.py) replaces the direct vehicle: it gets the
+        # firmware's bytes and flies; the camera's COVERAGE_DETECTION still comes from here.
+        self.sim = None if autopilot is None else autopilot(self._out.append)
         self.ap = endpoint(sysid, mavlink.MAV_COMP_ID_AUTOPILOT1, self._out.append)
         self.cam = endpoint(sysid, mavlink.MAV_COMP_ID_CAMERA, self._out.append)
         self.verifier = None
@@ -154,10 +162,20 @@ class _Vehicle:
         self.reader = FrameReader(wanted=(_SPT,), verifier=self.verifier)
         self._signers = [signing.attach(self.ap), signing.attach(self.cam)]
 
+    def sign_all(self, signing: SigningConfig | None) -> None:
+        """Re-base this end and its simulated autopilot on ``signing``."""
+        self.sign(signing)
+        if self.sim is not None:
+            self.sim.sign(signing)
+
     def receive(self, t_us: int) -> None:
         now = None if self.signing is None else self.signing.timestamp(t_us)
         for data, addr in _drain(self.sock):
             self.addr = addr
+            self.datagrams += 1
+            if self.sim is not None:
+                self.sim.receive(t_us, data)
+                continue
             for fr in self.reader.feed(data, now):
                 f = fr.fields
                 if f is None or fr.sysid != self.sysid or f[_SPT_TSYS] not in (0, self.sysid):
@@ -169,6 +187,14 @@ class _Vehicle:
                 self.u[1] = f[_SPT_VX]  # north -> plane y
                 self.t_setpoint_us = t_us
                 self.setpoints += 1
+        if self.sim is not None:
+            self.flush()
+
+    def flush(self) -> None:
+        """Send what the simulated autopilot (and camera) queued."""
+        if self._out:
+            _send(self.sock, b"".join(self._out), self.addr)
+            self._out.clear()
 
     def command(self, t_us: int) -> np.ndarray:
         return self.u if t_us - self.t_setpoint_us <= SETPOINT_TIMEOUT_US else np.zeros(2)
@@ -177,7 +203,8 @@ class _Vehicle:
         ms = (t_us // 1000) & 0xFFFFFFFF
         for s in self._signers:
             s.at(t_us)
-        self.ap.local_position_ned_send(ms, float(z[1]), float(z[0]), 0.0, float(u[1]), float(u[0]), 0.0)
+        if self.sim is None:
+            self.ap.local_position_ned_send(ms, float(z[1]), float(z[0]), 0.0, float(u[1]), float(u[0]), 0.0)
         m = min(len(det), DET_SLOTS)
         xs = [0.0] * DET_SLOTS
         ys = [0.0] * DET_SLOTS
@@ -216,7 +243,10 @@ class RealtimeSwarm:
     # ---------------------------------------------------------------- set-up
     def _open(self) -> None:
         n = self.n
-        self.vehicles = [_Vehicle(i + 1, self.world.signing_for(AUTOPILOT_LINK_ID)) for i in range(n)]
+        w = self.world
+        self.vehicles = [_Vehicle(i + 1, w.signing_for(AUTOPILOT_LINK_ID),
+                                  None if w.autopilots[i] == "ideal" else partial(w.make_autopilot, i))
+                         for i in range(n)]  # fmt: skip
         self.radio = [_udp() for _ in range(n)]  # robot i's radio link ends here
         self.radio_addr: list[tuple | None] = [None] * n
         self.api = [_udp() for _ in range(n)]  # mirrors robot i to its API port
@@ -272,12 +302,17 @@ class RealtimeSwarm:
                 argv += ["--record", str(rec)]
             self.procs.append(subprocess.Popen(argv, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL,
                                                start_new_session=True))  # fmt: skip
-        # Wait until every firmware streams setpoints: its loop is running.
+        # Wait until every firmware streams setpoints (to a simulated autopilot: sends anything):
+        # its loop is running.
         t_end = time.monotonic() + self.rt.startup_timeout_s
-        while not all(v.setpoints for v in self.vehicles):
+
+        def started(v: _Vehicle) -> bool:
+            return v.setpoints > 0 if v.sim is None else v.datagrams > 0
+
+        while not all(started(v) for v in self.vehicles):
             self._check_procs()
             if time.monotonic() > t_end:
-                missing = [v.sysid for v in self.vehicles if not v.setpoints]
+                missing = [v.sysid for v in self.vehicles if not started(v)]
                 raise RealtimeError(f"firmware of robots {missing} did not start within "
                                     f"{self.rt.startup_timeout_s:g} s (a machine this busy, or firmware "
                                     "sources changed under the run, so every process compiles its kernels)")  # fmt: skip
@@ -402,9 +437,10 @@ class RealtimeSwarm:
         if self.signing is not None:  # the world's parties: signing timestamps from the wall clock at t0
             world.gcs.signing = world.signing_for(GCS_LINK_ID)
             for v in self.vehicles:
-                v.sign(world.signing_for(AUTOPILOT_LINK_ID))
+                v.sign_all(world.signing_for(AUTOPILOT_LINK_ID))
         for r in self.runtimes:
             r.start(t0)
+        self._sims = [i for i, v in enumerate(self.vehicles) if v.sim is not None]
         wall0 = time.perf_counter()
         k = 0
         check_at = 0
@@ -450,13 +486,21 @@ class RealtimeSwarm:
                 det = (intr,) * n
             u = np.empty((n, 2))
             for i, v in enumerate(self.vehicles):
-                u[i] = v.command(t_us)
+                u[i] = v.command(t_us) if v.sim is None else 0.0
                 v.send_sensors(t_us, zm[i], u[i], det[i])
             sp = np.hypot(u[:, 0], u[:, 1])
             over = sp > world.vmax
             if over.any():
                 u[over] *= (world.vmax / sp[over])[:, None]
-            z = z + (u + world.disturbance()) * world.dt
+            dist = world.disturbance()
+            z = z + (u + dist) * world.dt
+            if self._sims:  # simulated autopilots fly themselves (and send their telemetry)
+                per_robot = dist.ndim == 2
+                for i in self._sims:
+                    v = self.vehicles[i]
+                    v.sim.step(t_us, world.dt, dist[i] if per_robot else dist)
+                    z[i] = v.sim.xy
+                    v.flush()
             world.net.positions = z
             k += 1
             if self.procs and k >= check_at:
@@ -478,7 +522,8 @@ class RealtimeSwarm:
             "ports": {"gcs": self.gcs_addr[1], "api": {str(i + 1): a[1] for i, a in enumerate(self.api_addrs)}},
             "world_loop": self.world_stats.as_dict(),
             "firmware_loops": {str(k): v for k, v in sorted(self.loop_stats.items())},
-            "setpoints_refused": sum(v.refused for v in self.vehicles) if hasattr(self, "vehicles") else 0,
+            "setpoints_refused": sum(v.refused + (v.sim.refused if v.sim is not None else 0) for v in self.vehicles)
+            if hasattr(self, "vehicles") else 0,
             "signing": self.signing_summary(),
         }
 

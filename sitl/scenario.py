@@ -17,6 +17,7 @@ import numpy as np
 
 from protocol.signing import SigningConfig, SigningError
 
+from .autopilot import APM_PARAMS, PX4_PARAMS
 from .links import LinkPlan, parse_links
 from .world import Circle, Density, ScenarioError, Static, Trajectory, Waypoints, check_convex_polygon
 
@@ -43,6 +44,15 @@ class Scenario:
     disturbance_mps: float = 0.0  # additive velocity disturbance amplitude
     wind_mps: tuple[float, float] = (0.0, 0.0)  # constant part of the disturbance
     sample_hz: int = 10  # ground-station sampling of coverage.csv / truth.csv
+    # [vehicle] autopilot side (sitl/autopilot.py): one profile per robot ("ideal": today's direct vehicle).
+    autopilots: list[str] = field(default_factory=list)  # empty: every robot "ideal"
+    start: str = "ground"  # "ground" (disarmed, landed) | "airborne" (armed, in OFFBOARD / GUIDED)
+    alt_m: float = 2.0  # altitude of an airborne start, m above home
+    ekf_offset_m: float = 30.0  # each autopilot's EKF origin is up to this far from [origin] (seeded; 0: none)
+    tau_s: float = 0.25  # first-order velocity response of an autopilot's airframe
+    climb_mps: float | None = None  # climb / descent limits (None: the autopilot's own defaults)
+    descent_mps: float | None = None
+    autopilot_params: dict[str, dict[str, float]] = field(default_factory=dict)  # [vehicle.px4] / [vehicle.ardupilot]
     clock_offset_ms: float = 0.0  # robots boot up to this much apart (uniform, seeded)
     clock_drift_ppm: float = 0.0  # each robot's clock runs fast or slow by up to this (uniform, seeded)
     params: dict[str, float] = field(default_factory=dict)  # firmware parameter overrides
@@ -181,6 +191,51 @@ def _signing(t: _Table) -> SigningConfig:
         raise ScenarioError(f"{t.where}: {e}") from None
 
 
+AUTOPILOT_CHOICES = ("ideal", "px4", "ardupilot")
+
+
+def _vehicle_autopilot(t: _Table, sc: Scenario, n: int) -> None:
+    """``[vehicle]`` autopilot keys: ``autopilot`` (one name, or a list with one per robot),
+    ``start``, ``alt_m``, ``ekf_offset_m``, ``tau_s``, ``climb_mps``, ``descent_mps``, and the
+    tables ``[vehicle.px4]`` / ``[vehicle.ardupilot]`` of that autopilot's parameters."""
+    v = t._get("autopilot", False)
+    where = f"{t.where}.autopilot"
+    if v is None:
+        v = "ideal"
+    if isinstance(v, str):
+        names = [v] * n
+    elif isinstance(v, list) and all(isinstance(x, str) for x in v):
+        if len(v) != n:
+            raise ScenarioError(f"{where}: expected one autopilot per robot ({n}), got {len(v)}")
+        names = list(v)
+    else:
+        raise ScenarioError(f"{where}: expected a string or a list of strings, got {v!r}")
+    for i, name in enumerate(names):
+        if name not in AUTOPILOT_CHOICES:
+            at = "" if isinstance(v, str) else f"[{i}]"
+            raise ScenarioError(f"{where}{at}: {name!r} is not one of {', '.join(AUTOPILOT_CHOICES)}")
+    sc.autopilots = [] if all(x == "ideal" for x in names) else names
+    sc.start = t.string("start", "ground", ("ground", "airborne"))
+    sc.alt_m = t.number("alt_m", 2.0, 0.5, 500.0)
+    sc.ekf_offset_m = t.number("ekf_offset_m", 30.0, 0.0, 10_000.0)
+    sc.tau_s = t.number("tau_s", 0.25, 0.0, 10.0)
+    if "climb_mps" in t.data:
+        sc.climb_mps = t.number("climb_mps", lo=0.1, hi=50.0)
+    if "descent_mps" in t.data:
+        sc.descent_mps = t.number("descent_mps", lo=0.1, hi=50.0)
+    for prof, known in (("px4", PX4_PARAMS), ("ardupilot", APM_PARAMS)):
+        sub = t.table(prof)
+        if sub is None:
+            continue
+        vals = {}
+        for k in sub.data:
+            if k not in known:
+                raise ScenarioError(f"{sub.where}: unknown {prof} parameter '{k}' (one of: {', '.join(known)})")
+            vals[k] = sub.number(k, lo=0.0, hi=1e6)
+        sub.done()
+        sc.autopilot_params[prof] = vals
+
+
 def parse_signing(data: dict, where: str) -> SigningConfig:
     """A ``[signing]`` table on its own (``swarmcov firmware --signing-key-file FILE.toml``)."""
     return _signing(_Table(data, where))
@@ -227,6 +282,7 @@ def parse(data: dict, source: str = "<scenario>") -> Scenario:
         sc.disturbance_mps = veh.number("disturbance_mps", 0.0, 0.0, 100.0)
         if "wind_mps" in veh.data:
             sc.wind_mps = tuple(veh.point("wind_mps"))  # type: ignore[assignment]
+        _vehicle_autopilot(veh, sc, len(robots))
         veh.done()
     clk = top.table("clocks")
     if clk is not None:
