@@ -466,7 +466,7 @@ class SimAutopilot:
         rej = R_TEMP if px4 else R_FAILED  # what each says when it cannot do it now
         if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             if not math.isfinite(p[0]) or round(p[0]) not in (0, 1):
-                return R_DENIED if px4 else R_UNSUPPORTED
+                return R_UNSUPPORTED  # both: neither arm nor disarm
             if round(p[0]) == 1:
                 return R_ACCEPTED if self._arm(t_us) else rej
             forced = round(p[1]) == 21196 if math.isfinite(p[1]) else False
