@@ -127,6 +127,7 @@ def rx_datagram(buf, own_sysid, t_us, extra, want, slot, nbr_id, nbr_f, nbr_t, n
             i += 1
             continue
         if n - i < 12:
+            counts[RX_BAD] += 1  # a header cut by the end of the datagram
             break
         plen = buf[i + 1]
         iflags = buf[i + 2]
@@ -136,23 +137,28 @@ def rx_datagram(buf, own_sysid, t_us, extra, want, slot, nbr_id, nbr_f, nbr_t, n
             continue
         flen = 12 + plen + (13 if iflags == 1 else 0)
         if n - i < flen:
-            counts[RX_BAD] += 1  # a datagram holds whole frames: a cut one is damaged
-            break
+            # A datagram holds whole frames: one that runs past the end is damage (or a
+            # stray STX inside a payload); resync at the next byte, as MAVLink parsers do.
+            counts[RX_BAD] += 1
+            i += 1
+            continue
         msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
         if msgid >= MAX_MSGID or extra[msgid] < 0:
             counts[RX_UNKNOWN] += 1
+            i += 1
+            continue
+        # Check the CRC before trusting the length byte, even for a frame of no use:
+        # skipping an unchecked claimed length would lose the valid frames it covers.
+        end = i + 10 + plen
+        crc = crc16_byte(extra[msgid], crc16(buf, i + 1, end, 0xFFFF))
+        if crc != (buf[end] | (buf[end + 1] << 8)):
+            counts[RX_BAD] += 1
             i += 1
             continue
         act = want[msgid]
         if act == WANT_SKIP:
             counts[RX_SKIPPED] += 1
             i += flen
-            continue
-        end = i + 10 + plen
-        crc = crc16_byte(extra[msgid], crc16(buf, i + 1, end, 0xFFFF))
-        if crc != (buf[end] | (buf[end + 1] << 8)):
-            counts[RX_BAD] += 1
-            i += 1
             continue
         counts[RX_OK] += 1
         sysid = buf[i + 5]
@@ -166,6 +172,10 @@ def rx_datagram(buf, own_sysid, t_us, extra, want, slot, nbr_id, nbr_f, nbr_t, n
             i += flen
             continue
         if sysid == own_sysid:
+            i += flen
+            continue
+        if sysid == 0 or sysid == 255:  # no robot: broadcast id, and the ground station's
+            counts[RX_REJECTED] += 1
             i += flen
             continue
         # Zero-extend the trimmed MAVLink 2 payload.

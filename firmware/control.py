@@ -37,6 +37,8 @@ FLAG_VALID = 1
 FLAG_SATURATED = 2
 FLAG_NO_POSITION = 4
 FLAG_GAIN_GUARD = 8
+FLAG_GUARD_RESET = 16  # a law's output was non-finite: command zeroed, law state reset
+FLAG_TABLE_FULL = 32  # set by the node (the neighbour table is at capacity)
 
 # cfg[] layout: control configuration copied from the parameter table on change.
 CFG_A = 0  # density amplitude A (eq. (47))
@@ -91,6 +93,7 @@ NBRT_CEN = 1  # time the centroid was heard, us
 NBRT_COLS = 2
 
 _ZERO = F32(0.0)
+_F32_MAX = F32(3.4e38)
 _NAN = F32(np.nan)  # centroid of an invalid cell
 
 
@@ -145,6 +148,12 @@ def control_step(
         flags |= rafc_law(zx, zy, cfg, state, out, u)
     vmax = cfg[CFG_VMAX]
     sp2 = u[0] * u[0] + u[1] * u[1]
+    if not (sp2 <= _F32_MAX):  # NaN or inf: never pass it on (the limiter's test is False for NaN)
+        u[0] = _ZERO
+        u[1] = _ZERO
+        for k in range(state.shape[0]):
+            state[k] = _ZERO  # restart the law from its initial state (RAFC: theta = 0)
+        return flags | FLAG_GUARD_RESET
     if sp2 > vmax * vmax:
         s = vmax / np.sqrt(sp2)
         u[0] *= s

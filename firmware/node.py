@@ -143,6 +143,14 @@ def _sw_version() -> int:
 SW_VERSION = _sw_version()
 
 
+def _wire_int(v: float, limit: int) -> int:
+    """A telemetry value rounded for an integer field: clamped to +-``limit``, 0 for NaN
+    (``round(NaN)`` raises, and telemetry must never stop the task table)."""
+    if v != v:
+        return 0
+    return max(-limit, min(limit, round(v))) if -1e18 < v < 1e18 else (limit if v > 0 else -limit)
+
+
 @dataclass(frozen=True)
 class Mission:
     """What a robot is told before it starts: the domain Q and the density of eq. (47).
@@ -271,6 +279,9 @@ class FirmwareNode:
         self.trk_x = np.zeros((self.max_det, 2), dtype=F32)  # filtered position, m
         self.trk_v = np.zeros((self.max_det, 2), dtype=F32)  # velocity estimate, m/s
         self.trk_t = np.full(self.max_det, -(2**62), dtype=np.int64)  # last accepted detection, us
+        self.trk_dt = np.zeros(self.max_det, dtype=F32)  # the interval before it, s
+        self.guard_resets = 0  # filters and laws restarted by a divergence guard (FLAG_GUARD_RESET)
+        self._guard_flag_until = -1  # tick until which COVERAGE_STATE carries FLAG_GUARD_RESET
         self._det_raw = np.zeros((self.max_det, 2), dtype=F32)  # detections as given, float32
         self.rejected_inputs = 0
 
@@ -295,11 +306,11 @@ class FirmwareNode:
         self._tx_lpn = Encoder(self.mav, mavlink.MAVLink_local_position_ned_message)
         self._tx_gpi = Encoder(self.mav, mavlink.MAVLink_global_position_int_message)
         self._tx_cov = Encoder(self.mav, mavlink.MAVLink_coverage_state_message)
-        self.reader = FrameReader(wanted=_PARAM_IDS)  # the PARAM frames the comms task hands back
+        self.reader = FrameReader(wanted=_PARAM_IDS, datagram=True)  # the PARAM frames the comms task hands back
         # Vehicle link (companion computer <-> autopilot): positions and detections in,
         # velocity setpoints out, from the onboard-computer component of this system.
         self.vehicle_out = vehicle_out
-        self.vreader = FrameReader(wanted=(_LPN, _DET))
+        self.vreader = FrameReader(wanted=(_LPN, _DET), datagram=True)  # UDP: each datagram alone
         self._det_in = np.zeros((DET_SLOTS, 2), dtype=F32)
         self.vmav = self._tx_spt = None
         if vehicle_out is not None:
@@ -312,12 +323,13 @@ class FirmwareNode:
         if signing is not None:
             self.signer = signing.attach(self.mav)
             self.verifier = signing.verifier()
-            self.reader = FrameReader(wanted=self._signed_ids(), skip_unwanted=True, verifier=self.verifier)
+            self.reader = FrameReader(wanted=self._signed_ids(), skip_unwanted=True, verifier=self.verifier,
+                                      datagram=True)
         self.vsigner = self.vverifier = None
         if signing is not None and vehicle_out is not None:  # the vehicle link is signed too, own link id
             self.vsigner = signing.for_link(COMPANION_LINK_ID).attach(self.vmav)
             self.vverifier = signing.verifier()
-            self.vreader = FrameReader(wanted=(_LPN, _DET), verifier=self.vverifier)
+            self.vreader = FrameReader(wanted=(_LPN, _DET), verifier=self.vverifier, datagram=True)
         self.rx_counts = np.zeros(RX_COUNTS, dtype=np.int64)
         self._pending = np.zeros((8, 2), dtype=np.int64)
         self._pay = np.zeros(256, dtype=np.uint8)
@@ -477,8 +489,12 @@ class FirmwareNode:
         else:
             raw = self._det_raw
             raw[:m] = xy[:m]  # in-place cast to float32 at the edge; NaN stays NaN
-        n, bad = track_detections(t_us, raw, m, F32(_POS_LIMIT_M), cfg[C.CFG_TRK_A], cfg[C.CFG_TRK_B],
-                                  self.trk_x, self.trk_v, self.trk_t, self.intr, self.intr_v)  # fmt: skip
+        n, bad, resets = track_detections(t_us, raw, m, F32(_POS_LIMIT_M), cfg[C.CFG_TRK_A], cfg[C.CFG_TRK_B],
+                                          self.trk_x, self.trk_v, self.trk_t, self.trk_dt, self.intr,
+                                          self.intr_v)  # fmt: skip
+        if resets:
+            self.guard_resets += resets
+            self._guard_flag_until = self.ticks + self.base_hz  # flagged in COVERAGE_STATE for 1 s
         self.n_intr = n
         self.rejected_inputs += bad + len(xy) - m
         return n
@@ -563,7 +579,7 @@ class FirmwareNode:
 
     # The table updates the comms task makes, for tools and tests that inject neighbours directly.
     def _heard_position(self, t_us: int, sysid: int, x: float, y: float) -> None:
-        if not (-_POS_LIMIT_M < x < _POS_LIMIT_M and -_POS_LIMIT_M < y < _POS_LIMIT_M):
+        if not (-_POS_LIMIT_M < x < _POS_LIMIT_M and -_POS_LIMIT_M < y < _POS_LIMIT_M) or sysid in (0, 255):
             self.rx_counts[RX_REJECTED] += 1
             return
         s = self._slot_for(sysid)
@@ -573,6 +589,8 @@ class FirmwareNode:
             self.nbr_t[s, C.NBRT_POS] = t_us
 
     def _heard_centroid(self, t_us: int, sysid: int, x: float, y: float) -> None:
+        if sysid in (0, 255):
+            return
         if not (-_POS_LIMIT_M < x < _POS_LIMIT_M and -_POS_LIMIT_M < y < _POS_LIMIT_M):
             return  # NaN centroid: the neighbour has no valid cell; keep the last one
         s = self._slot_for(sysid)
@@ -608,11 +626,23 @@ class FirmwareNode:
                 if name in _INDEX:
                     self._send_param(_INDEX[name])
                 return
+            if name in _INDEX and f[_PSET_TYPE] != _PARAM_TYPE[PARAMS[_INDEX[name]].kind]:
+                self._param_type_mismatch(name, f[_PSET_TYPE], (src_sys, src_comp))
+                return
             self.set_param(name, value, (src_sys, src_comp))
         elif mid in _CMD_FIELDS:
             self._command(mid, f, src_sys, src_comp, t_us)
         elif mid == _RDS and self._for_me(f[_RDS_SYS], f[_RDS_COMP]):
             self._request_data_stream(f[_RDS_ID], f[_RDS_RATE], f[_RDS_START])
+
+    def _param_type_mismatch(self, name: str, ptype: int, src: tuple[int, int]) -> None:
+        """A PARAM_SET whose param_type is not the parameter's (as PARAM_VALUE announces it) is
+        refused: its value would be read with the wrong encoding. PARAM_ERROR, then the value."""
+        idx = _INDEX[name]
+        want = _PARAM_TYPE[PARAMS[idx].kind]
+        self._status(mavlink.MAV_SEVERITY_WARNING, f"{name}: param_type {ptype}, expected {want}")
+        self._param_error(*src, name, -1, mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE)
+        self._send_param(idx)
 
     def _param_error(self, src_sys: int, src_comp: int, name: str, idx: int, error: int) -> None:
         """PARAM_ERROR to the requester: why a read or set failed (a set also gets PARAM_VALUE)."""
@@ -798,6 +828,11 @@ class FirmwareNode:
             self.domain, self.n_dom, self.intr, self.intr_v, self.n_intr,
             self.cfg, self.state, self.cell, self.edge_src, self.scratch, self.scratch_lab, self.use, self.out,
         )  # fmt: skip
+        if self.flags & C.FLAG_GUARD_RESET:
+            self.guard_resets += 1
+            self._guard_flag_until = self.ticks + self.base_hz
+        elif self.ticks < self._guard_flag_until:
+            self.flags |= C.FLAG_GUARD_RESET  # reported for a second after a reset
 
     def _task_setpoint(self, t_us: int) -> None:
         """Stream the velocity command to the autopilot (plane -> NED: vx = north, vy = east)."""
@@ -820,8 +855,9 @@ class FirmwareNode:
         vx, vy = self.setpoint.tolist()
         lat, lon, alt = plane_to_geodetic(x, y, self.mission.origin)
         self._tx_gpi.send(
-            self._boot_ms(t_us), round(lat * 1e7), round(lon * 1e7), round(alt * 1000), 0,
-            round(vy * 100), round(vx * 100), 0, 65535,
+            self._boot_ms(t_us), _wire_int(lat * 1e7, 2**31 - 1), _wire_int(lon * 1e7, 2**31 - 1),
+            _wire_int(alt * 1000, 2**31 - 1), 0, _wire_int(vy * 100, 2**15 - 1), _wire_int(vx * 100, 2**15 - 1),
+            0, 65535,
         )  # fmt: skip
 
     def _task_coverage(self, t_us: int) -> None:

@@ -37,6 +37,7 @@ F32 = np.float32
 # module, so they cannot be imported from there).
 _FLAG_SATURATED = 2
 _FLAG_GAIN_GUARD = 8
+_FLAG_GUARD_RESET = 16
 
 # cfg[] slots (control.CFG_*), repeated here for the same reason; a test checks they agree.
 _CFG_VMAX = 3
@@ -179,6 +180,10 @@ def rafc_law(zx, zy, cfg, state, out, u):  # pragma: no cover - compiled
         u[0] = _ZERO
         u[1] = _ZERO
         state[ST_REJECTED] += _ONE
+        if not np.isfinite(f_hat + dx + dy):  # the weights themselves: restart from Θ = 0
+            for k in range(ST_THETA_F, ST_ZETA):
+                state[k] = _ZERO
+            flags |= _FLAG_GUARD_RESET
         return flags
     u[0] = ux
     u[1] = uy

@@ -95,6 +95,16 @@ class Sample:
     robots_reporting: int
 
 
+def _E_bound(m: Mission, max_intruders: int = 16) -> float:
+    """An upper bound on any robot's E_i (eq. 9) in Q: phi at most base + A per intruder, over
+    the whole of Q, times the squared diameter of Q. A report above it is not a cell of Q."""
+    q = np.asarray(m.domain, dtype=float)
+    x, y = q[:, 0], q[:, 1]
+    area = 0.5 * abs(float(np.dot(x, np.roll(y, 1)) - np.dot(y, np.roll(x, 1))))
+    diam2 = float(max(((q[:, None, :] - q[None, :, :]) ** 2).sum(-1).max(), 0.0))
+    return (m.base + m.amp * max_intruders) * area * diam2
+
+
 @dataclass
 class GroundStation:
     """Collects telemetry; optionally records a tlog, coverage.csv and truth.csv in ``out_dir``."""
@@ -112,7 +122,10 @@ class GroundStation:
         self._signers: list[Signer] = []
         if self.signing is not None:
             self.verifier = self.signing.verifier()
-            self.reader = FrameReader(wanted=(_COV,), verifier=self.verifier)
+            self.reader = FrameReader(wanted=(_COV,), verifier=self.verifier, datagram=True)
+        self.reader.datagram = True  # each receive() is whole datagrams (UDP, or a lockstep tick's)
+        self.rejected_reports = 0  # COVERAGE_STATE with a negative, absurd or non-robot E_i
+        self._E_max = _E_bound(self.mission)
         # Load the compiled geometry now, so the first sample costs what every sample costs.
         m = self.mission
         coverage_error(np.zeros((1, 2)), np.zeros((1, 2)), m.domain, m.amp, m.sigma, m.base)
@@ -151,9 +164,14 @@ class GroundStation:
             st.update(fr.seq)
             if fr.msgid == _COV:
                 e = fr.fields[_COV_E]
-                if fr.fields[_COV_FLAGS] & mavlink.COVERAGE_STATE_FLAGS_VALID and np.isfinite(e):
+                if not 1 <= fr.sysid <= 254:
+                    self.rejected_reports += 1  # the broadcast id or a ground station's: no robot
+                elif not fr.fields[_COV_FLAGS] & mavlink.COVERAGE_STATE_FLAGS_VALID:
+                    self.reported_E.pop(fr.sysid, None)
+                elif 0.0 <= e <= self._E_max:  # False for NaN
                     self.reported_E[fr.sysid] = e
-                else:
+                else:  # negative, non-finite or more than any cell of Q can hold: not summed
+                    self.rejected_reports += 1
                     self.reported_E.pop(fr.sysid, None)
         return frames
 
@@ -202,7 +220,8 @@ class GroundStation:
                                "reordered": st.reordered,
                                "loss": st.lost / total if total else 0.0}  # fmt: skip
         out["all"] = {"received": rx, "lost": lost, "loss": lost / (rx + lost) if rx + lost else 0.0,
-                      "crc_bad": self.reader.frames_bad, "unknown": self.reader.unknown}  # fmt: skip
+                      "crc_bad": self.reader.frames_bad, "unknown": self.reader.unknown,
+                      "rejected_reports": self.rejected_reports}  # fmt: skip
         return out
 
     def close(self) -> None:

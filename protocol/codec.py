@@ -16,7 +16,12 @@ import struct
 from collections.abc import Callable, Iterable
 from typing import TYPE_CHECKING, NamedTuple
 
+import numpy as np
+
 from . import mavlink_swarmcov as mavlink
+from .scan import SCAN_BAD, SCAN_COUNTS, SCAN_DROPPED, SCAN_UNKNOWN, crc_extra_table
+from .scan import SHIFT as _SHIFT
+from .scan import scan as _scan
 
 if TYPE_CHECKING:
     from .signing import Verifier
@@ -34,6 +39,7 @@ _crc16 = mavlink.mcrf4xx  # fastcrc when installed (a declared dependency)
 
 
 _EXTRA = [bytes([b]) for b in range(256)]
+_EXTRA_TABLE = crc_extra_table()
 
 
 def _crc(data: bytes | bytearray | memoryview, extra: int) -> int:
@@ -137,11 +143,19 @@ class FrameReader:
     frame must also pass it (signature, then timestamp); frames that fail are
     counted in ``rejected`` (the verifier says why) and not returned. ``feed``'s
     ``now`` is the receiver's clock as a signing timestamp.
+
+    ``datagram``: each ``feed`` is one or more whole datagrams (UDP, a radio
+    modem's packets) and is parsed alone; otherwise the bytes are a stream
+    (serial, TCP) and an incomplete frame at the end waits for the next call.
     """
 
     def __init__(self, wanted: Iterable[int] = (), skip_unwanted: bool = False,
-                 verifier: Verifier | None = None) -> None:  # fmt: skip
+                 verifier: Verifier | None = None, datagram: bool = False) -> None:  # fmt: skip
+        self.datagram = datagram
         self._buf = bytearray()
+        self._rows = np.zeros((64, 3), dtype=np.int64)
+        self._counts = np.zeros(SCAN_COUNTS, dtype=np.int64)
+        self._pre = np.zeros(1024, dtype=np.int64)
         self._crc_extra = {mid: cls.crc_extra for mid, cls in mavlink.mavlink_map.items()}
         self._unpack = {}
         self.set_wanted(wanted)
@@ -163,7 +177,14 @@ class FrameReader:
             self._unpack[mid] = (cls.unpacker.unpack_from, cls.unpacker.size)
 
     def feed(self, data: bytes, now: int | None = None) -> list[Frame]:
-        """Append ``data`` and return every complete valid frame now available."""
+        """Parse ``data`` and return every valid frame in it.
+
+        A datagram reader parses each call's bytes alone and keeps nothing (a
+        datagram holds whole frames: a cut or over-long one is damage, and the walk
+        resyncs at the next byte). A stream reader keeps an incomplete frame at the
+        end for the next call. Either way the walk is compiled and linear in the
+        bytes (:func:`protocol.scan.scan`).
+        """
         self._now = now
         if not self._buf and _crc16 is not None:
             fr = self._single(data)
@@ -171,53 +192,40 @@ class FrameReader:
                 return []
             if fr is not None:
                 return [fr]
-        buf = self._buf
-        buf += data
-        frames: list[Frame] = []
-        i = 0
+        if self._buf:
+            self._buf += data
+            buf = bytes(self._buf)
+        else:
+            buf = data if type(data) is bytes else bytes(data)
         n = len(buf)
-        while i < n:
-            if buf[i] != STX:
-                j = buf.find(STX, i)
-                skip = (n if j < 0 else j) - i
-                self.bytes_dropped += skip
-                i += skip
-                continue
-            if n - i < HEADER_LEN:
-                break
-            plen = buf[i + 1]
-            iflags = buf[i + 2]
-            if iflags & ~IFLAG_SIGNED:
-                # Unknown incompatibility flag: the spec says drop the frame.
-                self.frames_bad += 1
-                i += 1
-                continue
-            flen = HEADER_LEN + plen + CRC_LEN + (SIGNATURE_LEN if iflags & IFLAG_SIGNED else 0)
-            if n - i < flen:
-                break
-            msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
-            extra = self._crc_extra.get(msgid)
-            if extra is None:
-                self.unknown += 1
-                i += 1  # cannot verify: resync rather than trust the length byte
-                continue
-            end = i + HEADER_LEN + plen
-            crc = buf[end] | (buf[end + 1] << 8)
-            if _crc(memoryview(buf)[i + 1 : end], extra) != crc:
-                self.frames_bad += 1
-                i += 1
-                continue
-            if self._skip and msgid not in self._unpack:
+        if n == 0:
+            return []
+        rows = self._rows
+        if rows.shape[0] < n // (HEADER_LEN + CRC_LEN) + 1:
+            rows = self._rows = np.zeros((n // (HEADER_LEN + CRC_LEN) + 1, 3), dtype=np.int64)
+        if self._pre.shape[0] < n + 1:
+            self._pre = np.zeros(n + 1, dtype=np.int64)
+        c = self._counts
+        c[:] = 0
+        found, keep = _scan(np.frombuffer(buf, dtype=np.uint8), _EXTRA_TABLE, not self.datagram, rows, c, self._pre, _SHIFT)
+        self.frames_bad += int(c[SCAN_BAD])
+        self.unknown += int(c[SCAN_UNKNOWN])
+        self.bytes_dropped += int(c[SCAN_DROPPED])
+        if keep < n:
+            self._buf = bytearray(buf[keep:])
+        elif self._buf:
+            self._buf = bytearray()
+        frames: list[Frame] = []
+        unpack = self._unpack
+        for start, flen, msgid in rows[:found].tolist():
+            if self._skip and msgid not in unpack:
                 self.skipped += 1
-                i += flen
                 continue
-            raw = bytes(buf[i : i + flen])
-            i += flen
+            raw = buf[start : start + flen]
             if self.verifier is not None and not self.verifier.check(raw, self._now):
                 self.rejected += 1
                 continue
-            frames.append(self._accept(raw, msgid, plen))
-        del buf[:i]  # what is left is the start of one incomplete frame
+            frames.append(self._accept(raw, msgid, buf[start + 1]))
         return frames
 
     def _accept(self, raw: bytes, msgid: int, plen: int) -> Frame:

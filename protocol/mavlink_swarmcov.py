@@ -381,8 +381,12 @@ COVERAGE_STATE_FLAGS_NO_POSITION = 4
 enums["COVERAGE_STATE_FLAGS"][4] = EnumEntry("COVERAGE_STATE_FLAGS_NO_POSITION", """No valid own position estimate: the robot commands zero velocity.""")
 COVERAGE_STATE_FLAGS_GAIN_GUARD = 8
 enums["COVERAGE_STATE_FLAGS"][8] = EnumEntry("COVERAGE_STATE_FLAGS_GAIN_GUARD", """The adaptive law's gradient estimate was near zero and the guard acted.""")
-COVERAGE_STATE_FLAGS_ENUM_END = 9
-enums["COVERAGE_STATE_FLAGS"][9] = EnumEntry("COVERAGE_STATE_FLAGS_ENUM_END", """""")
+COVERAGE_STATE_FLAGS_GUARD_RESET = 16
+enums["COVERAGE_STATE_FLAGS"][16] = EnumEntry("COVERAGE_STATE_FLAGS_GUARD_RESET", """A filter or law produced a non-finite or divergent value within the last second and was reset (the node counts resets).""")
+COVERAGE_STATE_FLAGS_TABLE_FULL = 32
+enums["COVERAGE_STATE_FLAGS"][32] = EnumEntry("COVERAGE_STATE_FLAGS_TABLE_FULL", """The neighbour table is full: it keeps the nearest neighbours and evicts the farthest or presumed dead (the node counts evictions).""")
+COVERAGE_STATE_FLAGS_ENUM_END = 33
+enums["COVERAGE_STATE_FLAGS"][33] = EnumEntry("COVERAGE_STATE_FLAGS_ENUM_END", """""")
 
 # HL_FAILURE_FLAG
 enums["HL_FAILURE_FLAG"] = Enum()

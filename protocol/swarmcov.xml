@@ -38,6 +38,12 @@
       <entry value="8" name="COVERAGE_STATE_FLAGS_GAIN_GUARD">
         <description>The adaptive law's gradient estimate was near zero and the guard acted.</description>
       </entry>
+      <entry value="16" name="COVERAGE_STATE_FLAGS_GUARD_RESET">
+        <description>A filter or law produced a non-finite or divergent value within the last second and was reset (the node counts resets).</description>
+      </entry>
+      <entry value="32" name="COVERAGE_STATE_FLAGS_TABLE_FULL">
+        <description>The neighbour table is full: it keeps the nearest neighbours and evicts the farthest or presumed dead (the node counts evictions).</description>
+      </entry>
     </enum>
   </enums>
   <messages>

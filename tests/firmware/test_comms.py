@@ -220,3 +220,45 @@ def test_hostile_datagrams_never_crash_the_compiled_task_or_corrupt_the_table():
     xy = n.nbr_f[: n.n_nbr, :2]
     assert np.all(np.isfinite(xy)) and np.all(np.abs(xy) < 1e5)
     assert n.rx_counts[comms.RX_BAD] > 1000 and n.rx_counts[comms.RX_OK] > 1000
+
+
+# ------------------------------------------------------------- resync and senders
+def test_a_header_claiming_more_than_the_datagram_does_not_hide_the_frame_after_it():
+    # Given fd ff 00 (an STX whose claimed 255-byte payload runs past the datagram's end)
+    # followed by one valid LOCAL_POSITION_NED
+    n, _ = node()
+    n.radio_in(0, bytes.fromhex("fdff00") + _lpn(2, 1.0, 2.0))
+    # Then the walk resyncs at the next byte and the position is taken
+    s = n._slot[2]
+    assert s >= 0 and (n.nbr_f[s, NBR_X], n.nbr_f[s, NBR_Y]) == (2.0, 1.0)
+    assert n.rx_counts[comms.RX_BAD] >= 1
+
+
+def test_an_unwanted_header_is_not_skipped_by_its_unchecked_length():
+    # Given a header of an id the node has no use for (HEARTBEAT, claimed length 0x14),
+    # no CRC behind it, and one valid LOCAL_POSITION_NED inside the bytes it claims
+    n, _ = node()
+    n.radio_in(0, bytes.fromhex("fd140000000000000000") + _lpn(2, 1.0, 2.0))
+    # Then the CRC fails, the walk resyncs at the next byte and finds the frame
+    assert n._slot[2] >= 0 and n.n_nbr == 1
+    assert n.rx_counts[comms.RX_SKIPPED] == 0
+
+
+def test_the_python_reader_finds_the_same_frames_in_both_patterns():
+    # Given the same two byte patterns read by a datagram FrameReader
+    for prefix in ("fdff00", "fd140000000000000000"):
+        r = FrameReader(wanted=(LPN.id,), datagram=True)
+        frames = r.feed(bytes.fromhex(prefix) + _lpn(2, 1.0, 2.0))
+        # Then the valid frame after the prefix is returned, and nothing is held back
+        assert [f.sysid for f in frames] == [2] and not r._buf
+
+
+def test_positions_from_sysid_0_and_255_never_enter_the_table():
+    # Given positions from the broadcast id and from the ground station's id
+    n, _ = node()
+    n.radio_in(0, _lpn(0, 1.0, 1.0) + _lpn(255, 1.0, 1.0) + _lpn(3, 0.5, 0.5))
+    # Then only the robot is in the table, and the two are counted as rejected
+    assert n.n_nbr == 1 and n.nbr_id[0] == 3 and n.rx_counts[comms.RX_REJECTED] == 2
+    n._heard_position(10, 255, 1.0, 1.0)
+    n._heard_position(10, 0, 1.0, 1.0)
+    assert n.n_nbr == 1

@@ -199,12 +199,20 @@ def test_set_int_bytewise_applies_and_answers_with_the_new_value(gcs):
     assert n.params.get("NBR_TIMEOUT_MS") == 700 and n.timeout_us == 700_000
 
 
-def test_set_int_as_real32_with_a_whole_value_is_accepted(gcs):
-    n, sent = make()
-    gcs.mav.param_set_send(1, 1, b"CTL_MODE", 2.0, common.MAV_PARAM_TYPE_REAL32)
-    n.radio_in(0, gcs.frame())
-    (m,) = of(gcs.parse(sent), "PARAM_VALUE")
-    assert int_of(m) == 2 and m.param_type == common.MAV_PARAM_TYPE_INT32 and n.mode == 2
+def test_set_with_a_param_type_other_than_the_parameters_is_refused(gcs):
+    # Given PARAM_SETs whose param_type is not the one PARAM_VALUE announces for the parameter
+    for name, wire, ptype, current in ((b"CTL_MODE", 2.0, common.MAV_PARAM_TYPE_REAL32, 0),
+                                       (b"CTL_VMAX", bytewise(1), common.MAV_PARAM_TYPE_INT32, 2.0),
+                                       (b"CTL_MODE", bytewise(2), common.MAV_PARAM_TYPE_UINT8, 0)):  # fmt: skip
+        n, sent = make()
+        before = n.params.values.copy()
+        msgs, kinds = _refused(gcs, n, sent, name, wire, ptype)
+        # Then nothing changes, and the sender gets PARAM_ERROR and the current value
+        assert kinds == ["PARAM_ERROR", "PARAM_VALUE"], name
+        (m,) = of(msgs, "PARAM_VALUE")
+        got = int_of(m) if m.param_type == common.MAV_PARAM_TYPE_INT32 else m.param_value
+        assert got == pytest.approx(current) and np.array_equal(n.params.values, before)
+        assert b"param_type" in of(msgs, "STATUSTEXT")[0].text.encode()
 
 
 def test_set_float_applies_in_the_next_control_step(gcs):

@@ -386,16 +386,17 @@ def test_tracker_restarts_a_lost_track():
     cap = 2
     tx, tv = np.zeros((cap, 2), F32), np.zeros((cap, 2), F32)
     tt = np.full(cap, -(2**62), dtype=np.int64)
+    tdt = np.zeros(cap, F32)
     intr, iv = np.zeros((cap, 2), F32), np.zeros((cap, 2), F32)
     for k in range(200):
         det = np.array([[0.5 * k * 0.01, 0.0]], dtype=F32)
-        track_detections(k * 10_000, det, 1, F32(1e5), F32(0.05), F32(0.005), tx, tv, tt, intr, iv)
+        track_detections(k * 10_000, det, 1, F32(1e5), F32(0.05), F32(0.005), tx, tv, tt, tdt, intr, iv)
     assert iv[0, 0] > 0.4
     t_back = 199 * 10_000 + TRK_LOST_US + 10_000
     det = np.array([[3.0, 3.0]], dtype=F32)
-    n, bad = track_detections(t_back, det, 1, F32(1e5), F32(0.05), F32(0.005), tx, tv, tt, intr, iv)
+    n, bad, resets = track_detections(t_back, det, 1, F32(1e5), F32(0.05), F32(0.005), tx, tv, tt, tdt, intr, iv)
     # Then it restarts at the new detection with no velocity (no jump of 2 m over 1 s as speed)
-    assert (n, bad) == (1, 0)
+    assert (n, bad, resets) == (1, 0, 0)
     assert np.allclose(tx[0], (3.0, 3.0)) and np.allclose(iv[0], 0.0)
 
 
