@@ -30,7 +30,7 @@ from protocol.codec import wire_index
 from protocol.signing import GCS_LINK_ID, SigningConfig
 from protocol.transport import open_link
 
-from .station import GroundStation, Mission
+from .station import GroundStation, Mission, Sink
 
 _COV = mavlink.MAVLINK_MSG_ID_COVERAGE_STATE
 _COV_X = wire_index(mavlink.MAVLink_coverage_state_message, "pos_x")
@@ -49,12 +49,16 @@ def run_gcs(
     title: str = "live swarm",
     stop: Callable[[], bool] | None = None,
     signing: SigningConfig | None = None,
+    sink: Sink | None = None,
 ) -> dict:
-    """Collect until ``duration_s`` has passed (or ``stop()``); write the outputs; return the summary."""
+    """Collect until ``duration_s`` has passed (or ``stop()``); write the outputs; return the summary.
+
+    ``sink`` (e.g. :class:`groundstation.mcap.SwarmChannels`) gets every accepted frame and
+    sample, robots by their sysid."""
     link = open_link(listen)
     if signing is not None:
         signing = signing.for_link(GCS_LINK_ID)
-    gs = GroundStation(mission, out_dir, signing=signing)
+    gs = GroundStation(mission, out_dir, signing=signing, sink=sink)
     pos: dict[int, tuple[float, float]] = {}
     heartbeats: dict[int, int] = {}
     t_s_list: list[float] = []
@@ -89,7 +93,7 @@ def run_gcs(
                 ids = sorted(pos)
                 xy = np.array([pos[i] for i in ids], dtype=float).reshape(-1, 2)
                 if len(ids):
-                    s = gs.sample(t_s, xy, np.zeros((0, 2)))  # coverage.csv row (E from reported positions)
+                    s = gs.sample(t_s, xy, np.zeros((0, 2)), ids)  # coverage.csv row (E from reported positions)
                     E_true.append(s.E_true)
                 else:
                     E_true.append(math.nan)

@@ -10,6 +10,10 @@ the firmware's, so the two check each other.
 With a ``signing`` configuration it accepts only frames that pass
 :class:`protocol.signing.Verifier` (rejected frames are counted, never logged)
 and signs whatever it sends through :meth:`GroundStation.endpoint`.
+
+A ``sink`` (such as :class:`groundstation.mcap.SwarmChannels`, which records
+``run.mcap`` and serves Foxglove live) gets every accepted frame and every sample at
+the tlog's timestamps (:meth:`GroundStation.tlog_time_us`).
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import csv
 import pathlib
 import struct
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -105,6 +110,17 @@ def _E_bound(m: Mission, max_intruders: int = 16) -> float:
     return (m.base + m.amp * max_intruders) * area * diam2
 
 
+class Sink(Protocol):
+    """Where a :class:`GroundStation` also sends what it hears and samples (times: tlog µs)."""
+
+    def frames(self, t_us: int, frames: list[Frame]) -> None: ...
+
+    def sample(self, station: GroundStation, t_us: int, s: Sample, robots: np.ndarray,
+               intruders: np.ndarray, robot_ids: list[int]) -> None: ...  # fmt: skip
+
+    def close(self) -> None: ...
+
+
 @dataclass
 class GroundStation:
     """Collects telemetry; optionally records a tlog, coverage.csv and truth.csv in ``out_dir``."""
@@ -116,6 +132,7 @@ class GroundStation:
     reported_E: dict[int, float] = field(default_factory=dict)
     samples: list[Sample] = field(default_factory=list)
     signing: SigningConfig | None = None
+    sink: Sink | None = None  # closed with the station
 
     def __post_init__(self) -> None:
         self.verifier: Verifier | None = None
@@ -142,6 +159,11 @@ class GroundStation:
             self._truth_w.writerow(TRUTH_COLUMNS)
 
     # ------------------------------------------------------------ MAVLink in
+    def tlog_time_us(self, t_us: int) -> int:
+        """The tlog timestamp of station time ``t_us``: the low 2 bits cleared, since
+        pymavlink's reader takes them as a link number."""
+        return t_us & ~3
+
     def receive(self, t_us: int, data: bytes) -> list[Frame]:
         """Bytes heard on the ground station's link at simulated time ``t_us``; returns the
         frames it accepted (CRC-valid and, when signed, verified)."""
@@ -152,11 +174,11 @@ class GroundStation:
             for s in self._signers:
                 s.at(t_us)
         frames = self.reader.feed(data, now)
+        t_log = self.tlog_time_us(t_us)
         for fr in frames:
             if tlog is not None:
-                # tlog record: 8-byte big-endian microseconds, then the raw frame. The
-                # low 2 bits are cleared: pymavlink's reader takes them as a link number.
-                tlog.write(_TLOG_TS.pack(t_us & ~3))
+                # tlog record: 8-byte big-endian microseconds, then the raw frame.
+                tlog.write(_TLOG_TS.pack(t_log))
                 tlog.write(fr.raw)
             st = self.stats.get(fr.sysid)
             if st is None:
@@ -173,6 +195,8 @@ class GroundStation:
                 else:  # negative, non-finite or more than any cell of Q can hold: not summed
                     self.rejected_reports += 1
                     self.reported_E.pop(fr.sysid, None)
+        if self.sink is not None and frames:
+            self.sink.frames(t_log, frames)
         return frames
 
     def endpoint(self, out, compid: int = mavlink.MAV_COMP_ID_MISSIONPLANNER) -> mavlink.MAVLink:
@@ -193,8 +217,11 @@ class GroundStation:
         return float(sum(self.reported_E[k] for k in sorted(self.reported_E)))
 
     # ------------------------------------------------------------- truth in
-    def sample(self, t_s: float, robots: np.ndarray, intruders: np.ndarray) -> Sample:
-        """Record one sample: E_true from true positions (eq. 10) next to E_reported."""
+    def sample(self, t_s: float, robots: np.ndarray, intruders: np.ndarray,
+               robot_ids: list[int] | None = None) -> Sample:  # fmt: skip
+        """Record one sample: E_true from true positions (eq. 10) next to E_reported.
+
+        ``robot_ids``: the sysid of each row of ``robots`` (default 1..N)."""
         m = self.mission
         res = coverage_error(robots, intruders.reshape(-1, 2), m.domain, m.amp, m.sigma, m.base)
         s = Sample(t_s, float(res.E), self.E_reported(), len(self.reported_E))
@@ -205,6 +232,9 @@ class GroundStation:
             rows = [(ts, "robot", i + 1, f"{x:.6f}", f"{y:.6f}") for i, (x, y) in enumerate(robots)]
             rows += [(ts, "intruder", i + 1, f"{x:.6f}", f"{y:.6f}") for i, (x, y) in enumerate(intruders)]
             self._truth_w.writerows(rows)
+        if self.sink is not None:
+            ids = list(range(1, len(robots) + 1)) if robot_ids is None else list(robot_ids)
+            self.sink.sample(self, self.tlog_time_us(round(t_s * 1e6)), s, robots, intruders, ids)
         return s
 
     def link_summary(self) -> dict[str, dict[str, float]]:
@@ -225,6 +255,9 @@ class GroundStation:
         return out
 
     def close(self) -> None:
+        sink, self.sink = self.sink, None
+        if sink is not None:
+            sink.close()
         for f in (self._tlog, self._cov, self._truth):
             if f is not None:
                 f.close()

@@ -15,11 +15,13 @@ import sys
 from firmware.params import ParamError
 
 from .links import LINK_FLAGS, add_link_flags
+from .viz_cli import add_viz_args
 from .cli_realtime import COMMANDS as _RT_COMMANDS
 from .cli_realtime import USAGE_ERRORS as _RT_USAGE_ERRORS
 from .cli_realtime import add_parsers as _add_realtime_parsers
 from .cli_realtime import signing_key as _signing_key
 from .sweep import SweepError
+from .viz_cli import VizError
 from .world import ScenarioError
 
 EXIT_USAGE = 2
@@ -79,6 +81,7 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", help="lloyd, scat or rafc (default: the scenario's)")
     p.add_argument("--seed", type=int, help="seed of every random stream")
     add_link_flags(p)
+    add_viz_args(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -203,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(e.code or 0)
     try:
         return _COMMANDS[a.cmd](a)
-    except (ScenarioError, ParamError, SweepError, *_RT_USAGE_ERRORS) as e:
+    except (ScenarioError, ParamError, SweepError, VizError, *_RT_USAGE_ERRORS) as e:
         print(f"swarmcov: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -24,6 +24,7 @@ from collections.abc import Callable
 
 from firmware.params import ParamError
 
+from .viz_cli import add_viz_args
 from .world import ScenarioError
 
 
@@ -154,6 +155,7 @@ def add_parsers(sub, add_run_args: Callable, finite_float: Callable) -> None:
     g.add_argument("--scenario", required=True, metavar="NAME|FILE", help="the swarm's scenario: Q and density")
     g.add_argument("--duration", type=finite_float, metavar="SECONDS", help="stop after this long (default: Ctrl-C)")
     g.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    add_viz_args(g, lockstep=False)
     _add_signing_args(g, "the swarm signs with: unsigned, badly signed and replayed frames are dropped")
 
     rp = sub.add_parser("replay", help="re-run a recorded firmware and check every byte it sends")
@@ -255,16 +257,22 @@ def cmd_sitl(a: argparse.Namespace) -> int:
         print(f"{s['scenario']} {s['controller']}: E0={s['E0']:.4g} E_final={s['E_final']:.4g} -> {out}")
         return 0
     from .realtime import RealtimeError, RealtimeOptions, run_realtime
+    from .runner import open_viz
 
     out = a.out or pathlib.Path("out") / f"{sc.name}-{a.controller or sc.controller}-realtime"
     opt = options_from_args(a, out)
     opt.record_dir = None  # the real-time robots record themselves
     rt = RealtimeOptions(processes=a.processes, port_offset=a.port_offset, record_dir=a.record)
+    out.mkdir(parents=True, exist_ok=True)
+    viz = open_viz(sc, out, a)  # run.mcap and --live: the world's ground station feeds them
     try:
-        s = run_realtime(sc, out, opt, rt, figures=not a.no_figures)
+        s = run_realtime(sc, out, opt, rt, figures=not a.no_figures, sink=viz)
     except RealtimeError as e:  # a firmware failed or never started: the swarm was stopped
         print(f"swarmcov: error: {e}", file=sys.stderr)
         return 1
+    finally:
+        if viz is not None:
+            viz.close()
     r = s["realtime"]
     loops = r["firmware_loops"].values()
     slips = sum(v.get("slips", 0) for v in loops)
@@ -279,11 +287,14 @@ def cmd_gcs(a: argparse.Namespace) -> int:
     from groundstation.live import run_gcs
     from groundstation.station import Mission
 
+    from .runner import open_viz
     from .scenario import load
 
     sc = load(a.scenario)
     mission = Mission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base)
     signing = signing_from_args(a)
+    a.out.mkdir(parents=True, exist_ok=True)
+    viz = open_viz(sc, a.out, a)  # run.mcap and --live, fed by the ground station
     stopping = [False]
 
     def _stop(signum, frame) -> None:  # SIGTERM or Ctrl-C: stop listening, write the outputs
@@ -291,8 +302,13 @@ def cmd_gcs(a: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
-    s = run_gcs(a.listen, a.out, mission, a.duration, sc.sample_hz, figures=not a.no_figures,
-                title=f"{sc.name.upper()} live", stop=lambda: stopping[0], signing=signing)  # fmt: skip
+    try:
+        s = run_gcs(a.listen, a.out, mission, a.duration, sc.sample_hz, figures=not a.no_figures,
+                    title=f"{sc.name.upper()} live", stop=lambda: stopping[0], signing=signing,
+                    sink=viz)  # fmt: skip
+    finally:
+        if viz is not None:
+            viz.close()
     sig = s.get("signing")
     signed = "" if sig is None else (f"; signed: {sig['accepted']} accepted, "
                                      f"{sig['unsigned'] + sig['bad_signature'] + sig['replayed']} rejected")  # fmt: skip

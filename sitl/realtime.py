@@ -545,12 +545,15 @@ def signing_toml(cfg: SigningConfig) -> str:
 
 
 def run_realtime(sc: Scenario, out: pathlib.Path, opt: RunOptions, rt: RealtimeOptions,
-                 figures: bool = True) -> dict:  # fmt: skip
-    """Run in real time and write what ``swarmcov run`` writes (plus a ``realtime`` section)."""
+                 figures: bool = True, sink=None) -> dict:  # fmt: skip
+    """Run in real time and write what ``swarmcov run`` writes (plus a ``realtime`` section).
+
+    ``sink``: also handed what the ground station hears and samples (run.mcap, live)."""
     from .runner import summary_of, write_figures
 
     out.mkdir(parents=True, exist_ok=True)
     swarm = RealtimeSwarm(sc, opt, rt)
+    swarm.world.gcs.sink = sink
     res = swarm.run(opt.duration_s)
     summary = summary_of(sc, swarm.world, res)
     summary["realtime"] = swarm.realtime_summary()

@@ -1,7 +1,8 @@
 """Run a scenario and write everything a user reads afterwards.
 
-``DIR/telemetry.tlog``, ``coverage.csv`` and ``truth.csv`` are written by the
-ground station while the run goes; ``summary.json`` and ``figures/`` at the end.
+``DIR/telemetry.tlog``, ``coverage.csv``, ``truth.csv`` and ``run.mcap`` (unless
+``--no-mcap``) are written by the ground station while the run goes; ``summary.json``
+and ``figures/`` at the end (``figures/run.gif`` with ``--animate``).
 """
 
 from __future__ import annotations
@@ -9,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
+import sys
 from typing import Any
 
 import numpy as np
@@ -107,12 +109,53 @@ def write_figures(out: pathlib.Path, sc: Scenario, res: RunResult, k: float | No
     return paths
 
 
+def open_viz(sc: Scenario, out: pathlib.Path, a: argparse.Namespace, lockstep: bool = False):
+    """The run's Foxglove channels: ``run.mcap`` in ``out`` (unless ``--no-mcap``) and, with
+    ``--live [PORT]``, a live server (a lockstep run paced by ``--live-pace``). None when
+    neither is wanted, or, for the recording alone, when the Foxglove SDK is missing (one
+    line on stderr says how to get it). ``--live`` without the SDK raises VizError."""
+    mcap = not getattr(a, "no_mcap", False)
+    live = getattr(a, "live", None)
+    if not mcap and live is None:
+        return None
+    from groundstation.mcap import VizError, foxglove_missing, open_channels
+
+    missing = foxglove_missing()
+    if missing is not None:
+        if live is not None:
+            raise VizError(f"--live: {missing}")
+        print(f"swarmcov: no run.mcap: {missing}", file=sys.stderr)
+        return None
+    ch = open_channels(sc.domain, out / "run.mcap" if mcap else None, live)
+    if live is not None:
+        print(f"swarmcov: Foxglove live on ws://localhost:{ch.live.port}", file=sys.stderr)
+        if lockstep:
+            from groundstation.foxglove_live import Pacer
+
+            ch.pacer = Pacer(getattr(a, "live_pace", 1.0))
+    return ch
+
+
+def write_animation(out: pathlib.Path, sc: Scenario, res: RunResult, k: float | None = None) -> list[pathlib.Path]:
+    """``figures/run.gif`` (and ``run.mp4`` when ffmpeg is on the PATH) of the run."""
+    from groundstation.animation import animate_run
+
+    if k is None:
+        k = reference_k(sc, res)
+    title = f"{sc.name.upper()} {res.controller}"
+    return animate_run(out / "figures" / "run.gif", sc.domain, res.t_s, res.robot_xy, res.intruder_xy,
+                       {"E_true": res.E_true, "E_reported": res.E_reported}, k, res.E0, title)
+
+
 def run_and_write(sc: Scenario, out: pathlib.Path, a: argparse.Namespace, figures: bool = True) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     sim = Simulation(sc, options_from_args(a, out))
+    sim.gcs.sink = open_viz(sc, out, a, lockstep=True)
     res = sim.run()
     summary = summary_of(sc, sim, res)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if figures:
         write_figures(out, sc, res)
+    if getattr(a, "animate", False):
+        write_animation(out, sc, res)
     return summary

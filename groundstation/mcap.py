@@ -1,0 +1,357 @@
+"""What the ground station sees, as Foxglove channels: recorded to ``run.mcap``, served live.
+
+:class:`SwarmChannels` is a sink of :class:`~groundstation.station.GroundStation`: it
+gets every accepted frame and every sample, at the tlog's own timestamps, and logs
+them on a set of channels of the Foxglove SDK (one :class:`foxglove.Context` per run,
+so an MCAP writer and a live WebSocket server see exactly the same messages):
+
+========================  =============================  ==============================
+topic                     schema                          when
+========================  =============================  ==============================
+``/scene``                ``foxglove.SceneUpdate``        every sample: Q, each robot
+                                                          (sphere, label, Voronoi cell
+                                                          from this package's own
+                                                          geometry, trail), intruders
+``/coverage/error``       ``swarmcov.CoverageError``      every sample: ``E_true``,
+                          (JSON)                          ``E_reported``, robots reporting
+``/link/stats``           ``swarmcov.LinkStats`` (JSON)   every sample: per sender and
+                                                          all, from sequence numbers
+``/robot/coverage_state`` ``swarmcov.COVERAGE_STATE``     every COVERAGE_STATE heard: all
+                          (JSON)                          its fields, plus ``sysid``
+``/robot/coverage_timing`` ``swarmcov.COVERAGE_TIMING``   every COVERAGE_TIMING heard
+``/robot/heartbeat``      ``swarmcov.HEARTBEAT`` (JSON)   every HEARTBEAT heard (the
+                                                          robot's mode and state)
+``/events``               ``foxglove.Log``                robots first heard; events a
+                                                          runner reports (:meth:`event`)
+========================  =============================  ==============================
+
+The robot channels carry every field of the dialect's message, schema included, so a
+field added to COVERAGE_STATE (a flight state, a fault flag) is recorded without a
+change here. Timestamps: each message's log time is the tlog timestamp of the frame
+(or of the sample instant) in nanoseconds; scene entities carry the same time.
+Non-finite numbers (a centroid of an invalid cell) are written as JSON ``null``.
+
+The Foxglove SDK (``foxglove-sdk`` on PyPI, import name ``foxglove``) is optional:
+:func:`foxglove_missing` says how to get it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+from collections import deque
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from protocol import mavlink_swarmcov as mavlink
+from protocol.codec import Frame
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .station import GroundStation, Sample
+
+INSTALL_HINT = "pip install 'swarmcov[viz]' (or: pip install foxglove-sdk)"
+FRAME_ID = "map"  # the coverage plane: x east, y north, z up
+TRAIL_S = 10.0  # seconds of trail drawn behind each robot and intruder
+
+TOPIC_SCENE = "/scene"
+TOPIC_ERROR = "/coverage/error"
+TOPIC_LINK = "/link/stats"
+TOPIC_EVENTS = "/events"
+#: Robot messages recorded with all their fields: id -> topic.
+ROBOT_TOPICS = {
+    mavlink.MAVLINK_MSG_ID_COVERAGE_STATE: "/robot/coverage_state",
+    mavlink.MAVLINK_MSG_ID_COVERAGE_TIMING: "/robot/coverage_timing",
+    mavlink.MAVLINK_MSG_ID_HEARTBEAT: "/robot/heartbeat",
+}
+_MAX_SYSID = 250  # robots; ground stations (255, ...) are not drawn
+
+ROBOT_RGBA = (0.12, 0.47, 0.71, 1.0)  # figures.ROBOT_COLOUR (tab:blue)
+INTRUDER_RGBA = (0.84, 0.15, 0.16, 1.0)  # figures.INTRUDER_COLOUR (tab:red)
+CELL_RGBA = (0.6, 0.6, 0.6, 1.0)
+DOMAIN_RGBA = (0.85, 0.85, 0.85, 1.0)
+
+_ERROR_SCHEMA = {
+    "title": "swarmcov.CoverageError",
+    "type": "object",
+    "description": "Coverage error at one ground-station sample (eq. 10).",
+    "properties": {
+        "t_s": {"type": "number", "description": "sample time, s since the run started"},
+        "E_true": {"type": ["number", "null"],
+                   "description": "E from true positions (swarmcov gcs: from reported positions)"},
+        "E_reported": {"type": "number", "description": "sum of the robots' reported E_i"},
+        "robots_reporting": {"type": "integer"},
+    },
+}  # fmt: skip
+_SENDER = {
+    "type": "object",
+    "properties": {k: {"type": "number"} for k in
+                   ("sysid", "received", "lost", "duplicates", "reordered", "loss")},
+}  # fmt: skip
+_LINK_SCHEMA = {
+    "title": "swarmcov.LinkStats",
+    "type": "object",
+    "description": "Frames heard and lost per sender, from MAVLink sequence numbers.",
+    "properties": {
+        "t_s": {"type": "number"},
+        "senders": {"type": "array", "items": _SENDER},
+        "all": {"type": "object", "properties": {k: {"type": "number"} for k in
+                ("received", "lost", "loss", "crc_bad", "unknown")}},
+    },
+}  # fmt: skip
+
+
+class VizError(ValueError):
+    """A visualisation option that cannot be honoured (bad input: one line, exit status 2)."""
+
+
+def foxglove_missing() -> str | None:
+    """None when the Foxglove SDK imports; else the one line that says how to get it."""
+    try:
+        import foxglove  # noqa: F401
+        import foxglove.messages  # noqa: F401
+    except ImportError:
+        return f"the Foxglove SDK is not installed: {INSTALL_HINT}"
+    return None
+
+
+def message_schema(msg_class: type) -> dict[str, Any]:
+    """JSON schema of a dialect message: every field with its MAVLink type and unit."""
+    units = getattr(msg_class, "fieldunits_by_name", {}) or {}
+    props: dict[str, Any] = {"sysid": {"type": "integer"}, "compid": {"type": "integer"}}
+    for name, typ in zip(msg_class.fieldnames, msg_class.fieldtypes):
+        number = "number" if typ in ("float", "double") else "integer"
+        p: dict[str, Any] = {"type": [number, "null"] if number == "number" else number,
+                             "description": typ + (f", {units[name]}" if name in units else "")}  # fmt: skip
+        props[name] = p
+    return {"title": f"swarmcov.{msg_class.msgname}", "type": "object", "properties": props}
+
+
+def _finite(v: float) -> float | None:
+    return v if math.isfinite(v) else None
+
+
+class _Decoder:
+    """Payload of one message id as a dict of named fields (from the codec's wire tuple)."""
+
+    def __init__(self, msg_class: type) -> None:
+        self.names = list(msg_class.ordered_fieldnames)
+        self.floats = {n for n, t in zip(msg_class.fieldnames, msg_class.fieldtypes)
+                       if t in ("float", "double")}  # fmt: skip
+        self._unpack = msg_class.unpacker.unpack_from
+        self._size = msg_class.unpacker.size
+
+    def fields(self, fr: Frame) -> dict[str, Any]:
+        vals = fr.fields
+        if vals is None:  # not unpacked by the station's reader
+            plen = fr.raw[1]
+            payload = fr.raw[10 : 10 + plen]
+            vals = self._unpack(payload + bytes(max(0, self._size - plen)))
+        out: dict[str, Any] = {"sysid": fr.sysid, "compid": fr.compid}
+        for name, v in zip(self.names, vals):
+            if isinstance(v, bytes):  # char arrays
+                v = v.rstrip(b"\0").decode("ascii", "replace")
+            elif name in self.floats:
+                v = _finite(float(v))
+            out[name] = v
+        return out
+
+
+class SwarmChannels:
+    """The run's Foxglove channels, fed by a :class:`GroundStation` (its ``sink``).
+
+    ``domain`` is Q (CCW, m). Sinks attach to :attr:`context`: :func:`open_recording`
+    (MCAP) and :func:`groundstation.foxglove_live.start_live` (WebSocket). ``pacer``
+    (optional) is called with each sample's time in seconds before it is logged, so a
+    lockstep run can be streamed at the pace of the wall clock.
+    """
+
+    def __init__(self, domain: np.ndarray, trail_s: float = TRAIL_S) -> None:
+        import foxglove
+        from foxglove import messages as fm
+        from foxglove.channels import LogChannel, SceneUpdateChannel
+
+        self._fm = fm
+        self.context = foxglove.Context()
+        ctx = self.context
+        self.domain = np.asarray(domain, dtype=float)
+        self.scene = SceneUpdateChannel(TOPIC_SCENE, context=ctx)
+        self.error = foxglove.Channel(TOPIC_ERROR, schema=_ERROR_SCHEMA, context=ctx)
+        self.link = foxglove.Channel(TOPIC_LINK, schema=_LINK_SCHEMA, context=ctx)
+        self.events = LogChannel(TOPIC_EVENTS, context=ctx)
+        self.robot: dict[int, tuple[Any, _Decoder]] = {}
+        for mid, topic in ROBOT_TOPICS.items():
+            cls = mavlink.mavlink_map[mid]
+            self.robot[mid] = (foxglove.Channel(topic, schema=message_schema(cls), context=ctx),
+                               _Decoder(cls))  # fmt: skip
+        self.trail_s = trail_s
+        self._trails: dict[tuple[str, int], deque] = {}
+        self._heard: set[int] = set()
+        self._sinks: list[Any] = []  # closed with the channels (writers, servers)
+        self.pacer: Callable[[float], None] | None = None  # called with t_s before each sample
+        self.clock: Callable[[int], None] | None = None  # told each sample's tlog time (a live server)
+        self.samples = 0
+        self.live = None  # the live server, when there is one
+        self._domain_line = self._line(np.vstack([self.domain, self.domain[:1]]), DOMAIN_RGBA, 0.02,
+                                       fm.LinePrimitiveLineType.LineStrip)  # fmt: skip
+
+    # ------------------------------------------------------------------ sinks
+    def add_sink(self, sink: Any) -> None:
+        """Something to close (an MCAP writer, a server) when the channels close."""
+        self._sinks.append(sink)
+
+    def close(self) -> None:
+        sinks, self._sinks = self._sinks, []
+        for s in reversed(sinks):
+            if hasattr(s, "close"):
+                s.close()
+            else:
+                s.stop()
+
+    # ------------------------------------------------- GroundStation sink API
+    def frames(self, t_us: int, frames: list[Frame]) -> None:
+        """Frames the station accepted, at tlog time ``t_us`` (µs)."""
+        robot = self.robot
+        for fr in frames:
+            ch = robot.get(fr.msgid)
+            if ch is None or fr.sysid > _MAX_SYSID:
+                continue
+            if fr.sysid not in self._heard:
+                self._heard.add(fr.sysid)
+                self.event(t_us, f"robot {fr.sysid} heard (component {fr.compid})")
+            channel, dec = ch
+            channel.log(json.dumps(dec.fields(fr)).encode(), log_time=t_us * 1000)
+
+    def sample(self, station: GroundStation, t_us: int, s: Sample, robots: np.ndarray,
+               intruders: np.ndarray, robot_ids: list[int]) -> None:  # fmt: skip
+        """One ground-station sample at tlog time ``t_us``: scene, E, link statistics."""
+        if self.pacer is not None:
+            self.pacer(s.t_s)
+        if self.clock is not None:
+            self.clock(t_us)
+        ns = t_us * 1000
+        self.scene.log(self.scene_update(t_us, robots, intruders, robot_ids), log_time=ns)
+        err = {"t_s": s.t_s, "E_true": _finite(s.E_true), "E_reported": s.E_reported,
+               "robots_reporting": s.robots_reporting}  # fmt: skip
+        self.error.log(json.dumps(err).encode(), log_time=ns)
+        link = station.link_summary()
+        senders = [{"sysid": int(k), **v} for k, v in link.items() if k != "all"]
+        self.link.log(json.dumps({"t_s": s.t_s, "senders": senders, "all": link["all"]}).encode(),
+                      log_time=ns)  # fmt: skip
+        self.samples += 1
+
+    def event(self, t_us: int, text: str, level: str = "Info") -> None:
+        """A line on ``/events`` (a fault applied, a robot heard) at tlog time ``t_us``."""
+        fm = self._fm
+        msg = fm.Log(timestamp=self._stamp(t_us), level=getattr(fm.LogLevel, level), message=text,
+                     name="swarmcov")  # fmt: skip
+        self.events.log(msg, log_time=t_us * 1000)
+
+    # ------------------------------------------------------------- the scene
+    def _stamp(self, t_us: int):
+        return self._fm.Timestamp(sec=t_us // 1_000_000, nsec=(t_us % 1_000_000) * 1000)
+
+    def _colour(self, rgba: tuple[float, float, float, float]):
+        r, g, b, a = rgba
+        return self._fm.Color(r=r, g=g, b=b, a=a)
+
+    def _line(self, pts, rgba, thickness: float, kind):
+        """A line through ``pts``: an (n, 2) array, or Point3 objects as they are."""
+        fm = self._fm
+        if isinstance(pts, np.ndarray):
+            pts = [fm.Point3(x=float(x), y=float(y), z=0.0) for x, y in pts.tolist()]
+        return fm.LinePrimitive(type=kind, thickness=thickness, scale_invariant=False,
+                                points=pts, color=self._colour(rgba))  # fmt: skip
+
+    def _trail(self, key: tuple[str, int], t_s: float, xy: np.ndarray) -> list:
+        """The last ``trail_s`` seconds of positions (Point3 objects, made once each)."""
+        q = self._trails.get(key)
+        if q is None:
+            q = self._trails[key] = deque()
+        q.append((t_s, self._fm.Point3(x=float(xy[0]), y=float(xy[1]), z=0.0)))
+        while q and q[0][0] < t_s - self.trail_s:
+            q.popleft()
+        return [p for _, p in q]
+
+    def scene_update(self, t_us: int, robots: np.ndarray, intruders: np.ndarray,
+                     robot_ids: list[int]):  # fmt: skip
+        """The SceneUpdate of one sample: every entity, replaced whole (so seeking works)."""
+        from .coverage import voronoi_cells  # here: the CLI imports this module at start-up
+
+        fm = self._fm
+        stamp = self._stamp(t_us)
+        t_s = t_us * 1e-6
+        span = float((self.domain.max(axis=0) - self.domain.min(axis=0)).max())
+        size = 0.03 * span
+        strip, loop = fm.LinePrimitiveLineType.LineStrip, fm.LinePrimitiveLineType.LineLoop
+        quat = fm.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+
+        def sphere(x: float, y: float, rgba) -> Any:
+            return fm.SpherePrimitive(pose=fm.Pose(position=fm.Vector3(x=x, y=y, z=0.0), orientation=quat),
+                                      size=fm.Vector3(x=size, y=size, z=size), color=self._colour(rgba))  # fmt: skip
+
+        entities = [fm.SceneEntity(timestamp=stamp, frame_id=FRAME_ID, id="domain", lines=[self._domain_line])]
+        rob = np.asarray(robots, dtype=float).reshape(-1, 2)
+        ok = np.isfinite(rob).all(axis=1)
+        cells = voronoi_cells(rob[ok], self.domain) if ok.any() else []
+        cell_of = dict(zip(np.flatnonzero(ok).tolist(), cells))
+        for i, sysid in enumerate(robot_ids):
+            if not ok[i]:
+                continue
+            x, y = float(rob[i, 0]), float(rob[i, 1])
+            trail = self._trail(("robot", sysid), t_s, rob[i])
+            lines = [self._line(trail, (*ROBOT_RGBA[:3], 0.7), 0.01, strip)]
+            cell = cell_of[i]
+            if len(cell):
+                lines.append(self._line(cell, CELL_RGBA, 0.015, loop))
+            label = fm.TextPrimitive(pose=fm.Pose(position=fm.Vector3(x=x, y=y + 1.2 * size, z=0.0),
+                                                  orientation=quat),
+                                     billboard=True, font_size=14.0, scale_invariant=True,
+                                     color=self._colour(ROBOT_RGBA), text=str(sysid))  # fmt: skip
+            meta = [fm.KeyValuePair(key="sysid", value=str(sysid))]
+            entities.append(fm.SceneEntity(timestamp=stamp, frame_id=FRAME_ID, id=f"robot/{sysid}",
+                                           spheres=[sphere(x, y, ROBOT_RGBA)], lines=lines,
+                                           texts=[label], metadata=meta))  # fmt: skip
+        intr = np.asarray(intruders, dtype=float).reshape(-1, 2)
+        for j in range(intr.shape[0]):
+            if not np.isfinite(intr[j]).all():
+                continue
+            trail = self._trail(("intruder", j + 1), t_s, intr[j])
+            entities.append(fm.SceneEntity(
+                timestamp=stamp, frame_id=FRAME_ID, id=f"intruder/{j + 1}",
+                spheres=[sphere(float(intr[j, 0]), float(intr[j, 1]), INTRUDER_RGBA)],
+                lines=[self._line(trail, (*INTRUDER_RGBA[:3], 0.7), 0.01, strip)]))  # fmt: skip
+        return fm.SceneUpdate(entities=entities)
+
+
+def open_channels(domain: np.ndarray, mcap_path: pathlib.Path | None = None,
+                  live_port: int | None = None, live_host: str = "127.0.0.1") -> SwarmChannels:  # fmt: skip
+    """The run's channels with an MCAP recording at ``mcap_path`` (overwritten) and/or a live
+    WebSocket server on ``live_port``. Raises ImportError without the Foxglove SDK."""
+    ch = SwarmChannels(domain)
+    if live_port is not None:
+        from .foxglove_live import LiveError, start_live
+
+        try:
+            ch.live = start_live(ch, live_port, live_host)
+        except LiveError as e:
+            raise VizError(str(e)) from None
+        ch.add_sink(ch.live)
+    if mcap_path is not None:
+        try:
+            ch.add_sink(open_recording(ch, mcap_path))
+        except Exception:
+            ch.close()
+            raise
+    return ch
+
+
+def open_recording(ch: SwarmChannels, path: pathlib.Path):
+    """An MCAP writer on the channels' context (zstd chunks, summary with statistics)."""
+    import foxglove
+
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return foxglove.open_mcap(path, allow_overwrite=True, context=ch.context)

@@ -1,0 +1,202 @@
+"""run.mcap: what the ground station saw, read back with the mcap reader (not the SDK that wrote it)."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import pathlib
+import struct
+import sys
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+from protocol import mavlink_swarmcov as mavlink
+from sitl.runner import run_and_write
+from sitl.scenario import load
+
+EXPECTED = {  # topic -> (schema name, schema encoding, message encoding)
+    "/scene": ("foxglove.SceneUpdate", "protobuf", "protobuf"),
+    "/coverage/error": ("swarmcov.CoverageError", "jsonschema", "json"),
+    "/link/stats": ("swarmcov.LinkStats", "jsonschema", "json"),
+    "/robot/coverage_state": ("swarmcov.COVERAGE_STATE", "jsonschema", "json"),
+    "/robot/coverage_timing": ("swarmcov.COVERAGE_TIMING", "jsonschema", "json"),
+    "/robot/heartbeat": ("swarmcov.HEARTBEAT", "jsonschema", "json"),
+    "/events": ("foxglove.Log", "protobuf", "protobuf"),
+}
+
+
+def _args(**kw) -> argparse.Namespace:
+    base = dict(controller=None, duration=None, seed=None, noise=None, detect_noise=None,
+                disturbance=None, param=[])  # fmt: skip
+    base.update(kw)
+    return argparse.Namespace(**base)
+
+
+def _csv(path: pathlib.Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _tlog(path: pathlib.Path) -> list[tuple[int, int, int]]:
+    """(timestamp µs, msgid, sysid) of every tlog record (all MAVLink 2 frames)."""
+    data = path.read_bytes()
+    out, i = [], 0
+    while i < len(data):
+        (ts,) = struct.unpack_from(">Q", data, i)
+        i += 8
+        assert data[i] == 0xFD
+        plen, iflags = data[i + 1], data[i + 2]
+        msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+        out.append((ts, msgid, data[i + 5]))
+        i += 12 + plen + (13 if iflags & 1 else 0)
+    return out
+
+
+@pytest.fixture(scope="module")
+def run_9r3i(tmp_path_factory):
+    out = tmp_path_factory.mktemp("mcap9r3i")
+    run_and_write(load("9r3i"), out, _args(duration=3.0), figures=False)
+    return out
+
+
+def _messages(path: pathlib.Path, topics: list[str] | None = None):
+    """(topic, log time ns, message): JSON as dicts, protobuf decoded from the file's own schema."""
+    factory = DecoderFactory()
+    decoders = {}
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages(topics=topics, log_time_order=True):
+            if channel.message_encoding == "json":
+                yield channel.topic, message.log_time, json.loads(message.data)
+                continue
+            dec = decoders.get(channel.id)
+            if dec is None:
+                dec = decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema)
+            yield channel.topic, message.log_time, dec(message.data)
+
+
+def test_a_9r3i_recording_has_the_expected_channels_and_schemas(run_9r3i):
+    # Given a 9R3I run; When its run.mcap is read with the mcap reader
+    with open(run_9r3i / "run.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    # Then every expected topic is there once, with its schema and encoding
+    got = {c.topic: (summary.schemas[c.schema_id].name, summary.schemas[c.schema_id].encoding,
+                     c.message_encoding) for c in summary.channels.values()}  # fmt: skip
+    assert got == EXPECTED
+    # and the robot channels' schemas hold every field of the dialect's message
+    by_topic = {c.topic: summary.schemas[c.schema_id] for c in summary.channels.values()}
+    props = json.loads(by_topic["/robot/coverage_state"].data)["properties"]
+    assert set(mavlink.MAVLink_coverage_state_message.fieldnames) <= set(props)
+
+
+def test_one_scene_per_sample_with_robots_at_the_true_positions(run_9r3i):
+    # Given the run's truth.csv and coverage.csv
+    cov = _csv(run_9r3i / "coverage.csv")
+    truth: dict[str, dict[int, tuple[float, float]]] = {}
+    intruders: dict[str, dict[int, tuple[float, float]]] = {}
+    for r in _csv(run_9r3i / "truth.csv"):
+        into = truth if r["kind"] == "robot" else intruders
+        into.setdefault(r["t_s"], {})[int(r["id"])] = (float(r["x_m"]), float(r["y_m"]))
+    scenes = list(_messages(run_9r3i / "run.mcap", ["/scene"]))
+    # Then there is one scene per sample, stamped with the sample's time
+    assert len(scenes) == len(cov) == 31
+    sc = load("9r3i")
+    area_q = 25.0
+    for (_, log_ns, scene), row in zip(scenes, cov):
+        t_key = row["t_s"]
+        assert log_ns == round(float(t_key) * 1e9)
+        ents = {e.id: e for e in scene.entities}
+        assert set(ents) == {"domain"} | {f"robot/{i}" for i in range(1, 10)} | {f"intruder/{j}" for j in (1, 2, 3)}
+        area = 0.0
+        for i, (x, y) in truth[t_key].items():
+            e = ents[f"robot/{i}"]
+            assert e.timestamp.seconds * 10**9 + e.timestamp.nanos == log_ns
+            p = e.spheres[0].pose.position
+            # robot positions equal truth.csv (which is written to 1e-6 m)
+            assert p.x == pytest.approx(x, abs=1e-6) and p.y == pytest.approx(y, abs=1e-6)
+            cell = [ln for ln in e.lines if ln.type == ln.LINE_LOOP]  # the Voronoi cell
+            assert len(cell) == 1
+            poly = np.array([(q.x, q.y) for q in cell[0].points])
+            # the robot lies in its own cell, and the cells tile Q
+            d = np.roll(poly, -1, axis=0) - poly
+            cross = d[:, 0] * (y - poly[:, 1]) - d[:, 1] * (x - poly[:, 0])
+            assert (cross >= -1e-9).all()
+            area += 0.5 * float(np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1]))
+        assert area == pytest.approx(area_q, rel=1e-9)
+        for j, (x, y) in intruders[t_key].items():
+            p = ents[f"intruder/{j}"].spheres[0].pose.position
+            assert p.x == pytest.approx(x, abs=1e-6) and p.y == pytest.approx(y, abs=1e-6)
+        dom = ents["domain"].lines[0].points
+        assert [(q.x, q.y) for q in dom][:-1] == [tuple(v) for v in sc.domain.tolist()]
+
+
+def test_e_series_equal_coverage_csv(run_9r3i):
+    cov = _csv(run_9r3i / "coverage.csv")
+    errs = list(_messages(run_9r3i / "run.mcap", ["/coverage/error"]))
+    assert len(errs) == len(cov)
+    for (_, log_ns, e), row in zip(errs, cov):
+        assert log_ns == round(float(row["t_s"]) * 1e9)
+        # coverage.csv holds 9 significant digits
+        assert e["E_true"] == pytest.approx(float(row["E_true"]), rel=1e-8)
+        assert e["E_reported"] == pytest.approx(float(row["E_reported"]), rel=1e-8)
+        assert e["robots_reporting"] == int(row["robots_reporting"])
+    assert errs[-1][2]["E_true"] < errs[0][2]["E_true"]  # the run did cover
+
+
+def test_robot_messages_carry_the_tlog_timestamps(run_9r3i):
+    # Given the tlog's COVERAGE_STATE and HEARTBEAT records
+    tlog = _tlog(run_9r3i / "telemetry.tlog")
+    for topic, mid in (("/robot/coverage_state", mavlink.MAVLINK_MSG_ID_COVERAGE_STATE),
+                       ("/robot/heartbeat", mavlink.MAVLINK_MSG_ID_HEARTBEAT)):  # fmt: skip
+        want = [(ts, sysid) for ts, m, sysid in tlog if m == mid]
+        msgs = list(_messages(run_9r3i / "run.mcap", [topic]))
+        # Then the MCAP has exactly those messages, at exactly the tlog's times (µs in ns)
+        assert all(log_ns % 1000 == 0 for _, log_ns, _ in msgs)
+        got = [(log_ns // 1000, msg["sysid"]) for _, log_ns, msg in msgs]
+        assert sorted(got) == sorted(want) and len(want) > 0
+
+
+def test_coverage_state_fields_match_the_reported_error(run_9r3i):
+    states = [m for _, _, m in _messages(run_9r3i / "run.mcap", ["/robot/coverage_state"])]
+    assert {m["sysid"] for m in states} == set(range(1, 10))
+    for m in states:
+        assert set(mavlink.MAVLink_coverage_state_message.fieldnames) <= set(m)
+        assert m["error"] is None or m["error"] >= 0.0
+    # the last E_reported sample is the sum of each robot's last error reported before it
+    cov = _csv(run_9r3i / "coverage.csv")
+    last = {}
+    t_end_ns = round(float(cov[-1]["t_s"]) * 1e9)
+    for _, log_ns, m in _messages(run_9r3i / "run.mcap", ["/robot/coverage_state"]):
+        if log_ns <= t_end_ns and m["flags"] & mavlink.COVERAGE_STATE_FLAGS_VALID:
+            last[m["sysid"]] = m["error"]
+    assert sum(last.values()) == pytest.approx(float(cov[-1]["E_reported"]), rel=1e-6)
+
+
+def test_link_stats_count_what_the_tlog_holds(run_9r3i):
+    stats = [m for _, _, m in _messages(run_9r3i / "run.mcap", ["/link/stats"])]
+    final = stats[-1]
+    tlog = _tlog(run_9r3i / "telemetry.tlog")
+    t_end = round(float(final["t_s"]) * 1e6)
+    heard = [r for r in tlog if r[0] <= t_end]
+    assert final["all"]["received"] == len(heard)
+    assert {s["sysid"] for s in final["senders"]} == set(range(1, 10))
+
+
+def test_no_mcap_writes_none(tmp_path):
+    run_and_write(load("5r1i"), tmp_path, _args(duration=0.3, no_mcap=True), figures=False)
+    assert (tmp_path / "coverage.csv").exists() and not (tmp_path / "run.mcap").exists()
+
+
+def test_without_the_sdk_the_run_works_and_says_how_to_get_it(tmp_path, monkeypatch, capsys):
+    # Given a Python where `import foxglove` fails
+    monkeypatch.setitem(sys.modules, "foxglove", None)
+    monkeypatch.setitem(sys.modules, "foxglove.messages", None)
+    # When a run is made
+    run_and_write(load("5r1i"), tmp_path, _args(duration=0.3), figures=False)
+    # Then it writes its outputs, no run.mcap, and one line saying how to install the SDK
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "pip install" in err[0] and "foxglove-sdk" in err[0]
+    assert (tmp_path / "summary.json").exists() and not (tmp_path / "run.mcap").exists()
