@@ -43,6 +43,40 @@ def _snapshot_index(times: np.ndarray, robot_xy: np.ndarray, when: float) -> int
     return int(rows[-1]) if len(rows) else None
 
 
+def draw_snapshot(ax, domain: np.ndarray, t: np.ndarray, rob: np.ndarray, intr: np.ndarray,
+                  when: float) -> int | None:  # fmt: skip
+    """One snapshot panel on ``ax``: Q, the Voronoi cells, robots (blue) and intruders (red)
+    with their trails, at the last complete row at or before ``when`` (returned; None: none).
+
+    t (T,), rob (T, N, 2), intr (T, m, 2) as float arrays."""
+    dom = domain
+    lo, hi = dom.min(axis=0), dom.max(axis=0)
+    pad = 0.05 * float((hi - lo).max())
+    outline = np.vstack([dom, dom[:1]])
+    ax.set_aspect("equal")
+    ax.set_xlim(lo[0] - pad, hi[0] + pad)
+    ax.set_ylim(lo[1] - pad, hi[1] + pad)
+    ax.tick_params(labelsize=7)
+    ax.plot(outline[:, 0], outline[:, 1], color="k", lw=1.0)
+    idx = _snapshot_index(t, rob, when)
+    if idx is None:
+        ax.set_title(f"t = {when:.2f} s (no data)", fontsize=9)
+        return None
+    # Trails: NaN samples break the line instead of being drawn.
+    ax.plot(rob[: idx + 1, :, 0], rob[: idx + 1, :, 1], color=ROBOT_COLOUR, lw=0.6, alpha=0.7)
+    if intr.shape[1]:
+        ax.plot(intr[: idx + 1, :, 0], intr[: idx + 1, :, 1], color=INTRUDER_COLOUR, lw=0.6,
+                alpha=0.7)  # fmt: skip
+    cells = [c for c in voronoi_cells(rob[idx], dom) if len(c)]
+    ax.add_collection(PolyCollection(cells, facecolors="none", edgecolors=CELL_COLOUR,
+                                     linewidths=0.8))  # fmt: skip
+    ax.plot(rob[idx, :, 0], rob[idx, :, 1], "o", color=ROBOT_COLOUR, ms=5)
+    here = intr[idx][np.isfinite(intr[idx]).all(axis=1)]
+    ax.plot(here[:, 0], here[:, 1], "o", color=INTRUDER_COLOUR, ms=5)
+    ax.set_title(f"t = {t[idx]:.2f} s", fontsize=9)
+    return idx
+
+
 def plot_snapshots(
     path: str | pathlib.Path,
     domain: np.ndarray,
@@ -68,36 +102,12 @@ def plot_snapshots(
     nrows = math.ceil(n / ncols)
     fig = _new_figure(3.3 * ncols, 3.3 * nrows + 0.4, dpi)
     fig.suptitle(title)
-    lo, hi = dom.min(axis=0), dom.max(axis=0)
-    pad = 0.05 * float((hi - lo).max())
-    outline = np.vstack([dom, dom[:1]])
     for k in range(nrows * ncols):
         ax = fig.add_subplot(nrows, ncols, k + 1)
         if k >= len(snapshot_times):
             ax.set_axis_off()
             continue
-        ax.set_aspect("equal")
-        ax.set_xlim(lo[0] - pad, hi[0] + pad)
-        ax.set_ylim(lo[1] - pad, hi[1] + pad)
-        ax.tick_params(labelsize=7)
-        ax.plot(outline[:, 0], outline[:, 1], color="k", lw=1.0)
-        idx = _snapshot_index(t, rob, float(snapshot_times[k]))
-        if idx is None:
-            ax.set_title(f"t = {snapshot_times[k]:.2f} s (no data)", fontsize=9)
-            continue
-        # Trails: NaN samples break the line instead of being drawn.
-        ax.plot(rob[: idx + 1, :, 0], rob[: idx + 1, :, 1], color=ROBOT_COLOUR, lw=0.6,
-                alpha=0.7)
-        if intr.shape[1]:
-            ax.plot(intr[: idx + 1, :, 0], intr[: idx + 1, :, 1], color=INTRUDER_COLOUR,
-                    lw=0.6, alpha=0.7)
-        cells = [c for c in voronoi_cells(rob[idx], dom) if len(c)]
-        ax.add_collection(PolyCollection(cells, facecolors="none", edgecolors=CELL_COLOUR,
-                                         linewidths=0.8))
-        ax.plot(rob[idx, :, 0], rob[idx, :, 1], "o", color=ROBOT_COLOUR, ms=5)
-        here = intr[idx][np.isfinite(intr[idx]).all(axis=1)]
-        ax.plot(here[:, 0], here[:, 1], "o", color=INTRUDER_COLOUR, ms=5)
-        ax.set_title(f"t = {t[idx]:.2f} s", fontsize=9)
+        draw_snapshot(ax, dom, t, rob, intr, float(snapshot_times[k]))
     fig.tight_layout()
     return _save(fig, path)
 
@@ -119,6 +129,19 @@ def plot_error(
     """
     fig = _new_figure(6.4, 4.0, dpi)
     ax = fig.add_subplot(1, 1, 1)
+    draw_error(ax, series, k, E0)
+    ax.set_title(title)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def draw_error(
+    ax,
+    series: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    k: float | None,
+    E0: float | None,
+) -> None:
+    """The axes of :func:`plot_error` (everything but the title) on ``ax``."""
     t_min, t_max, e_min, e_first = math.inf, -math.inf, math.inf, -math.inf
     for label, (ts, es) in series.items():
         ts = np.asarray(ts, dtype=float)
@@ -144,12 +167,9 @@ def plot_error(
         ax.set_ylim(bottom=floor)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("coverage error E")
-    ax.set_title(title)
     ax.grid(True, which="both", lw=0.3, alpha=0.5)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    return _save(fig, path)
 
 
 def plot_link_stats(

@@ -259,6 +259,9 @@ def cmd_sitl(a: argparse.Namespace) -> int:
     from .realtime import RealtimeError, RealtimeOptions, run_realtime
     from .runner import open_viz
 
+    if a.animate:
+        raise ScenarioError("--animate is for lockstep runs (swarmcov run, or sitl without --realtime)")
+
     out = a.out or pathlib.Path("out") / f"{sc.name}-{a.controller or sc.controller}-realtime"
     opt = options_from_args(a, out)
     opt.record_dir = None  # the real-time robots record themselves

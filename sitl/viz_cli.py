@@ -49,3 +49,5 @@ def add_viz_args(p: argparse.ArgumentParser, lockstep: bool = True) -> None:
     if lockstep:
         p.add_argument("--live-pace", type=_pace, default=1.0, metavar="RATE",
                        help="with --live, a lockstep run at RATE x real time (default 1; 0: as fast as it runs)")  # fmt: skip
+        p.add_argument("--animate", action="store_true",
+                       help="write figures/run.gif (and run.mp4 with ffmpeg): snapshots over time with E(t)")  # fmt: skip
