@@ -1,8 +1,11 @@
 """The ground station's channels served live over the Foxglove WebSocket protocol.
 
-:func:`start_live` starts the Foxglove SDK's server (``foxglove.websocket.v1``) on the
-context of a :class:`~groundstation.mcap.SwarmChannels`, so a client sees the same
-channels, schemas and timestamps as ``run.mcap``. The server advertises the ``time``
+:func:`start_live` starts the Foxglove SDK's server on the context of a
+:class:`~groundstation.mcap.SwarmChannels`, so a client sees the same channels, schemas
+and timestamps as ``run.mcap``. The protocol is the Foxglove WebSocket protocol
+(``foxglove.websocket.v1``), which this SDK negotiates under its current name,
+``foxglove.sdk.v1``: the Foxglove app connects; older clients that offer only the old
+name are refused in the handshake. The server advertises the ``time``
 capability and broadcasts each sample's time, so Foxglove's clock follows the run's
 (a lockstep run's simulated time, a real-time run's tlog time) rather than its own.
 
