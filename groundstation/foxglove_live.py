@@ -17,8 +17,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-
-from .mcap import SwarmChannels
+from typing import Any
 
 DEFAULT_PORT = 8765
 
@@ -56,10 +55,9 @@ class Pacer:
 class LiveServer:
     """A running server: :attr:`port` (the one bound), :meth:`close` stops it."""
 
-    def __init__(self, server, channels: SwarmChannels) -> None:
+    def __init__(self, server: Any) -> None:
         self._server = server
         self.port: int = server.port
-        self._channels = channels
 
     def time(self, t_us: int) -> None:
         """Tell clients the run's time (tlog µs)."""
@@ -71,16 +69,15 @@ class LiveServer:
             self._server = None
 
 
-def start_live(ch: SwarmChannels, port: int = DEFAULT_PORT, host: str = "127.0.0.1") -> LiveServer:
-    """Serve ``ch`` on ``ws://host:port`` (port 0: any free port, see :attr:`LiveServer.port`)."""
+def start_live(context: Any, port: int = DEFAULT_PORT, host: str = "127.0.0.1") -> LiveServer:
+    """Serve the channels of ``context`` (a :class:`foxglove.Context`) on ``ws://host:port``
+    (port 0: any free port, see :attr:`LiveServer.port`)."""
     import foxglove
     from foxglove.websocket import Capability
 
     try:
-        server = foxglove.start_server(name="swarmcov", host=host, port=port, context=ch.context,
+        server = foxglove.start_server(name="swarmcov", host=host, port=port, context=context,
                                        capabilities=[Capability.Time])  # fmt: skip
     except Exception as e:  # the SDK raises a RuntimeError naming the OS error
         raise LiveError(f"cannot serve Foxglove on {host}:{port}: {e}") from None
-    live = LiveServer(server, ch)
-    ch.clock = live.time
-    return live
+    return LiveServer(server)

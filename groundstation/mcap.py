@@ -335,9 +335,10 @@ def open_channels(domain: np.ndarray, mcap_path: pathlib.Path | None = None,
         from .foxglove_live import LiveError, start_live
 
         try:
-            ch.live = start_live(ch, live_port, live_host)
+            ch.live = start_live(ch.context, live_port, live_host)
         except LiveError as e:
             raise VizError(str(e)) from None
+        ch.clock = ch.live.time
         ch.add_sink(ch.live)
     if mcap_path is not None:
         try:
