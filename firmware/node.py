@@ -53,7 +53,17 @@ from .comms import (
     want_table,
 )
 from .geometry import cell_capacity
-from .params import INT, PARAMS, ParamError, ParamTable, decode_value, encode_value, param_index
+from .params import (
+    ENC_AUTO,
+    ENC_CAST,
+    INT,
+    PARAMS,
+    ParamError,
+    ParamTable,
+    decode_value,
+    encode_value,
+    param_index,
+)
 from .rafc import rafc_beta
 from .tracker import track_detections
 
@@ -125,9 +135,11 @@ _WANT_POSITIONS = want_table(False, _PARAM_IDS)
 _WANT_CENTROIDS = want_table(True, _PARAM_IDS)
 
 _PARAM_TYPE = {INT: mavlink.MAV_PARAM_TYPE_INT32, "REAL32": mavlink.MAV_PARAM_TYPE_REAL32}
-# AUTOPILOT_VERSION.capabilities: MAVLink 2 only; INT32 parameters encoded bytewise
-# (firmware.params.encode_value), as MAVSDK and QGroundControl read a non-ArduPilot autopilot.
-CAPABILITIES = mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+# AUTOPILOT_VERSION.capabilities: MAVLink 2, COMMAND_INT, and the integer parameter encoding
+# in use (exactly one of the two bits, firmware.params.encode_value).
+CAPABILITIES = mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+CAP_BYTEWISE = mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+CAP_CAST = mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
 
 
 def _sw_version() -> int:
@@ -336,6 +348,11 @@ class FirmwareNode:
         self._u32 = np.zeros(1, dtype=np.uint32)
         self._f32 = self._u32.view(F32)
         self._param_next = len(PARAMS)  # index of the next PARAM_VALUE of a list request
+        # What this system's autopilot heartbeat says (MAV_AUTOPILOT); the vehicle side sets it
+        # from the autopilot it talks to. Ground stations choose their integer-parameter decoding
+        # from it, so the node encodes by it too (param_cast).
+        self.autopilot_type = mavlink.MAV_AUTOPILOT_GENERIC
+        self._param_enc = p.get("COM_PARAM_ENC")
 
         self.ticks = 0
         self._tasks = self._build_tasks()
@@ -620,7 +637,7 @@ class FirmwareNode:
                 self._param_error(src_sys, src_comp, "", idx, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
         elif mid == _PSET and f[_PSET_SYS] == self.sysid and f[_PSET_COMP] in _OWN_COMP:
             name = f[_PSET_ID].split(b"\0", 1)[0].decode("ascii", "replace")
-            value = decode_value(f[_PSET_TYPE], f[_PSET_VAL])
+            value = decode_value(f[_PSET_TYPE], f[_PSET_VAL], self.param_cast)
             if value is None:  # a 64-bit type does not fit the float field: refuse, answer the value
                 self._status(mavlink.MAV_SEVERITY_WARNING, f"{name}: param_type {f[_PSET_TYPE]} not supported")
                 if name in _INDEX:
@@ -766,9 +783,25 @@ class FirmwareNode:
         if changed:
             self._reschedule()
 
+    @property
+    def param_cast(self) -> bool:
+        """Whether integer parameters go C-cast (else bytewise). COM_PARAM_ENC 0 (auto) follows
+        the autopilot's heartbeat by the rule the ground stations share where they agree:
+        ArduPilot C-cast, PX4 and any other bytewise (MAVLink's default; MAVSDK's and
+        QGroundControl's reading of a non-ArduPilot system; MAVProxy reads bytewise for PX4
+        only, see docs/ground-stations.md)."""
+        if self._param_enc != ENC_AUTO:
+            return self._param_enc == ENC_CAST
+        return self.autopilot_type == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+
+    @property
+    def capabilities(self) -> int:
+        """AUTOPILOT_VERSION.capabilities, with the integer parameter encoding in use."""
+        return CAPABILITIES | (CAP_CAST if self.param_cast else CAP_BYTEWISE)
+
     def _send_autopilot_version(self) -> None:
         z8 = [0] * 8
-        self.mav.autopilot_version_send(CAPABILITIES, SW_VERSION, 0, 0, 0, z8, z8, z8, 0, 0, self.sysid)
+        self.mav.autopilot_version_send(self.capabilities, SW_VERSION, 0, 0, 0, z8, z8, z8, 0, 0, self.sysid)
 
     def set_param(self, name: str, value: float, src: tuple[int, int] | None = None) -> bool:
         """Validate and apply a parameter; always answer with the current value.
@@ -802,7 +835,7 @@ class FirmwareNode:
 
     def _send_param(self, idx: int) -> None:
         p = PARAMS[idx]
-        value = encode_value(p.kind, self.params.values[idx])  # INT32 bytewise
+        value = encode_value(p.kind, self.params.values[idx], self.param_cast)
         self.mav.param_value_send(p.name.encode("ascii"), value, _PARAM_TYPE[p.kind], len(PARAMS), idx)
 
     def _status(self, severity: int, text: str) -> None:

@@ -60,33 +60,42 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("COM_COV_HZ", INT, 10, 1, 1000, "Hz", "COVERAGE_STATE telemetry rate", True),
     ParamDef("COM_HB_HZ", INT, 1, 1, 10, "Hz", "HEARTBEAT and COVERAGE_TIMING rate", True),
     ParamDef("DET_MAX", INT, 8, 1, 64, "", "Intruder detections kept per step", True),
+    ParamDef("COM_PARAM_ENC", INT, 0, 0, 2, "",
+             "Integer parameter encoding: 0 auto (from the autopilot's heartbeat), 1 bytewise, 2 C-cast", True),
 )
 
-# PARAM_VALUE / PARAM_SET carry every value in one float field. Integers are encoded
-# bytewise (PX4 style, MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE): the integer's
-# little-endian bytes fill the start of the field, as MAVSDK and QGroundControl read a
-# non-ArduPilot autopilot. MAV_PARAM_TYPE -> struct format of the integer in the field.
+# PARAM_VALUE / PARAM_SET carry every value in one float field. An integer goes in it one of
+# two ways (https://mavlink.io/en/services/parameter.html#parameter-encoding): bytewise (its
+# little-endian bytes fill the start of the field; PX4, MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
+# or C-cast (the float nearest the integer; ArduPilot, ..._PARAM_ENCODE_C_CAST). Which one a
+# ground station expects it decides from the autopilot's heartbeat (docs/ground-stations.md);
+# the node picks the encoding the same way (FirmwareNode.param_cast).
+# MAV_PARAM_TYPE -> struct format of the integer in the field.
 MAV_PARAM_TYPE_REAL32 = 9
 MAV_PARAM_TYPE_INT32 = 6
 _BYTEWISE = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}  # UINT8 .. INT32
 _F32 = struct.Struct("<f")
+ENC_AUTO, ENC_BYTEWISE, ENC_CAST = 0, 1, 2  # COM_PARAM_ENC
 
 
-def encode_value(kind: str, value: float) -> float:
-    """The PARAM_VALUE ``param_value`` float of a parameter of ``kind`` (INT32 bytewise)."""
-    if kind == INT:
+def encode_value(kind: str, value: float, cast: bool = False) -> float:
+    """The PARAM_VALUE ``param_value`` float of a parameter of ``kind``: an INT32 bytewise, or
+    with ``cast`` as the float of its value."""
+    if kind == INT and not cast:
         return _F32.unpack(struct.pack("<i", int(value)))[0]
     return float(value)
 
 
-def decode_value(param_type: int, wire: float) -> float | None:
-    """The value a PARAM_SET of ``param_type`` carries in ``wire``; None for a type not handled
-    (64-bit types do not fit the field)."""
+def decode_value(param_type: int, wire: float, cast: bool = False) -> float | None:
+    """The value a PARAM_SET of ``param_type`` carries in ``wire`` (integers bytewise, or with
+    ``cast`` C-cast); None for a type not handled (64-bit types do not fit the field)."""
     if param_type == MAV_PARAM_TYPE_REAL32:
         return float(wire)
     fmt = _BYTEWISE.get(param_type)
     if fmt is None:
         return None
+    if cast:
+        return float(wire)
     raw = _F32.pack(wire)
     return float(struct.unpack_from(fmt, raw)[0])
 

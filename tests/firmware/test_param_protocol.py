@@ -162,8 +162,9 @@ def test_int32_values_are_encoded_bytewise():
     assert all(m.param_type == common.MAV_PARAM_TYPE_INT32 for m in vals)
     assert vals[0].param_value != 1234.0  # not C-cast
     # and AUTOPILOT_VERSION advertises exactly that encoding
-    assert CAPABILITIES & common.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-    assert not CAPABILITIES & common.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    assert n.capabilities & common.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    assert not n.capabilities & common.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    assert n.capabilities & CAPABILITIES == CAPABILITIES
 
 
 @pytest.mark.parametrize("ptype, fmt", [(common.MAV_PARAM_TYPE_UINT8, "<B"), (common.MAV_PARAM_TYPE_INT8, "<b"),
@@ -367,3 +368,83 @@ def test_the_float32_of_a_range_limit_is_in_range(gcs):
     msgs = gcs.parse(sent)
     assert of(msgs, "PARAM_ERROR") == [] and n.params.get("CTL_VMAX") == pytest.approx(0.01)
     assert n.params.get("RAFC_EPS") == pytest.approx(1e-6)
+
+
+# ------------------------------------------------------------------ encoding by autopilot
+# How each ground station decodes an INT32 PARAM_VALUE, from its code (docs/ground-stations.md):
+# MAVProxy mavproxy_param.handle_px4_param_value: bytewise iff the HEARTBEAT of component 1 says
+# PX4; MAVSDK MavlinkParameterClient: C-cast iff the system's autopilot is ArduPilot;
+# QGroundControl ParameterManager: bytewise, except APMFirmwarePlugin's C-cast for ArduPilot.
+def _mavproxy(autopilot: int, wire: float) -> float:
+    return int_of_wire(wire) if autopilot == common.MAV_AUTOPILOT_PX4 else wire
+
+
+def _mavsdk(autopilot: int, wire: float) -> float:
+    return int(wire) if autopilot == common.MAV_AUTOPILOT_ARDUPILOTMEGA else int_of_wire(wire)
+
+
+_qgc = _mavsdk  # same rule, from the firmware plugin the autopilot selects
+
+
+def int_of_wire(wire: float) -> int:
+    return struct.unpack("<i", struct.pack("<f", wire))[0]
+
+
+@pytest.mark.parametrize("autopilot, cast", [(common.MAV_AUTOPILOT_ARDUPILOTMEGA, True),
+                                             (common.MAV_AUTOPILOT_PX4, False)])  # fmt: skip
+def test_every_ground_station_reads_the_integers_right_behind_a_px4_or_ardupilot_autopilot(autopilot, cast):
+    # Given a robot whose autopilot's heartbeat says PX4 or ArduPilot
+    n, sent = make(NBR_TIMEOUT_MS=1234, CTL_MODE=2)
+    n.autopilot_type = autopilot
+    gcs = Gcs()
+    for name in (b"NBR_TIMEOUT_MS", b"CTL_MODE", b"CTL_RATE_HZ", b"CTL_VMAX"):
+        gcs.mav.param_request_read_send(1, 1, name, -1)
+        n.radio_in(0, gcs.frame())
+    *ints, real = of(gcs.parse(sent), "PARAM_VALUE")
+    # Then MAVProxy, MAVSDK and QGroundControl, each by its own rule, read the same integers
+    for decode in (_mavproxy, _mavsdk, _qgc):
+        assert [decode(autopilot, m.param_value) for m in ints] == [1234, 2, 100], decode.__name__
+    assert real.param_value == pytest.approx(2.0)
+    # and AUTOPILOT_VERSION declares the encoding used
+    bit = common.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST if cast else common.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    other = common.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE if cast else common.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    assert n.capabilities & bit and not n.capabilities & other
+
+
+@pytest.mark.parametrize("autopilot", [common.MAV_AUTOPILOT_ARDUPILOTMEGA, common.MAV_AUTOPILOT_PX4])
+def test_every_ground_station_sets_an_integer_by_its_own_rule(autopilot):
+    # MAVProxy (non-PX4) sends the value as REAL32; MAVSDK and QGroundControl the integer type,
+    # encoded as they decode
+    n, sent = make()
+    n.autopilot_type = autopilot
+    gcs = Gcs()
+    cast = autopilot == common.MAV_AUTOPILOT_ARDUPILOTMEGA
+    wire = 800.0 if cast else bytewise(800)
+    gcs.mav.param_set_send(1, 1, b"NBR_TIMEOUT_MS", wire, common.MAV_PARAM_TYPE_INT32)
+    n.radio_in(0, gcs.frame())
+    (m,) = of(gcs.parse(sent), "PARAM_VALUE")
+    assert n.params.get("NBR_TIMEOUT_MS") == 800
+    assert _mavproxy(autopilot, m.param_value) == _mavsdk(autopilot, m.param_value) == 800
+    gcs.mav.param_set_send(1, 1, b"CTL_MODE", 1.0, common.MAV_PARAM_TYPE_REAL32)  # MAVProxy's own way
+    n.radio_in(0, gcs.frame())
+    (m,) = of(gcs.parse(sent), "PARAM_VALUE")
+    assert n.mode == 1 and _mavsdk(autopilot, m.param_value) == 1
+
+
+def test_com_param_enc_forces_c_cast_whatever_the_heartbeat_says():
+    # A generic autopilot: MAVSDK and QGroundControl read bytewise, MAVProxy C-cast; for a
+    # MAVProxy-only station the robot can be told to C-cast
+    n, sent = make(COM_PARAM_ENC=2)
+    assert n.autopilot_type == common.MAV_AUTOPILOT_GENERIC
+    gcs = Gcs()
+    gcs.mav.param_request_read_send(1, 1, b"NBR_TIMEOUT_MS", -1)
+    n.radio_in(0, gcs.frame())
+    (m,) = of(gcs.parse(sent), "PARAM_VALUE")
+    assert m.param_value == 500.0 and _mavproxy(common.MAV_AUTOPILOT_GENERIC, m.param_value) == 500
+    assert n.capabilities & common.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    # and a generic autopilot with the default is bytewise, as MAVSDK and QGroundControl read it
+    n2, sent2 = make()
+    gcs.mav.param_request_read_send(1, 1, b"NBR_TIMEOUT_MS", -1)
+    n2.radio_in(0, gcs.frame())
+    (m2,) = of(gcs.parse(sent2), "PARAM_VALUE")
+    assert _mavsdk(common.MAV_AUTOPILOT_GENERIC, m2.param_value) == 500
