@@ -643,7 +643,11 @@ class FirmwareNode:
                 if name in _INDEX:
                     self._send_param(_INDEX[name])
                 return
-            if name in _INDEX and f[_PSET_TYPE] != _PARAM_TYPE[PARAMS[_INDEX[name]].kind]:
+            # REAL32 for an integer is how MAVProxy and pymavlink set every parameter of a
+            # non-PX4 system (mavutil.param_set_send's default type): its float is the value.
+            real_for_int = f[_PSET_TYPE] == mavlink.MAV_PARAM_TYPE_REAL32 and name in _INDEX and (
+                PARAMS[_INDEX[name]].kind == INT)
+            if name in _INDEX and f[_PSET_TYPE] != _PARAM_TYPE[PARAMS[_INDEX[name]].kind] and not real_for_int:
                 self._param_type_mismatch(name, f[_PSET_TYPE], (src_sys, src_comp))
                 return
             self.set_param(name, value, (src_sys, src_comp))

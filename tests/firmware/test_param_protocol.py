@@ -202,8 +202,7 @@ def test_set_int_bytewise_applies_and_answers_with_the_new_value(gcs):
 
 def test_set_with_a_param_type_other_than_the_parameters_is_refused(gcs):
     # Given PARAM_SETs whose param_type is not the one PARAM_VALUE announces for the parameter
-    for name, wire, ptype, current in ((b"CTL_MODE", 2.0, common.MAV_PARAM_TYPE_REAL32, 0),
-                                       (b"CTL_VMAX", bytewise(1), common.MAV_PARAM_TYPE_INT32, 2.0),
+    for name, wire, ptype, current in ((b"CTL_VMAX", bytewise(1), common.MAV_PARAM_TYPE_INT32, 2.0),
                                        (b"CTL_MODE", bytewise(2), common.MAV_PARAM_TYPE_UINT8, 0)):  # fmt: skip
         n, sent = make()
         before = n.params.values.copy()
@@ -214,6 +213,17 @@ def test_set_with_a_param_type_other_than_the_parameters_is_refused(gcs):
         got = int_of(m) if m.param_type == common.MAV_PARAM_TYPE_INT32 else m.param_value
         assert got == pytest.approx(current) and np.array_equal(n.params.values, before)
         assert b"param_type" in of(msgs, "STATUSTEXT")[0].text.encode()
+
+
+def test_set_int_as_real32_with_a_whole_value_is_accepted(gcs):
+    # MAVProxy and pymavlink set every parameter of a non-PX4 system as REAL32 (mavutil's default)
+    n, sent = make()
+    gcs.mav.param_set_send(1, 1, b"CTL_MODE", 2.0, common.MAV_PARAM_TYPE_REAL32)
+    n.radio_in(0, gcs.frame())
+    msgs = gcs.parse(sent)
+    (m,) = of(msgs, "PARAM_VALUE")
+    assert int_of(m) == 2 and m.param_type == common.MAV_PARAM_TYPE_INT32 and n.mode == 2
+    assert of(msgs, "PARAM_ERROR") == []
 
 
 def test_set_float_applies_in_the_next_control_step(gcs):
