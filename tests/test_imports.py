@@ -1,7 +1,8 @@
 """The module graph: layers import only downward and no two modules import each other.
 
 Every import counts, at module level or inside a function: a function-level import
-hides a cycle from Python's import machinery but not from a reader.
+hides a cycle from Python's import machinery but not from a reader. Imports under
+``if TYPE_CHECKING:`` (annotations only, never executed) do not count.
 """
 
 from __future__ import annotations
@@ -32,11 +33,25 @@ def _modules() -> dict[str, pathlib.Path]:
     return mods
 
 
+def _runtime_nodes(tree: ast.AST):
+    """Every node of ``tree`` except those under ``if TYPE_CHECKING:``."""
+    stack = [tree]
+    while stack:
+        node = stack.pop()
+        yield node
+        for child in ast.iter_child_nodes(node):
+            test = child.test if isinstance(child, ast.If) else None
+            if test is not None and "TYPE_CHECKING" in ast.unparse(test):
+                stack.extend(child.orelse)
+                continue
+            stack.append(child)
+
+
 def _imports(name: str, path: pathlib.Path, known: set[str]) -> set[str]:
     """Our modules that ``name`` imports anywhere in its body."""
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     found = set()
-    for node in ast.walk(ast.parse(path.read_text())):
+    for node in _runtime_nodes(ast.parse(path.read_text())):
         targets: list[str] = []
         if isinstance(node, ast.Import):
             targets = [a.name for a in node.names]
@@ -104,6 +119,15 @@ def test_function_level_imports_are_seen():
     graph = _graph()
     # Then the edge is in the graph
     assert "firmware.control" in graph["sitl.sweep"]
+
+
+def test_annotation_only_imports_are_not_edges(tmp_path):
+    # Given a module that imports another only for its annotations
+    mod = tmp_path / "a.py"
+    mod.write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from sitl import b\n"
+                   "def f():\n    from sitl import c\n")  # fmt: skip
+    # Then the annotation import is no edge, the function-level one is
+    assert _imports("sitl.a", mod, {"sitl.a", "sitl.b", "sitl.c"}) == {"sitl.c"}
 
 
 def test_layers_import_only_downward():
