@@ -59,9 +59,14 @@ def test_default_config_is_a_perfect_link() -> None:
 
 
 def test_random_loss_rate() -> None:
-    n, p = 50_000, 0.2
+    # Given a random-loss link at p = 0.5 and enough frames that the tolerance (5 standard
+    # errors) is under half of a 4 % error in the rate (0.02): a rate off by 4 % fails
+    n, p = 80_000, 0.5
+    assert binomial_tol(p, n) < 0.5 * 0.04 * p
+    # When n frames are sent
     got = stream(link(loss=p), n)
     lost = sum(1 for d in got if not d)
+    # Then each is delivered at most once and the lost fraction is p within the tolerance
     assert all(len(d) <= 1 for d in got)
     assert abs(lost / n - p) <= binomial_tol(p, n)
 
