@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import os
 import struct
 import subprocess
@@ -9,7 +10,10 @@ import sys
 
 import pytest
 from pymavlink import mavutil
+from pymavlink.dialects.v20 import common
 
+from firmware.params import ParamTable
+from protocol import mavlink_swarmcov as swarmcov
 from protocol.codec import FrameReader
 from sitl.lockstep import RunOptions, Simulation
 from sitl.scenario import load
@@ -43,19 +47,34 @@ def test_records_are_timestamped_mavlink2_frames_in_order(tlog):
     assert sum(len(r.feed(f)) for _, f in recs) == len(recs) and r.frames_bad == 0
 
 
-def test_pymavlink_reads_the_tlog(tlog):
+def test_pymavlink_reads_every_record_of_the_tlog(tlog):
+    # Given a 2 s run of 5R1I recorded by the ground station
+    recs = _records(tlog)
+    ids = collections.Counter(f[7] | f[8] << 8 | f[9] << 16 for _, f in recs)
+    # When pymavlink's own tlog reader reads it (the swarmcov dialect's ids are UNKNOWN_N to it)
     m = mavutil.mavlink_connection(str(tlog), dialect="common")
     seen: dict[str, set[int]] = {}
-    n = 0
+    count: collections.Counter = collections.Counter()
     last_t = 0.0
     while (msg := m.recv_match()) is not None:
-        n += 1
         seen.setdefault(msg.get_type(), set()).add(msg.get_srcSystem())
+        kind = msg.get_type()
+        count[int(kind[8:]) if kind.startswith("UNKNOWN_") else msg.get_msgId()] += 1
         last_t = msg._timestamp
+    # Then it returns every record, message by message, from every robot
+    assert count == ids
     for kind in ("HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"):
         assert seen[kind] == {1, 2, 3, 4, 5}, kind
-    assert n >= len(_records(tlog)) * 0.5
     assert 1.5 < last_t <= 2.0  # simulated time from 0, in seconds
+    # And the tlog holds each stream at its rate: rate x 2 s x 5 robots, within one per robot
+    p = ParamTable(load("5r1i").params)
+    for msgid, rate in ((common.MAVLINK_MSG_ID_LOCAL_POSITION_NED, "COM_POS_HZ"),
+                        (common.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, "COM_GPOS_HZ"),
+                        (common.MAVLINK_MSG_ID_HEARTBEAT, "COM_HB_HZ"),
+                        (swarmcov.MAVLINK_MSG_ID_COVERAGE_STATE, "COM_COV_HZ"),
+                        (swarmcov.MAVLINK_MSG_ID_COVERAGE_TIMING, "COM_HB_HZ")):  # fmt: skip
+        want = int(p.get(rate)) * 2 * 5
+        assert abs(ids[msgid] - want) <= 5, (msgid, ids[msgid], want)
 
 
 def test_mavlogdump_prints_the_positions(tlog):
