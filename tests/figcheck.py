@@ -17,6 +17,29 @@ from matplotlib.image import imread
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
+def capture_figures(monkeypatch) -> list:
+    """Every matplotlib Figure that ``groundstation.figures`` saves from now on, in order;
+    the artists (lines, collections, titles) hold the data each figure drew."""
+    from groundstation import figures
+
+    saved: list = []
+    save = figures._save
+
+    def keep(fig, path):
+        saved.append(fig)
+        return save(fig, path)
+
+    monkeypatch.setattr(figures, "_save", keep)
+    return saved
+
+
+def markers(ax) -> dict[str, np.ndarray]:
+    """The points an axes draws as "o" markers, by colour (e.g. robots and intruders)."""
+    from matplotlib.colors import to_hex
+
+    return {to_hex(ln.get_color()): ln.get_xydata() for ln in ax.get_lines() if ln.get_marker() == "o"}
+
+
 def image(path: pathlib.Path, width: int | None = None, height: int | None = None) -> np.ndarray:
     """The PNG at ``path`` as (H, W, 3) floats; checks the signature and, if given, the size."""
     assert pathlib.Path(path).read_bytes()[:8] == PNG_MAGIC, path

@@ -11,7 +11,6 @@ import pathlib
 import numpy as np
 import pytest
 
-from groundstation import figures
 from groundstation.figures import (
     INTRUDER_COLOUR,
     ROBOT_COLOUR,
@@ -20,7 +19,7 @@ from groundstation.figures import (
     plot_link_stats,
     plot_snapshots,
 )
-from tests.figcheck import column_runs, image, mask, panels, trend
+from tests.figcheck import capture_figures, column_runs, image, mask, panels, trend
 
 SQUARE = np.array([(-2.5, -2.5), (2.5, -2.5), (2.5, 2.5), (-2.5, 2.5)])
 TITLE_PX = 20  # the 0.4 in title band of the snapshot grid at 50 dpi
@@ -33,16 +32,7 @@ def _drawn(panel: np.ndarray) -> tuple[bool, bool]:
 
 @pytest.fixture
 def figs(monkeypatch) -> list:
-    """Every matplotlib Figure the figure functions save, in order (their artists hold the data)."""
-    saved: list = []
-    save = figures._save
-
-    def keep(fig, path):
-        saved.append(fig)
-        return save(fig, path)
-
-    monkeypatch.setattr(figures, "_save", keep)
-    return saved
+    return capture_figures(monkeypatch)
 
 
 def _trajectories(n_t: int = 301, n_rob: int = 5, n_int: int = 2):
