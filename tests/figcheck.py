@@ -18,18 +18,18 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 def capture_figures(monkeypatch) -> list:
-    """Every matplotlib Figure that ``groundstation.figures`` saves from now on, in order;
-    the artists (lines, collections, titles) hold the data each figure drew."""
-    from groundstation import figures
+    """Every matplotlib Figure saved from now on (``Figure.savefig``), in order; the artists
+    (lines, collections, titles) hold the data each figure drew."""
+    from matplotlib.figure import Figure
 
     saved: list = []
-    save = figures._save
+    save = Figure.savefig
 
-    def keep(fig, path):
+    def keep(fig, *args, **kwargs):
         saved.append(fig)
-        return save(fig, path)
+        return save(fig, *args, **kwargs)
 
-    monkeypatch.setattr(figures, "_save", keep)
+    monkeypatch.setattr(Figure, "savefig", keep)
     return saved
 
 

@@ -9,10 +9,13 @@ import pathlib
 
 import numpy as np
 import pytest
+from matplotlib.colors import to_hex
 
+from groundstation.figures import INTRUDER_COLOUR, ROBOT_COLOUR
 from sitl.lockstep import RunOptions, Simulation
 from sitl.runner import run_and_write
 from sitl.scenario import load
+from tests.figcheck import capture_figures, image, markers
 
 PAPER = ("5r1i", "5r2i", "9r3i")
 
@@ -29,7 +32,8 @@ def _rows(path: pathlib.Path) -> list[list[str]]:
         return list(csv.reader(f))
 
 
-def test_a_run_writes_tlog_csvs_summary_and_figures(tmp_path):
+def test_a_run_writes_tlog_csvs_summary_and_figures(tmp_path, monkeypatch):
+    figs = capture_figures(monkeypatch)
     summary = run_and_write(load("9r3i"), tmp_path, _args(duration=2.0))
     cov = _rows(tmp_path / "coverage.csv")
     truth = _rows(tmp_path / "truth.csv")
@@ -51,8 +55,24 @@ def test_a_run_writes_tlog_csvs_summary_and_figures(tmp_path):
     assert s["density"] == {"A": 0.64, "sigma": 0.5, "base": 1.0}
     assert s["E0"] == pytest.approx(float(cov[1][1]))
     assert (tmp_path / "telemetry.tlog").stat().st_size > 10_000
-    pngs = sorted((tmp_path / "figures").glob("*.png"))
-    assert len(pngs) >= 2 and all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
+    # The figures draw this run: snapshots at 0, 0.2, 1 and 2 s with every robot and intruder
+    # (the last at truth.csv's final positions), E_true and E_reported as in coverage.csv,
+    # and one loss bar per robot
+    for name in ("snapshots.png", "coverage_error.png", "link_loss.png"):
+        image(tmp_path / "figures" / name)
+    snaps, err, links = figs
+    shown = [ax for ax in snaps.axes if ax.get_title().startswith("t = ")]
+    assert [ax.get_title() for ax in shown] == ["t = 0.00 s", "t = 0.20 s", "t = 1.00 s", "t = 2.00 s"]
+    last = [r for r in truth[1:] if float(r[0]) == 2.0]
+    dots = markers(shown[-1])
+    for kind, colour in (("robot", ROBOT_COLOUR), ("intruder", INTRUDER_COLOUR)):
+        xy = np.array([[float(r[3]), float(r[4])] for r in last if r[1] == kind])
+        assert dots[to_hex(colour)] == pytest.approx(xy, abs=1e-6)
+    lines = {ln.get_label(): ln.get_ydata() for ln in err.axes[0].get_lines()}
+    for i, col in ((1, "E_true"), (2, "E_reported")):
+        csv_e = np.array([float(r[i]) if r[i] else np.nan for r in cov[1:]])
+        assert np.allclose(lines[col], csv_e[np.isfinite(csv_e) & (csv_e > 0)], rtol=1e-6)
+    assert len(links.axes[0].patches) == 9
 
 
 def test_one_seed_gives_byte_identical_outputs(tmp_path):

@@ -7,6 +7,7 @@ import io
 import json
 import time
 
+import numpy as np
 import pytest
 
 from sitl.bench import sweep_runs_per_min
@@ -15,6 +16,7 @@ from sitl.lockstep import RunOptions, Simulation
 from sitl.runner import metrics_of
 from sitl.scenario import load
 from sitl.sweep import build_spec, run_sweep
+from tests.figcheck import capture_figures, image
 
 REQUIRED = ("controller", "loss", "latency_ms", "seed", "E_final", "E_mean_last_half", "t_5pct_s",
             "loss_measured")  # fmt: skip
@@ -40,7 +42,8 @@ def _one_line_error(capsys, argv) -> str:
     return lines[0]
 
 
-def test_sweep_command_writes_csv_figures_and_progress(tmp_path, capsys):
+def test_sweep_command_writes_csv_figures_and_progress(tmp_path, capsys, monkeypatch):
+    figs = capture_figures(monkeypatch)
     out = tmp_path / "sw"
     argv = ["sweep", "5r1i", "--controller", "lloyd,scat", "--loss", "0,0.3", "--latency", "0,100",
             "--duplicate", "0.05", "--seeds", "2", "--duration", str(DUR), "--workers", "2", "--out", str(out)]  # fmt: skip
@@ -65,9 +68,22 @@ def test_sweep_command_writes_csv_figures_and_progress(tmp_path, capsys):
     assert rx[("lloyd", "100")] < rx[("lloyd", "0")]
     params = json.loads((out / "sweep.json").read_text())
     assert params["axes"] == {"loss": [0.0, 0.3], "latency_ms": [0.0, 100.0], "duplicate": [0.05]}
+    # One figure per swept axis; each panel holds the other axis fixed and draws, per
+    # controller, the mean over seeds of E_mean_last_half of the rows it stands for
     for axis in ("loss", "latency_ms"):
-        png = out / "figures" / f"E_vs_{axis}.png"
-        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        image(out / "figures" / f"E_vs_{axis}.png")
+    assert len(figs) == 2
+    for fig, axis, other in ((figs[0], "loss", "latency_ms"), (figs[1], "latency_ms", "loss")):
+        assert len(fig.axes) == 2
+        for ax in fig.axes:
+            fixed = ax.get_title().split("=")[1]
+            lines = {ln.get_label(): ln.get_ydata() for ln in ax.get_lines()}
+            assert set(lines) == {"lloyd", "scat"}
+            for ctl, ys in lines.items():
+                want = [np.mean([float(r["E_mean_last_half"]) for r in rows if r["controller"] == ctl
+                                 and r[other] == fixed and float(r[axis]) == x])
+                        for x in params["axes"][axis]]  # fmt: skip
+                assert ys == pytest.approx(want, rel=1e-12)
     assert not (out / "figures" / "E_vs_duplicate.png").exists()  # one value: nothing to plot
     # a row is the run it names: same numbers as one simulation with those settings
     r = next(r for r in rows if r["controller"] == "scat" and r["loss"] == "0.3" and r["latency_ms"] == "100"
