@@ -116,7 +116,10 @@ def _params(draw):
     for d in draw(st.lists(st.sampled_from(_REAL), max_size=6, unique_by=lambda d: d.name)):
         p[d.name] = draw(st.floats(d.lo, d.hi, allow_nan=False, allow_infinity=False))
     rho = p.get("RAFC_RHO", PARAMS[param_index("RAFC_RHO")].default)
-    p["RAFC_R"] = draw(st.floats(1e-4, max(1e-4, min(100.0, 2 * rho * rho))))  # Remark 1: r <= 2 rho^2
+    r_lo = PARAMS[param_index("RAFC_R")].lo
+    if 2 * rho * rho < r_lo:  # no RAFC_R in range meets Remark 1: a table the firmware refuses
+        rho = p["RAFC_RHO"] = math.sqrt(r_lo / 2) * (1 + 1e-6)
+    p["RAFC_R"] = draw(st.floats(r_lo, min(100.0, 2 * rho * rho)))  # Remark 1: r <= 2 rho^2
     return p
 
 
