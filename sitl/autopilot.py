@@ -77,6 +77,7 @@ _APM_SUPPORTED = {"STABILIZE", "ALT_HOLD", "GUIDED", "LOITER", "RTL", "LAND", "P
 # Default parameters (names as the autopilots call them; values their defaults).
 PX4_PARAMS = {
     "COM_OF_LOSS_T": 1.0,  # s, offboard signal lost after this
+    "OFFBOARD_WARMUP_S": 0.0,  # s of > 2 Hz stream before OFFBOARD is accepted (PX4 main's docs: 1 s)
     "COM_FAIL_ACT_T": 5.0,  # s, hold before the failsafe action
     "COM_OBL_RC_ACT": 4,  # offboard-loss action without manual control: 4 Land (5 Hold)
     "COM_DISARM_LAND": 2.0,  # s, auto-disarm after landing
@@ -193,6 +194,8 @@ class SimAutopilot:
             self.p.update(params)
         self.vmax = float(vmax_mps)
         self.tau_s = float(tau_s)
+        self._a_dt = -1.0  # dt of the cached response factor self._a
+        self._a = 1.0
         up = self.p["MPC_Z_VEL_MAX_UP"] if self.px4 else self.p["WPNAV_SPEED_UP"]
         dn = self.p["MPC_Z_VEL_MAX_DN"] if self.px4 else self.p["WPNAV_SPEED_DN"]
         self.climb_mps = float(up if climb_mps is None else climb_mps)
@@ -204,10 +207,11 @@ class SimAutopilot:
         self.ekf_origin = plane_to_geodetic(self.ekf_offset[0], self.ekf_offset[1], self.mission_origin)
 
         # Truth: mission plane (x east, y north), altitude above home (the ground), velocity ENU.
-        self.xy = np.array(xy_m, dtype=float)
+        # Plain floats in lists: the step runs every tick for every robot.
+        self.pos = [float(xy_m[0]), float(xy_m[1])]  # true position, mission plane (x east, y north)
         self.alt_m = 0.0
-        self.vel = np.zeros(3)  # east, north, up (m/s)
-        self._cmd = np.zeros(3)  # commanded velocity (east, north, up) of the current mode
+        self._v = [0.0, 0.0, 0.0]  # true velocity: east, north, up (m/s)
+        self._cmd = [0.0, 0.0, 0.0]  # commanded velocity (east, north, up) of the current mode
 
         self._out: list[bytes] = []
         self.mav = endpoint(sysid, mavlink.MAV_COMP_ID_AUTOPILOT1, self._out.append)
@@ -229,16 +233,16 @@ class SimAutopilot:
         self._t_armed_us = _FAR
         self._t_landed_us = 0
         self._takeoff_alt = 0.0
-        self._hold = np.array(self.xy)  # hold point (mission plane)
+        self._hold = list(self.pos)  # hold point (mission plane)
         self._hold_alt = 0.0
         self._rtl_phase = ""
         self._sub = ""  # ArduCopter GUIDED sub-mode: "takeoff", "velocity", "hold" or ""
-        self.home_xy = np.array(self.xy)
+        self.home_xy = list(self.pos)
         self.home_alt = 0.0
         # Setpoint stream (proof of life) and the last velocity setpoint, NED.
         self._sp_first_us = _FAR  # start of the current unbroken stream (gaps <= 0.5 s)
         self._sp_last_us = _FAR
-        self._sp_vel = np.zeros(3)  # east, north, up
+        self._sp_vel = [0.0, 0.0, 0.0]  # east, north, up
         self._sp_vel_us = _FAR
         self._fs_since_us = _FAR  # failsafe hold start (PX4 offboard loss)
         self._offboard_intent = False  # the user asked for OFFBOARD (PX4 returns to it if the signal comes back)
@@ -252,6 +256,7 @@ class SimAutopilot:
                 self.streams[name] = [round(1e6 / hz), 0]
         else:
             self.streams["HEARTBEAT"] = [1_000_000, 0]
+        self._next_due = 0  # earliest next_due_us of the streams
         self._pending: list[str] = ["GPS_GLOBAL_ORIGIN", "HOME_POSITION"]  # origin and home set at boot
 
         if start == "airborne":
@@ -265,7 +270,7 @@ class SimAutopilot:
             self._sp_first_us = -10_000_000  # it has seen a pre-offboard stream
             self._sp_last_us = 0
             self._sp_vel_us = 0
-            self._hold = np.array(self.xy)
+            self._hold = list(self.pos)
             self._hold_alt = self.alt_m
 
     # ------------------------------------------------------------ interface
@@ -297,7 +302,17 @@ class SimAutopilot:
     @property
     def local_ned(self) -> tuple[float, float, float]:
         """True position in its EKF frame (north, east, down), metres."""
-        return (float(self.xy[1] - self.ekf_offset[1]), float(self.xy[0] - self.ekf_offset[0]), -self.alt_m)
+        return (self.pos[1] - self.ekf_offset[1], self.pos[0] - self.ekf_offset[0], -self.alt_m)
+
+    @property
+    def xy(self) -> np.ndarray:
+        """True horizontal position, mission plane (x east, y north), m."""
+        return np.array(self.pos)
+
+    @property
+    def vel(self) -> np.ndarray:
+        """True velocity (east, north, up), m/s."""
+        return np.array(self._v)
 
     def receive(self, t_us: int, data: bytes) -> None:
         """Bytes from the companion (or a ground station routed through it)."""
@@ -391,8 +406,10 @@ class SimAutopilot:
         return t_us - self._sp_last_us <= self.p["COM_OF_LOSS_T"] * 1e6
 
     def _offboard_ready(self, t_us: int) -> bool:
-        """PX4 accepts OFFBOARD once setpoints have streamed at > 2 Hz for at least a second."""
-        return t_us - self._sp_last_us <= 500_000 and t_us - self._sp_first_us >= 1_000_000
+        """PX4 accepts OFFBOARD only while setpoints stream at > 2 Hz (the newest is under 0.5 s
+        old), for at least OFFBOARD_WARMUP_S (0 by default, as the commander's availability check)."""
+        return (t_us - self._sp_last_us <= 500_000
+                and t_us - self._sp_first_us >= self.p["OFFBOARD_WARMUP_S"] * 1e6)  # fmt: skip
 
     def _can_enter(self, mode: str, t_us: int) -> bool:
         if self.px4:
@@ -413,7 +430,7 @@ class SimAutopilot:
         self.failsafe = False
         self._fs_since_us = _FAR
         self._offboard_intent = mode == "OFFBOARD"
-        self._hold = np.array(self.xy)
+        self._hold = list(self.pos)
         self._hold_alt = self.alt_m
         if mode in ("AUTO.RTL", "RTL"):
             self._rtl_phase = "climb"
@@ -516,6 +533,7 @@ class SimAutopilot:
         else:
             iv = max(int(interval_us), 1000)
         self.streams[name] = [iv, self._t_us]
+        self._next_due = 0
 
     def _request_data_stream(self, f: tuple) -> None:
         """REQUEST_DATA_STREAM (ArduPilot; PX4 ignores it): a rate for each message of a group."""
@@ -527,6 +545,8 @@ class SimAutopilot:
             for name in _APM_DATA_STREAMS.get(g, ()):
                 iv = round(1e6 / rate) if start and rate > 0 else 0
                 self.streams[name] = [iv, self._t_us]
+        self._next_due = 0
+        self._next_due = 0
 
     def _set_mode_msg(self, t_us: int, base_mode: int, custom_mode: int) -> None:
         """SET_MODE (deprecated, still honoured by both); acknowledged as DO_SET_MODE, as both do."""
@@ -549,16 +569,16 @@ class SimAutopilot:
             return False
         self.armed = True
         self._t_armed_us = t_us
-        self.home_xy = np.array(self.xy)  # both set home on arming
+        self.home_xy = list(self.pos)  # both set home on arming
         self.home_alt = 0.0
         self._pending.append("HOME_POSITION")
-        self._hold = np.array(self.xy)
+        self._hold = list(self.pos)
         self._hold_alt = self.alt_m
         return True
 
     def _disarm(self, t_us: int) -> None:
         self.armed = False
-        self.vel[:] = 0.0
+        self._v[:] = [0.0, 0.0, 0.0]
         self._t_armed_us = _FAR
         self.failsafe = False
         self._offboard_intent = False
@@ -645,7 +665,7 @@ class SimAutopilot:
                 self.mode = "AUTO.LOITER"
                 self.failsafe = True
                 self._fs_since_us = t_us
-                self._hold = np.array(self.xy)
+                self._hold = list(self.pos)
                 self._hold_alt = self.alt_m
             return
         if self.failsafe and self.mode == "AUTO.LOITER":
@@ -659,13 +679,13 @@ class SimAutopilot:
                     return
                 self.mode = "AUTO.LAND"
                 self._offboard_intent = False
-                self._hold = np.array(self.xy)
+                self._hold = list(self.pos)
 
     # ----------------------------------------------------------- dynamics
-    def _target_velocity(self) -> np.ndarray:
+    def _target_velocity(self) -> list[float]:
         """Velocity (east, north, up) the current mode asks of the airframe."""
         c = self._cmd
-        c[:] = 0.0
+        c[0] = c[1] = c[2] = 0.0
         if not self.armed:
             return c
         mode = self.mode
@@ -706,11 +726,11 @@ class SimAutopilot:
             c[2] = 1.0 * (self._hold_alt - self.alt_m)
         return c
 
-    def _hold_xy(self, c: np.ndarray) -> None:
-        c[0] = 1.0 * (self._hold[0] - self.xy[0])
-        c[1] = 1.0 * (self._hold[1] - self.xy[1])
+    def _hold_xy(self, c: list[float]) -> None:
+        c[0] = 1.0 * (self._hold[0] - self.pos[0])
+        c[1] = 1.0 * (self._hold[1] - self.pos[1])
 
-    def _rtl(self, c: np.ndarray, rtl_alt: float, land_speed: float) -> None:
+    def _rtl(self, c: list[float], rtl_alt: float, land_speed: float) -> None:
         """Climb to the return altitude, fly home, descend and land."""
         if self._rtl_phase == "climb":
             self._hold_xy(c)
@@ -720,11 +740,11 @@ class SimAutopilot:
                 self._rtl_phase = "return"
                 self._hold_alt = self.alt_m
         elif self._rtl_phase == "return":
-            d = self.home_xy - self.xy
+            d = (self.home_xy[0] - self.pos[0], self.home_xy[1] - self.pos[1])
             dist = math.hypot(d[0], d[1])
             if dist < 0.1:
                 self._rtl_phase = "land"
-                self._hold = np.array(self.home_xy)
+                self._hold = list(self.home_xy)
             else:
                 s = min(self.vmax, dist) / dist
                 c[0], c[1] = d[0] * s, d[1] * s
@@ -741,10 +761,15 @@ class SimAutopilot:
             c[0] *= k
             c[1] *= k
         c[2] = min(max(c[2], -self.descent_mps), self.climb_mps)
-        v = self.vel
+        v = self._v
         if self.tau_s > 0:
-            a = 1.0 - math.exp(-dt / self.tau_s)
-            v += (c - v) * a
+            if dt != self._a_dt:
+                self._a_dt = dt
+                self._a = 1.0 - math.exp(-dt / self.tau_s)
+            a = self._a
+            v[0] += (c[0] - v[0]) * a
+            v[1] += (c[1] - v[1]) * a
+            v[2] += (c[2] - v[2]) * a
         else:
             v[:] = c
         if self.landed:
@@ -753,12 +778,13 @@ class SimAutopilot:
                 v[2] = 0.0
                 return
             self.landed = False
-        self.xy[0] += (v[0] + dist[0]) * dt
-        self.xy[1] += (v[1] + dist[1]) * dt
+        pos = self.pos
+        pos[0] += (v[0] + float(dist[0])) * dt
+        pos[1] += (v[1] + float(dist[1])) * dt
         self.alt_m += v[2] * dt
         if self.alt_m <= _LANDED_ALT_M and v[2] <= 0.0:
             self.alt_m = 0.0
-            v[:] = 0.0
+            v[:] = [0.0, 0.0, 0.0]
             self.landed = True
             self._t_landed_us = self._t_us
             self._sub = ""
@@ -766,16 +792,25 @@ class SimAutopilot:
             self._enter("AUTO.LOITER", self._t_us)  # PX4: takeoff done, hold
         elif self._sub == "takeoff" and self.alt_m >= self._takeoff_alt - 0.05:
             self._sub = "hold"
-            self._hold = np.array(self.xy)
+            self._hold = list(self.pos)
             self._hold_alt = self.alt_m
 
     # ----------------------------------------------------------- telemetry
     def _telemetry(self, t_us: int) -> None:
+        if t_us < self._next_due and not self._pending:
+            return
         due = []
+        nxt = 1 << 62
         for name, s in self.streams.items():
-            if s[0] > 0 and t_us >= s[1]:
+            iv = s[0]
+            if iv <= 0:
+                continue
+            if t_us >= s[1]:
                 due.append(name)
-                s[1] = s[1] + s[0] if t_us - s[1] < s[0] else t_us + s[0]
+                s[1] = s[1] + iv if t_us - s[1] < iv else t_us + iv
+            if s[1] < nxt:
+                nxt = s[1]
+        self._next_due = nxt
         if self._pending:
             due.extend(self._pending)
             self._pending = []
@@ -799,12 +834,11 @@ class SimAutopilot:
             if not hasattr(self, "_noise_t") or self._noise_t != t_us:
                 self._noise_t = t_us
                 self._noise = self.rng.normal(0.0, self.noise_m, 2) if self.noise_m > 0 else (0.0, 0.0)
-            ex = self.xy[0] + self._noise[0]
-            ny = self.xy[1] + self._noise[1]
-            v = self.vel
+            ex = self.pos[0] + self._noise[0]
+            ny = self.pos[1] + self._noise[1]
+            v = self._v
             if name == "LOCAL_POSITION_NED":
-                vals = (ms, ny - self.ekf_offset[1], ex - self.ekf_offset[0], -self.alt_m,
-                        float(v[1]), float(v[0]), float(-v[2]))  # fmt: skip
+                vals = (ms, ny - self.ekf_offset[1], ex - self.ekf_offset[0], -self.alt_m, v[1], v[0], -v[2])
                 if v1:
                     mav.local_position_ned_send(*vals, force_mavlink1=True)
                 else:
@@ -829,9 +863,9 @@ class SimAutopilot:
             mav.gps_global_origin_send(round(lat * 1e7), round(lon * 1e7), round(alt * 1000), t_us,
                                        force_mavlink1=v1)  # fmt: skip
         elif name == "HOME_POSITION":
-            lat, lon, alt = plane_to_geodetic(float(self.home_xy[0]), float(self.home_xy[1]), self.mission_origin)
-            hx = float(self.home_xy[1] - self.ekf_offset[1])
-            hy = float(self.home_xy[0] - self.ekf_offset[0])
+            lat, lon, alt = plane_to_geodetic(self.home_xy[0], self.home_xy[1], self.mission_origin)
+            hx = self.home_xy[1] - self.ekf_offset[1]
+            hy = self.home_xy[0] - self.ekf_offset[0]
             mav.home_position_send(round(lat * 1e7), round(lon * 1e7), round((alt + self.home_alt) * 1000),
                                    hx, hy, -self.home_alt, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t_us,
                                    force_mavlink1=v1)  # fmt: skip

@@ -7,9 +7,12 @@ encodings are checked against pymavlink rather than against this project's own c
 
 from __future__ import annotations
 
+import csv
 import math
 import subprocess
 import sys
+import time
+import uuid
 
 import numpy as np
 import pytest
@@ -20,6 +23,7 @@ from sitl.autopilot import SimAutopilot, px4_custom_mode
 from sitl.lockstep import RunOptions, Simulation
 from sitl.scenario import loads, read_text
 from sitl.world import ScenarioError
+from tests.netutil import TINY, env, port_offset, procs_with
 
 ORIGIN = (47.397742, 8.545594, 488.0)
 DT_US = 10_000
@@ -180,11 +184,24 @@ def test_px4_refuses_offboard_unless_setpoints_stream_first():
     # And a stream slower than 2 Hz does not count
     c.run(3.0, setpoint=(0.0, 0.0, 0.0), hz=1.0)
     assert set_mode_px4(c, "OFFBOARD") == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
-    # When setpoints have streamed at 10 Hz for over a second, OFFBOARD is accepted
-    c.run(1.2, setpoint=(0.0, 0.0, 0.0), hz=10.0)
+    # When setpoints stream at 10 Hz, OFFBOARD is accepted
+    c.run(0.3, setpoint=(0.0, 0.0, 0.0), hz=10.0)
     assert set_mode_px4(c, "OFFBOARD") == mavlink.MAV_RESULT_ACCEPTED
     c.run(1.1, setpoint=(0.0, 0.0, 0.0), hz=10.0)
     assert c.last("HEARTBEAT").custom_mode == (6 << 16)
+
+
+def test_px4_offboard_warmup_needs_a_stream_that_long():
+    # Given a PX4 that wants a second of setpoints first (as PX4 main's docs describe)
+    c = Companion("px4", params={"OFFBOARD_WARMUP_S": 1.0})
+    c.command(ARM, 1)
+    c.command(TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN)
+    c.run(4.0)
+    # When setpoints have streamed for half a second, OFFBOARD is refused; after 1.2 s accepted
+    c.run(0.5, setpoint=(0.0, 0.0, 0.0), hz=10.0)
+    assert set_mode_px4(c, "OFFBOARD") == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    c.run(0.7, setpoint=(0.0, 0.0, 0.0), hz=10.0)
+    assert set_mode_px4(c, "OFFBOARD") == mavlink.MAV_RESULT_ACCEPTED
 
 
 def test_px4_offboard_velocity_moves_it_in_its_own_ned_frame_with_limits():
@@ -480,3 +497,57 @@ def test_cli_reports_a_malformed_autopilot_in_one_line(tmp_path):
                        capture_output=True, text=True, timeout=120)  # fmt: skip
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and "px5" in r.stderr
+
+
+def test_signed_vehicle_link_carries_the_autopilot_both_ways():
+    # Given 9R3I with PX4 autopilots and MAVLink signing on every link
+    sc = loads(_9r3i('autopilot = "px4"\nstart = "airborne"\nekf_offset_m = 0'), "x")
+    sim = Simulation(sc, RunOptions(duration_s=1.0, signing="correct horse battery staple"))
+    sim.run()
+    ap, node = sim.aps[0], sim.nodes[0]
+    # Then the autopilot verified the firmware's setpoints and the firmware the autopilot's telemetry
+    assert ap.setpoints >= 95 and ap.verifier.counters()["accepted"] >= 95
+    assert node.vverifier.counters()["accepted"] >= 30
+    assert ap.verifier.rejected == 0 and node.vverifier.rejected == 0
+    # And an unsigned command is rejected, not answered
+    n = len(ap.acks)
+    tx = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+    ap.receive(1_000_000, bytes(tx.command_long_encode(1, 1, ARM, 0, 0, 0, 0, 0, 0, 0, 0).pack(tx)))
+    assert len(ap.acks) == n and ap.verifier.counters()["unsigned"] == 1 and ap.armed
+
+
+TINY_PX4 = TINY + '\n[vehicle]\nautopilot = "px4"\nstart = "airborne"\nekf_offset_m = 0\n'
+
+
+def test_realtime_inprocess_swarm_flies_simulated_autopilots():
+    # Given the tiny scenario on PX4 autopilots in real time, firmware in this process
+    from sitl.realtime import RealtimeOptions, RealtimeSwarm
+
+    sc = loads(TINY_PX4, "tiny-px4")
+    swarm = RealtimeSwarm(sc, RunOptions(duration_s=2.0), RealtimeOptions(port_offset=port_offset(23100)))
+    res = swarm.run(2.0)
+    aps = [v.sim for v in swarm.vehicles]
+    # Then every autopilot was flown in OFFBOARD on the firmware's setpoints
+    assert all(ap is not None and ap.mode == "OFFBOARD" and ap.setpoints > 50 for ap in aps)
+    # And the ground station's truth is the autopilots' true positions, which moved
+    assert np.allclose(res.robot_xy[-1], [ap.xy for ap in aps], atol=0.1)
+    assert np.all(np.hypot(*(res.robot_xy[-1] - sc.robots).T) > 0.05)
+
+
+def test_realtime_processes_swarm_flies_simulated_autopilots_and_leaves_nothing(tmp_path):
+    # Given the tiny scenario on PX4 autopilots, every robot its own firmware process
+    p = tmp_path / "tiny-px4.toml"
+    p.write_text(TINY_PX4)
+    mark = uuid.uuid4().hex
+    off = port_offset(23200)
+    argv = [sys.executable, "-m", "sitl.cli", "sitl", str(p), "--realtime", "--processes", "--duration", "2",
+            "--port-offset", str(off), "--out", str(tmp_path / "out"), "--no-figures"]  # fmt: skip
+    r = subprocess.run(argv, env=env(mark), check=False, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    # Then the robots moved (truth from the autopilots) and nothing is left running
+    rows = list(csv.DictReader((tmp_path / "out" / "truth.csv").open()))
+    for rid in ("1", "2"):
+        track = [(float(r["x_m"]), float(r["y_m"])) for r in rows if r["kind"] == "robot" and r["id"] == rid]
+        assert len(track) > 10 and math.dist(track[0], track[-1]) > 0.05
+    time.sleep(0.2)
+    assert procs_with(mark) == []
