@@ -200,3 +200,71 @@ def test_without_the_sdk_the_run_works_and_says_how_to_get_it(tmp_path, monkeypa
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "pip install" in err[0] and "foxglove-sdk" in err[0]
     assert (tmp_path / "summary.json").exists() and not (tmp_path / "run.mcap").exists()
+
+
+def test_gcs_records_the_robots_it_hears_by_sysid(tmp_path):
+    # Given `swarmcov gcs`'s loop on a loopback port, recording run.mcap
+    import socket
+    import threading
+    import time
+
+    from groundstation.live import run_gcs
+    from groundstation.mcap import open_channels
+    from groundstation.station import Mission
+    from protocol.codec import endpoint
+    from tests.netutil import port_offset
+
+    port = 14550 + port_offset(21600)
+    sc = load("9r3i")
+    out = tmp_path / "gcs"
+    out.mkdir()
+    sink = open_channels(sc.domain, out / "run.mcap")
+    done: dict = {}
+    g = threading.Thread(target=lambda: done.update(run_gcs(
+        f"udpin:127.0.0.1:{port}", out, Mission(sc.domain), duration_s=1.5, figures=False, sink=sink)))  # fmt: skip
+    g.start()
+    # When robots 3 and 7 (only) report their positions in COVERAGE_STATE at 20 Hz
+    where = {3: (-1.0, 0.5), 7: (1.25, -0.75)}
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sent: list[bytes] = []
+        eps = {i: endpoint(i, 1, sent.append) for i in where}
+        t_end = time.monotonic() + 1.3
+        while time.monotonic() < t_end:
+            for i, (x, y) in where.items():
+                eps[i].coverage_state_send(0, x, y, x, y, 1.0, 0.01, 0.0, 0.0, 0.0, 0.0, 0, 0, 1, 4,
+                                           mavlink.COVERAGE_STATE_FLAGS_VALID)  # fmt: skip
+            for d in sent:
+                s.sendto(d, ("127.0.0.1", port))
+            sent.clear()
+            time.sleep(0.05)
+    finally:
+        s.close()
+        g.join(30)
+    assert not g.is_alive() and done
+    # Then its scenes hold robot/3 and robot/7, at the positions they reported
+    scenes = [m for _, _, m in _messages(out / "run.mcap", ["/scene"])]
+    assert len(scenes) >= 5
+    last = {e.id: e for e in scenes[-1].entities}
+    assert {k for k in last if k.startswith("robot/")} == {"robot/3", "robot/7"}
+    for i, (x, y) in where.items():
+        p = last[f"robot/{i}"].spheres[0].pose.position
+        assert (p.x, p.y) == pytest.approx((x, y))
+    states = [m for _, _, m in _messages(out / "run.mcap", ["/robot/coverage_state"])]
+    assert {m["sysid"] for m in states} == {3, 7}
+
+
+def test_sitl_realtime_writes_run_mcap_beside_its_tlog(tmp_path):
+    from sitl.cli import main
+    from tests.netutil import TINY, port_offset
+
+    scen = tmp_path / "tiny.toml"
+    scen.write_text(TINY)
+    out = tmp_path / "rt"
+    rc = main(["sitl", str(scen), "--realtime", "--duration", "1", "--out", str(out), "--no-figures",
+               "--port-offset", str(port_offset(21700))])  # fmt: skip
+    assert rc == 0
+    cov = _csv(out / "coverage.csv")
+    scenes = list(_messages(out / "run.mcap", ["/scene"]))
+    assert len(scenes) == len(cov) == 11
+    assert [ns for _, ns, _ in scenes] == [round(float(r["t_s"]) * 1e9) for r in cov]
