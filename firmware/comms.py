@@ -22,6 +22,7 @@ from numba import njit
 from protocol import mavlink_swarmcov as mavlink
 
 from . import control as C
+from .neighbours import NBR_INVALID, NC_EVICTED, NC_PRESUMED_DEAD, nbr_heard_position, nbr_slot
 
 # Counter slots of the ``counts`` array.
 RX_OK = 0  # valid frames
@@ -29,19 +30,24 @@ RX_BAD = 1  # bad CRC, unknown incompatibility flag
 RX_UNKNOWN = 2  # message id outside the dialect (cannot be checked)
 RX_SKIPPED = 3  # valid header, message of no use to this node
 RX_REJECTED = 4  # values non-finite or out of domain
-RX_DROPPED = 5  # neighbour table full
+RX_DROPPED = 5  # neighbour table full of nearer live neighbours: newcomer refused
 RX_PENDING_LOST = 6  # more Python-handled frames in one datagram than ``pending`` holds
-RX_COUNTS = 8
+RX_EVICTED = NC_EVICTED  # 7: table full, a farther or presumed-dead neighbour made room
+RX_PRESUMED_DEAD = NC_PRESUMED_DEAD  # 8: neighbours the failure detector presumed dead
+RX_COUNTS = 10
 
 # Actions of the ``want`` table, indexed by message id.
 WANT_SKIP = 0
 WANT_POSITION = 1
 WANT_CENTROID = 2
 WANT_PYTHON = 3
+WANT_FLAGS = 4  # COVERAGE_STATE for its validity flags only (laws that need no centroid)
 
 MAX_MSGID = 1 << 16  # every id of this dialect is below this
 _STX = 0xFD
 _LIMIT = np.float32(1.0e5)
+_VLIMIT = np.float32(1.0e3)  # m/s: a reported velocity beyond this is not used
+_ZERO = np.float32(0.0)
 
 
 def _offsets(cls: type) -> dict[str, int]:
@@ -63,9 +69,13 @@ _LPN = mavlink.MAVLink_local_position_ned_message
 _COV = mavlink.MAVLink_coverage_state_message
 LPN_X = _offsets(_LPN)["x"]  # north
 LPN_Y = _offsets(_LPN)["y"]  # east
+LPN_VX = _offsets(_LPN)["vx"]  # north
+LPN_VY = _offsets(_LPN)["vy"]  # east
 LPN_SIZE = _LPN.unpacker.size
 COV_CX = _offsets(_COV)["centroid_x"]
 COV_CY = _offsets(_COV)["centroid_y"]
+COV_FLAGS = _offsets(_COV)["flags"]
+_FLAG_NO_POSITION = mavlink.COVERAGE_STATE_FLAGS_NO_POSITION
 COV_SIZE = _COV.unpacker.size
 
 
@@ -79,11 +89,11 @@ def crc_extra_table() -> np.ndarray:
 
 
 def want_table(centroids: bool, python_ids: tuple[int, ...]) -> np.ndarray:
-    """What the node does with each message id."""
+    """What the node does with each message id. COVERAGE_STATE is always read: its flags
+    say when a neighbour has no valid position; its centroid only SCAT uses."""
     t = np.zeros(MAX_MSGID, dtype=np.int8)
     t[_LPN.id] = WANT_POSITION
-    if centroids:
-        t[_COV.id] = WANT_CENTROID
+    t[_COV.id] = WANT_CENTROID if centroids else WANT_FLAGS
     for mid in python_ids:
         t[mid] = WANT_PYTHON
     return t
@@ -115,13 +125,15 @@ def _f32_at(buf, off, u32, f32):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def rx_datagram(buf, own_sysid, t_us, extra, want, slot, nbr_id, nbr_f, nbr_t, nbr_count,
-                counts, pending, pay, u32, f32):  # pragma: no cover - compiled  # fmt: skip
+                counts, pending, pay, u32, f32, z, fd):  # pragma: no cover - compiled  # fmt: skip
     """Process every frame in ``buf`` (one datagram). Returns the number of frames put
-    in ``pending`` (rows: start offset, length) for the node to handle in Python."""
+    in ``pending`` (rows: start offset, length) for the node to handle in Python.
+
+    ``z``: own position (the table keeps the nearest neighbours); ``fd``: the failure
+    detector's configuration (firmware.neighbours.FD_*)."""
     n = len(buf)
     n_pend = 0
     i = 0
-    cap = nbr_id.shape[0]
     while i < n:
         if buf[i] != _STX:
             i += 1
@@ -182,32 +194,36 @@ def rx_datagram(buf, own_sysid, t_us, extra, want, slot, nbr_id, nbr_f, nbr_t, n
         size = LPN_SIZE if act == WANT_POSITION else COV_SIZE
         for k in range(size):
             pay[k] = buf[i + 10 + k] if k < plen else 0
-        if act == WANT_POSITION:
-            a = _f32_at(pay, LPN_Y, u32, f32)  # plane x = east
-            b = _f32_at(pay, LPN_X, u32, f32)  # plane y = north
-        else:
+        i += flen
+        if act != WANT_POSITION:
+            s = slot[sysid]
+            if s < 0:
+                continue  # a table entry starts from a position, never from a centroid alone
+            if pay[COV_FLAGS] & _FLAG_NO_POSITION:
+                nbr_t[s, C.NBRT_STATE] = NBR_INVALID  # it says it has no position: ignore it
+                continue
+            if act == WANT_FLAGS:
+                continue
             a = _f32_at(pay, COV_CX, u32, f32)
             b = _f32_at(pay, COV_CY, u32, f32)
-        i += flen
+            if -_LIMIT < a < _LIMIT and -_LIMIT < b < _LIMIT:  # a NaN centroid: no valid cell, keep the last
+                nbr_f[s, C.NBR_CX] = a
+                nbr_f[s, C.NBR_CY] = b
+                nbr_t[s, C.NBRT_CEN] = t_us
+            continue
+        a = _f32_at(pay, LPN_Y, u32, f32)  # plane x = east
+        b = _f32_at(pay, LPN_X, u32, f32)  # plane y = north
         if not (-_LIMIT < a < _LIMIT and -_LIMIT < b < _LIMIT):  # False for NaN
-            if act == WANT_POSITION:
-                counts[RX_REJECTED] += 1
-            continue  # a NaN centroid means "no valid cell": keep the last one
-        s = slot[sysid]
+            counts[RX_REJECTED] += 1
+            continue
+        va = _f32_at(pay, LPN_VY, u32, f32)
+        vb = _f32_at(pay, LPN_VX, u32, f32)
+        if not (-_VLIMIT < va < _VLIMIT and -_VLIMIT < vb < _VLIMIT):
+            va = _ZERO  # no usable velocity: a late neighbour is held where it was heard
+            vb = _ZERO
+        s = nbr_slot(sysid, a, b, z[0], z[1], slot, nbr_id, nbr_f, nbr_t, nbr_count, counts)
         if s < 0:
-            s = nbr_count[0]
-            if s >= cap:
-                counts[RX_DROPPED] += 1
-                continue
-            nbr_count[0] = s + 1
-            slot[sysid] = s
-            nbr_id[s] = sysid
-        if act == WANT_POSITION:
-            nbr_f[s, C.NBR_X] = a
-            nbr_f[s, C.NBR_Y] = b
-            nbr_t[s, C.NBRT_POS] = t_us
-        else:
-            nbr_f[s, C.NBR_CX] = a
-            nbr_f[s, C.NBR_CY] = b
-            nbr_t[s, C.NBRT_CEN] = t_us
+            counts[RX_DROPPED] += 1
+            continue
+        nbr_heard_position(s, t_us, a, b, va, vb, nbr_f, nbr_t, fd)
     return n_pend

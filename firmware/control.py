@@ -87,10 +87,21 @@ NBR_X = 0
 NBR_Y = 1
 NBR_CX = 2  # neighbour's reported centroid (SCAT needs it)
 NBR_CY = 3
-NBR_COLS = 4
+# (NBR_X, NBR_Y) is the position the law uses: the heard one, or extrapolated while the
+# neighbour is late (firmware/neighbours.py); the rest is the table's own bookkeeping.
+NBR_HX = 4  # last heard position, plane
+NBR_HY = 5
+NBR_VX = 6  # last heard velocity, plane, m/s
+NBR_VY = 7
+NBR_FD_MEAN = 8  # failure detector: mean inter-arrival gap, s
+NBR_FD_PEAK = 9  # ... decaying peak gap, s
+NBR_FD_N = 10  # ... gaps in the mean (up to 16)
+NBR_FD_BOOT = 11  # ... gaps heard (up to NBR_FD_BOOT)
+NBR_COLS = 12
 NBRT_POS = 0  # time the position was heard, us
 NBRT_CEN = 1  # time the centroid was heard, us
-NBRT_COLS = 2
+NBRT_STATE = 2  # firmware.neighbours.NBR_ALIVE / _LATE / _DEAD / _INVALID
+NBRT_COLS = 3
 
 _ZERO = F32(0.0)
 _F32_MAX = F32(3.4e38)
@@ -120,7 +131,9 @@ def control_step(
         return FLAG_NO_POSITION
     n_used = 0
     for j in range(n_nbr):
-        fresh = t_now_us - nbr_t[j, NBRT_POS] <= timeout_us
+        # ``use`` comes from the failure detector (firmware.neighbours.nbr_assess);
+        # timeout_us is the hard bound on silence (NBR_TIMEOUT_MS) whatever it says.
+        fresh = use[j] and t_now_us - nbr_t[j, NBRT_POS] <= timeout_us
         use[j] = fresh
         if fresh:
             n_used += 1

@@ -53,6 +53,19 @@ from .comms import (
     want_table,
 )
 from .geometry import cell_capacity
+from .neighbours import (
+    FD_BOOT,
+    FD_EXTRAP_S,
+    FD_K,
+    FD_MAX_S,
+    FD_MEM_S,
+    FD_MIN_S,
+    FD_SIZE,
+    NBR_INVALID,
+    nbr_assess,
+    nbr_heard_position,
+    nbr_slot,
+)
 from .params import (
     ENC_AUTO,
     ENC_CAST,
@@ -128,6 +141,9 @@ _LPN_X = wire_index(mavlink.MAVLink_local_position_ned_message, "x")  # north
 _LPN_Y = wire_index(mavlink.MAVLink_local_position_ned_message, "y")  # east
 _COV_CX = wire_index(mavlink.MAVLink_coverage_state_message, "centroid_x")
 _COV_CY = wire_index(mavlink.MAVLink_coverage_state_message, "centroid_y")
+_COV_FLAGS = wire_index(mavlink.MAVLink_coverage_state_message, "flags")
+_LPN_VX = wire_index(mavlink.MAVLink_local_position_ned_message, "vx")  # north
+_LPN_VY = wire_index(mavlink.MAVLink_local_position_ned_message, "vy")  # east
 
 _PARAM_IDS = (_PSET, _PREAD, _PLIST, _CMDL, _CMDI, _RDS)  # handled in Python: PARAM, commands, streams
 _CRC_EXTRA = crc_extra_table()
@@ -280,6 +296,7 @@ class FirmwareNode:
         self.nbr_t = np.full((cap, C.NBRT_COLS), -(2**62), dtype=np.int64)
         self.nbr_count = np.zeros(1, dtype=np.int64)  # slots in use
         self._slot = np.full(256, -1, dtype=np.int16)
+        self.fd = np.zeros(FD_SIZE, dtype=F32)  # failure detector configuration (firmware/neighbours.py)
 
         # Sensor buffers.
         self.z = np.zeros(2, dtype=F32)
@@ -478,6 +495,13 @@ class FirmwareNode:
         if getattr(self, "verifier", None) is not None:
             self.reader.set_wanted(self._signed_ids())
         self.timeout_us = p.get("NBR_TIMEOUT_MS") * 1000
+        fd = self.fd
+        fd[FD_K] = p.get("NBR_FD_K")
+        fd[FD_MIN_S] = p.get("NBR_FD_MIN_MS") * 1e-3
+        fd[FD_MAX_S] = p.get("NBR_TIMEOUT_MS") * 1e-3
+        fd[FD_MEM_S] = p.get("NBR_FD_MEM_S")
+        fd[FD_EXTRAP_S] = p.get("NBR_EXTRAP_MS") * 1e-3
+        fd[FD_BOOT] = p.get("NBR_FD_BOOT")
         self._params_seen = p.version
 
     # --------------------------------------------------------- vehicle side
@@ -542,6 +566,7 @@ class FirmwareNode:
         n_pend = rx_datagram(
             data, self.sysid, t_us, _CRC_EXTRA, self._want, self._slot, self.nbr_id, self.nbr_f,
             self.nbr_t, self.nbr_count, self.rx_counts, self._pending, self._pay, self._u32, self._f32,
+            self.z, self.fd,
         )  # fmt: skip
         for k in range(n_pend):
             start, length = self._pending[k]
@@ -551,7 +576,7 @@ class FirmwareNode:
 
     def _signed_ids(self) -> tuple[int, ...]:
         """What the signed receive path verifies and uses (the compiled path's want table)."""
-        return (_LPN, _COV, *_PARAM_IDS) if self.mode == C.MODE_SCAT else (_LPN, *_PARAM_IDS)
+        return (_LPN, _COV, *_PARAM_IDS)  # COVERAGE_STATE: centroids (SCAT) and validity flags
 
     def _radio_in_signed(self, t_us: int, data: bytes) -> None:
         """radio_in with signing: every frame verified in Python before it is used."""
@@ -565,10 +590,10 @@ class FirmwareNode:
             mid = fr.msgid
             if mid == _LPN:
                 if fr.sysid != own:
-                    self._heard_position(t_us, fr.sysid, f[_LPN_Y], f[_LPN_X])  # NED -> plane
+                    self._heard_position(t_us, fr.sysid, f[_LPN_Y], f[_LPN_X], f[_LPN_VY], f[_LPN_VX])  # NED -> plane
             elif mid == _COV:
                 if fr.sysid != own:
-                    self._heard_centroid(t_us, fr.sysid, f[_COV_CX], f[_COV_CY])
+                    self._heard_centroid(t_us, fr.sysid, f[_COV_CX], f[_COV_CY], f[_COV_FLAGS])
             else:
                 self._param_message(mid, f, fr.sysid, fr.compid, t_us)
         rx = self.rx_counts
@@ -581,40 +606,35 @@ class FirmwareNode:
     def n_nbr(self) -> int:
         return int(self.nbr_count[0])
 
-    def _slot_for(self, sysid: int) -> int:
-        s = int(self._slot[sysid])
-        if s >= 0:
-            return s
-        s = self.n_nbr
-        if s >= self.capacity:
-            self.rx_counts[RX_DROPPED] += 1
-            return -1
-        self.nbr_count[0] = s + 1
-        self._slot[sysid] = s
-        self.nbr_id[s] = sysid
-        return s
-
-    # The table updates the comms task makes, for tools and tests that inject neighbours directly.
-    def _heard_position(self, t_us: int, sysid: int, x: float, y: float) -> None:
+    # The table updates the comms task makes (the same compiled kernels), for the signed
+    # receive path and for tools and tests that inject neighbours directly.
+    def _heard_position(self, t_us: int, sysid: int, x: float, y: float, vx: float = 0.0, vy: float = 0.0) -> None:
         if not (-_POS_LIMIT_M < x < _POS_LIMIT_M and -_POS_LIMIT_M < y < _POS_LIMIT_M) or sysid in (0, 255):
             self.rx_counts[RX_REJECTED] += 1
             return
-        s = self._slot_for(sysid)
-        if s >= 0:
-            self.nbr_f[s, C.NBR_X] = x
-            self.nbr_f[s, C.NBR_Y] = y
-            self.nbr_t[s, C.NBRT_POS] = t_us
+        if not (-1e3 < vx < 1e3 and -1e3 < vy < 1e3):
+            vx = vy = 0.0
+        s = nbr_slot(sysid, F32(x), F32(y), self.z[0], self.z[1], self._slot, self.nbr_id, self.nbr_f, self.nbr_t,
+                     self.nbr_count, self.rx_counts)  # fmt: skip
+        if s < 0:
+            self.rx_counts[RX_DROPPED] += 1
+            return
+        nbr_heard_position(s, t_us, F32(x), F32(y), F32(vx), F32(vy), self.nbr_f, self.nbr_t, self.fd)
 
-    def _heard_centroid(self, t_us: int, sysid: int, x: float, y: float) -> None:
+    def _heard_centroid(self, t_us: int, sysid: int, x: float, y: float, flags: int = 0) -> None:
         if sysid in (0, 255):
+            return
+        s = int(self._slot[sysid])
+        if s < 0:
+            return  # a table entry starts from a position, never from a centroid alone
+        if flags & C.FLAG_NO_POSITION:
+            self.nbr_t[s, C.NBRT_STATE] = NBR_INVALID
             return
         if not (-_POS_LIMIT_M < x < _POS_LIMIT_M and -_POS_LIMIT_M < y < _POS_LIMIT_M):
             return  # NaN centroid: the neighbour has no valid cell; keep the last one
-        s = self._slot_for(sysid)
-        if s >= 0:
-            self.nbr_f[s, C.NBR_CX] = x
-            self.nbr_f[s, C.NBR_CY] = y
-            self.nbr_t[s, C.NBRT_CEN] = t_us
+        self.nbr_f[s, C.NBR_CX] = x
+        self.nbr_f[s, C.NBR_CY] = y
+        self.nbr_t[s, C.NBRT_CEN] = t_us
 
     # --------------------------------------------------------------- params
     def _param_message(self, mid: int, f: tuple, src_sys: int = 0, src_comp: int = 0, t_us: int = 0) -> None:
@@ -857,8 +877,13 @@ class FirmwareNode:
             task.run(t_us)
         self.ticks = k + 1
 
+    def _pos_ok(self, t_us: int) -> bool:
+        """A valid own position: one fix at least, none older than _POS_TIMEOUT_US."""
+        return t_us - self._z_t_us <= _POS_TIMEOUT_US
+
     def _task_control(self, t_us: int) -> None:
-        pos_ok = t_us - self._z_t_us <= _POS_TIMEOUT_US
+        pos_ok = self._pos_ok(t_us)
+        nbr_assess(t_us, self.nbr_f, self.nbr_t, self.nbr_count, self.fd, self.use, self.rx_counts)
         self.flags = C.control_step(
             self.mode, self.sysid, self.z, pos_ok, t_us, self.timeout_us,
             self.nbr_id, self.nbr_f, self.nbr_t, self.nbr_count,
@@ -870,6 +895,8 @@ class FirmwareNode:
             self._guard_flag_until = self.ticks + self.base_hz
         elif self.ticks < self._guard_flag_until:
             self.flags |= C.FLAG_GUARD_RESET  # reported for a second after a reset
+        if self.nbr_count[0] >= self.capacity:
+            self.flags |= C.FLAG_TABLE_FULL
 
     def _task_setpoint(self, t_us: int) -> None:
         """Stream the velocity command to the autopilot (plane -> NED: vx = north, vy = east)."""
@@ -883,11 +910,15 @@ class FirmwareNode:
         return ((t_us - self.boot_us) // 1000) & 0xFFFFFFFF
 
     def _task_position(self, t_us: int) -> None:
+        if not self._pos_ok(t_us):
+            return  # no position before the first fix or while the estimate is invalid
         x, y = self.z.tolist()
         vx, vy = self.setpoint.tolist()
         self._tx_lpn.send(self._boot_ms(t_us), y, x, 0.0, vy, vx, 0.0)  # plane -> NED
 
     def _task_global_position(self, t_us: int) -> None:
+        if not self._pos_ok(t_us):
+            return
         x, y = self.z.tolist()
         vx, vy = self.setpoint.tolist()
         lat, lon, alt = plane_to_geodetic(x, y, self.mission.origin)

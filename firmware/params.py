@@ -54,7 +54,8 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("RAFC_D_F", REAL, 10.0, 0.01, 1.0e4, "", "Projection radius of theta_F (eq. (28))"),
     ParamDef("RAFC_D_G", REAL, 10.0, 0.01, 1.0e4, "", "Projection radius of theta_G (eq. (29))"),
     ParamDef("NBR_CAPACITY", INT, 64, 1, 250, "", "Neighbour table capacity", True),
-    ParamDef("NBR_TIMEOUT_MS", INT, 500, 10, 60000, "ms", "A neighbour unheard this long leaves the cell"),
+    ParamDef("NBR_TIMEOUT_MS", INT, 5000, 10, 60000, "ms",
+             "Longest silence before a neighbour is presumed dead (failure detector's upper bound)"),
     ParamDef("COM_POS_HZ", INT, 20, 1, 1000, "Hz", "LOCAL_POSITION_NED broadcast rate", True),
     ParamDef("COM_GPOS_HZ", INT, 5, 1, 1000, "Hz", "GLOBAL_POSITION_INT rate", True),
     ParamDef("COM_COV_HZ", INT, 10, 1, 1000, "Hz", "COVERAGE_STATE telemetry rate", True),
@@ -62,6 +63,12 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("DET_MAX", INT, 8, 1, 64, "", "Intruder detections kept per step", True),
     ParamDef("COM_PARAM_ENC", INT, 0, 0, 2, "",
              "Integer parameter encoding: 0 auto (from the autopilot's heartbeat), 1 bytewise, 2 C-cast", True),
+    # Failure detector of the neighbour table (firmware/neighbours.py, docs/survival.md).
+    ParamDef("NBR_FD_K", REAL, 4.0, 1.0, 100.0, "", "Dead after K x max(peak, mean) inter-arrival gap of silence"),
+    ParamDef("NBR_FD_MIN_MS", INT, 250, 10, 60000, "ms", "Lower bound of the failure detector's silence bound"),
+    ParamDef("NBR_FD_MEM_S", REAL, 30.0, 0.1, 3600.0, "s", "Time constant over which the peak gap is forgotten"),
+    ParamDef("NBR_FD_BOOT", INT, 8, 1, 1000, "", "Gaps heard before a neighbour's history is trusted"),
+    ParamDef("NBR_EXTRAP_MS", INT, 500, 0, 10000, "ms", "Longest extrapolation of a late neighbour from its velocity"),
 )
 
 # PARAM_VALUE / PARAM_SET carry every value in one float field. An integer goes in it one of

@@ -65,15 +65,16 @@ def test_compiled_rx_builds_the_table_the_python_reader_would(damage):
     for fr in ref.feed(data):
         if fr.msgid == LPN.id:
             pos[fr.sysid] = (fr.fields[iy], fr.fields[ix])
-        elif fr.fields is not None:
+        elif fr.fields is not None and fr.sysid in pos:  # a centroid counts once the sender has a slot
             cen[fr.sysid] = fr.fields[cx]
-    assert n.n_nbr == len(set(pos) | set(cen))
+    assert n.n_nbr == len(pos)  # an entry starts from a position, never from a centroid alone
     for s, (x, y) in pos.items():
         slot = n._slot[s]
         assert n.nbr_f[slot, NBR_X] == np.float32(x) and n.nbr_f[slot, NBR_Y] == np.float32(y)
         assert n.nbr_t[slot, NBRT_POS] == 1000
     for s, c in cen.items():
-        assert n.nbr_f[n._slot[s], NBR_CX] == np.float32(c)
+        if s in pos:
+            assert n.nbr_f[n._slot[s], NBR_CX] == np.float32(c)
     if damage:
         assert n.rx_counts[comms.RX_BAD] > 0
     else:

@@ -101,6 +101,7 @@ def test_global_position_of_a_nan_setpoint_does_not_raise():
     # Given a node whose setpoint is NaN when the telemetry task runs
     sent: list[bytes] = []
     node = _node(C.MODE_LLOYD, {}, sent.append)
+    node.set_position(0, 1.0, 1.0)
     node.out[C.OUT_UX] = np.nan
     # Then GLOBAL_POSITION_INT is still sent, with a zero velocity field
     node._task_global_position(0)

@@ -134,7 +134,7 @@ def test_read_by_index_ignores_the_name(gcs):
     gcs.mav.param_request_read_send(1, 1, b"CTL_VMAX", i)
     n.radio_in(0, gcs.frame())
     (m,) = of(gcs.parse(sent), "PARAM_VALUE")
-    assert (m.param_id, m.param_index, int_of(m)) == ("NBR_TIMEOUT_MS", i, 500)
+    assert (m.param_id, m.param_index, int_of(m)) == ("NBR_TIMEOUT_MS", i, 5000)
 
 
 @pytest.mark.parametrize("name, index", [(b"NO_SUCH_PARAM", -1), (b"", N), (b"", 1000)])
@@ -271,7 +271,7 @@ def _refused(gcs: Gcs, n: FirmwareNode, sent: list[bytes], name: bytes, wire: fl
     (b"CTL_MODE", 1.5, common.MAV_PARAM_TYPE_REAL32, common.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE, 0),
     (b"CTL_MODE", bytewise(7), common.MAV_PARAM_TYPE_INT32, common.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE, 0),
     # C-cast encoding of 700 read bytewise is 1143930880: out of range, refused
-    (b"NBR_TIMEOUT_MS", 700.0, common.MAV_PARAM_TYPE_INT32, common.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE, 500),
+    (b"NBR_TIMEOUT_MS", 700.0, common.MAV_PARAM_TYPE_INT32, common.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE, 5000),
     # Remark 1: r <= 2 rho^2 (rho = 0.1: r <= 0.02)
     (b"RAFC_R", 0.5, common.MAV_PARAM_TYPE_REAL32, common.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE, 0.015),
     # boot-only: sizes buffers or the schedule

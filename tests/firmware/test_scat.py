@@ -92,7 +92,7 @@ def robot_view(i: int, pos: np.ndarray, intr: np.ndarray, cen: np.ndarray, k: fl
     nbr_t = np.zeros((cap, C.NBRT_COLS), dtype=np.int64)
     nbr_id = np.zeros(cap, dtype=np.int32)
     for s, j in enumerate(others):
-        nbr_f[s] = (pos[j, 0], pos[j, 1], cen[j, 0], cen[j, 1])
+        nbr_f[s, :4] = (pos[j, 0], pos[j, 1], cen[j, 0], cen[j, 1])
         nbr_id[s] = j + 1
     use = np.ones(cap, dtype=np.bool_)
     vcap = cell_capacity(len(SQUARE), cap)
@@ -148,7 +148,7 @@ def paper_R(v: View, transpose: bool = True) -> np.ndarray:
         if j < 0:
             continue
         zj = v.nbr_f[j, :2].astype(float)
-        cj = v.nbr_f[j, 2:].astype(float)
+        cj = v.nbr_f[j, 2:4].astype(float)
         a, b = v.cell[k].astype(float), v.cell[(k + 1) % v.n].astype(float)
         q = a + t[:, None] * (b - a)
         phi = BASE + A * np.exp(-((q[:, None, :] - p[None]) ** 2).sum(-1) / (2 * SIGMA**2)).sum(1)

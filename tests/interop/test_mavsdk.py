@@ -160,7 +160,7 @@ def test_reads_and_sets_int_and_float_parameters(live):
     p2, _ = c.plugins(2)
     p3, _ = c.plugins(3)
     assert p2.get_param_int("CTL_MODE") == 0  # lloyd: INT32 read bytewise
-    assert p2.get_param_int("NBR_TIMEOUT_MS") == 500
+    assert p2.get_param_int("NBR_TIMEOUT_MS") == 5000
     assert p2.get_param_float("CTL_LLOYD_K") == pytest.approx(1.0)
     p2.set_param_float("CTL_LLOYD_K", 1.5)
     p2.set_param_int("NBR_TIMEOUT_MS", 750)
