@@ -450,11 +450,11 @@ def test_com_param_enc_forces_c_cast_whatever_the_heartbeat_says():
     gcs.mav.param_request_read_send(1, 1, b"NBR_TIMEOUT_MS", -1)
     n.radio_in(0, gcs.frame())
     (m,) = of(gcs.parse(sent), "PARAM_VALUE")
-    assert m.param_value == 500.0 and _mavproxy(common.MAV_AUTOPILOT_GENERIC, m.param_value) == 500
+    assert m.param_value == 5000.0 and _mavproxy(common.MAV_AUTOPILOT_GENERIC, m.param_value) == 5000
     assert n.capabilities & common.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
     # and a generic autopilot with the default is bytewise, as MAVSDK and QGroundControl read it
     n2, sent2 = make()
     gcs.mav.param_request_read_send(1, 1, b"NBR_TIMEOUT_MS", -1)
     n2.radio_in(0, gcs.frame())
     (m2,) = of(gcs.parse(sent2), "PARAM_VALUE")
-    assert _mavsdk(common.MAV_AUTOPILOT_GENERIC, m2.param_value) == 500
+    assert _mavsdk(common.MAV_AUTOPILOT_GENERIC, m2.param_value) == 5000
