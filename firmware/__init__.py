@@ -2,31 +2,93 @@
 
 Compiled kernels are cached (numba ``cache=True``), but numba keys a cache entry
 on the calling function's own file only: a control step compiled against an old
-version of a law in another file would be reused. The cache therefore lives in a
-directory named after a hash of every firmware source file and of the generated
-dialect module, so any change to the firmware or the dialect starts a clean cache.
-Set ``NUMBA_CACHE_DIR`` to choose the place yourself.
+version of a law in another file would be reused, and so would a receive task whose
+field offsets (module-level constants, frozen into the machine code) came from an
+older generated dialect. The cache therefore lives in a directory named after a hash
+of everything that can be compiled in: every firmware source file, every ``protocol``
+module the firmware imports (directly or through other protocol modules: the
+generated dialect among them), and the numba, numpy and Python versions. Any change
+to one of them starts a clean cache. Set ``NUMBA_CACHE_DIR`` to choose the place
+yourself.
 """
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import os
 import pathlib
+import sys
 
 import numba
+import numpy
 
 _HERE = pathlib.Path(__file__).resolve().parent
+_PROTOCOL = _HERE.parent / "protocol"
 
 
-def _source_hash() -> str:
-    h = hashlib.sha256(numba.__version__.encode())
-    # The comms kernel compiles the generated dialect's field offsets in as constants.
-    for p in [*sorted(_HERE.glob("*.py")), _HERE.parent / "protocol" / "mavlink_swarmcov.py"]:
-        h.update(p.name.encode())
+def _protocol_imports(path: pathlib.Path) -> set[str]:
+    """Names of the ``protocol`` modules a source file imports (``protocol.codec`` -> codec)."""
+    try:
+        tree = ast.parse(path.read_bytes(), filename=str(path))
+    except SyntaxError:
+        return set()  # the import will fail loudly on its own
+    in_protocol = path.parent.name == "protocol"
+    out: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                parts = a.name.split(".")
+                if parts[0] == "protocol" and len(parts) > 1:
+                    out.add(parts[1])
+        elif isinstance(node, ast.ImportFrom):
+            mod = node.module or ""
+            parts = mod.split(".") if mod else []
+            if node.level == 0 and parts[:1] == ["protocol"]:
+                if len(parts) > 1:
+                    out.add(parts[1])
+                else:  # from protocol import mavlink_swarmcov
+                    out.update(a.name for a in node.names)
+            elif node.level == 1 and in_protocol:  # from .codec import ... inside protocol/
+                out.add(parts[0] if parts else "")
+                if not parts:
+                    out.update(a.name for a in node.names)
+    out.discard("")
+    return out
+
+
+def compiled_inputs(
+    firmware_dir: pathlib.Path = _HERE, protocol_dir: pathlib.Path = _PROTOCOL
+) -> list[pathlib.Path]:
+    """The source files whose contents can end up in a compiled firmware kernel, sorted:
+    the firmware's own files and the protocol modules reachable from their imports."""
+    files = sorted(firmware_dir.glob("*.py"))
+    todo = list(files)
+    seen: set[str] = set()
+    extra: list[pathlib.Path] = []
+    while todo:
+        for name in sorted(_protocol_imports(todo.pop())):
+            p = protocol_dir / f"{name}.py"
+            if name not in seen and p.is_file():
+                seen.add(name)
+                extra.append(p)
+                todo.append(p)
+    return files + sorted(extra)
+
+
+def cache_key(firmware_dir: pathlib.Path = _HERE, protocol_dir: pathlib.Path = _PROTOCOL) -> str:
+    """16 hex digits over every compiled-in source (:func:`compiled_inputs`) and the versions
+    of numba, numpy and Python."""
+    h = hashlib.sha256()
+    for v in (numba.__version__, numpy.__version__, sys.version):
+        h.update(v.encode())
+        h.update(b"\0")
+    for p in compiled_inputs(firmware_dir, protocol_dir):
+        h.update(f"{p.parent.name}/{p.name}".encode())
+        h.update(b"\0")
         h.update(p.read_bytes())
     return h.hexdigest()[:16]
 
 
 if not os.environ.get("NUMBA_CACHE_DIR"):
-    numba.config.CACHE_DIR = str(_HERE / "__pycache__" / f"numba-{_source_hash()}")
+    numba.config.CACHE_DIR = str(_HERE / "__pycache__" / f"numba-{cache_key()}")
