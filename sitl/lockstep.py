@@ -17,7 +17,6 @@ pure function of (scenario, controller, seed, options).
 
 from __future__ import annotations
 
-import heapq
 import math
 import pathlib
 import time
@@ -33,16 +32,16 @@ from firmware.params import ParamError, ParamTable
 from firmware.record import RecordingNode
 from groundstation.station import GroundStation
 from groundstation.station import Mission as GcsMission
-from protocol.link import LinkModel, PerfectLink
-from protocol.netem import NetemConfig, NetemLink, PartitionSchedule
+from protocol.link import LinkModel
 from protocol.signing import AUTOPILOT_LINK_ID, GCS_LINK_ID, SigningConfig, SigningError
 
 from .autopilot import SimAutopilot
-from .links import sysid_of
+from .network import GCS, RadioNetwork, RadioSerializer, build_network
 from .scenario import Scenario
 from .world import ScenarioError
 
-GCS = -1  # network address of the ground station
+__all__ = ["GCS", "RadioNetwork", "RadioSerializer", "RunOptions", "RunResult", "Simulation", "World",
+           "build_network"]  # fmt: skip
 
 
 @dataclass
@@ -70,163 +69,6 @@ class RunOptions:
 
 def _discard(data: bytes) -> None:
     """A vehicle link nobody listens to (lockstep moves the vehicle from ``setpoint``)."""
-
-
-class RadioSerializer:
-    """A sending radio's transmit queue: each frame is on the air once, for all its receivers.
-
-    netem's rate stage (``rate_bps``, ``limit_frames``) belongs to one directed link.
-    A broadcast radio serialises a frame once, whoever hears it, so with a shared
-    radio the network runs the rate stage here, once per transmitted frame, and the
-    per-receiver links (rate removed) see the frame when its last bit is on the air.
-    A frame tail-dropped here reaches nobody. This is a rate-only
-    :class:`~protocol.netem.NetemLink`, which draws no random numbers. With
-    ``[links] radio = "channel"`` one serialiser serves every sender (one shared
-    channel); ``"per_link"`` leaves the rate stage on each directed link.
-    """
-
-    __slots__ = ("_link", "drops", "rate_bps")
-
-    def __init__(self, rate_bps: int, limit_frames: int) -> None:
-        self.rate_bps = rate_bps
-        self._link = NetemLink(NetemConfig(rate_bps=rate_bps, limit_frames=limit_frames),
-                               np.random.default_rng(0))  # fmt: skip
-        self.drops = 0
-
-    def send(self, t_us: int, frame: bytes) -> int | None:
-        """Time the frame's last bit leaves the radio, or None if the queue was full."""
-        out = self._link.transmit(t_us, frame, 0.0)
-        if not out:
-            self.drops += 1
-            return None
-        return out[0][0]
-
-
-class RadioNetwork:
-    """Broadcast radio: every transmitted frame goes through one directed link per receiver.
-
-    Addresses are robot indices 0..N-1 and :data:`GCS`. Deliveries are kept in
-    a heap ordered by (time, sequence number), so ties resolve in send order.
-
-    ``partitions`` (sysids: robot i is i + 1, the ground station 255) stop a frame
-    before its link sees it. ``radios`` maps a directed link to the
-    :class:`RadioSerializer` of its sender's radio; links sharing one serialiser
-    share its air time (the frame is serialised once, then handed to each link).
-    """
-
-    def __init__(
-        self,
-        n: int,
-        links: dict[tuple[int, int], LinkModel],
-        partitions: PartitionSchedule | None = None,
-        radios: dict[tuple[int, int], RadioSerializer] | None = None,
-    ) -> None:
-        self.n = n
-        self.links = links
-        self.now_us = 0
-        self._heap: list[tuple[int, int, int, bytes]] = []
-        # Deliveries of perfect links (due at their send time, unchanged) skip the heap:
-        # they are appended in send order, which is also (time, count) order.
-        self._instant: list[tuple[int, int, int, bytes]] = []
-        self._count = 0
-        self.positions = np.zeros((n, 2))  # true positions, for distance-dependent links
-        self.partitions = partitions if partitions is not None and partitions.windows else None
-        self.radios = radios or {}
-        self.blocked = 0  # (frame, receiver) pairs stopped by a partition
-        addrs = [*range(n), GCS]
-        # Per sender: groups of receivers sharing one radio serialiser (None: no shared stage).
-        self._groups: dict[int, list[tuple[RadioSerializer | None, list[tuple[int, LinkModel, int]]]]] = {}
-        for src in addrs:
-            groups: dict[int, tuple[RadioSerializer | None, list]] = {}
-            for dst in addrs:
-                if dst == src:
-                    continue
-                radio = self.radios.get((src, dst))
-                g = groups.setdefault(id(radio), (radio, []))
-                link = links[(src, dst)]
-                g[1].append((dst, link, sysid_of(dst), isinstance(link, PerfectLink)))
-            self._groups[src] = list(groups.values())
-
-    def sender(self, src: int) -> Callable[[bytes], None]:
-        def send(frame: bytes) -> None:
-            self.transmit(src, frame)
-
-        return send
-
-    def _distance(self, a: int, b: int) -> float:
-        if a == GCS or b == GCS:
-            return 0.0
-        d = self.positions[a] - self.positions[b]
-        return math.hypot(d[0], d[1])
-
-    def transmit(self, src: int, frame: bytes) -> None:
-        t = self.now_us
-        heap = self._heap
-        part = self.partitions
-        s_sys = sysid_of(src)
-        instant = self._instant
-        for radio, targets in self._groups[src]:
-            t_air = t
-            if radio is not None:
-                t_air = radio.send(t, frame)
-                if t_air is None:
-                    continue
-            for dst, link, d_sys, perfect in targets:
-                if part is not None and part.blocked(t, s_sys, d_sys):
-                    self.blocked += 1
-                    continue
-                if perfect and t_air == t:
-                    self._count += 1
-                    instant.append((t, self._count, dst, frame))
-                    continue
-                dist = self._distance(src, dst) if link.uses_distance else 0.0
-                for t_del, data in link.transmit(t_air, frame, dist):
-                    self._count += 1
-                    heapq.heappush(heap, (t_del, self._count, dst, data))
-
-    def next_due_us(self) -> int | None:
-        """Time of the earliest delivery still pending (None: nothing in flight)."""
-        heap, inst = self._heap, self._instant
-        if inst:
-            return min(inst[0][0], heap[0][0]) if heap else inst[0][0]
-        return heap[0][0] if heap else None
-
-    def due(self, t_us: int) -> dict[int, list[bytes]]:
-        """Pop the deliveries due at or before ``t_us``: destination -> datagrams in arrival order."""
-        heap = self._heap
-        inst = self._instant
-        out: dict[int, list[bytes]] = {}
-        if not heap or heap[0][0] > t_us:  # only perfect links due: already in order
-            for _, _, dst, data in inst:
-                got = out.get(dst)
-                if got is None:
-                    out[dst] = [data]
-                else:
-                    got.append(data)
-            inst.clear()
-            return out
-        i = 0
-        n_inst = len(inst)
-        while True:  # merge the heap and the instant list in (time, count) order
-            take_heap = heap and heap[0][0] <= t_us
-            take_inst = i < n_inst and inst[i][0] <= t_us
-            if take_heap and take_inst:
-                take_inst = inst[i][:2] < heap[0][:2]
-                take_heap = not take_inst
-            if take_inst:
-                _, _, dst, data = inst[i]
-                i += 1
-            elif take_heap:
-                _, _, dst, data = heapq.heappop(heap)
-            else:
-                break
-            got = out.get(dst)
-            if got is None:
-                out[dst] = [data]
-            else:
-                got.append(data)
-        del inst[:i]
-        return out
 
 
 @dataclass
@@ -259,46 +101,6 @@ def _controller_mode(name: str) -> int:
         return MODE_NAMES.index(name)
     except ValueError:
         raise ScenarioError(f"unknown controller '{name}' (one of: {', '.join(MODE_NAMES)})") from None
-
-
-def build_network(
-    sc: Scenario, opt: RunOptions, n: int, link_seed: np.random.SeedSequence
-) -> tuple[RadioNetwork, dict[tuple[int, int], NetemConfig]]:
-    """The radio network of ``n`` robots and the ground station, from the scenario's [links]
-    and the run's overrides (or ``opt.link_factory``); every directed link draws from its own
-    child of ``link_seed``. Also returns each link's configuration (empty with a factory)."""
-    addrs = [*range(n), GCS]
-    link_seeds = link_seed.spawn(len(addrs) * len(addrs))
-    plan = sc.link_plan
-    links: dict[tuple[int, int], LinkModel] = {}
-    radios: dict[tuple[int, int], RadioSerializer] = {}
-    shared: dict[tuple[int | None, int, int], RadioSerializer] = {}
-    stripped: dict[NetemConfig, NetemConfig] = {}
-    link_configs: dict[tuple[int, int], NetemConfig] = {}
-    for a_i, a in enumerate(addrs):
-        for b_i, b in enumerate(addrs):
-            if a == b:
-                continue
-            rng = np.random.default_rng(link_seeds[a_i * len(addrs) + b_i])
-            if opt.link_factory is not None:
-                links[(a, b)] = opt.link_factory(a, b, rng)
-                continue
-            cfg = plan.config(sysid_of(a), sysid_of(b), opt.links)
-            link_configs[(a, b)] = cfg
-            if plan.radio != "per_link" and cfg.rate_bps is not None:
-                # per_sender: one transmit queue per sending radio; channel: one for all
-                key = (a if plan.radio == "per_sender" else None, cfg.rate_bps, cfg.limit_frames)
-                if key not in shared:
-                    shared[key] = RadioSerializer(cfg.rate_bps, cfg.limit_frames)
-                radios[(a, b)] = shared[key]
-                if cfg not in stripped:
-                    stripped[cfg] = NetemConfig.from_mapping(
-                        {k: v for k, v in cfg.to_mapping().items() if k not in ("rate_bps", "limit_frames")},
-                        "link",
-                    )
-                cfg = stripped[cfg]
-            links[(a, b)] = PerfectLink() if cfg.is_perfect else NetemLink(cfg, rng)
-    return RadioNetwork(n, links, plan.partitions, radios), link_configs
 
 
 class World:
@@ -494,8 +296,7 @@ class Simulation(World):
             t_s = t_us * 1e-6
             net.now_us = t_us
             # Each receiver takes the datagrams due this tick in one pass, in arrival order.
-            for dst, datagrams in net.due(t_us).items():
-                data = b"".join(datagrams)
+            for dst, data in net.due_joined(t_us):
                 if dst == GCS:
                     gcs.receive(t_us, data)
                 else:

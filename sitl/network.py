@@ -1,0 +1,527 @@
+"""The simulated radio network: every directed link's model, shared radios, partitions,
+and an event queue of deliveries, built to cost what the neighbours cost, not N².
+
+A broadcast frame conceptually travels on one directed link per receiver. Three
+things keep that cheap without changing a single delivered byte:
+
+* **Shared deliveries.** Receivers whose links cannot tell frames apart (perfect
+  links, or links with one and the same fixed delay; none of them draws a random
+  number or holds state) share one queue entry per frame: the frame is enqueued once
+  with the set of addresses it skips, and fanned out when it is due. In lockstep the
+  fan-out is by slicing: the frames due in a tick are joined once, and each receiver
+  gets that buffer minus the frames it must not hear (its own, those of senders out of
+  its reach) with its personal deliveries spliced in at their place.
+* **A spatial grid.** Links with a range (``range_m``) deliver only within it, so the
+  candidate receivers of a robot's frame come from a uniform grid of cells as large
+  as the largest range: the 3 × 3 cells around the sender, not every robot. Robots
+  outside are out of range for certain and their links would have dropped the frame
+  before any random draw, so skipping them changes nothing.
+* **Per-link state stays per link.** Every other link model is called per receiver,
+  in send order, with its own seeded generator; the grid and the shared entries only
+  decide *which* links see a frame, never the order of one link's draws, so a run
+  stays a pure function of its seed.
+
+Delivery order for one receiver is (delivery time, send order), as before; the order
+in which different receivers are handed their data does not matter (each has its own
+state), and :meth:`RadioNetwork.due` hands them over by address.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from protocol.link import LinkModel, PerfectLink
+from protocol.netem import NetemConfig, NetemLink, PartitionSchedule
+
+from .links import sysid_of
+
+if TYPE_CHECKING:
+    from .lockstep import RunOptions
+    from .scenario import Scenario
+
+GCS = -1  # network address of the ground station
+_SHARED = -2  # queue entries whose data is a _Shared delivery
+
+
+class RadioSerializer:
+    """A sending radio's transmit queue: each frame is on the air once, for all its receivers.
+
+    netem's rate stage (``rate_bps``, ``limit_frames``) belongs to one directed link.
+    A broadcast radio serialises a frame once, whoever hears it, so with a shared
+    radio the network runs the rate stage here, once per transmitted frame, and the
+    per-receiver links (rate removed) see the frame when its last bit is on the air.
+    A frame tail-dropped here reaches nobody. This is a rate-only
+    :class:`~protocol.netem.NetemLink`, which draws no random numbers. With
+    ``[links] radio = "channel"`` one serialiser serves every sender (one shared
+    channel); ``"per_link"`` leaves the rate stage on each directed link.
+    """
+
+    __slots__ = ("_link", "drops", "rate_bps")
+
+    def __init__(self, rate_bps: int, limit_frames: int) -> None:
+        self.rate_bps = rate_bps
+        self._link = NetemLink(NetemConfig(rate_bps=rate_bps, limit_frames=limit_frames),
+                               np.random.default_rng(0))  # fmt: skip
+        self.drops = 0
+
+    def send(self, t_us: int, frame: bytes) -> int | None:
+        """Time the frame's last bit leaves the radio, or None if the queue was full."""
+        out = self._link.transmit(t_us, frame, 0.0)
+        if not out:
+            self.drops += 1
+            return None
+        return out[0][0]
+
+
+class _Shared:
+    """One frame for every address but ``skip`` (which always holds the sender)."""
+
+    __slots__ = ("frame", "skip")
+
+    def __init__(self, frame: bytes, skip: frozenset[int]) -> None:
+        self.frame = frame
+        self.skip = skip
+
+
+def _fixed_delay_us(link: LinkModel) -> int | None:
+    """The constant delay of a link that delivers every frame once, unchanged, after it
+    (perfect: 0), drawing nothing and holding no state; None for any other link."""
+    if type(link) is PerfectLink:
+        return 0
+    if type(link) is not NetemLink:
+        return None
+    c: NetemConfig = link.config
+    if c.delay_ms and NetemConfig(delay_ms=c.delay_ms, limit_frames=c.limit_frames) == c:
+        return round(c.delay_ms * 1000.0)  # what NetemLink's fixed-delay path adds
+    return 0 if c.is_perfect else None
+
+
+def _range_only(link: LinkModel) -> float | None:
+    """The range of a link that is perfect within it (no other stage), else None."""
+    if type(link) is not NetemLink:
+        return None
+    c: NetemConfig = link.config
+    if c.range_m is None or c.range_loss_exponent is not None:
+        return None
+    return c.range_m if NetemConfig(range_m=c.range_m, limit_frames=c.limit_frames) == c else None
+
+
+class _Group:
+    """One sender's receivers behind one radio serialiser (or none), sorted by how their
+    links are served: shared (by fixed delay), personal in-range only, or per-link."""
+
+    __slots__ = ("others", "radio", "ranged", "ranged_perfect", "shared", "targets")
+
+    def __init__(self, radio: RadioSerializer | None) -> None:
+        self.radio = radio
+        self.targets: list[tuple[int, LinkModel, int, bool]] = []  # every receiver, in order
+        self.shared: list[tuple[int, frozenset[int], tuple[int, ...]]] = []  # (delay, skip, members)
+        self.ranged_perfect: dict[int, float] = {}  # robot receiver -> range (perfect within)
+        self.ranged: dict[int, LinkModel] = {}  # robot receiver -> ranged link with other stages
+        self.others: list[tuple[int, LinkModel]] = []  # everything else, called per frame
+
+
+class RadioNetwork:
+    """Broadcast radio: every transmitted frame goes through one directed link per receiver.
+
+    Addresses are robot indices 0..N-1 and :data:`GCS`. Deliveries are kept in
+    a heap ordered by (time, sequence number), so ties resolve in send order.
+
+    ``partitions`` (sysids: robot i is i + 1, the ground station 255) stop a frame
+    before its link sees it. ``radios`` maps a directed link to the
+    :class:`RadioSerializer` of its sender's radio; links sharing one serialiser
+    share its air time (the frame is serialised once, then handed to each link).
+    ``positions`` (N, 2) are the robots' true positions, for links with a range.
+    """
+
+    def __init__(
+        self,
+        n: int,
+        links: dict[tuple[int, int], LinkModel],
+        partitions: PartitionSchedule | None = None,
+        radios: dict[tuple[int, int], RadioSerializer] | None = None,
+    ) -> None:
+        self.n = n
+        self.links = links
+        self.now_us = 0
+        self._heap: list[tuple[int, int, int, object]] = []
+        # Deliveries due at their send time skip the heap: they are appended in send
+        # order, which is also (time, count) order.
+        self._instant: list[tuple[int, int, int, object]] = []
+        self._count = 0
+        self.partitions = partitions if partitions is not None and partitions.windows else None
+        # Partition windows in integer µs, as PartitionSchedule.blocked times them.
+        self._windows = tuple((round(w.start_s * 1_000_000), round(w.end_s * 1_000_000))
+                              for w in (self.partitions.windows if self.partitions else ()))  # fmt: skip
+        self.radios = radios or {}
+        self.blocked = 0  # (frame, receiver) pairs stopped by a partition
+        self._addrs = (*range(n), GCS)
+        self._all = frozenset(self._addrs)
+        cell = 0.0
+        self._groups: dict[int, list[_Group]] = {}
+        for src in self._addrs:
+            groups: dict[int, _Group] = {}
+            for dst in self._addrs:
+                if dst == src:
+                    continue
+                radio = self.radios.get((src, dst))
+                g = groups.get(id(radio))
+                if g is None:
+                    g = groups[id(radio)] = _Group(radio)
+                link = links[(src, dst)]
+                g.targets.append((dst, link, sysid_of(dst), type(link) is PerfectLink))
+            for g in groups.values():
+                by_delay: dict[int, list[int]] = {}
+                for dst, link, _, _ in g.targets:
+                    robots = src != GCS and dst != GCS
+                    rng_m = _range_only(link)
+                    delay = _fixed_delay_us(link)
+                    if rng_m is not None and not robots:
+                        delay = 0  # the ground station is at distance 0: always in range
+                    if delay is not None:
+                        by_delay.setdefault(delay, []).append(dst)
+                    elif rng_m is not None:
+                        g.ranged_perfect[dst] = rng_m
+                        cell = max(cell, rng_m)
+                    elif type(link) is NetemLink and link.uses_distance and robots:
+                        g.ranged[dst] = link
+                        cell = max(cell, link.config.range_m)
+                    else:
+                        g.others.append((dst, link))
+                for delay, members in by_delay.items():
+                    skip = self._all - frozenset(members)
+                    if 4 * len(members) < len(skip):  # a few members: cheaper one by one
+                        g.shared.extend((delay, frozenset(), (m,)) for m in members)
+                    else:
+                        g.shared.append((delay, skip, tuple(members)))
+            self._groups[src] = list(groups.values())
+        self._cell = cell  # grid cell size, m (0: no ranged link)
+        self._grid: dict[tuple[int, int], list[int]] | None = None
+        self._xy: list[list[float]] = []
+        self._positions = np.zeros((n, 2))
+
+    # ------------------------------------------------------------------ positions and grid
+
+    @property
+    def positions(self) -> np.ndarray:
+        """True robot positions (N, 2), m; set them whenever the robots move."""
+        return self._positions
+
+    @positions.setter
+    def positions(self, value: np.ndarray) -> None:
+        self._positions = value
+        self._grid = None  # rebuilt on the next ranged frame
+
+    def _build_grid(self) -> dict[tuple[int, int], list[int]]:
+        xy = self._positions.tolist()
+        self._xy = xy
+        cell = self._cell
+        grid: dict[tuple[int, int], list[int]] = {}
+        for i, (x, y) in enumerate(xy):
+            if not (math.isfinite(x) and math.isfinite(y)):
+                continue  # nowhere: in nobody's range
+            key = (math.floor(x / cell), math.floor(y / cell))
+            got = grid.get(key)
+            if got is None:
+                grid[key] = [i]
+            else:
+                got.append(i)
+        self._grid = grid
+        return grid
+
+    def _near(self, src: int, reach: float) -> list[int]:
+        """Robots that may be within ``reach`` of robot ``src`` (a superset, sender excluded)."""
+        grid = self._grid if self._grid is not None else self._build_grid()
+        x, y = self._xy[src]
+        if not (math.isfinite(x) and math.isfinite(y)):
+            return []
+        cell = self._cell
+        cx, cy = math.floor(x / cell), math.floor(y / cell)
+        k = max(1, math.ceil(reach / cell))
+        out: list[int] = []
+        for gx in range(cx - k, cx + k + 1):
+            for gy in range(cy - k, cy + k + 1):
+                got = grid.get((gx, gy))
+                if got is not None:
+                    out.extend(got)
+        return out
+
+    def _partition_open(self, t_us: int) -> bool:
+        for start, end in self._windows:
+            if start <= t_us < end:
+                return True
+        return False
+
+    def _distance(self, a: int, b: int) -> float:
+        if a == GCS or b == GCS:
+            return 0.0
+        d = self._positions[a] - self._positions[b]
+        return math.hypot(d[0], d[1])
+
+    # ------------------------------------------------------------------ sending
+
+    def sender(self, src: int) -> Callable[[bytes], None]:
+        def send(frame: bytes) -> None:
+            self.transmit(src, frame)
+
+        return send
+
+    def transmit(self, src: int, frame: bytes) -> None:
+        """Put ``frame`` from address ``src`` on the air at :attr:`now_us`."""
+        t = self.now_us
+        part = self.partitions
+        if part is not None and self._partition_open(t):
+            self._transmit_partitioned(src, frame, t, part)
+            return
+        heap = self._heap
+        instant = self._instant
+        for g in self._groups[src]:
+            t_air = t
+            if g.radio is not None:
+                t_air = g.radio.send(t, frame)
+                if t_air is None:
+                    continue
+            for delay, skip, members in g.shared:
+                if len(members) == 1:
+                    self._count += 1
+                    ev = (t_air + delay, self._count, members[0], frame)
+                else:
+                    self._count += 1
+                    ev = (t_air + delay, self._count, _SHARED, _Shared(frame, skip))
+                if delay == 0 and t_air == t:
+                    instant.append(ev)
+                else:
+                    heapq.heappush(heap, ev)
+            if g.ranged_perfect or g.ranged:
+                self._transmit_ranged(src, frame, t, t_air, g)
+            for dst, link in g.others:
+                dist = self._distance(src, dst) if link.uses_distance else 0.0
+                for t_del, data in link.transmit(t_air, frame, dist):
+                    self._count += 1
+                    heapq.heappush(heap, (t_del, self._count, dst, data))
+
+    def _transmit_ranged(self, src: int, frame: bytes, t: int, t_air: int, g: _Group) -> None:
+        rp, rl = g.ranged_perfect, g.ranged
+        if self._grid is None:
+            self._build_grid()
+        xy = self._xy
+        x, y = xy[src]
+        heap = self._heap
+        for dst in self._near(src, self._cell):
+            r = rp.get(dst)
+            if r is not None:
+                p = xy[dst]
+                if math.hypot(x - p[0], y - p[1]) > r:
+                    continue
+                self._count += 1
+                if t_air == t:
+                    self._instant.append((t, self._count, dst, frame))
+                else:
+                    heapq.heappush(heap, (t_air, self._count, dst, frame))
+                continue
+            link = rl.get(dst)
+            if link is not None:
+                p = xy[dst]
+                for t_del, data in link.transmit(t_air, frame, math.hypot(x - p[0], y - p[1])):
+                    self._count += 1
+                    heapq.heappush(heap, (t_del, self._count, dst, data))
+
+    def _transmit_partitioned(self, src: int, frame: bytes, t: int, part: PartitionSchedule) -> None:
+        """A partition window is open: check every receiver on its own (the general path)."""
+        heap = self._heap
+        s_sys = sysid_of(src)
+        for g in self._groups[src]:
+            t_air = t
+            if g.radio is not None:
+                t_air = g.radio.send(t, frame)
+                if t_air is None:
+                    continue
+            for dst, link, d_sys, perfect in g.targets:
+                if part.blocked(t, s_sys, d_sys):
+                    self.blocked += 1
+                    continue
+                if perfect and t_air == t:
+                    self._count += 1
+                    self._instant.append((t, self._count, dst, frame))
+                    continue
+                dist = self._distance(src, dst) if link.uses_distance else 0.0
+                for t_del, data in link.transmit(t_air, frame, dist):
+                    self._count += 1
+                    heapq.heappush(heap, (t_del, self._count, dst, data))
+
+    # ------------------------------------------------------------------ receiving
+
+    def next_due_us(self) -> int | None:
+        """Time of the earliest delivery still pending (None: nothing in flight)."""
+        heap, inst = self._heap, self._instant
+        if inst:
+            return min(inst[0][0], heap[0][0]) if heap else inst[0][0]
+        return heap[0][0] if heap else None
+
+    def _pop_due(self, t_us: int) -> list[tuple[int, object]]:
+        """The deliveries due at or before ``t_us`` as (destination, data), in (time, count) order."""
+        heap = self._heap
+        inst = self._instant
+        if not heap or heap[0][0] > t_us:  # only instant deliveries due: already in order
+            out = [(ev[2], ev[3]) for ev in inst]
+            inst.clear()
+            return out
+        out = []
+        i = 0
+        n_inst = len(inst)
+        while True:  # merge the heap and the instant list in (time, count) order
+            take_heap = heap and heap[0][0] <= t_us
+            take_inst = i < n_inst and inst[i][0] <= t_us
+            if take_heap and take_inst:
+                take_inst = inst[i][:2] < heap[0][:2]
+                take_heap = not take_inst
+            if take_inst:
+                ev = inst[i]
+                i += 1
+            elif take_heap:
+                ev = heapq.heappop(heap)
+            else:
+                break
+            out.append((ev[2], ev[3]))
+        del inst[:i]
+        return out
+
+    def due(self, t_us: int) -> dict[int, list[bytes]]:
+        """Pop the deliveries due at or before ``t_us``: destination -> datagrams in arrival
+        order (one datagram per delivered frame)."""
+        out: dict[int, list[bytes]] = {}
+        for dst, data in self._pop_due(t_us):
+            if dst == _SHARED:
+                frame, skip = data.frame, data.skip  # type: ignore[attr-defined]
+                for a in self._addrs:
+                    if a not in skip:
+                        got = out.get(a)
+                        if got is None:
+                            out[a] = [frame]
+                        else:
+                            got.append(frame)
+            else:
+                got = out.get(dst)
+                if got is None:
+                    out[dst] = [data]  # type: ignore[list-item]
+                else:
+                    got.append(data)  # type: ignore[arg-type]
+        return {a: out[a] for a in self._addrs if a in out}
+
+    def due_joined(self, t_us: int) -> list[tuple[int, bytes]]:
+        """The deliveries due at or before ``t_us``, each receiver's joined into one buffer in
+        arrival order: (destination, bytes) by address. The same bytes as joining
+        :meth:`due`'s lists, without a list entry per (frame, receiver) pair."""
+        events = self._pop_due(t_us)
+        if not events:
+            return []
+        frames: list[bytes] = []
+        skips: list[frozenset[int]] = []
+        personal: dict[int, list[tuple[int, bytes]]] = {}
+        for dst, data in events:
+            if dst == _SHARED:
+                frames.append(data.frame)  # type: ignore[attr-defined]
+                skips.append(data.skip)  # type: ignore[attr-defined]
+            else:
+                got = personal.get(dst)
+                if got is None:
+                    personal[dst] = [(len(frames), data)]  # type: ignore[list-item]
+                else:
+                    got.append((len(frames), data))  # type: ignore[arg-type]
+        if not frames:
+            return [(a, b"".join([d for _, d in personal[a]])) for a in self._addrs if a in personal]
+        whole = b"".join(frames)
+        offs = [0]
+        acc = 0
+        for f in frames:
+            acc += len(f)
+            offs.append(acc)
+        n_sh = len(frames)
+        excluded: dict[int, list[int]] = {}
+        for k, skip in enumerate(skips):
+            for a in skip:
+                got = excluded.get(a)
+                if got is None:
+                    excluded[a] = [k]
+                else:
+                    got.append(k)
+        out: list[tuple[int, bytes]] = []
+        for a in self._addrs:
+            ex = excluded.get(a)
+            pers = personal.get(a)
+            if ex is None and pers is None:
+                out.append((a, whole))
+                continue
+            if ex is not None and len(ex) == n_sh and pers is None:
+                continue  # hears none of the shared frames and nothing of its own
+            # cut points: personal deliveries (before the shared frame at their index) and
+            # skipped shared frames, in arrival order
+            cuts: list[tuple[int, int, int, bytes | None]] = []
+            if pers is not None:
+                cuts.extend((p, 0, j, d) for j, (p, d) in enumerate(pers))
+            if ex is not None:
+                cuts.extend((k, 1, 0, None) for k in ex)
+                cuts.sort()
+            pieces: list[bytes] = []
+            cur = 0
+            for k, kind, _, d in cuts:
+                if k > cur:
+                    pieces.append(whole[offs[cur] : offs[k]])
+                    cur = k
+                if kind == 0:
+                    pieces.append(d)  # type: ignore[arg-type]
+                else:
+                    cur = k + 1
+            if cur < n_sh:
+                pieces.append(whole[offs[cur] :] if cur else whole)
+            if pieces:
+                out.append((a, pieces[0] if len(pieces) == 1 else b"".join(pieces)))
+        return out
+
+
+def build_network(
+    sc: Scenario, opt: RunOptions, n: int, link_seed: np.random.SeedSequence
+) -> tuple[RadioNetwork, dict[tuple[int, int], NetemConfig]]:
+    """The radio network of ``n`` robots and the ground station, from the scenario's [links]
+    and the run's overrides (or ``opt.link_factory``); every directed link draws from its own
+    child of ``link_seed``. Also returns each link's configuration (empty with a factory)."""
+    addrs = [*range(n), GCS]
+    link_seeds = link_seed.spawn(len(addrs) * len(addrs))
+    plan = sc.link_plan
+    links: dict[tuple[int, int], LinkModel] = {}
+    radios: dict[tuple[int, int], RadioSerializer] = {}
+    shared: dict[tuple[int | None, int, int], RadioSerializer] = {}
+    stripped: dict[NetemConfig, NetemConfig] = {}
+    link_configs: dict[tuple[int, int], NetemConfig] = {}
+    perfect = PerfectLink()  # stateless: one instance serves every perfect link
+    for a_i, a in enumerate(addrs):
+        for b_i, b in enumerate(addrs):
+            if a == b:
+                continue
+            seed = link_seeds[a_i * len(addrs) + b_i]
+            if opt.link_factory is not None:
+                links[(a, b)] = opt.link_factory(a, b, np.random.default_rng(seed))
+                continue
+            cfg = plan.config(sysid_of(a), sysid_of(b), opt.links)
+            link_configs[(a, b)] = cfg
+            if plan.radio != "per_link" and cfg.rate_bps is not None:
+                # per_sender: one transmit queue per sending radio; channel: one for all
+                key = (a if plan.radio == "per_sender" else None, cfg.rate_bps, cfg.limit_frames)
+                if key not in shared:
+                    shared[key] = RadioSerializer(cfg.rate_bps, cfg.limit_frames)
+                radios[(a, b)] = shared[key]
+                if cfg not in stripped:
+                    stripped[cfg] = NetemConfig.from_mapping(
+                        {k: v for k, v in cfg.to_mapping().items() if k not in ("rate_bps", "limit_frames")},
+                        "link",
+                    )
+                cfg = stripped[cfg]
+            # A perfect link draws nothing: its generator is never built (a child seed is a
+            # pure function of its position, so the other links' streams do not move).
+            links[(a, b)] = perfect if cfg.is_perfect else NetemLink(cfg, np.random.default_rng(seed))
+    return RadioNetwork(n, links, plan.partitions, radios), link_configs
