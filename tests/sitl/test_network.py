@@ -1,0 +1,195 @@
+"""The radio network: shared deliveries and the range grid change cost, never bytes."""
+
+from __future__ import annotations
+
+import heapq
+import math
+
+import numpy as np
+import pytest
+
+from protocol.link import PerfectLink
+from protocol.netem import NetemConfig, NetemLink, PartitionSchedule, PartitionWindow
+from sitl.links import sysid_of
+from sitl.network import GCS, RadioNetwork, RadioSerializer
+
+
+class _Reference:
+    """Every frame through one directed link per receiver, one heap entry per delivery:
+    the network as the netem vocabulary defines it, with no sharing and no grid."""
+
+    def __init__(self, n, links, partitions, radios):
+        self.n, self.links, self.part, self.radios = n, links, partitions, radios
+        self.heap: list = []
+        self.count = 0
+        self.positions = np.zeros((n, 2))
+
+    def transmit(self, t, src, frame):
+        addrs = [*range(self.n), GCS]
+        sent: dict[int, int | None] = {}
+        for dst in addrs:
+            if dst == src:
+                continue
+            radio = self.radios.get((src, dst))
+            if id(radio) not in sent:
+                sent[id(radio)] = t if radio is None else radio.send(t, frame)
+            t_air = sent[id(radio)]
+            if t_air is None:
+                continue
+            if self.part is not None and self.part.blocked(t, sysid_of(src), sysid_of(dst)):
+                continue
+            d = 0.0
+            if src != GCS and dst != GCS:
+                v = self.positions[src] - self.positions[dst]
+                d = math.hypot(v[0], v[1])
+            for t_del, data in self.links[(src, dst)].transmit(t_air, frame, d):
+                self.count += 1
+                heapq.heappush(self.heap, (t_del, self.count, dst, data))
+
+    def due(self, t):
+        out: dict[int, list[bytes]] = {}
+        while self.heap and self.heap[0][0] <= t:
+            _, _, dst, data = heapq.heappop(self.heap)
+            out.setdefault(dst, []).append(data)
+        return {a: b"".join(v) for a, v in out.items()}
+
+
+CONFIGS = [
+    NetemConfig(),
+    NetemConfig(delay_ms=20.0),
+    NetemConfig(delay_ms=20.0),  # identical to the one above: shares its deliveries
+    NetemConfig(range_m=4.0),
+    NetemConfig(range_m=6.0, loss=0.2),
+    NetemConfig(range_m=5.0, range_loss_exponent=2.0),
+    NetemConfig(loss=0.3, delay_ms=5.0, jitter_ms=4.0),
+    NetemConfig(duplicate=0.2, corrupt=0.1, delay_ms=3.0, reorder=0.3),
+    NetemConfig(ge=(0.1, 0.3, 1.0, 0.0)),
+]
+
+
+def _links(n, pick, seed):
+    """Two identical sets of link models (same configs, same seeds), one per network."""
+    ss = np.random.SeedSequence(seed).spawn((n + 1) ** 2)
+    addrs = [*range(n), GCS]
+    a, b = {}, {}
+    k = 0
+    for s in addrs:
+        for d in addrs:
+            k += 1
+            if s == d:
+                continue
+            cfg = CONFIGS[pick(s, d)]
+            if cfg.is_perfect:
+                a[(s, d)] = b[(s, d)] = PerfectLink()
+            else:
+                a[(s, d)] = NetemLink(cfg, np.random.default_rng(ss[k]))
+                b[(s, d)] = NetemLink(cfg, np.random.default_rng(ss[k]))
+    return a, b
+
+
+@pytest.mark.parametrize("mix", ["perfect", "fixed_delay", "mixed", "ranged", "radios_and_partition"])
+def test_every_receiver_gets_the_bytes_of_one_link_per_receiver(mix):
+    # Given 12 robots moving at random and a link mix, in the network and in a reference
+    # that pushes every (frame, receiver) pair through its own link
+    n = 12
+    rng = np.random.default_rng(5)
+    table = {
+        "perfect": lambda s, d: 0,
+        "fixed_delay": lambda s, d: 1 + (s + d) % 2,
+        "mixed": lambda s, d: (3 * s + d) % len(CONFIGS),
+        "ranged": lambda s, d: 3 + (s * d) % 3 if GCS not in (s, d) else 0,
+        "radios_and_partition": lambda s, d: (s + 2 * d) % 3,
+    }
+    links_a, links_b = _links(n, table[mix], 9)
+    part = None
+    radios_a: dict = {}
+    radios_b: dict = {}
+    if mix == "radios_and_partition":
+        part = PartitionSchedule([PartitionWindow(0.05, 0.15, ((1, 2, 3, 4), (5, 6, 7)))])
+        for s in range(n):  # robots 0..5 on a shared 30 kbit/s radio each
+            if s < 6:
+                ra, rb = RadioSerializer(30000, 8), RadioSerializer(30000, 8)
+                for d in [*range(n), GCS]:
+                    if d != s:
+                        radios_a[(s, d)], radios_b[(s, d)] = ra, rb
+    net = RadioNetwork(n, links_a, part, radios_a)
+    ref = _Reference(n, links_b, part, radios_b)
+    frames = [bytes([0xFD, k % 40, *rng.integers(0, 256, 10 + k % 40).tolist()]) for k in range(64)]
+    got_all: list = []
+    want_all: list = []
+    # When 30 ticks of traffic go out (several frames per sender per tick, ground station too)
+    for tick in range(30):
+        t = tick * 10_000
+        pos = rng.uniform(-6.0, 6.0, (n, 2))
+        net.positions = pos
+        ref.positions = pos
+        got = dict(net.due_joined(t))
+        want = ref.due(t)
+        got_all.append(got)
+        want_all.append(want)
+        net.now_us = t
+        for src in [*range(n), GCS]:
+            for _ in range(int(rng.integers(0, 3))):
+                f = frames[int(rng.integers(0, len(frames)))]
+                net.transmit(src, f)
+                ref.transmit(t, src, f)
+    # Then every receiver got the same bytes in every tick
+    assert got_all == want_all
+    assert sum(len(v) for w in want_all for v in w.values()) > 10_000
+
+
+def test_due_lists_join_to_due_joined():
+    # Given two identical networks of perfect and delayed links carrying the same frames
+    n = 6
+    a, _ = _links(n, lambda s, d: (s + d) % 3, 1)
+    b, _ = _links(n, lambda s, d: (s + d) % 3, 1)
+    na, nb = RadioNetwork(n, a), RadioNetwork(n, b)
+    for tick in range(10):
+        t = tick * 10_000
+        # When one is drained per datagram (real time) and the other joined (lockstep)
+        lists = na.due(t)
+        joined = dict(nb.due_joined(t))
+        # Then the datagrams, joined per receiver, are the joined buffers
+        assert {k: b"".join(v) for k, v in lists.items()} == joined
+        for net in (na, nb):
+            net.now_us = t
+            for s in [*range(n), GCS]:
+                net.transmit(s, bytes([s & 0xFF, tick]) * 5)
+
+
+def test_a_ranged_broadcast_costs_its_neighbours_not_the_swarm(monkeypatch):
+    # Given 250 robots in a 100 m square on lossy links with a 5 m range
+    n = 250
+    rng = np.random.default_rng(3)
+    cfg = NetemConfig(range_m=5.0, loss=1e-9)
+    links = {}
+    for s in [*range(n), GCS]:
+        for d in [*range(n), GCS]:
+            if s != d:
+                links[(s, d)] = NetemLink(cfg, np.random.default_rng(len(links)))
+    net = RadioNetwork(n, links)
+    pos = rng.uniform(-50.0, 50.0, (n, 2))
+    net.positions = pos
+    calls = []
+    orig = NetemLink.transmit
+
+    def counting(self, t_us, frame, distance_m):
+        calls.append(distance_m)
+        return orig(self, t_us, frame, distance_m)
+
+    monkeypatch.setattr(NetemLink, "transmit", counting)
+    # When every robot broadcasts once
+    for src in range(n):
+        net.transmit(src, b"\xfd" + bytes([src]))
+    got = dict(net.due_joined(0))
+    # Then each robot heard exactly the robots within 5 m ...
+    for dst in range(n):
+        d = np.hypot(*(pos - pos[dst]).T)
+        near = sorted(int(s) for s in np.flatnonzero(d <= 5.0) if s != dst)
+        heard = sorted(got.get(dst, b"")[1::2])
+        assert heard == near
+    # ... the ground station heard everyone, and the links asked were a few per sender
+    assert sorted(got[GCS][1::2]) == list(range(n))
+    robot_calls = [c for c in calls if c > 0.0]
+    assert len(robot_calls) < n * 12  # 9 cells of 5 m at 0.025 robots/m²: ~6 candidates each
+    assert max(robot_calls) <= 2 * 5.0 * math.sqrt(2)  # never beyond the 3 x 3 cells
