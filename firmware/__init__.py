@@ -14,10 +14,10 @@ yourself.
 
 from __future__ import annotations
 
-import ast
 import hashlib
 import os
 import pathlib
+import re
 import sys
 
 import numba
@@ -27,33 +27,32 @@ _HERE = pathlib.Path(__file__).resolve().parent
 _PROTOCOL = _HERE.parent / "protocol"
 
 
+# Import statements at the start of a line (module level or indented in a function):
+# ``from protocol.x import ...``, ``from protocol import x, y``, ``import protocol.x``, and
+# inside protocol/ ``from .x import ...`` / ``from . import x``. A regular expression, not
+# ast: parsing the generated dialect (megabytes) would cost every start-up a second.
+_IMPORT = re.compile(
+    r"^[ \t]*(?:from[ \t]+(protocol\.?|\.?)([\w.]*)[ \t]+import[ \t]+\(?([\w ,\t]*)"
+    r"|import[ \t]+protocol\.(\w+))",
+    re.M,
+)
+
+
 def _protocol_imports(path: pathlib.Path) -> set[str]:
     """Names of the ``protocol`` modules a source file imports (``protocol.codec`` -> codec)."""
-    try:
-        tree = ast.parse(path.read_bytes(), filename=str(path))
-    except SyntaxError:
-        return set()  # the import will fail loudly on its own
     in_protocol = path.parent.name == "protocol"
     out: set[str] = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            for a in node.names:
-                parts = a.name.split(".")
-                if parts[0] == "protocol" and len(parts) > 1:
-                    out.add(parts[1])
-        elif isinstance(node, ast.ImportFrom):
-            mod = node.module or ""
-            parts = mod.split(".") if mod else []
-            if node.level == 0 and parts[:1] == ["protocol"]:
-                if len(parts) > 1:
-                    out.add(parts[1])
-                else:  # from protocol import mavlink_swarmcov
-                    out.update(a.name for a in node.names)
-            elif node.level == 1 and in_protocol:  # from .codec import ... inside protocol/
-                out.add(parts[0] if parts else "")
-                if not parts:
-                    out.update(a.name for a in node.names)
-    out.discard("")
+    for m in _IMPORT.finditer(path.read_text(encoding="utf-8", errors="replace")):
+        prefix, mod, names, plain = m.groups()
+        if plain:
+            out.add(plain)
+            continue
+        if prefix == "" or (prefix == "." and not in_protocol):
+            continue  # another package (from numba import ...), or a relative import outside
+        if prefix in ("protocol.", ".") and mod:
+            out.add(mod.split(".")[0])
+        elif prefix in ("protocol", ".") and not mod:
+            out.update(n.strip().split(" ")[0] for n in names.split(",") if n.strip())
     return out
 
 

@@ -179,6 +179,7 @@ class World:
             self.clock_offset_us = [int(round(v)) for v in off]
             self.clock_drift_ppm = [float(v) for v in drift]
         self.z = np.array(sc.robots, dtype=float)
+        self.net.positions = self.z  # ranged links see the robots where they start, from t = 0
         self.wind = np.array(sc.wind_mps, dtype=float)
         self._dist_state = np.zeros((n, 2))
         self._autopilot_setup(sc, n)

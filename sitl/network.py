@@ -31,7 +31,7 @@ from __future__ import annotations
 import heapq
 import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import Any
 
 import numpy as np
 
@@ -39,10 +39,7 @@ from protocol.link import LinkModel, PerfectLink
 from protocol.netem import NetemConfig, NetemLink, PartitionSchedule
 
 from .links import sysid_of
-
-if TYPE_CHECKING:
-    from .lockstep import RunOptions
-    from .scenario import Scenario
+from .scenario import Scenario
 
 GCS = -1  # network address of the ground station
 _SHARED = -2  # queue entries whose data is a _Shared delivery
@@ -485,11 +482,12 @@ class RadioNetwork:
 
 
 def build_network(
-    sc: Scenario, opt: RunOptions, n: int, link_seed: np.random.SeedSequence
+    sc: Scenario, opt: Any, n: int, link_seed: np.random.SeedSequence
 ) -> tuple[RadioNetwork, dict[tuple[int, int], NetemConfig]]:
     """The radio network of ``n`` robots and the ground station, from the scenario's [links]
-    and the run's overrides (or ``opt.link_factory``); every directed link draws from its own
-    child of ``link_seed``. Also returns each link's configuration (empty with a factory)."""
+    and the run's overrides ``opt`` (a :class:`~sitl.lockstep.RunOptions`: ``opt.links``, or
+    ``opt.link_factory``); every directed link draws from its own child of ``link_seed``.
+    Also returns each link's configuration (empty with a factory)."""
     addrs = [*range(n), GCS]
     link_seeds = link_seed.spawn(len(addrs) * len(addrs))
     plan = sc.link_plan

@@ -177,6 +177,66 @@ def _intruder(t: _Table) -> Trajectory:
     return traj
 
 
+# --------------------------------------------------------------------------- [robots]
+
+ROBOT_LAYOUTS = ("random", "grid")
+
+
+def _inside(pts: np.ndarray, domain: np.ndarray, margin: float) -> np.ndarray:
+    """Mask of the points at least ``margin`` inside the convex CCW polygon ``domain``."""
+    a = domain
+    d = np.roll(a, -1, axis=0) - a  # edges
+    length = np.hypot(d[:, 0], d[:, 1])
+    r = pts[:, None, :] - a[None, :, :]
+    dist = (d[None, :, 0] * r[:, :, 1] - d[None, :, 1] * r[:, :, 0]) / length[None, :]
+    return np.all(dist >= margin, axis=1)
+
+
+def generate_robots(t: _Table, domain: np.ndarray) -> np.ndarray:
+    """Initial positions from a ``[robots]`` table instead of a list of coordinates.
+
+    ``count`` robots (1..250); ``layout = "random"`` (uniform, rejection-sampled from the
+    layout's own ``seed``, so another run seed does not move the robots) or ``"grid"``
+    (row by row from the south-west, at the centres of the most nearly square cells that
+    fill the area); ``area = [[x_min, y_min], [x_max, y_max]]`` (default: Q's bounding box)
+    and ``margin_m`` (default 0.5: distance kept from Q's edges) bound where they start.
+    """
+    count = t.integer("count", lo=1, hi=250)
+    layout = t.string("layout", "random", ROBOT_LAYOUTS)
+    seed = t.integer("seed", 1, 0, 2**63 - 1)
+    margin = t.number("margin_m", 0.5, 0.0, 1e4)
+    if "area" in t.data:
+        box = t.points("area", min_len=2)
+        if len(box) != 2 or not np.all(box[1] > box[0]):
+            raise ScenarioError(f"{t.where}.area: expected [[x_min, y_min], [x_max, y_max]] with min < max")
+    else:
+        box = np.array([domain.min(axis=0), domain.max(axis=0)])
+    t.done()
+    lo, hi = box
+    w, h = hi - lo
+    if layout == "grid":
+        cols = max(1, math.ceil(math.sqrt(count * w / h)))
+        rows = math.ceil(count / cols)
+        while True:
+            gx, gy = np.meshgrid((np.arange(cols) + 0.5) * (w / cols), (np.arange(rows) + 0.5) * (h / rows))
+            pts = lo + np.stack([gx.ravel(), gy.ravel()], axis=1)
+            pts = pts[_inside(pts, domain, margin)]
+            if len(pts) >= count:
+                return np.ascontiguousarray(pts[:count])
+            if cols * rows > 64 * count:
+                break
+            cols, rows = cols + 1, rows + 1
+        raise ScenarioError(f"{t.where}: no grid of {count} robots fits inside the domain {margin:g} m from its edges")
+    rng = np.random.default_rng(seed)
+    out = np.empty((0, 2))
+    for _ in range(1000):
+        pts = rng.uniform(lo, hi, (2 * count, 2))
+        out = np.concatenate([out, pts[_inside(pts, domain, margin)]])
+        if len(out) >= count:
+            return np.ascontiguousarray(out[:count])
+    raise ScenarioError(f"{t.where}: the area holds no room for robots {margin:g} m inside the domain")
+
+
 def _signing(t: _Table) -> SigningConfig:
     """``[signing]``: ``key`` (64 hex digits or a passphrase), ``window_s``, ``allow_unsigned`` (message names)."""
     key = t.string("key")
@@ -263,7 +323,10 @@ def parse(data: dict, source: str = "<scenario>") -> Scenario:
         origin = (org_t.number("lat", lo=-89.9, hi=89.9), org_t.number("lon", lo=-180.0, hi=180.0),
                   org_t.number("alt_m", 0.0, -1e3, 1e5))  # fmt: skip
         org_t.done()
-    robots = top.points("robots", min_len=1)
+    if isinstance(top.data.get("robots"), dict):
+        robots = generate_robots(top.table("robots", required=True), domain)  # type: ignore[arg-type]
+    else:
+        robots = top.points("robots", min_len=1)
     if len(robots) > 250:
         raise ScenarioError(f"{source}.robots: at most 250 robots (MAVLink sysids 1..250), got {len(robots)}")
     intr_list = top._get("intruders", False) or []
