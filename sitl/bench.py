@@ -8,6 +8,10 @@
 * SITL real-time factor: 9R3I end to end with all MAVLink traffic (every robot's
   broadcasts parsed by every other robot and by the ground station, tlog and
   CSV written), simulated seconds per wall-clock second.
+* scaling: the same full run for N = 9, 25, 100, 250 robots (9R3I, 25R4I, 100R2I,
+  250R4I; shorter horizons for more robots), its real-time factor, wall µs per
+  robot-tick, and the share of the wall time in each phase of the loop (firmware,
+  network, ground station, the rest of the world), from timers around the phases.
 * sweep throughput: a ``swarmcov sweep`` of 9R3I, 5 simulated seconds per run,
   over a 4-run grid (lloyd, loss 0 and 0.1, two seeds) with the default worker
   count, runs per wall-clock minute, worker start-up included.
@@ -39,6 +43,72 @@ def sitl_realtime_factor(scenario: str = "9r3i", duration_s: float = 10.0, contr
         return sim.run().realtime_factor
 
 
+#: The scaling table: (robots, built-in scenario, its horizon as a share of 9R3I's).
+SCALING = ((9, "9r3i", 1.0), (25, "25r4i", 0.5), (100, "100r2i", 0.2), (250, "250r4i", 0.1))
+PHASES = ("firmware", "network", "groundstation", "world")
+
+
+def scaling_row(scenario: str, duration_s: float, controller: str = "lloyd") -> dict:
+    """One row of the scaling table: a full lockstep run of ``scenario`` (all MAVLink traffic,
+    tlog and CSVs written; kernels warmed up first), its real-time factor, wall µs per
+    robot-tick and the share of the loop's wall time in each phase (``RunResult.phases_s``)."""
+    sc = load(scenario)
+    Simulation(sc, RunOptions(controller=controller, duration_s=0.05)).run()  # warm-up
+    with tempfile.TemporaryDirectory() as tmp:
+        sim = Simulation(sc, RunOptions(controller=controller, duration_s=duration_s, out_dir=Path(tmp)))
+        res = sim.run()
+    ticks = round(res.duration_s / sim.dt)
+    total = sum(res.phases_s.values()) or 1.0
+    return {
+        "scenario": scenario,
+        "robots": sim.n,
+        "sim_s": round(res.duration_s, 3),
+        "wall_s": round(res.wall_s, 4),
+        "realtime_factor": round(res.realtime_factor, 2),
+        "robot_tick_us": round(res.wall_s / (ticks * sim.n) * 1e6, 3),
+        "share": {p: round(res.phases_s[p] / total, 3) for p in PHASES},
+    }
+
+
+def scaling(duration_s: float = 10.0) -> list[dict]:
+    """The scaling table, one row per entry of :data:`SCALING` (9R3I for ``duration_s``)."""
+    return [scaling_row(name, max(0.5, duration_s * frac)) for _, name, frac in SCALING]
+
+
+def scaling_figure(rows: list[dict], path: Path) -> Path:
+    """Real-time factor and µs per robot-tick against N (log axes), and the phase shares."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = [r["robots"] for r in rows]
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    a1.loglog(n, [r["realtime_factor"] for r in rows], "o-", label="real-time factor")
+    a1.loglog(n, [r["robot_tick_us"] for r in rows], "s-", label="µs per robot-tick")
+    a1.set_xlabel("robots N")
+    a1.set_xticks(n, [str(v) for v in n])
+    a1.grid(True, which="both", alpha=0.3)
+    a1.legend()
+    a1.set_title("lockstep, all MAVLink traffic (Lloyd)")
+    bottom = [0.0] * len(rows)
+    x = range(len(rows))
+    for p in PHASES:
+        v = [r["share"][p] for r in rows]
+        a2.bar(x, v, bottom=bottom, label=p)
+        bottom = [b + w for b, w in zip(bottom, v, strict=True)]
+    a2.set_xticks(list(x), [f"{r['robots']}\n{r['scenario']}" for r in rows])
+    a2.set_ylabel("share of wall time")
+    a2.set_ylim(0, 1)
+    a2.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    a2.set_title("where the time goes")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def sweep_runs_per_min(scenario: str = "9r3i", run_s: float = 5.0, workers: int | None = None) -> tuple[float, int, int]:
     """Runs per minute of a small sweep (4 runs); returns (rate, runs, workers used)."""
     spec = build_spec(scenario, ["lloyd"], {"loss": [0.0, 0.1]}, seeds=2, duration_s=run_s)
@@ -53,7 +123,7 @@ def sweep_runs_per_min(scenario: str = "9r3i", run_s: float = 5.0, workers: int 
 def bench(steps: int = 5000, duration_s: float = 10.0) -> dict:
     ctl = {c: round(control_step_us(c, steps), 3) for c in available_controllers()}
     compiled = {c: round(compiled_step_ns(c), 1) for c in available_controllers()}
-    rtf = round(sitl_realtime_factor("9r3i", duration_s), 2)
+    rows = scaling(duration_s)
     rate, runs, workers = sweep_runs_per_min("9r3i", 5.0)
     ratio = {}
     if "rafc" in ctl and "scat" in ctl:
@@ -63,7 +133,9 @@ def bench(steps: int = 5000, duration_s: float = 10.0) -> dict:
         "control_step_us": ctl,
         "compiled_step_ns": compiled,
         "ratios": ratio,
-        "sitl_realtime_factor": {"9r3i": rtf},
+        "sitl_realtime_factor": {r["scenario"]: r["realtime_factor"] for r in rows},
+        "robot_tick_us": {r["scenario"]: r["robot_tick_us"] for r in rows},
+        "scaling": rows,
         "sweep_runs_per_min": round(rate, 1),
         "sweep_runs": runs,
         "sweep_run_s": 5.0,

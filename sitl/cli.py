@@ -111,7 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="measure control-step cost, SITL real-time factor and sweep throughput")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("--steps", type=int, default=5000, help="control steps per controller")
-    b.add_argument("--duration", type=_finite_float, default=10.0, help="simulated seconds of 9R3I")
+    b.add_argument("--duration", type=_finite_float, default=10.0,
+                   help="simulated seconds of 9R3I (25R4I half of it, 100R2I a fifth, 250R4I a tenth)")  # fmt: skip
+    b.add_argument("--figure", type=pathlib.Path, metavar="PNG", help="also draw the scaling figure to PNG")
     sub.add_parser("scenarios", help="list the built-in scenarios")
     pp = sub.add_parser("paper", help="rerun the paper's scenarios and write its figures and paper.md")
     pp.add_argument("--out", type=pathlib.Path, default=pathlib.Path("out/paper"), metavar="DIR")
@@ -160,7 +162,13 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
 def _cmd_bench(a: argparse.Namespace) -> int:
     from .bench import bench
 
+    if not a.duration > 0:
+        raise ScenarioError(f"--duration must be positive, got {a.duration:g}")
     res = bench(steps=a.steps, duration_s=a.duration)
+    if a.figure is not None:
+        from .bench import scaling_figure
+
+        scaling_figure(res["scaling"], a.figure)
     if a.json:
         print(json.dumps(res))
     else:
@@ -169,8 +177,13 @@ def _cmd_bench(a: argparse.Namespace) -> int:
             print(f"control step {ctl:6s} {us:8.2f} us (median of {a.steps}; compiled step alone {ns:.0f} ns)")
         for name, q in res["ratios"].items():
             print(f"ratio {name:18s} {q:8.3f}")
-        for name, f in res["sitl_realtime_factor"].items():
-            print(f"sitl {name:6s} {f:8.1f}x real time")
+        print(f"{'robots':>6s} {'scenario':8s} {'sim s':>6s} {'x real time':>11s} {'us/robot-tick':>13s}"
+              "  firmware network  gcs  world")  # fmt: skip
+        for r in res["scaling"]:
+            sh = r["share"]
+            print(f"{r['robots']:6d} {r['scenario']:8s} {r['sim_s']:6g} {r['realtime_factor']:11.1f} "
+                  f"{r['robot_tick_us']:13.2f}  {sh['firmware']:8.0%} {sh['network']:7.0%} "
+                  f"{sh['groundstation']:4.0%} {sh['world']:6.0%}")  # fmt: skip
         print(f"sweep 9r3i {res['sweep_runs_per_min']:8.1f} runs/min "
               f"({res['sweep_runs']} runs of {res['sweep_run_s']:g} s, {res['sweep_workers']} workers)")
     return 0

@@ -86,6 +86,10 @@ class RunResult:
     link: dict
     nodes: list[FirmwareNode]
     signing: dict | None = None  # the ground station's verifier counters, when signed
+    # Wall seconds per phase of the loop, from timers around each phase: "firmware" (radio_in,
+    # sensor hand-over, tick), "network" (queueing and fan-out), "groundstation" (receive,
+    # E_true samples, files), "world" (the rest: noise, intruders, vehicles).
+    phases_s: dict[str, float] = field(default_factory=dict)
 
     @property
     def E0(self) -> float:
@@ -290,6 +294,9 @@ class Simulation(World):
             return offs[i] + t + int(round(t * drifts[i] * 1e-6))
 
         aps_any = any(ap is not None for ap in self.aps)
+        clock = time.perf_counter_ns
+        ns_net = ns_gcs = ns_rx = ns_fw = 0  # phase timers (the network's transmit time counts itself)
+        tx0 = net.transmit_ns
         wall0 = time.perf_counter()
         k_sample = 0
         for k in range(n_ticks + 1):
@@ -297,14 +304,24 @@ class Simulation(World):
             t_s = t_us * 1e-6
             net.now_us = t_us
             # Each receiver takes the datagrams due this tick in one pass, in arrival order.
-            for dst, data in net.due_joined(t_us):
+            c0 = clock()
+            due = net.due_joined(t_us)
+            c1 = clock()
+            ns_net += c1 - c0
+            for dst, data in due:
                 if dst == GCS:
+                    g0 = clock()
                     gcs.receive(t_us, data)
+                    ns_rx -= g0 - clock()
                 else:
                     nodes[dst].radio_in(local(dst, t_us) if clocks else t_us, data)
+            c2 = clock()
+            ns_fw += c2 - c1
             intr = self.intruders_at(t_s)
             if k % self.sample_div == 0:
+                g0 = clock()
                 s = gcs.sample(t_s, z, intr)
+                ns_gcs -= g0 - clock()
                 ts[k_sample], Et[k_sample], Er[k_sample] = t_s, s.E_true, s.E_reported
                 robot_xy[k_sample] = z
                 intr_xy[k_sample] = intr
@@ -319,9 +336,12 @@ class Simulation(World):
             else:
                 det = (intr.astype(np.float32),) * n  # the sensors' float32, converted once
             if aps_any:
+                c0 = clock()
                 z = self._step_autopilots(t_us, z, zm, det, local if clocks else None)
+                ns_fw += clock() - c0
                 net.positions = z
                 continue
+            c0 = clock()
             u = np.empty((n, 2))
             for i, node in enumerate(nodes):
                 x, y = zm[i]
@@ -336,6 +356,7 @@ class Simulation(World):
                         node.set_detections(t_loc, det[i])
                         node.tick(t_loc)
                 u[i] = node.setpoint
+            ns_fw += clock() - c0
             # Vehicle: single integrator (eq. 1) with the vehicle's own speed limit.
             sp = np.hypot(u[:, 0], u[:, 1])
             over = sp > vmax
@@ -349,11 +370,17 @@ class Simulation(World):
         for node in nodes:
             if isinstance(node, RecordingNode):
                 node.close()
+        # The ground station's receive timer ran inside the delivery span, the network's
+        # transmit timer inside the robots' ticks: each is moved to its own phase.
+        ns_tx = net.transmit_ns - tx0
+        phases = {"firmware": (ns_fw - ns_rx - ns_tx) * 1e-9, "network": (ns_net + ns_tx) * 1e-9,
+                  "groundstation": (ns_gcs + ns_rx) * 1e-9}  # fmt: skip
+        phases["world"] = max(0.0, wall - sum(phases.values()))
         return RunResult(
             scenario=self.sc.name, controller=self.controller, seed=self.seed,
             duration_s=n_ticks * self.dt, t_s=ts[:k_sample], E_true=Et[:k_sample], E_reported=Er[:k_sample],
             robot_xy=robot_xy[:k_sample], intruder_xy=intr_xy[:k_sample], wall_s=wall,
-            link=gcs.link_summary(), nodes=nodes, signing=gcs.signing_summary(),
+            link=gcs.link_summary(), nodes=nodes, signing=gcs.signing_summary(), phases_s=phases,
         )  # fmt: skip
 
     def _step_autopilots(self, t_us: int, z: np.ndarray, zm: list, det, local: Callable[[int, int], int] | None

@@ -11,14 +11,17 @@ things keep that cheap without changing a single delivered byte:
   fan-out is by slicing: the frames due in a tick are joined once, and each receiver
   gets that buffer minus the frames it must not hear (its own, those of senders out of
   its reach) with its personal deliveries spliced in at their place.
-* **A spatial grid.** Links with a range (``range_m``) deliver only within it, so the
-  candidate receivers of a robot's frame come from a uniform grid of cells as large
-  as the largest range: the 3 × 3 cells around the sender, not every robot. Robots
-  outside are out of range for certain and their links would have dropped the frame
-  before any random draw, so skipping them changes nothing.
+* **Neighbour lists.** Links with a range (``range_m``) deliver only within it, so each
+  sender keeps the list of robots that may be in range (Verlet lists: range plus a skin
+  of min(0.5 m, range / 4)), built in one vectorised pass and kept while no robot has
+  moved half the skin. Robots nearer than range − skin are in range for certain and
+  share one queue entry per frame; only those within the skin of the edge are measured
+  per frame, with the same float64 distance as ever. Robots outside the list are out of
+  range for certain, and their links would have dropped the frame before any random
+  draw, so skipping them changes nothing. A broadcast then costs its neighbours, not N.
 * **Per-link state stays per link.** Every other link model is called per receiver,
-  in send order, with its own seeded generator; the grid and the shared entries only
-  decide *which* links see a frame, never the order of one link's draws, so a run
+  in send order, with its own seeded generator; the neighbour lists and the shared entries
+  only decide *which* links see a frame, never the order of one link's draws, so a run
   stays a pure function of its seed.
 
 Delivery order for one receiver is (delivery time, send order), as before; the order
@@ -30,6 +33,7 @@ from __future__ import annotations
 
 import heapq
 import math
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -42,7 +46,9 @@ from .links import sysid_of
 from .scenario import Scenario
 
 GCS = -1  # network address of the ground station
+_clock = time.perf_counter_ns
 _SHARED = -2  # queue entries whose data is a _Shared delivery
+_MULTI = -3  # queue entries whose data is a _Multi delivery
 
 
 class RadioSerializer:
@@ -85,6 +91,16 @@ class _Shared:
         self.skip = skip
 
 
+class _Multi:
+    """One frame for the receivers in ``members`` (robots in range of the sender)."""
+
+    __slots__ = ("frame", "members")
+
+    def __init__(self, frame: bytes, members: tuple[int, ...]) -> None:
+        self.frame = frame
+        self.members = members
+
+
 def _fixed_delay_us(link: LinkModel) -> int | None:
     """The constant delay of a link that delivers every frame once, unchanged, after it
     (perfect: 0), drawing nothing and holding no state; None for any other link."""
@@ -112,7 +128,8 @@ class _Group:
     """One sender's receivers behind one radio serialiser (or none), sorted by how their
     links are served: shared (by fixed delay), personal in-range only, or per-link."""
 
-    __slots__ = ("others", "radio", "ranged", "ranged_perfect", "shared", "targets")
+    __slots__ = ("border", "cand", "others", "radio", "ranged", "ranged_perfect", "shared", "sure",
+                 "targets")  # fmt: skip
 
     def __init__(self, radio: RadioSerializer | None) -> None:
         self.radio = radio
@@ -121,6 +138,12 @@ class _Group:
         self.ranged_perfect: dict[int, float] = {}  # robot receiver -> range (perfect within)
         self.ranged: dict[int, LinkModel] = {}  # robot receiver -> ranged link with other stages
         self.others: list[tuple[int, LinkModel]] = []  # everything else, called per frame
+        # Neighbour lists (rebuilt when a robot has moved half the skin): ranged_perfect
+        # receivers surely in range, those near the edge (checked per frame), and the ranged
+        # links that may be in range.
+        self.sure: tuple[int, ...] = ()
+        self.border: list[tuple[int, float]] = []
+        self.cand: list[tuple[int, LinkModel]] = []
 
 
 class RadioNetwork:
@@ -157,9 +180,10 @@ class RadioNetwork:
                               for w in (self.partitions.windows if self.partitions else ()))  # fmt: skip
         self.radios = radios or {}
         self.blocked = 0  # (frame, receiver) pairs stopped by a partition
+        self.transmit_ns = 0  # wall time spent in transmit (the simulator's phase timers)
         self._addrs = (*range(n), GCS)
         self._all = frozenset(self._addrs)
-        cell = 0.0
+        ranges: list[float] = []
         self._groups: dict[int, list[_Group]] = {}
         for src in self._addrs:
             groups: dict[int, _Group] = {}
@@ -184,10 +208,10 @@ class RadioNetwork:
                         by_delay.setdefault(delay, []).append(dst)
                     elif rng_m is not None:
                         g.ranged_perfect[dst] = rng_m
-                        cell = max(cell, rng_m)
+                        ranges.append(rng_m)
                     elif type(link) is NetemLink and link.uses_distance and robots:
                         g.ranged[dst] = link
-                        cell = max(cell, link.config.range_m)
+                        ranges.append(link.config.range_m)
                     else:
                         g.others.append((dst, link))
                 for delay, members in by_delay.items():
@@ -197,12 +221,18 @@ class RadioNetwork:
                     else:
                         g.shared.append((delay, skip, tuple(members)))
             self._groups[src] = list(groups.values())
-        self._cell = cell  # grid cell size, m (0: no ranged link)
-        self._grid: dict[tuple[int, int], list[int]] | None = None
-        self._xy: list[list[float]] = []
+        # Neighbour lists with a skin (Verlet lists): valid while no robot has moved more than
+        # half the skin since they were built, so a pair's distance has changed by less than
+        # the skin. Pairs farther than range + skin are out, nearer than range - skin surely
+        # in; only the pairs between are measured per frame.
+        self._ranged = [(src, g) for src in range(n) for g in self._groups[src] if g.ranged_perfect or g.ranged]
+        self._skin = min(0.5, min(ranges) / 4.0) if ranges else 0.0
+        self._ref: np.ndarray | None = None  # positions the lists were built at (None: rebuild)
+        self._xy: list[list[float]] | None = None
         self._positions = np.zeros((n, 2))
+        self.rebuilds = 0  # neighbour-list rebuilds so far
 
-    # ------------------------------------------------------------------ positions and grid
+    # ------------------------------------------------------------------ positions and neighbours
 
     @property
     def positions(self) -> np.ndarray:
@@ -212,41 +242,33 @@ class RadioNetwork:
     @positions.setter
     def positions(self, value: np.ndarray) -> None:
         self._positions = value
-        self._grid = None  # rebuilt on the next ranged frame
+        self._xy = None
+        ref = self._ref
+        if ref is not None:
+            d = value - ref
+            moved = float((d * d).sum(axis=1).max()) if len(d) else 0.0
+            if not moved <= 0.25 * self._skin * self._skin:  # also when non-finite
+                self._ref = None
 
-    def _build_grid(self) -> dict[tuple[int, int], list[int]]:
-        xy = self._positions.tolist()
-        self._xy = xy
-        cell = self._cell
-        grid: dict[tuple[int, int], list[int]] = {}
-        for i, (x, y) in enumerate(xy):
-            if not (math.isfinite(x) and math.isfinite(y)):
-                continue  # nowhere: in nobody's range
-            key = (math.floor(x / cell), math.floor(y / cell))
-            got = grid.get(key)
-            if got is None:
-                grid[key] = [i]
-            else:
-                got.append(i)
-        self._grid = grid
-        return grid
-
-    def _near(self, src: int, reach: float) -> list[int]:
-        """Robots that may be within ``reach`` of robot ``src`` (a superset, sender excluded)."""
-        grid = self._grid if self._grid is not None else self._build_grid()
-        x, y = self._xy[src]
-        if not (math.isfinite(x) and math.isfinite(y)):
-            return []
-        cell = self._cell
-        cx, cy = math.floor(x / cell), math.floor(y / cell)
-        k = max(1, math.ceil(reach / cell))
-        out: list[int] = []
-        for gx in range(cx - k, cx + k + 1):
-            for gy in range(cy - k, cy + k + 1):
-                got = grid.get((gx, gy))
-                if got is not None:
-                    out.extend(got)
-        return out
+    def _rebuild(self) -> None:
+        """Classify every ranged pair by its distance now (one vectorised pass per sender)."""
+        p = np.array(self._positions, dtype=float)
+        skin = self._skin
+        lo, hi = 1.0 - 1e-12, 1.0 + 1e-12  # margins far beyond float64 rounding of a distance
+        for src, g in self._ranged:
+            d = np.hypot(p[:, 0] - p[src, 0], p[:, 1] - p[src, 1])
+            if g.ranged_perfect:
+                dst = np.fromiter(g.ranged_perfect, dtype=np.int64, count=len(g.ranged_perfect))
+                r = np.fromiter(g.ranged_perfect.values(), dtype=float, count=len(dst))
+                dd = d[dst]
+                sure = dd + skin < r * lo
+                near = ~sure & (dd - skin <= r * hi)  # False for NaN: heard by nobody
+                g.sure = tuple(dst[sure].tolist())
+                g.border = list(zip(dst[near].tolist(), r[near].tolist(), strict=True))
+            if g.ranged:
+                g.cand = [(j, link) for j, link in g.ranged.items() if d[j] - skin <= link.config.range_m * hi]
+        self._ref = p
+        self.rebuilds += 1
 
     def _partition_open(self, t_us: int) -> bool:
         for start, end in self._windows:
@@ -270,6 +292,11 @@ class RadioNetwork:
 
     def transmit(self, src: int, frame: bytes) -> None:
         """Put ``frame`` from address ``src`` on the air at :attr:`now_us`."""
+        t0 = _clock()
+        self._transmit(src, frame)
+        self.transmit_ns += _clock() - t0
+
+    def _transmit(self, src: int, frame: bytes) -> None:
         t = self.now_us
         part = self.partitions
         if part is not None and self._partition_open(t):
@@ -303,30 +330,36 @@ class RadioNetwork:
                     heapq.heappush(heap, (t_del, self._count, dst, data))
 
     def _transmit_ranged(self, src: int, frame: bytes, t: int, t_air: int, g: _Group) -> None:
-        rp, rl = g.ranged_perfect, g.ranged
-        if self._grid is None:
-            self._build_grid()
+        if self._ref is None:
+            self._rebuild()
         xy = self._xy
+        if xy is None:
+            xy = self._xy = self._positions.tolist()
         x, y = xy[src]
         heap = self._heap
-        for dst in self._near(src, self._cell):
-            r = rp.get(dst)
-            if r is not None:
+        members = g.sure
+        if g.border:
+            hyp = math.hypot
+            extra = []
+            for dst, r in g.border:
                 p = xy[dst]
-                if math.hypot(x - p[0], y - p[1]) > r:
-                    continue
+                if hyp(x - p[0], y - p[1]) <= r:
+                    extra.append(dst)
+            if extra:
+                members = (*members, *extra)
+        if members:
+            self._count += 1
+            data = frame if len(members) == 1 else _Multi(frame, members)
+            ev = (t_air, self._count, members[0] if len(members) == 1 else _MULTI, data)
+            if t_air == t:
+                self._instant.append(ev)
+            else:
+                heapq.heappush(heap, ev)
+        for dst, link in g.cand:
+            p = xy[dst]
+            for t_del, out in link.transmit(t_air, frame, math.hypot(x - p[0], y - p[1])):
                 self._count += 1
-                if t_air == t:
-                    self._instant.append((t, self._count, dst, frame))
-                else:
-                    heapq.heappush(heap, (t_air, self._count, dst, frame))
-                continue
-            link = rl.get(dst)
-            if link is not None:
-                p = xy[dst]
-                for t_del, data in link.transmit(t_air, frame, math.hypot(x - p[0], y - p[1])):
-                    self._count += 1
-                    heapq.heappush(heap, (t_del, self._count, dst, data))
+                heapq.heappush(heap, (t_del, self._count, dst, out))
 
     def _transmit_partitioned(self, src: int, frame: bytes, t: int, part: PartitionSchedule) -> None:
         """A partition window is open: check every receiver on its own (the general path)."""
@@ -402,6 +435,14 @@ class RadioNetwork:
                             out[a] = [frame]
                         else:
                             got.append(frame)
+            elif dst == _MULTI:
+                frame = data.frame  # type: ignore[attr-defined]
+                for a in data.members:  # type: ignore[attr-defined]
+                    got = out.get(a)
+                    if got is None:
+                        out[a] = [frame]
+                    else:
+                        got.append(frame)
             else:
                 got = out.get(dst)
                 if got is None:
@@ -424,6 +465,14 @@ class RadioNetwork:
             if dst == _SHARED:
                 frames.append(data.frame)  # type: ignore[attr-defined]
                 skips.append(data.skip)  # type: ignore[attr-defined]
+            elif dst == _MULTI:
+                entry = (len(frames), data.frame)  # type: ignore[attr-defined]
+                for a in data.members:  # type: ignore[attr-defined]
+                    got = personal.get(a)
+                    if got is None:
+                        personal[a] = [entry]
+                    else:
+                        got.append(entry)
             else:
                 got = personal.get(dst)
                 if got is None:

@@ -87,7 +87,7 @@ def _links(n, pick, seed):
     return a, b
 
 
-@pytest.mark.parametrize("mix", ["perfect", "fixed_delay", "mixed", "ranged", "radios_and_partition"])
+@pytest.mark.parametrize("mix", ["perfect", "fixed_delay", "mixed", "ranged", "ranged_walk", "radios_and_partition"])
 def test_every_receiver_gets_the_bytes_of_one_link_per_receiver(mix):
     # Given 12 robots moving at random and a link mix, in the network and in a reference
     # that pushes every (frame, receiver) pair through its own link
@@ -98,6 +98,7 @@ def test_every_receiver_gets_the_bytes_of_one_link_per_receiver(mix):
         "fixed_delay": lambda s, d: 1 + (s + d) % 2,
         "mixed": lambda s, d: (3 * s + d) % len(CONFIGS),
         "ranged": lambda s, d: 3 + (s * d) % 3 if GCS not in (s, d) else 0,
+        "ranged_walk": lambda s, d: 3 + (s * d) % 3 if GCS not in (s, d) else 0,
         "radios_and_partition": lambda s, d: (s + 2 * d) % 3,
     }
     links_a, links_b = _links(n, table[mix], 9)
@@ -118,9 +119,13 @@ def test_every_receiver_gets_the_bytes_of_one_link_per_receiver(mix):
     got_all: list = []
     want_all: list = []
     # When 30 ticks of traffic go out (several frames per sender per tick, ground station too)
+    pos = rng.uniform(-6.0, 6.0, (n, 2))
     for tick in range(30):
         t = tick * 10_000
-        pos = rng.uniform(-6.0, 6.0, (n, 2))
+        if mix == "ranged_walk":  # a few cm per tick: the neighbour lists are reused
+            pos = pos + rng.normal(0.0, 0.05, (n, 2))
+        else:
+            pos = rng.uniform(-6.0, 6.0, (n, 2))
         net.positions = pos
         ref.positions = pos
         got = dict(net.due_joined(t))
@@ -135,6 +140,8 @@ def test_every_receiver_gets_the_bytes_of_one_link_per_receiver(mix):
                 ref.transmit(t, src, f)
     # Then every receiver got the same bytes in every tick
     assert got_all == want_all
+    if mix == "ranged_walk":
+        assert 1 <= net.rebuilds < 15
     assert sum(len(v) for w in want_all for v in w.values()) > 10_000
 
 
@@ -193,3 +200,24 @@ def test_a_ranged_broadcast_costs_its_neighbours_not_the_swarm(monkeypatch):
     robot_calls = [c for c in calls if c > 0.0]
     assert len(robot_calls) < n * 12  # 9 cells of 5 m at 0.025 robots/m²: ~6 candidates each
     assert max(robot_calls) <= 2 * 5.0 * math.sqrt(2)  # never beyond the 3 x 3 cells
+
+
+def test_a_robot_leaving_range_stops_hearing_on_the_tick_it_crosses():
+    # Given a 6 m radio and a robot 5.4 m from the sender (surely in range: its link is not
+    # checked per frame until the lists are rebuilt), walking away 1 cm per tick
+    links = {(s, d): (NetemLink(NetemConfig(range_m=6.0), np.random.default_rng(0)) if GCS not in (s, d)
+                      else PerfectLink()) for s in (0, 1, GCS) for d in (0, 1, GCS) if s != d}  # fmt: skip
+    net = RadioNetwork(2, links)
+    heard = []
+    for tick in range(100):
+        x = 5.4 + 0.01 * tick
+        net.positions = np.array([[0.0, 0.0], [x, 0.0]])
+        net.now_us = tick * 10_000
+        # When the other robot broadcasts
+        net.transmit(0, b"\xfd\x01")
+        heard.append(dict(net.due_joined(net.now_us)).get(1) is not None)
+    # Then it is heard exactly while the distance is at most 6 m (ticks 0..60), though the
+    # neighbour lists are rebuilt only every 25 ticks or so
+    want = [5.4 + 0.01 * k <= 6.0 for k in range(100)]
+    assert heard == want and sum(want) == 61
+    assert net.rebuilds <= 5

@@ -1,0 +1,56 @@
+"""The scaling table's phase timers put the time where it is spent."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from protocol.link import PerfectLink
+from sitl.bench import PHASES, scaling_figure, scaling_row
+from sitl.lockstep import RunOptions, Simulation
+from sitl.scenario import load
+
+
+class _SlowLink(PerfectLink):
+    """A perfect link that burns 50 µs of wall time per frame (a stand-in for a costly model)."""
+
+    def transmit(self, t_us, frame, distance_m):
+        end = time.perf_counter_ns() + 50_000
+        while time.perf_counter_ns() < end:
+            pass
+        return [(t_us, frame)]
+
+
+def test_time_spent_in_link_models_is_charged_to_the_network():
+    # Given 5R1I whose every link costs 50 µs per frame
+    sim = Simulation(load("5r1i"), RunOptions(duration_s=0.5, link_factory=lambda a, b, rng: _SlowLink()))
+    res = sim.run()
+    ph = res.phases_s
+    # Then the phases cover the wall time, and the network holds most of it
+    assert set(ph) == set(PHASES)
+    assert sum(ph.values()) == pytest.approx(res.wall_s, rel=0.05)
+    assert ph["network"] > 0.6 * res.wall_s
+    assert ph["firmware"] < 0.3 * res.wall_s
+
+
+def test_without_costly_links_the_network_is_a_small_share():
+    # Given the same run on perfect links
+    res = Simulation(load("5r1i"), RunOptions(duration_s=0.5)).run()
+    # Then the firmware and ground station carry the time, every phase measured
+    ph = res.phases_s
+    assert ph["network"] < ph["firmware"]
+    assert all(ph[p] > 0.0 for p in ("firmware", "network", "groundstation"))
+
+
+def test_a_scaling_row_and_its_figure(tmp_path):
+    # Given one row of the table for 25R4I over half a second
+    row = scaling_row("25r4i", 0.5)
+    # Then it is consistent: µs per robot-tick from wall time, shares summing to one
+    assert row["robots"] == 25 and row["sim_s"] == 0.5
+    assert row["robot_tick_us"] == pytest.approx(row["wall_s"] / (50 * 25) * 1e6, rel=1e-3)
+    assert row["realtime_factor"] == pytest.approx(0.5 / row["wall_s"], rel=1e-2)
+    assert sum(row["share"].values()) == pytest.approx(1.0, abs=0.01)
+    # and the figure is a PNG
+    png = scaling_figure([row, dict(row, robots=100)], tmp_path / "scaling.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
