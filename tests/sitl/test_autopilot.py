@@ -551,3 +551,30 @@ def test_realtime_processes_swarm_flies_simulated_autopilots_and_leaves_nothing(
         assert len(track) > 10 and math.dist(track[0], track[-1]) > 0.05
     time.sleep(0.2)
     assert procs_with(mark) == []
+
+
+@pytest.mark.parametrize("profile, rtl_alt, mode", [("px4", 30.0, "AUTO.RTL"), ("ardupilot", 15.0, "RTL")])
+def test_return_to_launch_climbs_flies_home_and_lands(profile, rtl_alt, mode):
+    # Given an autopilot flying 6 m east of home at 3 m
+    c = Companion(profile, start="airborne", alt_m=3.0, xy_m=(0.0, 0.0))
+    if profile == "ardupilot":
+        c.send(c.tx.request_data_stream_encode(1, 1, mavlink.MAV_DATA_STREAM_ALL, 10, 1))
+    c.run(3.2, setpoint=(0.0, 2.0, 0.0))
+    assert c.ap.pos[0] > 5.0
+    # When it is told to return to launch
+    assert c.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH) == mavlink.MAV_RESULT_ACCEPTED
+    assert c.ap.mode == mode
+    # Then it first climbs to its return altitude, above where it was
+    c.run(2.0)
+    assert c.ap.alt_m > 4.0 and c.ap.pos[0] > 5.0
+    peak = 0.0
+    for _ in range(120):
+        c.run(1.0)
+        peak = max(peak, c.ap.alt_m)
+        if c.ap.landed:
+            break
+    # And then flies home, descends and lands there, disarmed
+    assert peak == pytest.approx(rtl_alt, abs=0.2)
+    assert c.ap.landed and math.hypot(*c.ap.pos) < 0.2
+    c.run(3.0)
+    assert not c.ap.armed
