@@ -30,7 +30,7 @@ from protocol.codec import wire_index
 from protocol.signing import GCS_LINK_ID, SigningConfig
 from protocol.transport import open_link
 
-from .station import GroundStation, Mission, Sink
+from .station import GroundStation, Mission, Sink, wall_epoch_us
 
 _COV = mavlink.MAVLINK_MSG_ID_COVERAGE_STATE
 _COV_X = wire_index(mavlink.MAVLink_coverage_state_message, "pos_x")
@@ -50,6 +50,7 @@ def run_gcs(
     stop: Callable[[], bool] | None = None,
     signing: SigningConfig | None = None,
     sink: Sink | None = None,
+    tlog_zero_time: bool = False,
 ) -> dict:
     """Collect until ``duration_s`` has passed (or ``stop()``); write the outputs; return the summary.
 
@@ -67,6 +68,7 @@ def run_gcs(
     E_rep: list[float] = []
     period_us = 1_000_000 // sample_hz
     t0 = time.monotonic_ns() // 1000
+    gs.tlog_epoch_us = 0 if tlog_zero_time else wall_epoch_us(0)  # tlog in Unix-epoch µs, as MAVProxy's
     if signing is not None:  # signing clock: the wall clock at t = 0
         gs.signing = signing.on_wall_clock()
     end = None if duration_s is None else t0 + round(duration_s * 1e6)
@@ -125,7 +127,7 @@ def run_gcs(
         "E_from_reported_positions": "E_true column: eq. (10) at the reported positions, intruders unknown",
         "E_first": float(finite[0]) if len(finite) else None, "E_final": float(finite[-1]) if len(finite) else None,
         "E_reported_final": float(Er[-1]) if T else None, "wall_s": time.perf_counter() - wall0,
-        "link": link_stats, "signing": gs.signing_summary(),
+        "link": link_stats, "signing": gs.signing_summary(), "tlog_epoch_us": gs.tlog_epoch_us,
     }  # fmt: skip
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if figures and T and ids:

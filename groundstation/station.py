@@ -13,7 +13,12 @@ and signs whatever it sends through :meth:`GroundStation.endpoint`.
 
 A ``sink`` (such as :class:`groundstation.mcap.SwarmChannels`, which records
 ``run.mcap`` and serves Foxglove live) gets every accepted frame and every sample at
-the tlog's timestamps (:meth:`GroundStation.tlog_time_us`).
+station time, the tlog's timestamps less its epoch (:meth:`GroundStation.tlog_time_us`).
+
+tlog timestamps are Unix-epoch microseconds, as MAVProxy and QGroundControl write them:
+``tlog_epoch_us`` (the Unix time of station time 0) plus station time. Lockstep uses the
+fixed :data:`SITL_EPOCH_US`, so one seed still gives a byte-identical tlog; real time the
+wall clock at the start; 0 gives the old tlogs counting from zero.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from __future__ import annotations
 import csv
 import pathlib
 import struct
+import time
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -36,6 +42,15 @@ _COV = mavlink.MAVLINK_MSG_ID_COVERAGE_STATE
 _COV_E = wire_index(mavlink.MAVLink_coverage_state_message, "error")
 _COV_FLAGS = wire_index(mavlink.MAVLink_coverage_state_message, "flags")
 _TLOG_TS = struct.Struct(">Q")
+# 2025-01-01 00:00:00 UTC in µs: station time 0 of a lockstep tlog (the signing clock's SITL
+# epoch, protocol.signing.SITL_EPOCH, is the same instant).
+SITL_EPOCH_US = 1_735_689_600_000_000
+
+
+def wall_epoch_us(t_us_now: int) -> int:
+    """The Unix time (µs) of station time 0, for a station now at ``t_us_now``; a multiple of 4,
+    so tlog stamps less the epoch are station time exactly."""
+    return (time.time_ns() // 1000 - t_us_now) & ~3
 
 COVERAGE_COLUMNS = ("t_s", "E_true", "E_reported", "robots_reporting")
 TRUTH_COLUMNS = ("t_s", "kind", "id", "x_m", "y_m")
@@ -133,6 +148,7 @@ class GroundStation:
     samples: list[Sample] = field(default_factory=list)
     signing: SigningConfig | None = None
     sink: Sink | None = None  # closed with the station
+    tlog_epoch_us: int = SITL_EPOCH_US  # Unix time (µs) of station time 0; 0: tlog from zero
 
     def __post_init__(self) -> None:
         self.verifier: Verifier | None = None
@@ -160,9 +176,13 @@ class GroundStation:
 
     # ------------------------------------------------------------ MAVLink in
     def tlog_time_us(self, t_us: int) -> int:
-        """The tlog timestamp of station time ``t_us``: the low 2 bits cleared, since
-        pymavlink's reader takes them as a link number."""
-        return t_us & ~3
+        """The tlog timestamp of station time ``t_us``: Unix-epoch µs (``tlog_epoch_us`` +
+        ``t_us``), the low 2 bits cleared, since pymavlink's reader takes them as a link number."""
+        return (self.tlog_epoch_us + t_us) & ~3
+
+    def _sink_time_us(self, t_us: int) -> int:
+        """Station time as the sink gets it: the tlog's timestamp less the epoch."""
+        return self.tlog_time_us(t_us) - (self.tlog_epoch_us & ~3)
 
     def receive(self, t_us: int, data: bytes) -> list[Frame]:
         """Bytes heard on the ground station's link at simulated time ``t_us``; returns the
@@ -196,7 +216,7 @@ class GroundStation:
                     self.rejected_reports += 1
                     self.reported_E.pop(fr.sysid, None)
         if self.sink is not None and frames:
-            self.sink.frames(t_log, frames)
+            self.sink.frames(self._sink_time_us(t_us), frames)
         return frames
 
     def endpoint(self, out, compid: int = mavlink.MAV_COMP_ID_MISSIONPLANNER) -> mavlink.MAVLink:
@@ -234,7 +254,7 @@ class GroundStation:
             self._truth_w.writerows(rows)
         if self.sink is not None:
             ids = list(range(1, len(robots) + 1)) if robot_ids is None else list(robot_ids)
-            self.sink.sample(self, self.tlog_time_us(round(t_s * 1e6)), s, robots, intruders, ids)
+            self.sink.sample(self, self._sink_time_us(round(t_s * 1e6)), s, robots, intruders, ids)
         return s
 
     def link_summary(self) -> dict[str, dict[str, float]]:

@@ -92,6 +92,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", type=pathlib.Path, default=None, metavar="DIR",
                      help="output directory (default: out/SCENARIO-CONTROLLER)")  # fmt: skip
     run.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    run.add_argument("--tlog-zero-time", action="store_true",
+                     help="telemetry.tlog timestamps from 0 (default: Unix-epoch µs, as MAVProxy writes them)")  # fmt: skip
     run.add_argument("--signing-key", type=_signing_key, metavar="HEX|PASSPHRASE",
                      help="MAVLink 2 signing on every link: 64 hex digits, or a passphrase (SHA-256)")  # fmt: skip
     sw = sub.add_parser("sweep", help="run a grid of controllers x link settings x seeds into sweep.csv")

@@ -146,6 +146,8 @@ def add_parsers(sub, add_run_args: Callable, finite_float: Callable) -> None:
                     help="output directory (default: out/SCENARIO-CONTROLLER-realtime)")  # fmt: skip
     st.add_argument("--record", type=pathlib.Path, metavar="DIR", help="record every robot to DIR/robot-N.swcrec")
     st.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    st.add_argument("--tlog-zero-time", action="store_true",
+                    help="telemetry.tlog timestamps from 0 (default: Unix-epoch µs, as MAVProxy writes them)")  # fmt: skip
     _add_signing_args(st, "on every link, over the scenario's [signing]", key_file=False)
 
     g = sub.add_parser("gcs", help="ground station: listen to a live swarm, write tlog, coverage.csv, figures")
@@ -155,6 +157,8 @@ def add_parsers(sub, add_run_args: Callable, finite_float: Callable) -> None:
     g.add_argument("--scenario", required=True, metavar="NAME|FILE", help="the swarm's scenario: Q and density")
     g.add_argument("--duration", type=finite_float, metavar="SECONDS", help="stop after this long (default: Ctrl-C)")
     g.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    g.add_argument("--tlog-zero-time", action="store_true",
+                   help="telemetry.tlog timestamps from 0 (default: Unix-epoch µs, as MAVProxy writes them)")  # fmt: skip
     add_viz_args(g, lockstep=False)
     _add_signing_args(g, "the swarm signs with: unsigned, badly signed and replayed frames are dropped")
 
@@ -308,7 +312,7 @@ def cmd_gcs(a: argparse.Namespace) -> int:
     try:
         s = run_gcs(a.listen, a.out, mission, a.duration, sc.sample_hz, figures=not a.no_figures,
                     title=f"{sc.name.upper()} live", stop=lambda: stopping[0], signing=signing,
-                    sink=viz)  # fmt: skip
+                    sink=viz, tlog_zero_time=a.tlog_zero_time)  # fmt: skip
     finally:
         if viz is not None:
             viz.close()

@@ -30,7 +30,7 @@ from firmware.node import FirmwareNode
 from firmware.node import Mission as FirmwareMission
 from firmware.params import ParamError, ParamTable
 from firmware.record import RecordingNode
-from groundstation.station import GroundStation
+from groundstation.station import SITL_EPOCH_US, GroundStation
 from groundstation.station import Mission as GcsMission
 from protocol.link import LinkModel
 from protocol.signing import AUTOPILOT_LINK_ID, GCS_LINK_ID, SigningConfig, SigningError
@@ -65,6 +65,8 @@ class RunOptions:
     signing: SigningConfig | str | None = None
     # Record every robot's inputs and outputs to DIR/robot-N.swcrec (``swarmcov replay``).
     record_dir: pathlib.Path | None = None
+    # tlog timestamps from 0 instead of Unix-epoch µs (the CLI's --tlog-zero-time).
+    tlog_zero_time: bool = False
 
 
 def _discard(data: bytes) -> None:
@@ -167,8 +169,11 @@ class World:
         self.signing = sig
         self.wall_clock = wall_clock
         self.mission = FirmwareMission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base, sc.origin)
+        # tlog: Unix-epoch µs from the fixed SITL epoch (real time: the wall clock), or from 0.
+        self.tlog_zero_time = opt.tlog_zero_time
         self.gcs = GroundStation(GcsMission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base),
-                                 opt.out_dir, signing=self.signing_for(GCS_LINK_ID))  # fmt: skip
+                                 opt.out_dir, signing=self.signing_for(GCS_LINK_ID),
+                                 tlog_epoch_us=0 if opt.tlog_zero_time else SITL_EPOCH_US)  # fmt: skip
         if base_hz % sc.sample_hz:
             raise ScenarioError(f"groundstation.sample_hz={sc.sample_hz} does not divide the base rate {base_hz} Hz")
         self.sample_div = base_hz // sc.sample_hz

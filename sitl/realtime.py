@@ -51,6 +51,7 @@ import numpy as np
 from firmware.node import DET_SLOTS
 from firmware.node import Mission as FirmwareMission
 from firmware.runtime import FirmwareRuntime, LoopStats, monotonic_us
+from groundstation.station import wall_epoch_us
 from protocol import mavlink_swarmcov as mavlink
 from protocol.codec import FrameReader, endpoint, wire_index
 from protocol.signing import AUTOPILOT_LINK_ID, GCS_LINK_ID, SigningConfig
@@ -434,6 +435,8 @@ class RealtimeSwarm:
         ws = self.world_stats
         net = world.net
         t0 = monotonic_us()
+        if not world.tlog_zero_time:  # tlog: Unix time of t = 0, as MAVProxy stamps its own
+            world.gcs.tlog_epoch_us = wall_epoch_us(0)
         if self.signing is not None:  # the world's parties: signing timestamps from the wall clock at t0
             world.gcs.signing = world.signing_for(GCS_LINK_ID)
             for v in self.vehicles:

@@ -27,7 +27,7 @@ def options_from_args(a: argparse.Namespace, out_dir: pathlib.Path | None) -> Ru
         controller=a.controller, duration_s=a.duration, seed=a.seed, out_dir=out_dir,
         noise_m=a.noise, detect_noise_m=a.detect_noise, disturbance_mps=a.disturbance,
         params=dict(a.param), links=cli_overrides(a), signing=getattr(a, "signing_key", None),
-        record_dir=getattr(a, "record", None),
+        record_dir=getattr(a, "record", None), tlog_zero_time=getattr(a, "tlog_zero_time", False),
     )  # fmt: skip
 
 
@@ -70,6 +70,7 @@ def summary_of(sc: Scenario, sim: Simulation, res: RunResult) -> dict[str, Any]:
         "disturbance_mps": sim.disturbance_mps,
         **metrics_of(res),
         "wall_s": res.wall_s,
+        "tlog_epoch_us": sim.gcs.tlog_epoch_us,  # Unix time of t = 0 in telemetry.tlog (0: from zero)
         "realtime_factor": res.realtime_factor,
         "link_overrides": sim.link_overrides,
         "radio": {"partition_blocked": sim.net.blocked,

@@ -14,6 +14,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
+from groundstation.station import SITL_EPOCH_US
 from protocol import mavlink_swarmcov as mavlink
 from sitl.runner import run_and_write
 from sitl.scenario import load
@@ -42,7 +43,8 @@ def _csv(path: pathlib.Path) -> list[dict[str, str]]:
 
 
 def _tlog(path: pathlib.Path) -> list[tuple[int, int, int]]:
-    """(timestamp µs, msgid, sysid) of every tlog record (all MAVLink 2 frames)."""
+    """(station time µs, msgid, sysid) of every tlog record (all MAVLink 2 frames); the tlog
+    stamps Unix-epoch µs from the lockstep epoch."""
     data = path.read_bytes()
     out, i = [], 0
     while i < len(data):
@@ -51,7 +53,7 @@ def _tlog(path: pathlib.Path) -> list[tuple[int, int, int]]:
         assert data[i] == 0xFD
         plen, iflags = data[i + 1], data[i + 2]
         msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-        out.append((ts, msgid, data[i + 5]))
+        out.append((ts - SITL_EPOCH_US, msgid, data[i + 5]))
         i += 12 + plen + (13 if iflags & 1 else 0)
     return out
 

@@ -13,6 +13,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common
 
 from firmware.params import ParamTable
+from groundstation.station import SITL_EPOCH_US
 from protocol import mavlink_swarmcov as swarmcov
 from protocol.codec import FrameReader
 from sitl.lockstep import RunOptions, Simulation
@@ -40,8 +41,9 @@ def _records(path):
 def test_records_are_timestamped_mavlink2_frames_in_order(tlog):
     recs = _records(tlog)
     assert len(recs) > 100
-    times = [t for t, _ in recs]
-    assert times == sorted(times) and times[0] < 20_000 and times[-1] <= 2_000_000
+    # Unix-epoch µs as MAVProxy writes them: lockstep's fixed epoch (2025-01-01 UTC) + simulated time
+    times = [t - SITL_EPOCH_US for t, _ in recs]
+    assert times == sorted(times) and 0 <= times[0] < 20_000 and times[-1] <= 2_000_000
     assert all(t & 3 == 0 for t in times)  # pymavlink reads the low two bits as a link id
     r = FrameReader()
     assert sum(len(r.feed(f)) for _, f in recs) == len(recs) and r.frames_bad == 0
@@ -65,7 +67,7 @@ def test_pymavlink_reads_every_record_of_the_tlog(tlog):
     assert count == ids
     for kind in ("HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"):
         assert seen[kind] == {1, 2, 3, 4, 5}, kind
-    assert 1.5 < last_t <= 2.0  # simulated time from 0, in seconds
+    assert 1.5 < last_t - SITL_EPOCH_US * 1e-6 <= 2.0  # Unix seconds: the epoch plus simulated time
     # And the tlog holds each stream at its rate: rate x 2 s x 5 robots, within one per robot
     p = ParamTable(load("5r1i").params)
     for msgid, rate in ((common.MAVLINK_MSG_ID_LOCAL_POSITION_NED, "COM_POS_HZ"),
@@ -89,6 +91,30 @@ def test_mavlogdump_prints_the_positions(tlog):
     assert p.returncode == 0, p.stderr[-500:]
     lines = [ln for ln in p.stdout.splitlines() if "LOCAL_POSITION_NED" in ln]
     assert len(lines) >= 5 * 2 * 20 * 0.9  # 5 robots, 2 s, 20 Hz
+
+
+def test_mavlogdump_dates_the_run_in_2025_not_1970(tlog):
+    import pymavlink
+
+    tool = os.path.join(os.path.dirname(pymavlink.__file__), "tools", "mavlogdump.py")
+    p = subprocess.run([sys.executable, tool, "--types", "HEARTBEAT", str(tlog)], capture_output=True,
+                       text=True, timeout=120, env=dict(os.environ, TZ="UTC"))  # fmt: skip
+    lines = [ln for ln in p.stdout.splitlines() if "HEARTBEAT" in ln]
+    assert p.returncode == 0 and lines, p.stderr[-500:]
+    assert all(ln.startswith("2025-01-01 00:00:0") for ln in lines), lines[:3]
+
+
+def test_zero_time_flag_gives_the_tlog_counting_from_zero(tmp_path):
+    # Given the same run twice, once with tlog_zero_time
+    tlogs = {}
+    for zero in (False, True):
+        out = tmp_path / str(zero)
+        Simulation(load("5r1i"), RunOptions(duration_s=0.5, out_dir=out, tlog_zero_time=zero)).run()
+        tlogs[zero] = _records(out / "telemetry.tlog")
+    # Then the frames are the same and only the stamps differ, by the epoch
+    assert [f for _, f in tlogs[True]] == [f for _, f in tlogs[False]]
+    assert [t + SITL_EPOCH_US for t, _ in tlogs[True]] == [t for t, _ in tlogs[False]]
+    assert tlogs[True][0][0] < 20_000
 
 
 def test_sequence_statistics_tell_loss_from_reordering_and_duplicates():

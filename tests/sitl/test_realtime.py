@@ -6,8 +6,10 @@ is bounded in time and leaves no process behind.
 
 from __future__ import annotations
 
+import json
 import pathlib
 import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -221,11 +223,15 @@ def test_gcs_program_collects_a_live_swarm_into_a_tlog_mavlogdump_reads(tmp_path
     off = port_offset(21400)
     out = tmp_path / "gcs"
     swarm = RealtimeSwarm(load("5r1i"), RunOptions(duration_s=2.0), RealtimeOptions(port_offset=off))
+    wall0_us = time.time_ns() // 1000
     g = subprocess.Popen([sys.executable, "-m", "sitl.cli", "gcs", "--listen", f"udpin:127.0.0.1:{gcs_port(off)}",
                           "--out", str(out), "--scenario", "5r1i", "--duration", "6", "--no-figures"],
                          env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
     try:
-        time.sleep(2.0)  # the ground station is up before the swarm starts
+        deadline = time.monotonic() + 30.0  # the ground station is listening before the swarm starts
+        while bindable(gcs_port(off)) and g.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not bindable(gcs_port(off)), "swarmcov gcs never bound its port"
         swarm.run(2.0)
         assert g.wait(30) == 0, g.stderr.read()
     finally:
@@ -243,3 +249,9 @@ def test_gcs_program_collects_a_live_swarm_into_a_tlog_mavlogdump_reads(tmp_path
     assert rows and all(np.isfinite(float(r[1])) for r in rows)
     assert max(int(r[3]) for r in rows) == 5
     assert (out / "positions.csv").exists()
+    # and the tlog is stamped in Unix-epoch µs from the wall clock, as MAVProxy stamps its own
+    data = (out / "telemetry.tlog").read_bytes()
+    first, last = struct.unpack_from(">Q", data, 0)[0], time.time_ns() // 1000
+    assert wall0_us <= first <= last
+    summary = json.loads((out / "summary.json").read_text())
+    assert wall0_us <= summary["tlog_epoch_us"] <= first
