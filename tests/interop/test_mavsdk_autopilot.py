@@ -9,6 +9,7 @@ MAVSDK listens on (127.0.0.1 only); everything is bounded in time and closed at 
 
 from __future__ import annotations
 
+import math
 import socket
 import threading
 import time
@@ -165,7 +166,13 @@ def test_mavsdk_offboard_velocity_setpoints_fly_it(drone):
     action.arm()
     action.takeoff()
     assert _until(lambda: tel.in_air() and tel.flight_mode() == FlightMode.HOLD, 10.0)
-    north0 = tel.position_velocity_ned().position.north_m
+
+    def north() -> float | None:
+        n = tel.position_velocity_ned().position.north_m
+        return n if math.isfinite(n) else None  # NaN until MAVSDK has one
+
+    north0 = _until(north, 5.0)
+    assert north0 is not None, "no LOCAL_POSITION_NED through MAVSDK"
     with drone["rt"].lock:
         y0 = float(ap.xy[1])
     # When MAVSDK starts offboard with a 1 m/s north velocity setpoint
