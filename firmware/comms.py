@@ -125,12 +125,15 @@ def _f32_at(buf, off, u32, f32):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def rx_datagram(buf, own_sysid, t_us, extra, want, slot, nbr_id, nbr_f, nbr_t, nbr_count,
-                counts, pending, pay, u32, f32, z, fd):  # pragma: no cover - compiled  # fmt: skip
+                counts, pending, pay, u32, f32, z, fd, pos_comp):  # pragma: no cover - compiled  # fmt: skip
     """Process every frame in ``buf`` (one datagram). Returns the number of frames put
     in ``pending`` (rows: start offset, length) for the node to handle in Python.
 
     ``z``: own position (the table keeps the nearest neighbours); ``fd``: the failure
-    detector's configuration (firmware.neighbours.FD_*)."""
+    detector's configuration (firmware.neighbours.FD_*). Positions and centroids count only
+    from component ``pos_comp``: the robots' own component, whose frames are in the mission
+    plane (191 for companions, 1 for ideal vehicles). An autopilot's LOCAL_POSITION_NED is in
+    its own EKF frame and never enters the table, whoever forwards it."""
     n = len(buf)
     n_pend = 0
     i = 0
@@ -188,6 +191,10 @@ def rx_datagram(buf, own_sysid, t_us, extra, want, slot, nbr_id, nbr_f, nbr_t, n
             continue
         if sysid == 0 or sysid == 255:  # no robot: broadcast id, and the ground station's
             counts[RX_REJECTED] += 1
+            i += flen
+            continue
+        if buf[i + 6] != pos_comp:  # not a robot's mission-plane frame (e.g. an autopilot's)
+            counts[RX_SKIPPED] += 1
             i += flen
             continue
         # Zero-extend the trimmed MAVLink 2 payload.

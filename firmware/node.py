@@ -40,6 +40,8 @@ from protocol.frames import plane_to_geodetic
 from protocol.signing import COMPANION_LINK_ID, SigningConfig
 
 from . import control as C
+from . import flight as FL
+from .companion import OWN_COMP, TARGETED_IDS, VEHICLE_IDS, Companion
 from .comms import (
     RX_BAD,
     RX_COUNTS,
@@ -131,7 +133,6 @@ _RDS_SYS, _RDS_COMP, _RDS_ID, _RDS_RATE, _RDS_START = (
     wire_index(mavlink.MAVLink_request_data_stream_message, n)
     for n in ("target_system", "target_component", "req_stream_id", "req_message_rate", "start_stop")
 )
-_OWN_COMP = (0, mavlink.MAV_COMP_ID_AUTOPILOT1)  # target_component values this node answers to
 _INDEX = {p.name: i for i, p in enumerate(PARAMS)}
 _PREAD_SYS = wire_index(mavlink.MAVLink_param_request_read_message, "target_system")
 _PREAD_ID = wire_index(mavlink.MAVLink_param_request_read_message, "param_id")
@@ -149,6 +150,11 @@ _PARAM_IDS = (_PSET, _PREAD, _PLIST, _CMDL, _CMDI, _RDS)  # handled in Python: P
 _CRC_EXTRA = crc_extra_table()
 _WANT_POSITIONS = want_table(False, _PARAM_IDS)
 _WANT_CENTROIDS = want_table(True, _PARAM_IDS)
+# A companion also routes: every targeted message, and heartbeats (a ground station's goes on
+# to the autopilot), come back to Python.
+_PYTHON_IDS_C = tuple(sorted({*_PARAM_IDS, *TARGETED_IDS, mavlink.MAVLINK_MSG_ID_HEARTBEAT}))
+_WANT_POSITIONS_C = want_table(False, _PYTHON_IDS_C)
+_WANT_CENTROIDS_C = want_table(True, _PYTHON_IDS_C)
 
 _PARAM_TYPE = {INT: mavlink.MAV_PARAM_TYPE_INT32, "REAL32": mavlink.MAV_PARAM_TYPE_REAL32}
 # AUTOPILOT_VERSION.capabilities: MAVLink 2, COMMAND_INT, and the integer parameter encoding
@@ -327,19 +333,30 @@ class FirmwareNode:
         self.setpoint = self.out[C.OUT_UX : C.OUT_UY + 1]  # view: velocity command, m/s
         self.flags = 0
         self._params_seen = -1
+        # Identity. Next to an autopilot (a vehicle link and COV_VEHICLE = 1) the node is its
+        # companion: component 191 of the autopilot's system, with a flight manager. Driving an
+        # ideal vehicle directly it is the vehicle itself, component 1, as before.
+        self.comp: Companion | None = None
+        if vehicle_out is not None and p.get("COV_VEHICLE") == 1:
+            self.comp = Companion(self, _POS_TIMEOUT_US)
+        self.compid = OWN_COMP if self.comp is not None else mavlink.MAV_COMP_ID_AUTOPILOT1
+        self._own_comp = (0, self.compid)  # target_component values this node answers to
         self._refresh()
 
         # Comms.
-        self.mav = endpoint(sysid, mavlink.MAV_COMP_ID_AUTOPILOT1, radio_out)
+        self._radio_out = radio_out
+        self.mav = endpoint(sysid, self.compid, radio_out)
         # Field order of these three is the wire order (checked by the encoder test).
         self._tx_lpn = Encoder(self.mav, mavlink.MAVLink_local_position_ned_message)
         self._tx_gpi = Encoder(self.mav, mavlink.MAVLink_global_position_int_message)
         self._tx_cov = Encoder(self.mav, mavlink.MAVLink_coverage_state_message)
-        self.reader = FrameReader(wanted=_PARAM_IDS, datagram=True)  # the PARAM frames the comms task hands back
+        # The PARAM (and, for a companion, routed) frames the comms task hands back.
+        self.reader = FrameReader(wanted=_PARAM_IDS if self.comp is None else _PYTHON_IDS_C, datagram=True)
         # Vehicle link (companion computer <-> autopilot): positions and detections in,
         # velocity setpoints out, from the onboard-computer component of this system.
         self.vehicle_out = vehicle_out
-        self.vreader = FrameReader(wanted=(_LPN, _DET), datagram=True)  # UDP: each datagram alone
+        self._vwanted = (_LPN, _DET) if self.comp is None else VEHICLE_IDS
+        self.vreader = FrameReader(wanted=self._vwanted, datagram=True)  # UDP: each datagram alone
         self._det_in = np.zeros((DET_SLOTS, 2), dtype=F32)
         self.vmav = self._tx_spt = None
         if vehicle_out is not None:
@@ -358,7 +375,7 @@ class FirmwareNode:
         if signing is not None and vehicle_out is not None:  # the vehicle link is signed too, own link id
             self.vsigner = signing.for_link(COMPANION_LINK_ID).attach(self.vmav)
             self.vverifier = signing.verifier()
-            self.vreader = FrameReader(wanted=(_LPN, _DET), verifier=self.vverifier, datagram=True)
+            self.vreader = FrameReader(wanted=self._vwanted, verifier=self.vverifier, datagram=True)
         self.rx_counts = np.zeros(RX_COUNTS, dtype=np.int64)
         self._pending = np.zeros((8, 2), dtype=np.int64)
         self._pay = np.zeros(256, dtype=np.uint8)
@@ -376,7 +393,11 @@ class FirmwareNode:
         self._commands = self._command_table()
         self._reschedule()
         self.set_detections(boot_us, np.zeros((0, 2)))  # loads the tracker kernel now, too
+        comp, self.comp = self.comp, None
         self._task_control(boot_us)  # loads the compiled kernels now, not in the first real step
+        self.comp = comp
+        if comp is not None:
+            comp.warm()
         self.radio_in(boot_us, b"")  # ... and the comms task, not at the first datagram
         self.out[:] = 0.0
         self.state[:] = 0.0
@@ -491,7 +512,11 @@ class FirmwareNode:
         if mode != getattr(self, "mode", mode):
             self.state[:] = 0.0  # a new law starts from its initial state (RAFC: theta = 0)
         self.mode = mode
-        self._want = _WANT_CENTROIDS if self.mode == C.MODE_SCAT else _WANT_POSITIONS  # SCAT needs C_j
+        if self.comp is None:
+            self._want = _WANT_CENTROIDS if self.mode == C.MODE_SCAT else _WANT_POSITIONS  # SCAT needs C_j
+        else:
+            self._want = _WANT_CENTROIDS_C if self.mode == C.MODE_SCAT else _WANT_POSITIONS_C
+            self.comp.refresh(p)
         if getattr(self, "verifier", None) is not None:
             self.reader.set_wanted(self._signed_ids())
         self.timeout_us = p.get("NBR_TIMEOUT_MS") * 1000
@@ -541,20 +566,37 @@ class FirmwareNode:
         return n
 
     def vehicle_in(self, t_us: int, data: bytes) -> None:
-        """Bytes from the vehicle link: the autopilot's LOCAL_POSITION_NED (own position)
-        and COVERAGE_DETECTION (intruders), from this robot's own system id only."""
-        for fr in self.vreader.feed(data, None if self.vverifier is None else self.signing.timestamp(t_us)):
+        """Bytes from the vehicle link, from this robot's own system id only. An ideal vehicle:
+        LOCAL_POSITION_NED in the mission plane (own position) and COVERAGE_DETECTION
+        (intruders). A companion: everything its autopilot says (firmware/companion.py)."""
+        frames = self.vreader.feed(data, None if self.vverifier is None else self.signing.timestamp(t_us))
+        if self.comp is not None:
+            self.comp.vehicle_in(t_us, frames, data)
+            return
+        for fr in frames:
             f = fr.fields
             if f is None or fr.sysid != self.sysid:
                 continue
             if fr.msgid == _LPN:
                 self.set_position(t_us, f[_LPN_Y], f[_LPN_X])  # NED -> plane
             else:
-                n = min(f[_DET_N], DET_SLOTS)
-                det = self._det_in
-                det[:n, 0] = f[_DET_X][:n]
-                det[:n, 1] = f[_DET_Y][:n]
-                self.set_detections(t_us, det[:n])
+                self._detections_in(t_us, f)
+
+    def _detections_in(self, t_us: int, f: tuple) -> None:
+        """A COVERAGE_DETECTION's entries into the tracker."""
+        n = min(f[_DET_N], DET_SLOTS)
+        det = self._det_in
+        det[:n, 0] = f[_DET_X][:n]
+        det[:n, 1] = f[_DET_Y][:n]
+        self.set_detections(t_us, det[:n])
+
+    def radio_raw(self, frame: bytes) -> None:
+        """Forward a frame to the radio unchanged (routing)."""
+        self._radio_out(frame)
+
+    def vehicle_raw(self, frame: bytes) -> None:
+        """Forward a frame to the vehicle link unchanged (routing)."""
+        self.vehicle_out(frame)
 
     # ----------------------------------------------------------- radio side
     def radio_in(self, t_us: int, data: bytes) -> None:
@@ -566,17 +608,18 @@ class FirmwareNode:
         n_pend = rx_datagram(
             data, self.sysid, t_us, _CRC_EXTRA, self._want, self._slot, self.nbr_id, self.nbr_f,
             self.nbr_t, self.nbr_count, self.rx_counts, self._pending, self._pay, self._u32, self._f32,
-            self.z, self.fd,
+            self.z, self.fd, self.compid,
         )  # fmt: skip
         for k in range(n_pend):
             start, length = self._pending[k]
             for fr in self.reader.feed(data[start : start + length]):
-                if fr.fields is not None:
+                if fr.fields is not None and (self.comp is None or self.comp.route_from_radio(t_us, fr)):
                     self._param_message(fr.msgid, fr.fields, fr.sysid, fr.compid, t_us)
 
     def _signed_ids(self) -> tuple[int, ...]:
         """What the signed receive path verifies and uses (the compiled path's want table)."""
-        return (_LPN, _COV, *_PARAM_IDS)  # COVERAGE_STATE: centroids (SCAT) and validity flags
+        ids = _PARAM_IDS if self.comp is None else _PYTHON_IDS_C
+        return (_LPN, _COV, *ids)  # COVERAGE_STATE: centroids (SCAT) and validity flags
 
     def _radio_in_signed(self, t_us: int, data: bytes) -> None:
         """radio_in with signing: every frame verified in Python before it is used."""
@@ -589,12 +632,12 @@ class FirmwareNode:
                 continue
             mid = fr.msgid
             if mid == _LPN:
-                if fr.sysid != own:
+                if fr.sysid != own and fr.compid == self.compid:  # a robot's, in the mission plane
                     self._heard_position(t_us, fr.sysid, f[_LPN_Y], f[_LPN_X], f[_LPN_VY], f[_LPN_VX])  # NED -> plane
             elif mid == _COV:
-                if fr.sysid != own:
+                if fr.sysid != own and fr.compid == self.compid:
                     self._heard_centroid(t_us, fr.sysid, f[_COV_CX], f[_COV_CY], f[_COV_FLAGS])
-            else:
+            elif self.comp is None or self.comp.route_from_radio(t_us, fr):
                 self._param_message(mid, f, fr.sysid, fr.compid, t_us)
         rx = self.rx_counts
         rx[RX_OK] = rd.frames_ok
@@ -640,9 +683,9 @@ class FirmwareNode:
     def _param_message(self, mid: int, f: tuple, src_sys: int = 0, src_comp: int = 0, t_us: int = 0) -> None:
         """The PARAM protocol (https://mavlink.io/en/services/parameter.html), commands and
         REQUEST_DATA_STREAM; ``src_*`` is the sender, for answers."""
-        if mid == _PLIST and f[_PLIST_SYS] in (0, self.sysid) and f[_PLIST_COMP] in _OWN_COMP:
+        if mid == _PLIST and f[_PLIST_SYS] in (0, self.sysid) and f[_PLIST_COMP] in self._own_comp:
             self._param_next = 0  # (re)start the paced list at index 0
-        elif mid == _PREAD and f[_PREAD_SYS] in (0, self.sysid) and f[_PREAD_COMP] in _OWN_COMP:
+        elif mid == _PREAD and f[_PREAD_SYS] in (0, self.sysid) and f[_PREAD_COMP] in self._own_comp:
             idx = f[_PREAD_IDX]
             name = f[_PREAD_ID].split(b"\0", 1)[0].decode("ascii", "replace")
             if idx < 0:  # -1: by name; otherwise the name is ignored
@@ -655,7 +698,7 @@ class FirmwareNode:
                 self._send_param(idx)
             else:
                 self._param_error(src_sys, src_comp, "", idx, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
-        elif mid == _PSET and f[_PSET_SYS] == self.sysid and f[_PSET_COMP] in _OWN_COMP:
+        elif mid == _PSET and f[_PSET_SYS] == self.sysid and f[_PSET_COMP] in self._own_comp:
             name = f[_PSET_ID].split(b"\0", 1)[0].decode("ascii", "replace")
             value = decode_value(f[_PSET_TYPE], f[_PSET_VAL], self.param_cast)
             if value is None:  # a 64-bit type does not fit the float field: refuse, answer the value
@@ -692,8 +735,12 @@ class FirmwareNode:
     # ------------------------------------------------------------- commands
     def _for_me(self, target_sys: int, target_comp: int) -> bool:
         """MAVLink routing (https://mavlink.io/en/guide/routing.html): process a message sent
-        to every system (target_system 0), or to this system and every or this component."""
-        return target_sys == 0 or (target_sys == self.sysid and target_comp in _OWN_COMP)
+        to every system (target_system 0), or to this system and every or this component. A
+        companion shares its system with the autopilot, so it also needs the component to be
+        0 or its own: a command for component 1 is the autopilot's, routed on to it."""
+        if self.comp is not None:  # a companion shares its system: component 1 is the autopilot's
+            return target_sys in (0, self.sysid) and target_comp in self._own_comp
+        return target_sys == 0 or (target_sys == self.sysid and target_comp in self._own_comp)
 
     def _command_table(self) -> dict[int, Callable[[Command], Ack]]:
         """MAV_CMD -> handler. A handler validates its parameters and returns the :class:`Ack`;
@@ -704,7 +751,17 @@ class FirmwareNode:
             mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_capabilities,
             mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
             mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
+            **({} if self.comp is None else {  # the flight manager's: start, land, RTL
+                mavlink.MAV_CMD_MISSION_START: self._cmd_flight,
+                mavlink.MAV_CMD_NAV_LAND: self._cmd_flight,
+                mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: self._cmd_flight,
+            }),
         }
+
+    def _cmd_flight(self, c: Command) -> Ack:
+        """MAV_CMD_MISSION_START (start covering), MAV_CMD_NAV_LAND and _RETURN_TO_LAUNCH (end it),
+        for the flight manager of a companion; it acts on its next control step."""
+        return Ack(self.comp.command(c.command, c.params[0]))
 
     def _command(self, mid: int, f: tuple, src_sys: int, src_comp: int, t_us: int = 0) -> None:
         """COMMAND_LONG / COMMAND_INT (the command protocol): every command addressed to this
@@ -897,9 +954,15 @@ class FirmwareNode:
             self.flags |= C.FLAG_GUARD_RESET  # reported for a second after a reset
         if self.nbr_count[0] >= self.capacity:
             self.flags |= C.FLAG_TABLE_FULL
+        if self.comp is not None:  # the flight manager decides whether and how the law's velocity flies
+            self.comp.step(t_us, self.setpoint, int(self.out[C.OUT_NUSED]))
 
     def _task_setpoint(self, t_us: int) -> None:
-        """Stream the velocity command to the autopilot (plane -> NED: vx = north, vy = east)."""
+        """Stream the velocity command to the autopilot (plane -> NED: vx = north, vy = east).
+        A companion sends only what its flight manager allows, in the vehicle's NED."""
+        if self.comp is not None:
+            self.comp.setpoint(t_us, self._boot_ms(t_us))
+            return
         ux, uy = self.setpoint.tolist()
         self._tx_spt.send(
             self._boot_ms(t_us), 0.0, 0.0, 0.0, uy, ux, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
@@ -910,6 +973,13 @@ class FirmwareNode:
         return ((t_us - self.boot_us) // 1000) & 0xFFFFFFFF
 
     def _task_position(self, t_us: int) -> None:
+        comp = self.comp
+        if comp is not None:  # mission plane, with altitude and the autopilot's measured velocity
+            if comp.fi[FL.FI_ALIGNED] and self._pos_ok(t_us):
+                x, y = self.z.tolist()
+                vn, ve, vd = comp.vel_ned
+                self._tx_lpn.send(self._boot_ms(t_us), y, x, comp.z_down_m, vn, ve, vd)
+            return
         if not self._pos_ok(t_us):
             return  # no position before the first fix or while the estimate is invalid
         x, y = self.z.tolist()
@@ -917,6 +987,17 @@ class FirmwareNode:
         self._tx_lpn.send(self._boot_ms(t_us), y, x, 0.0, vy, vx, 0.0)  # plane -> NED
 
     def _task_global_position(self, t_us: int) -> None:
+        comp = self.comp
+        if comp is not None:
+            if comp.fi[FL.FI_ALIGNED] and self._pos_ok(t_us):
+                x, y = self.z.tolist()
+                lat, lon, _ = plane_to_geodetic(x, y, self.mission.origin)
+                alt = self.mission.origin[2] - comp.z_down_m
+                vn, ve, vd = comp.vel_ned
+                self._tx_gpi.send(
+                    self._boot_ms(t_us), round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
+                    round(comp.alt_m * 1000), round(vn * 100), round(ve * 100), round(vd * 100), 65535,
+                )  # fmt: skip
         if not self._pos_ok(t_us):
             return
         x, y = self.z.tolist()
@@ -936,9 +1017,25 @@ class FirmwareNode:
             self._boot_ms(t_us), x, y, o[C.OUT_CX], o[C.OUT_CY], o[C.OUT_M], o[C.OUT_E],
             o[C.OUT_UX], o[C.OUT_UY], o[C.OUT_THETA_F], o[C.OUT_THETA_G],
             rejected, self.mode, int(o[C.OUT_NUSED]), int(o[C.OUT_NCELL]), self.flags,
+            0 if self.comp is None else self.comp.state,  # flight state; 0 is trimmed off the wire
         )  # fmt: skip
 
     def _task_heartbeat(self, t_us: int) -> None:
+        if self.comp is not None:
+            self._companion_heartbeat()
+        else:
+            self._vehicle_heartbeat()
+
+    def _companion_heartbeat(self) -> None:
+        """What the companion is (an onboard controller, no autopilot of its own) and how it is
+        doing; the autopilot's own HEARTBEAT reaches the radio forwarded, with its mode."""
+        status = self.comp.system_status()
+        for mav in (self.mav, self.vmav):
+            mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, self.mode,
+                               status)  # fmt: skip
+
+    def _vehicle_heartbeat(self) -> None:
+        """The ideal vehicle: the firmware is the vehicle (unchanged wire bytes)."""
         self.mav.heartbeat_send(
             mavlink.MAV_TYPE_GROUND_ROVER,
             mavlink.MAV_AUTOPILOT_GENERIC,
@@ -946,7 +1043,7 @@ class FirmwareNode:
             self.mode,
             mavlink.MAV_STATE_ACTIVE,
         )
-        if self.vmav is not None:  # the autopilot sees its companion alive
+        if self.vmav is not None:  # the vehicle link's far end sees its companion alive
             self.vmav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                                      mavlink.MAV_STATE_ACTIVE)  # fmt: skip
 

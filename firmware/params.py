@@ -69,6 +69,29 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("NBR_FD_MEM_S", REAL, 30.0, 0.1, 3600.0, "s", "Time constant over which the peak gap is forgotten"),
     ParamDef("NBR_FD_BOOT", INT, 8, 1, 1000, "", "Gaps heard before a neighbour's history is trusted"),
     ParamDef("NBR_EXTRAP_MS", INT, 500, 0, 10000, "ms", "Longest extrapolation of a late neighbour from its velocity"),
+    # Flight manager (firmware/flight.py): the companion of a PX4 / ArduPilot autopilot.
+    ParamDef("COV_VEHICLE", INT, 1, 0, 1, "",
+             "Vehicle link: 1 companion of a MAVLink autopilot (component 191, flight manager); "
+             "0 ideal vehicle driven directly (component 1)", True),
+    ParamDef("COV_AUTO_START", INT, 0, 0, 1, "",
+             "1: arm, take off and cover once ready; 0: wait for MAV_CMD_MISSION_START"),
+    ParamDef("COV_ALT_M", REAL, 2.0, 0.5, 120.0, "m", "Cover altitude above home"),
+    ParamDef("COV_RAMP_S", REAL, 2.0, 0.0, 60.0, "s", "Speed ramp from 0 to the law's velocity when covering starts"),
+    ParamDef("COV_ALT_KP", REAL, 1.0, 0.1, 10.0, "1/s", "Altitude hold gain (vz = KP x altitude error)"),
+    ParamDef("COV_VZ_MAX", REAL, 1.0, 0.1, 5.0, "m/s", "Climb / sink rate limit of the altitude hold"),
+    ParamDef("COV_COVER_S", REAL, 0.0, 0.0, 86400.0, "s", "Covering time, then COV_END_ACT (0: until commanded)"),
+    ParamDef("COV_END_ACT", INT, 0, 0, 1, "", "At the end of the mission: 0 land, 1 return to launch"),
+    ParamDef("COV_AP_LOSS_MS", INT, 3000, 200, 60000, "ms",
+             "Autopilot heartbeat unheard this long: stop commanding, report"),
+    ParamDef("COV_POSLOSS_MS", INT, 2000, 0, 60000, "ms",
+             "Own position lost: hold the last good position this long, then land"),
+    ParamDef("COV_GCS_LOSS_MS", INT, 5000, 500, 600000, "ms", "Ground station unheard this long: COV_GCS_ACT"),
+    ParamDef("COV_GCS_ACT", INT, 0, 0, 2, "", "Ground station lost: 0 continue, 1 hold, 2 land (COV_END_ACT)"),
+    ParamDef("COV_NBR_ACT", INT, 0, 0, 1, "", "No neighbour in the cell: 0 cover alone, 1 hold"),
+    ParamDef("COV_RETRY_MS", INT, 1000, 100, 10000, "ms", "A command unanswered or refused is sent again after this"),
+    ParamDef("COV_TRIES", INT, 3, 1, 20, "", "Sends of a command before it is given up"),
+    ParamDef("COV_PREOFF_MS", INT, 1500, 100, 10000, "ms", "PX4: setpoints streamed before asking for OFFBOARD"),
+    ParamDef("COV_TKO_MS", INT, 30000, 1000, 300000, "ms", "Take-off not at altitude after this: land"),
 )
 
 # PARAM_VALUE / PARAM_SET carry every value in one float field. An integer goes in it one of

@@ -180,11 +180,16 @@ def plot_link_stats(
 ) -> pathlib.Path:
     """Bar chart of the fraction of frames lost per sender (from MAVLink sequence numbers).
 
-    ``per_sender`` maps a system id to (received, lost) counts; each bar is labelled with
+    ``per_sender`` maps a sender (a system id, or "sysid:compid" when a system has several
+    components) to (received, lost) counts; each bar is labelled with
     lost/expected. Senders with non-finite counts are skipped.
     """
-    rows = sorted((int(s), float(r), float(lo)) for s, (r, lo) in per_sender.items()
-                  if math.isfinite(float(r)) and math.isfinite(float(lo)))
+    def order(s):  # "3" < "3:1" < "3:191" < "4"
+        parts = str(s).split(":")
+        return tuple(int(p) for p in parts) if all(p.isdigit() for p in parts) else (1 << 30, str(s))
+
+    rows = sorted(((str(s), float(r), float(lo)) for s, (r, lo) in per_sender.items()
+                   if math.isfinite(float(r)) and math.isfinite(float(lo))), key=lambda row: order(row[0]))
     fig = _new_figure(max(4.0, 0.5 * len(rows) + 2.0), 3.6, dpi)
     ax = fig.add_subplot(1, 1, 1)
     if rows:
@@ -205,3 +210,44 @@ def plot_link_stats(
     ax.set_title(title)
     fig.tight_layout()
     return _save(fig, path)
+
+
+def plot_flight_states(
+    path: str | pathlib.Path,
+    flight: Mapping[str, Mapping],
+    duration_s: float,
+    title: str = "flight states",
+    dpi: int = 100,
+) -> pathlib.Path:
+    """One row per robot: its flight-manager state over time (from COVERAGE_STATE.flight_state).
+
+    ``flight`` is the ground station's ``flight_summary()``: sysid -> {"transitions": [[t_s, state], ...]}.
+    """
+    robots = sorted(flight, key=int)
+    names: list[str] = []
+    for r in robots:
+        for _, name in flight[r]["transitions"]:
+            if name not in names:
+                names.append(name)
+    colours = {n: f"C{i % 10}" for i, n in enumerate(names)}
+    fig = _new_figure(8.0, max(2.5, 0.35 * len(robots) + 1.5), dpi)
+    ax = fig.add_subplot(1, 1, 1)
+    for row, r in enumerate(robots):
+        tr = flight[r]["transitions"]
+        for k, (t0, name) in enumerate(tr):
+            t1 = tr[k + 1][0] if k + 1 < len(tr) else duration_s
+            ax.barh(row, max(t1 - t0, 0.0), left=t0, color=colours[name], edgecolor="none")
+    ax.set_yticks(range(len(robots)), [f"robot {r}" for r in robots])
+    ax.set_xlim(0.0, max(duration_s, 1e-3))
+    ax.set_xlabel("time (s)")
+    ax.set_title(title)
+    handles = [matplotlib_patch(colours[n], n) for n in names]
+    ax.legend(handles=handles, fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def matplotlib_patch(colour: str, label: str):
+    from matplotlib.patches import Patch
+
+    return Patch(color=colour, label=label)

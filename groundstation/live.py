@@ -128,6 +128,7 @@ def run_gcs(
         "E_first": float(finite[0]) if len(finite) else None, "E_final": float(finite[-1]) if len(finite) else None,
         "E_reported_final": float(Er[-1]) if T else None, "wall_s": time.perf_counter() - wall0,
         "link": link_stats, "signing": gs.signing_summary(), "tlog_epoch_us": gs.tlog_epoch_us,
+        "flight": gs.flight_summary(),
     }  # fmt: skip
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if figures and T and ids:
@@ -141,6 +142,8 @@ def run_gcs(
         fig.plot_snapshots(d / "snapshots.png", mission.domain, ts, robot_xy, np.zeros((T, 0, 2)), snaps, title)
         fig.plot_error(d / "coverage_error.png", {"E (reported positions)": (ts, Et), "E_reported": (ts, Er)},
                        None, None, f"{title}: coverage error")  # fmt: skip
-        per = {int(s): (v["received"], v["lost"]) for s, v in link_stats.items() if s != "all"}
+        per = {s: (v["received"], v["lost"]) for s, v in link_stats.items() if s != "all" and v["lost"] is not None}
         fig.plot_link_stats(d / "link_loss.png", per)
+        if summary["flight"]:
+            fig.plot_flight_states(d / "flight_states.png", summary["flight"], float(ts[-1]), f"{title}: flight states")
     return summary

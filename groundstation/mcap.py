@@ -237,7 +237,8 @@ class SwarmChannels:
                "robots_reporting": s.robots_reporting}  # fmt: skip
         self.error.log(json.dumps(err).encode(), log_time=ns)
         link = station.link_summary()
-        senders = [{"sysid": int(k), **v} for k, v in link.items() if k != "all"]
+        senders = [{"sysid": int(k.split(":")[0]), **({"compid": int(k.split(":")[1])} if ":" in k else {}), **v}
+                   for k, v in link.items() if k != "all"]  # "3", or "3:191" / "3:1": per component
         self.link.log(json.dumps({"t_s": s.t_s, "senders": senders, "all": link["all"]}).encode(),
                       log_time=ns)  # fmt: skip
         self.samples += 1

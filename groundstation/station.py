@@ -41,6 +41,14 @@ from .coverage import coverage_error
 _COV = mavlink.MAVLINK_MSG_ID_COVERAGE_STATE
 _COV_E = wire_index(mavlink.MAVLink_coverage_state_message, "error")
 _COV_FLAGS = wire_index(mavlink.MAVLink_coverage_state_message, "flags")
+_COV_FLIGHT = wire_index(mavlink.MAVLink_coverage_state_message, "flight_state")
+FLIGHT_STATES = tuple(
+    name.removeprefix("COVERAGE_FLIGHT_STATE_")
+    for _, name in sorted((v, k) for k, v in vars(mavlink).items() if k.startswith("COVERAGE_FLIGHT_STATE_")
+                          and isinstance(v, int) and k != "COVERAGE_FLIGHT_STATE_ENUM_END")
+)  # index = COVERAGE_FLIGHT_STATE value
+FLIGHT_COLUMNS = ("t_s", "sysid", "state")
+_COMPANION = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 _TLOG_TS = struct.Struct(">Q")
 # 2025-01-01 00:00:00 UTC in µs: station time 0 of a lockstep tlog (the signing clock's SITL
 # epoch, protocol.signing.SITL_EPOCH, is the same instant).
@@ -143,7 +151,9 @@ class GroundStation:
     mission: Mission
     out_dir: pathlib.Path | None = None
     reader: FrameReader = field(default_factory=lambda: FrameReader(wanted=(_COV,)))
-    stats: dict[int, SenderStats] = field(default_factory=dict)
+    # Per sender component (sysid, compid): a companion (191) and its autopilot (1, forwarded)
+    # number their frames independently.
+    stats: dict[tuple[int, int], SenderStats] = field(default_factory=dict)
     reported_E: dict[int, float] = field(default_factory=dict)
     samples: list[Sample] = field(default_factory=list)
     signing: SigningConfig | None = None
@@ -151,6 +161,9 @@ class GroundStation:
     tlog_epoch_us: int = SITL_EPOCH_US  # Unix time (µs) of station time 0; 0: tlog from zero
 
     def __post_init__(self) -> None:
+        self.flight_state: dict[int, int] = {}  # sysid -> last COVERAGE_STATE.flight_state
+        self.flight_log: list[tuple[float, int, str]] = []  # (t_s, sysid, state) at every change
+        self._flight = self._flight_w = None
         self.verifier: Verifier | None = None
         self._signers: list[Signer] = []
         if self.signing is not None:
@@ -200,9 +213,10 @@ class GroundStation:
                 # tlog record: 8-byte big-endian microseconds, then the raw frame.
                 tlog.write(_TLOG_TS.pack(t_log))
                 tlog.write(fr.raw)
-            st = self.stats.get(fr.sysid)
+            key = (fr.sysid, fr.compid)
+            st = self.stats.get(key)
             if st is None:
-                st = self.stats[fr.sysid] = SenderStats()
+                st = self.stats[key] = SenderStats()
             st.update(fr.seq)
             if fr.msgid == _COV:
                 e = fr.fields[_COV_E]
@@ -215,6 +229,9 @@ class GroundStation:
                 else:  # negative, non-finite or more than any cell of Q can hold: not summed
                     self.rejected_reports += 1
                     self.reported_E.pop(fr.sysid, None)
+                fs = fr.fields[_COV_FLIGHT]
+                if 1 <= fr.sysid <= 254 and fs != self.flight_state.get(fr.sysid, 0):
+                    self._flight_change(t_us, fr.sysid, fs)
         if self.sink is not None and frames:
             self.sink.frames(self._sink_time_us(t_us), frames)
         return frames
@@ -258,15 +275,30 @@ class GroundStation:
         return s
 
     def link_summary(self) -> dict[str, dict[str, float]]:
-        """Per-sender received/lost/duplicate counts and loss fraction, plus the total."""
+        """Per-sender received/lost/duplicate counts and loss fraction, plus the total.
+
+        A sender is a component; a system heard with several (a companion, 191, and the
+        autopilot it forwards, 1) is listed per component, "3:191" and "3:1". A companion
+        forwards only its autopilot's status, not every frame the autopilot numbers, so the
+        gaps in the autopilot's sequence are not loss: its entry has ``lost`` and ``loss``
+        None (not measurable) and stays out of the total."""
         out: dict[str, dict[str, float]] = {}
         rx = lost = 0
-        for sysid in sorted(self.stats):
-            st = self.stats[sysid]
+        comps: dict[int, int] = {}
+        for sysid, _ in self.stats:
+            comps[sysid] = comps.get(sysid, 0) + 1
+        for key in sorted(self.stats):
+            st = self.stats[key]
+            sysid, compid = key
+            name = str(sysid) if comps[sysid] == 1 else f"{sysid}:{compid}"  # "3", or "3:191" and "3:1"
+            if compid != _COMPANION and (sysid, _COMPANION) in self.stats:
+                out[name] = {"received": st.received, "lost": None, "duplicates": st.duplicates,
+                             "reordered": None, "loss": None, "forwarded": True}  # fmt: skip
+                continue
             rx += st.received
             lost += st.lost
             total = st.received + st.lost
-            out[str(sysid)] = {"received": st.received, "lost": st.lost, "duplicates": st.duplicates,
+            out[name] = {"received": st.received, "lost": st.lost, "duplicates": st.duplicates,
                                "reordered": st.reordered,
                                "loss": st.lost / total if total else 0.0}  # fmt: skip
         out["all"] = {"received": rx, "lost": lost, "loss": lost / (rx + lost) if rx + lost else 0.0,
@@ -274,12 +306,37 @@ class GroundStation:
                       "rejected_reports": self.rejected_reports}  # fmt: skip
         return out
 
+    def _flight_change(self, t_us: int, sysid: int, state: int) -> None:
+        """A robot's flight manager changed state: logged, and in ``flight.csv`` (written only
+        for robots that have a flight manager, i.e. next to an autopilot)."""
+        self.flight_state[sysid] = state
+        name = FLIGHT_STATES[state] if 0 <= state < len(FLIGHT_STATES) else str(state)
+        row = (round(t_us * 1e-6, 3), sysid, name)
+        self.flight_log.append(row)
+        if self.out_dir is not None:
+            if self._flight is None:
+                self._flight = open(self.out_dir / "flight.csv", "w", newline="")
+                self._flight_w = csv.writer(self._flight, lineterminator="\n")
+                self._flight_w.writerow(FLIGHT_COLUMNS)
+            self._flight_w.writerow((f"{row[0]:.3f}", sysid, name))
+
+    def flight_summary(self) -> dict[str, dict] | None:
+        """Per robot: its last flight state and every change (t_s, state); None without any."""
+        if not self.flight_log:
+            return None
+        out: dict[str, dict] = {}
+        for t, sysid, name in self.flight_log:
+            d = out.setdefault(str(sysid), {"final": name, "transitions": []})
+            d["final"] = name
+            d["transitions"].append([t, name])
+        return {k: out[k] for k in sorted(out, key=int)}
+
     def close(self) -> None:
         sink, self.sink = self.sink, None
         if sink is not None:
             sink.close()
-        for f in (self._tlog, self._cov, self._truth):
+        for f in (self._tlog, self._cov, self._truth, self._flight):
             if f is not None:
                 f.close()
-        self._tlog = self._cov = self._truth = None
+        self._tlog = self._cov = self._truth = self._flight = None
         self._cov_w = self._truth_w = None

@@ -388,6 +388,46 @@ enums["COVERAGE_STATE_FLAGS"][32] = EnumEntry("COVERAGE_STATE_FLAGS_TABLE_FULL",
 COVERAGE_STATE_FLAGS_ENUM_END = 33
 enums["COVERAGE_STATE_FLAGS"][33] = EnumEntry("COVERAGE_STATE_FLAGS_ENUM_END", """""")
 
+# COVERAGE_FLIGHT_STATE
+enums["COVERAGE_FLIGHT_STATE"] = Enum()
+enums["COVERAGE_FLIGHT_STATE"].bitmask = False
+COVERAGE_FLIGHT_STATE_NONE = 0
+enums["COVERAGE_FLIGHT_STATE"][0] = EnumEntry("COVERAGE_FLIGHT_STATE_NONE", """No flight manager: an ideal vehicle driven directly (the firmware is the vehicle).""")
+COVERAGE_FLIGHT_STATE_DISCOVER = 1
+enums["COVERAGE_FLIGHT_STATE"][1] = EnumEntry("COVERAGE_FLIGHT_STATE_DISCOVER", """Waiting for the autopilot's HEARTBEAT on the vehicle link.""")
+COVERAGE_FLIGHT_STATE_STREAMS = 2
+enums["COVERAGE_FLIGHT_STATE"][2] = EnumEntry("COVERAGE_FLIGHT_STATE_STREAMS", """Autopilot found; position and status streams requested, not yet arriving.""")
+COVERAGE_FLIGHT_STATE_ALIGN = 3
+enums["COVERAGE_FLIGHT_STATE"][3] = EnumEntry("COVERAGE_FLIGHT_STATE_ALIGN", """Position arrives; waiting for the EKF origin (GPS_GLOBAL_ORIGIN) and HOME_POSITION.""")
+COVERAGE_FLIGHT_STATE_READY = 4
+enums["COVERAGE_FLIGHT_STATE"][4] = EnumEntry("COVERAGE_FLIGHT_STATE_READY", """Aligned to the mission plane; waiting for a start (MAV_CMD_MISSION_START or COV_AUTO_START).""")
+COVERAGE_FLIGHT_STATE_GUIDED = 5
+enums["COVERAGE_FLIGHT_STATE"][5] = EnumEntry("COVERAGE_FLIGHT_STATE_GUIDED", """ArduPilot: GUIDED asked for, before arming.""")
+COVERAGE_FLIGHT_STATE_ARM = 6
+enums["COVERAGE_FLIGHT_STATE"][6] = EnumEntry("COVERAGE_FLIGHT_STATE_ARM", """Arming asked for.""")
+COVERAGE_FLIGHT_STATE_TAKEOFF = 7
+enums["COVERAGE_FLIGHT_STATE"][7] = EnumEntry("COVERAGE_FLIGHT_STATE_TAKEOFF", """Taking off to COV_ALT_M.""")
+COVERAGE_FLIGHT_STATE_PRE_OFFBOARD = 8
+enums["COVERAGE_FLIGHT_STATE"][8] = EnumEntry("COVERAGE_FLIGHT_STATE_PRE_OFFBOARD", """PX4: streaming setpoints, then OFFBOARD asked for.""")
+COVERAGE_FLIGHT_STATE_COVER = 9
+enums["COVERAGE_FLIGHT_STATE"][9] = EnumEntry("COVERAGE_FLIGHT_STATE_COVER", """Covering: the law's velocity streamed, altitude held.""")
+COVERAGE_FLIGHT_STATE_HOLD = 10
+enums["COVERAGE_FLIGHT_STATE"][10] = EnumEntry("COVERAGE_FLIGHT_STATE_HOLD", """Holding position (no neighbour heard, or ground station lost with COV_GCS_ACT = 1).""")
+COVERAGE_FLIGHT_STATE_POS_LOST = 11
+enums["COVERAGE_FLIGHT_STATE"][11] = EnumEntry("COVERAGE_FLIGHT_STATE_POS_LOST", """Own position lost: holding the last good position, landing after COV_POSLOSS_MS.""")
+COVERAGE_FLIGHT_STATE_LANDING = 12
+enums["COVERAGE_FLIGHT_STATE"][12] = EnumEntry("COVERAGE_FLIGHT_STATE_LANDING", """Land or RTL commanded.""")
+COVERAGE_FLIGHT_STATE_LANDED = 13
+enums["COVERAGE_FLIGHT_STATE"][13] = EnumEntry("COVERAGE_FLIGHT_STATE_LANDED", """On the ground and disarmed.""")
+COVERAGE_FLIGHT_STATE_AP_LOST = 14
+enums["COVERAGE_FLIGHT_STATE"][14] = EnumEntry("COVERAGE_FLIGHT_STATE_AP_LOST", """Autopilot heartbeat lost: not commanding.""")
+COVERAGE_FLIGHT_STATE_TAKEN_OVER = 15
+enums["COVERAGE_FLIGHT_STATE"][15] = EnumEntry("COVERAGE_FLIGHT_STATE_TAKEN_OVER", """Mode changed or disarmed by someone else: not commanding until a new start.""")
+COVERAGE_FLIGHT_STATE_UNSUPPORTED = 16
+enums["COVERAGE_FLIGHT_STATE"][16] = EnumEntry("COVERAGE_FLIGHT_STATE_UNSUPPORTED", """MAVLink 1 or unknown autopilot: the robot does not fly.""")
+COVERAGE_FLIGHT_STATE_ENUM_END = 17
+enums["COVERAGE_FLIGHT_STATE"][17] = EnumEntry("COVERAGE_FLIGHT_STATE_ENUM_END", """""")
+
 # HL_FAILURE_FLAG
 enums["HL_FAILURE_FLAG"] = Enum()
 enums["HL_FAILURE_FLAG"].bitmask = True
@@ -6569,22 +6609,22 @@ class MAVLink_coverage_state_message(MAVLink_message):
 
     id = MAVLINK_MSG_ID_COVERAGE_STATE
     msgname = "COVERAGE_STATE"
-    fieldnames = ["time_boot_ms", "pos_x", "pos_y", "centroid_x", "centroid_y", "mass", "error", "cmd_vx", "cmd_vy", "theta_f_norm", "theta_g_norm", "rejected_inputs", "controller", "neighbours", "cell_vertices", "flags"]
-    ordered_fieldnames = ["time_boot_ms", "pos_x", "pos_y", "centroid_x", "centroid_y", "mass", "error", "cmd_vx", "cmd_vy", "theta_f_norm", "theta_g_norm", "rejected_inputs", "controller", "neighbours", "cell_vertices", "flags"]
-    fieldtypes = ["uint32_t", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float", "uint16_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t"]
+    fieldnames = ["time_boot_ms", "pos_x", "pos_y", "centroid_x", "centroid_y", "mass", "error", "cmd_vx", "cmd_vy", "theta_f_norm", "theta_g_norm", "rejected_inputs", "controller", "neighbours", "cell_vertices", "flags", "flight_state"]
+    ordered_fieldnames = ["time_boot_ms", "pos_x", "pos_y", "centroid_x", "centroid_y", "mass", "error", "cmd_vx", "cmd_vy", "theta_f_norm", "theta_g_norm", "rejected_inputs", "controller", "neighbours", "cell_vertices", "flags", "flight_state"]
+    fieldtypes = ["uint32_t", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float", "uint16_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t"]
     fielddisplays_by_name: Dict[str, str] = {"flags": "bitmask"}
-    fieldenums_by_name: Dict[str, str] = {"controller": "COVERAGE_CONTROLLER", "flags": "COVERAGE_STATE_FLAGS"}
+    fieldenums_by_name: Dict[str, str] = {"controller": "COVERAGE_CONTROLLER", "flags": "COVERAGE_STATE_FLAGS", "flight_state": "COVERAGE_FLIGHT_STATE"}
     fieldunits_by_name: Dict[str, str] = {"time_boot_ms": "ms", "pos_x": "m", "pos_y": "m", "centroid_x": "m", "centroid_y": "m", "cmd_vx": "m/s", "cmd_vy": "m/s"}
-    native_format = bytearray(b"<IffffffffffHBBBB")
-    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15]
-    lengths = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1]
-    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]
+    native_format = bytearray(b"<IffffffffffHBBBBB")
+    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16]
+    lengths = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]
     crc_extra = 226
-    unpacker = struct.Struct("<IffffffffffHBBBB")
+    unpacker = struct.Struct("<IffffffffffHBBBBB")
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, time_boot_ms: int, pos_x: float, pos_y: float, centroid_x: float, centroid_y: float, mass: float, error: float, cmd_vx: float, cmd_vy: float, theta_f_norm: float, theta_g_norm: float, rejected_inputs: int, controller: int, neighbours: int, cell_vertices: int, flags: int):
+    def __init__(self, time_boot_ms: int, pos_x: float, pos_y: float, centroid_x: float, centroid_y: float, mass: float, error: float, cmd_vx: float, cmd_vy: float, theta_f_norm: float, theta_g_norm: float, rejected_inputs: int, controller: int, neighbours: int, cell_vertices: int, flags: int, flight_state: int = 0):
         MAVLink_message.__init__(self, MAVLink_coverage_state_message.id, MAVLink_coverage_state_message.msgname)
         self._fieldnames = MAVLink_coverage_state_message.fieldnames
         self._instance_field = MAVLink_coverage_state_message.instance_field
@@ -6605,9 +6645,10 @@ class MAVLink_coverage_state_message(MAVLink_message):
         self.neighbours = neighbours
         self.cell_vertices = cell_vertices
         self.flags = flags
+        self.flight_state = flight_state
 
     def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_boot_ms, self.pos_x, self.pos_y, self.centroid_x, self.centroid_y, self.mass, self.error, self.cmd_vx, self.cmd_vy, self.theta_f_norm, self.theta_g_norm, self.rejected_inputs, self.controller, self.neighbours, self.cell_vertices, self.flags), force_mavlink1=force_mavlink1)
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_boot_ms, self.pos_x, self.pos_y, self.centroid_x, self.centroid_y, self.mass, self.error, self.cmd_vx, self.cmd_vy, self.theta_f_norm, self.theta_g_norm, self.rejected_inputs, self.controller, self.neighbours, self.cell_vertices, self.flags, self.flight_state), force_mavlink1=force_mavlink1)
 
 
 # Define name on the class for backwards compatibility (it is now msgname).
@@ -17385,7 +17426,7 @@ class MAVLink(object):
         m._header = MAVLink_header(msgId, incompat_flags, compat_flags, mlen, seq, srcSystem, srcComponent)
         return m
 
-    def coverage_state_encode(self, time_boot_ms: int, pos_x: float, pos_y: float, centroid_x: float, centroid_y: float, mass: float, error: float, cmd_vx: float, cmd_vy: float, theta_f_norm: float, theta_g_norm: float, rejected_inputs: int, controller: int, neighbours: int, cell_vertices: int, flags: int) -> MAVLink_coverage_state_message:
+    def coverage_state_encode(self, time_boot_ms: int, pos_x: float, pos_y: float, centroid_x: float, centroid_y: float, mass: float, error: float, cmd_vx: float, cmd_vy: float, theta_f_norm: float, theta_g_norm: float, rejected_inputs: int, controller: int, neighbours: int, cell_vertices: int, flags: int, flight_state: int = 0) -> MAVLink_coverage_state_message:
         """
         One robot's view of its Voronoi cell and control law, in the coverage
         plane (x east, y north, metres).
@@ -17406,11 +17447,12 @@ class MAVLink(object):
         neighbours                : Neighbours trusted for the cell this step. (type:uint8_t)
         cell_vertices             : Vertices of the cell polygon. (type:uint8_t)
         flags                     : Status bits. (type:uint8_t, values:COVERAGE_STATE_FLAGS)
+        flight_state              : Flight manager state (0: ideal vehicle, no flight manager). (type:uint8_t, values:COVERAGE_FLIGHT_STATE)
 
         """
-        return MAVLink_coverage_state_message(time_boot_ms, pos_x, pos_y, centroid_x, centroid_y, mass, error, cmd_vx, cmd_vy, theta_f_norm, theta_g_norm, rejected_inputs, controller, neighbours, cell_vertices, flags)
+        return MAVLink_coverage_state_message(time_boot_ms, pos_x, pos_y, centroid_x, centroid_y, mass, error, cmd_vx, cmd_vy, theta_f_norm, theta_g_norm, rejected_inputs, controller, neighbours, cell_vertices, flags, flight_state)
 
-    def coverage_state_send(self, time_boot_ms: int, pos_x: float, pos_y: float, centroid_x: float, centroid_y: float, mass: float, error: float, cmd_vx: float, cmd_vy: float, theta_f_norm: float, theta_g_norm: float, rejected_inputs: int, controller: int, neighbours: int, cell_vertices: int, flags: int, force_mavlink1: bool = False) -> None:
+    def coverage_state_send(self, time_boot_ms: int, pos_x: float, pos_y: float, centroid_x: float, centroid_y: float, mass: float, error: float, cmd_vx: float, cmd_vy: float, theta_f_norm: float, theta_g_norm: float, rejected_inputs: int, controller: int, neighbours: int, cell_vertices: int, flags: int, flight_state: int = 0, force_mavlink1: bool = False) -> None:
         """
         One robot's view of its Voronoi cell and control law, in the coverage
         plane (x east, y north, metres).
@@ -17431,9 +17473,10 @@ class MAVLink(object):
         neighbours                : Neighbours trusted for the cell this step. (type:uint8_t)
         cell_vertices             : Vertices of the cell polygon. (type:uint8_t)
         flags                     : Status bits. (type:uint8_t, values:COVERAGE_STATE_FLAGS)
+        flight_state              : Flight manager state (0: ideal vehicle, no flight manager). (type:uint8_t, values:COVERAGE_FLIGHT_STATE)
 
         """
-        self.send(self.coverage_state_encode(time_boot_ms, pos_x, pos_y, centroid_x, centroid_y, mass, error, cmd_vx, cmd_vy, theta_f_norm, theta_g_norm, rejected_inputs, controller, neighbours, cell_vertices, flags), force_mavlink1=force_mavlink1)
+        self.send(self.coverage_state_encode(time_boot_ms, pos_x, pos_y, centroid_x, centroid_y, mass, error, cmd_vx, cmd_vy, theta_f_norm, theta_g_norm, rejected_inputs, controller, neighbours, cell_vertices, flags, flight_state), force_mavlink1=force_mavlink1)
 
     def coverage_timing_encode(self, time_boot_ms: int, ticks: int, slips: int, overruns: int, frames_bad: int, frames_ok: int) -> MAVLink_coverage_timing_message:
         """

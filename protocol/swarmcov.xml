@@ -45,6 +45,60 @@
         <description>The neighbour table is full: it keeps the nearest neighbours and evicts the farthest or presumed dead (the node counts evictions).</description>
       </entry>
     </enum>
+    <enum name="COVERAGE_FLIGHT_STATE">
+      <description>State of a robot's flight manager (firmware/flight.py).</description>
+      <entry value="0" name="COVERAGE_FLIGHT_STATE_NONE">
+        <description>No flight manager: an ideal vehicle driven directly (the firmware is the vehicle).</description>
+      </entry>
+      <entry value="1" name="COVERAGE_FLIGHT_STATE_DISCOVER">
+        <description>Waiting for the autopilot's HEARTBEAT on the vehicle link.</description>
+      </entry>
+      <entry value="2" name="COVERAGE_FLIGHT_STATE_STREAMS">
+        <description>Autopilot found; position and status streams requested, not yet arriving.</description>
+      </entry>
+      <entry value="3" name="COVERAGE_FLIGHT_STATE_ALIGN">
+        <description>Position arrives; waiting for the EKF origin (GPS_GLOBAL_ORIGIN) and HOME_POSITION.</description>
+      </entry>
+      <entry value="4" name="COVERAGE_FLIGHT_STATE_READY">
+        <description>Aligned to the mission plane; waiting for a start (MAV_CMD_MISSION_START or COV_AUTO_START).</description>
+      </entry>
+      <entry value="5" name="COVERAGE_FLIGHT_STATE_GUIDED">
+        <description>ArduPilot: GUIDED asked for, before arming.</description>
+      </entry>
+      <entry value="6" name="COVERAGE_FLIGHT_STATE_ARM">
+        <description>Arming asked for.</description>
+      </entry>
+      <entry value="7" name="COVERAGE_FLIGHT_STATE_TAKEOFF">
+        <description>Taking off to COV_ALT_M.</description>
+      </entry>
+      <entry value="8" name="COVERAGE_FLIGHT_STATE_PRE_OFFBOARD">
+        <description>PX4: streaming setpoints, then OFFBOARD asked for.</description>
+      </entry>
+      <entry value="9" name="COVERAGE_FLIGHT_STATE_COVER">
+        <description>Covering: the law's velocity streamed, altitude held.</description>
+      </entry>
+      <entry value="10" name="COVERAGE_FLIGHT_STATE_HOLD">
+        <description>Holding position (no neighbour heard, or ground station lost with COV_GCS_ACT = 1).</description>
+      </entry>
+      <entry value="11" name="COVERAGE_FLIGHT_STATE_POS_LOST">
+        <description>Own position lost: holding the last good position, landing after COV_POSLOSS_MS.</description>
+      </entry>
+      <entry value="12" name="COVERAGE_FLIGHT_STATE_LANDING">
+        <description>Land or RTL commanded.</description>
+      </entry>
+      <entry value="13" name="COVERAGE_FLIGHT_STATE_LANDED">
+        <description>On the ground and disarmed.</description>
+      </entry>
+      <entry value="14" name="COVERAGE_FLIGHT_STATE_AP_LOST">
+        <description>Autopilot heartbeat lost: not commanding.</description>
+      </entry>
+      <entry value="15" name="COVERAGE_FLIGHT_STATE_TAKEN_OVER">
+        <description>Mode changed or disarmed by someone else: not commanding until a new start.</description>
+      </entry>
+      <entry value="16" name="COVERAGE_FLIGHT_STATE_UNSUPPORTED">
+        <description>MAVLink 1 or unknown autopilot: the robot does not fly.</description>
+      </entry>
+    </enum>
   </enums>
   <messages>
     <message id="59000" name="COVERAGE_STATE">
@@ -65,6 +119,8 @@
       <field type="uint8_t" name="neighbours">Neighbours trusted for the cell this step.</field>
       <field type="uint8_t" name="cell_vertices">Vertices of the cell polygon.</field>
       <field type="uint8_t" name="flags" enum="COVERAGE_STATE_FLAGS" display="bitmask">Status bits.</field>
+      <extensions/>
+      <field type="uint8_t" name="flight_state" enum="COVERAGE_FLIGHT_STATE">Flight manager state (0: ideal vehicle, no flight manager).</field>
     </message>
     <message id="59001" name="COVERAGE_TIMING">
       <description>Scheduler health of one robot: task slips and overruns (ArduPilot AP_Scheduler style).</description>

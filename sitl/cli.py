@@ -122,7 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--duration", type=_finite_float, default=10.0, help="simulated seconds per run")
     run.add_argument("--record", type=pathlib.Path, metavar="DIR",
                      help="record every robot's inputs and outputs to DIR/robot-N.swcrec (swarmcov replay)")  # fmt: skip
-    _add_realtime_parsers(sub, _add_run_args, _finite_float)
+    _add_realtime_parsers(sub, _add_run_args, _finite_float, _param)
     return ap
 
 

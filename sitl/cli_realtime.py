@@ -19,6 +19,7 @@ import json
 import pathlib
 import signal
 import sys
+import time
 import tomllib
 from collections.abc import Callable
 
@@ -120,7 +121,7 @@ def signing_from_args(a: argparse.Namespace):
         raise UsageError(str(e)) from None
 
 
-def add_parsers(sub, add_run_args: Callable, finite_float: Callable) -> None:
+def add_parsers(sub, add_run_args: Callable, finite_float: Callable, param_arg: Callable) -> None:
     """Add the real-time subcommands to the ``swarmcov`` subparsers."""
     fw = sub.add_parser("firmware", help="run one robot in real time on a vehicle link and a radio link")
     fw.add_argument("--sysid", type=_sysid, required=True, help="MAVLink system id of this robot (1..250)")
@@ -131,6 +132,10 @@ def add_parsers(sub, add_run_args: Callable, finite_float: Callable) -> None:
                     help="domain Q, density and origin: a scenario name or TOML file, or a mission JSON file")  # fmt: skip
     fw.add_argument("--params", type=pathlib.Path, metavar="FILE",
                     help="parameter overrides, NAME = value (TOML) or {\"NAME\": value} (JSON)")  # fmt: skip
+    fw.add_argument("--param", type=param_arg, action="append", default=[], metavar="NAME=VALUE",
+                    help="parameter override (repeatable; over --params), e.g. COV_AUTO_START=1")  # fmt: skip
+    fw.add_argument("--prepare", action="store_true",
+                    help="compile the kernels into the cache, print the start-up time and exit (for an image build)")  # fmt: skip
     fw.add_argument("--duration", type=finite_float, metavar="SECONDS", help="stop after this long")
     fw.add_argument("--record", type=pathlib.Path, metavar="FILE", help="record inputs and outputs for replay")
     fw.add_argument("--stats", action="store_true", help="print the loop statistics as JSON at exit")
@@ -210,8 +215,16 @@ def cmd_firmware(a: argparse.Namespace) -> int:
     from firmware.runtime import FirmwareRuntime
     from protocol.transport import open_link
 
+    t0 = time.monotonic()
     mission = _load_mission(a.mission)
     params = _load_params(a.params)
+    params.update(dict(a.param))
+    if a.prepare:  # build one node: every kernel compiled (or loaded) from the cache
+        from firmware.node import FirmwareNode
+
+        FirmwareNode(a.sysid, mission, lambda b: None, params, vehicle_out=lambda b: None)
+        print(f"swarmcov firmware: kernels ready in {time.monotonic() - t0:.2f} s", file=sys.stderr, flush=True)
+        return 0
     signing = signing_from_args(a)
     if signing is not None:
         signing = signing.for_link(a.sysid)
@@ -233,6 +246,8 @@ def cmd_firmware(a: argparse.Namespace) -> int:
         vehicle.close()
         radio.close()
         raise
+    startup_s = time.monotonic() - t0  # the kernel cache makes this short after the first start
+    print(f"swarmcov firmware: sysid {a.sysid} ready in {startup_s:.2f} s", file=sys.stderr, flush=True)
     try:
         stats = rt.run(a.duration, stop=lambda: stopping[0])
     except KeyboardInterrupt:
@@ -242,7 +257,8 @@ def cmd_firmware(a: argparse.Namespace) -> int:
     if a.stats:
         counters = rt.signing_counters()
         extra = {} if counters is None else {"signing": counters}
-        print(json.dumps({"sysid": a.sysid, **stats.as_dict(), **extra}), flush=True)
+        print(json.dumps({"sysid": a.sysid, "startup_s": round(startup_s, 3), **stats.as_dict(), **extra}),
+              flush=True)  # fmt: skip
     return 0
 
 

@@ -92,6 +92,7 @@ class RunResult:
     # sensor hand-over, tick), "network" (queueing and fan-out), "groundstation" (receive,
     # E_true samples, files), "world" (the rest: noise, intruders, vehicles).
     phases_s: dict[str, float] = field(default_factory=dict)
+    flight: dict | None = None  # the ground station's flight-state log (GroundStation.flight_summary)
 
     @property
     def E0(self) -> float:
@@ -214,6 +215,11 @@ class World:
             self.ekf_offsets = np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
         self._ap_rngs = [np.random.default_rng(s) for s in s_ap.spawn(n)]
 
+    def node_params(self, i: int) -> dict[str, float]:
+        """Robot ``i``'s firmware parameters: the run's, with COV_VEHICLE saying what its vehicle
+        is (1: a simulated autopilot, the firmware its companion; 0: the ideal vehicle)."""
+        return {**self.params, "COV_VEHICLE": 0 if self.autopilots[i] == "ideal" else 1}
+
     def make_autopilot(self, i: int, send: Callable[[bytes], None]) -> SimAutopilot | None:
         """Robot ``i``'s simulated autopilot sending to ``send`` (None: an ideal vehicle)."""
         prof = self.autopilots[i]
@@ -269,11 +275,12 @@ class Simulation(World):
             # The setpoint stream is recorded and replayed too; a signed recording holds the
             # signing parameters and a key fingerprint, never the key.
             self.nodes = [RecordingNode(opt.record_dir / f"robot-{i + 1}.swcrec", i + 1, fm, self.net.sender(i),
-                                        params, boot_us=self.clock_offset_us[i], vehicle_out=vouts[i], meta=meta,
+                                        self.node_params(i), boot_us=self.clock_offset_us[i], vehicle_out=vouts[i], meta=meta,
                                         signing=self.signing_for(i + 1))
                           for i in range(n)]  # fmt: skip
         else:
-            self.nodes = [FirmwareNode(i + 1, fm, self.net.sender(i), params, boot_us=self.clock_offset_us[i],
+            self.nodes = [FirmwareNode(i + 1, fm, self.net.sender(i), self.node_params(i),
+                                       boot_us=self.clock_offset_us[i],
                                        signing=self.signing_for(i + 1),
                                        vehicle_out=None if self.aps[i] is None else vouts[i])
                           for i in range(n)]  # fmt: skip
@@ -386,6 +393,7 @@ class Simulation(World):
             duration_s=n_ticks * self.dt, t_s=ts[:k_sample], E_true=Et[:k_sample], E_reported=Er[:k_sample],
             robot_xy=robot_xy[:k_sample], intruder_xy=intr_xy[:k_sample], wall_s=wall,
             link=gcs.link_summary(), nodes=nodes, signing=gcs.signing_summary(), phases_s=phases,
+            flight=gcs.flight_summary(),
         )  # fmt: skip
 
     def _step_autopilots(self, t_us: int, z: np.ndarray, zm: list, det, local: Callable[[int, int], int] | None

@@ -271,7 +271,7 @@ class RealtimeSwarm:
         for i in range(self.n):
             veh = open_link(f"udpout:{LOCALHOST}:{self.vehicles[i].port}")
             rad = open_link(f"udpout:{LOCALHOST}:{self.radio[i].getsockname()[1]}")
-            self.runtimes.append(FirmwareRuntime(i + 1, self.mission, veh, rad, self.params,
+            self.runtimes.append(FirmwareRuntime(i + 1, self.mission, veh, rad, self.world.node_params(i),
                                                  record=self._record_path(i),
                                                  signing=self.world.signing_for(i + 1)))  # fmt: skip
 
@@ -297,7 +297,8 @@ class RealtimeSwarm:
                     "--vehicle", f"udpout:{LOCALHOST}:{self.vehicles[i].port}",
                     "--radio", f"udpout:{LOCALHOST}:{self.radio[i].getsockname()[1]}",
                     "--params", str(pfile), "--mission", str(mfile), "--duration", f"{bound:g}",
-                    "--stats", *sig_args]  # fmt: skip
+                    "--stats", "--param", f"COV_VEHICLE={self.world.node_params(i)['COV_VEHICLE']:g}",
+                    *sig_args]  # fmt: skip
             rec = self._record_path(i)
             if rec is not None:
                 argv += ["--record", str(rec)]
@@ -517,6 +518,7 @@ class RealtimeSwarm:
             t_s=ts[:k_sample], E_true=Et[:k_sample], E_reported=Er[:k_sample], robot_xy=robot_xy[:k_sample],
             intruder_xy=intr_xy[:k_sample], wall_s=wall, link=world.gcs.link_summary(),
             nodes=[r.node for r in self.runtimes], signing=world.gcs.signing_summary(),
+            flight=world.gcs.flight_summary(),
         )  # fmt: skip
 
     def realtime_summary(self) -> dict:

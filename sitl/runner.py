@@ -77,6 +77,7 @@ def summary_of(sc: Scenario, sim: Simulation, res: RunResult) -> dict[str, Any]:
                   "tail_drops": sum(r.drops for r in {id(r): r for r in sim.net.radios.values()}.values())},
         "link": res.link,
         "signing": res.signing,
+        "flight": res.flight,  # per robot: flight-manager states (None: ideal vehicles)
     }
 
 
@@ -105,8 +106,11 @@ def write_figures(out: pathlib.Path, sc: Scenario, res: RunResult, k: float | No
     figures.plot_snapshots(paths[0], sc.domain, res.t_s, res.robot_xy, res.intruder_xy, snaps, title)
     series = {"E_true": (res.t_s, res.E_true), "E_reported": (res.t_s, res.E_reported)}
     figures.plot_error(paths[1], series, k, res.E0, f"{title}: coverage error")
-    per = {int(s): (v["received"], v["lost"]) for s, v in res.link.items() if s != "all"}
+    per = {s: (v["received"], v["lost"]) for s, v in res.link.items() if s != "all" and v["lost"] is not None}
     figures.plot_link_stats(paths[2], per)
+    if res.flight:
+        paths.append(figures.plot_flight_states(fig_dir / "flight_states.png", res.flight, res.duration_s,
+                                                f"{title}: flight states"))  # fmt: skip
     return paths
 
 

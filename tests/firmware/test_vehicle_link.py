@@ -10,6 +10,7 @@ from protocol.codec import FrameReader, endpoint
 
 Q = np.array([[-2.5, -2.5], [2.5, -2.5], [2.5, 2.5], [-2.5, 2.5]])
 _SPT = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
+IDEAL = {"COV_VEHICLE": 0}  # an ideal vehicle on the link: mission-plane positions, no autopilot
 
 
 def _autopilot(sysid: int):
@@ -20,7 +21,7 @@ def _autopilot(sysid: int):
 def test_setpoint_is_velocity_only_local_ned_with_plane_axes_swapped():
     # Given a robot east of the density peak, told its position over the vehicle link
     vout: list[bytes] = []
-    node = FirmwareNode(1, Mission(Q), lambda b: None, vehicle_out=vout.append)
+    node = FirmwareNode(1, Mission(Q), lambda b: None, IDEAL, vehicle_out=vout.append)
     ap, sent = _autopilot(1)
     ap.local_position_ned_send(0, 0.5, -1.0, 0.0, 0.0, 0.0, 0.0)  # north 0.5, east -1.0
     node.vehicle_in(0, b"".join(sent))
@@ -42,7 +43,7 @@ def test_vehicle_link_and_direct_inputs_give_identical_setpoint_bytes():
     # Given two robots, one fed through the vehicle interface calls (as lockstep does) and
     # one through MAVLink bytes on its vehicle link, with the same float32 values
     outs = {"direct": [], "link": []}
-    nodes = {k: FirmwareNode(3, Mission(Q), lambda b: None, vehicle_out=outs[k].append) for k in outs}
+    nodes = {k: FirmwareNode(3, Mission(Q), lambda b: None, IDEAL, vehicle_out=outs[k].append) for k in outs}
     ap, sent = _autopilot(3)
     cam, cam_sent = _autopilot(3)
     rng = np.random.default_rng(5)

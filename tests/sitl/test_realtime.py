@@ -76,7 +76,8 @@ def test_firmware_process_sends_what_its_replay_sends(tmp_path):
     rec = tmp_path / "robot-2.swcrec"
     argv = [sys.executable, "-m", "sitl.cli", "firmware", "--sysid", "2", "--mission", "5r1i",
             "--vehicle", f"udpout:127.0.0.1:{veh.getsockname()[1]}",
-            "--radio", f"udpout:127.0.0.1:{rad.getsockname()[1]}", "--duration", "12", "--record", str(rec)]  # fmt: skip
+            "--radio", f"udpout:127.0.0.1:{rad.getsockname()[1]}", "--duration", "12", "--record", str(rec),
+            "--param", "COV_VEHICLE=0"]  # the test plays an ideal vehicle: mission-plane positions  # fmt: skip
     p = subprocess.Popen(argv, env=env(), stdout=subprocess.DEVNULL, start_new_session=True)
     try:
         sent_out: list[bytes] = []
