@@ -611,7 +611,7 @@ class SimAutopilot:
 
     # ------------------------------------------------------------ setpoints
     def _setpoint(self, t_us: int, f: tuple) -> None:
-        tsys, frame, mask, vx, vy, vz = (f[i] for i in _SPT_I)
+        tsys, frame, mask, vx, vy, vz = f[_SPT_I[0]], f[_SPT_I[1]], f[_SPT_I[2]], f[_SPT_I[3]], f[_SPT_I[4]], f[_SPT_I[5]]
         if tsys not in (0, self.sysid):
             self.refused += 1
             return
@@ -754,24 +754,28 @@ class SimAutopilot:
             c[2] = -land_speed
 
     def _fly(self, dt: float, dist: np.ndarray) -> None:
-        c = self._target_velocity()
-        sp = math.hypot(c[0], c[1])
-        if sp > self.vmax:  # eq. (1): the vehicle's own speed limit
-            k = self.vmax / sp
-            c[0] *= k
-            c[1] *= k
-        c[2] = min(max(c[2], -self.descent_mps), self.climb_mps)
+        cx, cy, cz = self._target_velocity()
+        vmax = self.vmax
+        sp2 = cx * cx + cy * cy
+        if sp2 > vmax * vmax:  # eq. (1): the vehicle's own speed limit
+            k = vmax / math.sqrt(sp2)
+            cx *= k
+            cy *= k
+        if cz > self.climb_mps:
+            cz = self.climb_mps
+        elif cz < -self.descent_mps:
+            cz = -self.descent_mps
         v = self._v
         if self.tau_s > 0:
             if dt != self._a_dt:
                 self._a_dt = dt
                 self._a = 1.0 - math.exp(-dt / self.tau_s)
             a = self._a
-            v[0] += (c[0] - v[0]) * a
-            v[1] += (c[1] - v[1]) * a
-            v[2] += (c[2] - v[2]) * a
+            v[0] += (cx - v[0]) * a
+            v[1] += (cy - v[1]) * a
+            v[2] += (cz - v[2]) * a
         else:
-            v[:] = c
+            v[0], v[1], v[2] = cx, cy, cz
         if self.landed:
             v[0] = v[1] = 0.0
             if v[2] <= 0.0 or not self.armed:
@@ -779,8 +783,9 @@ class SimAutopilot:
                 return
             self.landed = False
         pos = self.pos
-        pos[0] += (v[0] + float(dist[0])) * dt
-        pos[1] += (v[1] + float(dist[1])) * dt
+        dx, dy = dist.tolist() if type(dist) is np.ndarray else dist
+        pos[0] += (v[0] + dx) * dt
+        pos[1] += (v[1] + dy) * dt
         self.alt_m += v[2] * dt
         if self.alt_m <= _LANDED_ALT_M and v[2] <= 0.0:
             self.alt_m = 0.0

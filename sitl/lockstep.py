@@ -445,5 +445,5 @@ class Simulation(World):
                 ap.receive(t_us, b"".join(vout))
                 vout.clear()
             ap.step(t_us, dt, dist[i] if per_robot else dist)
-            z[i] = ap.xy
+            z[i] = ap.pos
         return z
