@@ -18,7 +18,7 @@ _SCRIPT = textwrap.dedent(
     out = {}
     for c in sys.argv[1:]:
         res = Simulation(load("5r1i"), RunOptions(controller=c, duration_s=0.2)).run()
-        out[c] = [float(e) for e in res.E_true] + [float(e) for e in res.E_reported]
+        out[c] = {"E_true": [float(e) for e in res.E_true], "E_reported": [float(e) for e in res.E_reported]}
     print(json.dumps(out))
     """
 )
@@ -39,8 +39,16 @@ def _run(jit: bool, controllers: list[str]) -> dict:
 def test_the_same_run_with_and_without_the_jit():
     from firmware.control import available_controllers
 
+    # Given 5R1I for 0.2 s with each law, compiled and as plain Python
     ctls = available_controllers()
     jit, py = _run(True, ctls), _run(False, ctls)
     for c in ctls:
-        # float32 either way; libm vs numpy transcendental functions may differ in the last bit
-        assert py[c] == pytest.approx(jit[c], rel=1e-3, abs=1e-6), c
+        # Then the two agree to rounding. Both are float32 throughout; numba's and numpy's exp,
+        # sqrt and summation order may differ in the last bit. E_reported is the firmware's own
+        # float32 number: measured within 1.4 float32 ulps (8.6e-8 relative); allowed 8 ulps
+        # (2^-20 ~ 9.5e-7). E_true is the ground station's float64 geometry on the true
+        # positions, which the closed loop keeps within a fraction of a float32 ulp of each
+        # other: measured 3.1e-9 relative; allowed 1e-7. The old rel=1e-3 let a law differ
+        # by 0.1 % between the two builds.
+        assert py[c]["E_reported"] == pytest.approx(jit[c]["E_reported"], rel=2.0**-20, abs=1e-9), c
+        assert py[c]["E_true"] == pytest.approx(jit[c]["E_true"], rel=1e-7, abs=1e-12), c
