@@ -258,6 +258,16 @@ closed_loop = pytest.mark.skipif(JIT_OFF, reason="closed-loop runs need the comp
 @closed_loop
 @pytest.mark.parametrize("name,k", [("5r1i", 40), ("5r2i", 40), ("9r3i", 20)])
 def test_rafc_covers_and_keeps_tracking_the_moving_intruders(name, k):
+    """Coverage and tracking in closed loop, the paper's claim for RAFC.
+
+    This test passes with θ frozen at 0 as well: the known part -2 M (C - z) of Ĝ carries
+    the loop (docs/controllers.md, §3). Adaptation is checked elsewhere, and those tests
+    fail with θ frozen (mutation: eqs. (34)-(35) updates removed from rafc_law):
+    ``test_from_theta_zero_the_law_moves_toward_the_centroid_at_rate_k_plus_beta_over_r``
+    (one Euler step of eqs. (34)-(35), value by value), ``test_projection_keeps_theta_in_its_ball``
+    and ``test_adaptation_is_live_and_freezing_theta_changes_the_run`` (γ1 = γ2 = 0 against
+    the paper's rates: |θ| and E(t) differ).
+    """
     # Given a paper scenario with its k from the scenario file, the whole SITL (radio, tracker, vehicles)
     res = _run(name, 10.0)
     t, E, E0 = res.t_s, res.E_true, res.E0
