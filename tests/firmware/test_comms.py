@@ -1,4 +1,7 @@
-"""The firmware's compiled radio task against the Python FrameReader, and the PARAM service."""
+"""The firmware's compiled radio task against the Python FrameReader.
+
+The PARAM service is tested in test_param_protocol.py, against pymavlink's own dialect.
+"""
 
 from __future__ import annotations
 
@@ -118,69 +121,7 @@ def test_own_frames_and_truncated_tails_are_ignored():
     assert n.n_nbr == 0 and n.rx_counts[comms.RX_BAD] == 1
 
 
-# ----------------------------------------------------------------- PARAM service
-def _gcs():
-    out: list[bytes] = []
-    return endpoint(255, 190, out.append), out
-
-
-def _values(sent: list[bytes]):
-    r = FrameReader(wanted=(mavlink.MAVLINK_MSG_ID_PARAM_VALUE, mavlink.MAVLINK_MSG_ID_STATUSTEXT))
-    vals, texts = [], []
-    for fr in r.feed(b"".join(sent)):
-        if fr.msgid == mavlink.MAVLINK_MSG_ID_PARAM_VALUE:
-            m = mavlink.MAVLink_param_value_message
-            vals.append((fr.fields[wire_index(m, "param_id")].rstrip(b"\0").decode(),
-                         fr.fields[wire_index(m, "param_value")],
-                         fr.fields[wire_index(m, "param_index")],
-                         fr.fields[wire_index(m, "param_count")]))  # fmt: skip
-        elif fr.msgid == mavlink.MAVLINK_MSG_ID_STATUSTEXT:
-            texts.append(fr.fields[wire_index(mavlink.MAVLink_statustext_message, "text")].rstrip(b"\0"))
-    return vals, texts
-
-
-def test_param_set_in_range_applies_and_answers_with_the_new_value():
-    n, sent = node()
-    g, out = _gcs()
-    g.param_set_send(1, 1, b"CTL_VMAX", 0.5, mavlink.MAV_PARAM_TYPE_REAL32)
-    n.radio_in(0, out[-1])
-    vals, _ = _values(sent)
-    assert vals[-1][:2] == ("CTL_VMAX", 0.5) and n.cfg[3] == np.float32(0.5)
-
-
-def test_param_set_out_of_range_is_refused_and_answered_with_the_current_value():
-    n, sent = node()
-    g, out = _gcs()
-    g.param_set_send(1, 1, b"CTL_VMAX", 1000.0, mavlink.MAV_PARAM_TYPE_REAL32)
-    n.radio_in(0, out[-1])
-    vals, texts = _values(sent)
-    assert vals[-1][:2] == ("CTL_VMAX", 2.0) and n.params.get("CTL_VMAX") == 2.0
-    assert texts and b"CTL_VMAX" in texts[-1]
-
-
-def test_param_set_for_another_system_is_ignored():
-    n, sent = node()
-    g, out = _gcs()
-    g.param_set_send(2, 1, b"CTL_VMAX", 0.5, mavlink.MAV_PARAM_TYPE_REAL32)
-    n.radio_in(0, out[-1])
-    assert _values(sent)[0] == [] and n.params.get("CTL_VMAX") == 2.0
-
-
-def test_param_list_is_paced_one_per_tick_with_count_and_index():
-    from firmware.params import PARAMS
-
-    n, sent = node()
-    g, out = _gcs()
-    g.param_request_list_send(1, 1)
-    n.radio_in(0, out[-1])
-    for k in range(len(PARAMS) + 5):
-        n._task_params(k * 10_000)
-    vals, _ = _values(sent)
-    assert [v[2] for v in vals] == list(range(len(PARAMS)))
-    assert all(v[3] == len(PARAMS) for v in vals)
-    assert [v[0] for v in vals] == [p.name for p in PARAMS]
-
-
+# ----------------------------------------------------------------- law switch
 def test_switching_the_law_starts_it_from_its_initial_state():
     from tests.firmware.test_properties import drive
 

@@ -235,9 +235,11 @@ def test_set_float_applies_in_the_next_control_step(gcs):
     # When the speed limit is set between two steps
     gcs.mav.param_set_send(1, 1, b"CTL_VMAX", 0.3, common.MAV_PARAM_TYPE_REAL32)
     n.radio_in(5000, gcs.frame())
+    # Then the answer is the value now in force (the float32 of 0.3), and the table holds it
     (m,) = of(gcs.parse(sent), "PARAM_VALUE")
-    assert m.param_value == pytest.approx(0.3)
-    # Then the very next step commands at the new limit
+    assert (m.param_id, m.param_value) == ("CTL_VMAX", float(np.float32(0.3)))
+    assert n.params.get("CTL_VMAX") == pytest.approx(0.3)
+    # And the very next step commands at the new limit
     n._task_control(10_000)
     assert np.hypot(*n.setpoint) == pytest.approx(0.3, rel=1e-5)
 
