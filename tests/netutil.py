@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import pathlib
 import socket
+import time
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 MARK_VAR = "SWARMCOV_TEST_MARK"
@@ -61,3 +62,16 @@ def bindable(port: int) -> bool:
         return False
     finally:
         s.close()
+
+
+def wait_bound(port: int, proc=None, timeout_s: float = 60.0) -> None:
+    """Wait until UDP ``port`` on 127.0.0.1 is bound (by ``proc``, a Popen, if given): the
+    event a start barrier waits for, instead of a fixed sleep. Fails if ``proc`` exits or
+    ``timeout_s`` passes first (a cold kernel cache compiles for a while before binding)."""
+    end = time.monotonic() + timeout_s
+    while bindable(port):
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"process exited ({proc.returncode}) before binding port {port}")
+        if time.monotonic() > end:
+            raise AssertionError(f"port {port} not bound within {timeout_s:g} s")
+        time.sleep(0.02)
