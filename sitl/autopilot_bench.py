@@ -17,7 +17,7 @@ import time
 
 from .lockstep import RunOptions, Simulation
 from .scenario import load
-from .world import ScenarioError
+from .trajectories import ScenarioError
 
 
 def _timed(sim: Simulation) -> list[float]:

@@ -22,7 +22,7 @@ from .cli_realtime import add_parsers as _add_realtime_parsers
 from .cli_realtime import signing_key as _signing_key
 from .sweep import SweepError
 from .viz_cli import VizError
-from .world import ScenarioError
+from .trajectories import ScenarioError
 
 EXIT_USAGE = 2
 

@@ -26,7 +26,7 @@ from collections.abc import Callable
 from firmware.params import ParamError
 
 from .viz_cli import add_viz_args
-from .world import ScenarioError
+from .trajectories import ScenarioError
 
 
 class UsageError(ValueError):

@@ -39,7 +39,7 @@ order < command-line flags (``--loss``, ``--latency`` ...). Every field is a
 
 Addresses here are MAVLink sysids: robots 1..N, the ground station 255 (``"gcs"``).
 Everything is checked when the scenario is loaded, so a bad value is one
-:class:`~sitl.world.ScenarioError` naming the file and the key, before any run.
+:class:`~sitl.trajectories.ScenarioError` naming the file and the key, before any run.
 """
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ from typing import Any
 
 from protocol.netem import NetemConfig, PartitionSchedule
 
-from .world import ScenarioError
+from .trajectories import ScenarioError
 
 GCS_SYSID = 255
 CLASSES = ("robot_to_robot", "robot_to_gcs", "gcs_to_robot")

@@ -2,7 +2,7 @@
 
 Built-in scenarios live in ``sitl/scenarios/NAME.toml``; a path to any TOML
 file works the same way. Every problem is reported as one
-:class:`~sitl.world.ScenarioError` naming the file and the key.
+:class:`~sitl.trajectories.ScenarioError` naming the file and the key.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from protocol.signing import SigningConfig, SigningError
 
 from .autopilot import APM_PARAMS, PX4_PARAMS
 from .links import LinkPlan, parse_links
-from .world import Circle, Density, ScenarioError, Static, Trajectory, Waypoints, check_convex_polygon
+from .trajectories import Circle, Density, ScenarioError, Static, Trajectory, Waypoints, check_convex_polygon
 
 SCENARIO_DIR = pathlib.Path(__file__).resolve().parent / "scenarios"
 

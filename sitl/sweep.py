@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .links import LINK_FLAGS
-from .world import ScenarioError
+from .trajectories import ScenarioError
 
 SWEEP_VERSION = 1
 #: Metric columns, after the key columns (controller, axes, seed).

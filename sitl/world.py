@@ -1,147 +1,227 @@
-"""The simulated world: domain Q, intruders and their trajectories, the density.
+"""The world of a run: a scenario instantiated without its firmware.
 
-Truth lives here in float64; robots see it only through noisy sensors.
+:class:`World` resolves a run's options (:class:`RunOptions`) against the scenario and
+builds the random streams, the radio network, the ground station, the vehicles' state,
+their autopilots and the intruders. Lockstep (:class:`sitl.lockstep.Simulation`) adds N
+in-memory firmware nodes; the real-time swarm (:mod:`sitl.realtime`) puts its robots on
+sockets.
+
+What a scenario describes (Q, the density, intruder trajectories, ScenarioError) is in
+:mod:`sitl.trajectories`; those names are re-exported here, where they used to live.
 """
 
 from __future__ import annotations
 
-import bisect
 import math
-from dataclasses import dataclass
+import pathlib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from firmware.control import MODE_NAMES
+from firmware.node import Mission as FirmwareMission
+from firmware.params import ParamError, ParamTable
+from groundstation.station import SITL_EPOCH_US, GroundStation
+from groundstation.station import Mission as GcsMission
+from protocol.link import LinkModel
+from protocol.signing import AUTOPILOT_LINK_ID, GCS_LINK_ID, SigningConfig, SigningError
 
-class ScenarioError(ValueError):
-    """A scenario (file, table or value) is invalid; the message says where and why."""
+from .autopilot import SimAutopilot
+from .network import build_network
+from .trajectories import (
+    Circle,
+    Density,
+    ScenarioError,
+    Static,
+    Trajectory,
+    Waypoints,
+    check_convex_polygon,
+    density_at,
+    point_in_polygon,
+)
 
+if TYPE_CHECKING:
+    from .scenario import Scenario
 
-def check_convex_polygon(pts: np.ndarray, where: str) -> np.ndarray:
-    """Return ``pts`` as a float64 (K, 2) counter-clockwise convex polygon, or raise.
-
-    Clockwise input is reversed; repeated closing vertices are dropped.
-    """
-    a = np.asarray(pts, dtype=float)
-    if a.ndim != 2 or a.shape[1] != 2:
-        raise ScenarioError(f"{where}: expected a list of [x, y] vertices")
-    if len(a) > 1 and np.allclose(a[0], a[-1]):
-        a = a[:-1]
-    if len(a) < 3:
-        raise ScenarioError(f"{where}: a polygon needs at least 3 vertices, got {len(a)}")
-    if not np.all(np.isfinite(a)):
-        raise ScenarioError(f"{where}: vertices must be finite numbers")
-    d1 = np.roll(a, -1, axis=0) - a
-    d2 = np.roll(d1, -1, axis=0)
-    cross = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
-    if np.all(cross < 0):
-        a = a[::-1].copy()
-    elif not np.all(cross > 0):
-        raise ScenarioError(f"{where}: the domain must be a strictly convex polygon")
-    return np.ascontiguousarray(a)
-
-
-def point_in_polygon(p: np.ndarray, poly: np.ndarray) -> bool:
-    """Whether ``p`` lies in the closed convex CCW polygon ``poly``."""
-    d = np.roll(poly, -1, axis=0) - poly
-    r = p - poly
-    return bool(np.all(d[:, 0] * r[:, 1] - d[:, 1] * r[:, 0] >= -1e-12))
+__all__ = ["Circle", "Density", "RunOptions", "ScenarioError", "Static", "Trajectory", "Waypoints", "World",
+           "check_convex_polygon", "density_at", "point_in_polygon"]  # fmt: skip
 
 
-@dataclass(frozen=True)
-class Density:
-    """phi(q, t) = base + sum_k A exp(-|q - p_k(t)|^2 / (2 sigma^2)), paper eq. (47)."""
+@dataclass
+class RunOptions:
+    """Everything about a run that is not the scenario itself."""
 
-    amp: float = 0.64
-    sigma: float = 0.5
-    base: float = 1.0
-
-
-class Trajectory:
-    """An intruder's path: position and velocity at time t (seconds)."""
-
-    def position(self, t: float) -> tuple[float, float]:  # pragma: no cover - interface
-        raise NotImplementedError
-
-    def velocity(self, t: float) -> tuple[float, float]:  # pragma: no cover - interface
-        raise NotImplementedError
-
-
-@dataclass(frozen=True)
-class Static(Trajectory):
-    x: float
-    y: float
-
-    def position(self, t: float) -> tuple[float, float]:
-        return self.x, self.y
-
-    def velocity(self, t: float) -> tuple[float, float]:
-        return 0.0, 0.0
+    controller: str | None = None  # default: the scenario's
+    duration_s: float | None = None
+    seed: int | None = None
+    out_dir: pathlib.Path | None = None
+    noise_m: float | None = None
+    detect_noise_m: float | None = None
+    disturbance_mps: float | None = None
+    params: dict[str, float] = field(default_factory=dict)
+    # Link settings for every link, over the scenario's [links] (the CLI's --loss, --latency ...).
+    links: dict[str, object] = field(default_factory=dict)
+    # Replaces the scenario's link models (partitions still apply): (src, dst, rng) -> model.
+    link_factory: Callable[[int, int, np.random.Generator], LinkModel] | None = None
+    # MAVLink 2 signing on every link, over the scenario's [signing]: a SigningConfig,
+    # or a key as text (64 hex digits or a passphrase; the CLI's --signing-key).
+    signing: SigningConfig | str | None = None
+    # Record every robot's inputs and outputs to DIR/robot-N.swcrec (``swarmcov replay``).
+    record_dir: pathlib.Path | None = None
+    # tlog timestamps from 0 instead of Unix-epoch µs (the CLI's --tlog-zero-time).
+    tlog_zero_time: bool = False
 
 
-@dataclass(frozen=True)
-class Circle(Trajectory):
-    """Uniform circular motion; starts at ``center + radius (cos phase, sin phase)``.
+def _controller_mode(name: str) -> int:
+    try:
+        return MODE_NAMES.index(name)
+    except ValueError:
+        raise ScenarioError(f"unknown controller '{name}' (one of: {', '.join(MODE_NAMES)})") from None
 
-    ``period_s`` > 0 is one revolution; ``clockwise`` flips the direction.
+
+class World:
+    """A scenario instantiated without its firmware: the run's options resolved, the random
+    streams, the radio network, the ground station, vehicles and intruders.
+
+    Lockstep (:class:`Simulation`) adds N in-memory firmware nodes; the real-time swarm
+    (:mod:`sitl.realtime`) puts its robots on sockets. ``wall_clock``: the ground station
+    signs and verifies on the wall clock (real time), not on the fixed SITL epoch.
     """
 
-    cx: float
-    cy: float
-    radius: float
-    period_s: float
-    phase: float = 0.0
-    clockwise: bool = False
+    def __init__(self, sc: Scenario, opt: RunOptions | None = None, wall_clock: bool = False) -> None:
+        opt = opt or RunOptions()
+        self.sc = sc
+        self.controller = opt.controller or sc.controller
+        self.seed = sc.seed if opt.seed is None else opt.seed
+        self.duration_s = sc.duration_s if opt.duration_s is None else opt.duration_s
+        if not (self.duration_s > 0 and math.isfinite(self.duration_s)):
+            raise ScenarioError(f"duration must be a positive number of seconds, got {self.duration_s}")
+        self.noise_m = sc.noise_m if opt.noise_m is None else opt.noise_m
+        self.detect_noise_m = sc.detect_noise_m if opt.detect_noise_m is None else opt.detect_noise_m
+        self.disturbance_mps = sc.disturbance_mps if opt.disturbance_mps is None else opt.disturbance_mps
+        for name, v in (("noise", self.noise_m), ("detect-noise", self.detect_noise_m),
+                        ("disturbance", self.disturbance_mps)):  # fmt: skip
+            if not (v >= 0 and math.isfinite(v)):
+                raise ScenarioError(f"{name} must be a finite number >= 0, got {v}")
+        n = len(sc.robots)
+        self.n = n
+        params = dict(sc.params)
+        params.update(opt.params)
+        params["CTL_MODE"] = _controller_mode(self.controller)
+        params.setdefault("CTL_VMAX", sc.vmax_mps)
 
-    def _angle(self, t: float) -> float:
-        w = 2.0 * math.pi / self.period_s
-        return self.phase + (-w if self.clockwise else w) * t
+        self.params = params
+        base_hz = ParamTable(params).get("CTL_RATE_HZ")
+        if 1_000_000 % base_hz:
+            raise ParamError(f"CTL_RATE_HZ: {base_hz} Hz is not a whole number of microseconds")
+        self.base_hz = base_hz
+        self.period_us = 1_000_000 // base_hz
+        self.dt = self.period_us * 1e-6
+        self.vmax = float(params["CTL_VMAX"])
 
-    def position(self, t: float) -> tuple[float, float]:
-        a = self._angle(t)
-        return self.cx + self.radius * math.cos(a), self.cy + self.radius * math.sin(a)
+        ss = np.random.SeedSequence(self.seed)
+        s_veh, s_det, s_dist, s_link = ss.spawn(4)
+        self.rng_pos = np.random.default_rng(s_veh)
+        self.rng_det = np.random.default_rng(s_det)
+        self.rng_dist = np.random.default_rng(s_dist)
+        self.link_overrides = dict(opt.links)
+        self.net, self.link_configs = build_network(sc, opt, n, s_link)
 
-    def velocity(self, t: float) -> tuple[float, float]:
-        a = self._angle(t)
-        w = (-1.0 if self.clockwise else 1.0) * 2.0 * math.pi / self.period_s
-        return -self.radius * w * math.sin(a), self.radius * w * math.cos(a)
+        sig = opt.signing if opt.signing is not None else sc.signing
+        if isinstance(sig, str):
+            try:
+                sig = SigningConfig.from_text(sig)
+            except SigningError as e:
+                raise ScenarioError(str(e)) from None
+        # One shared key; each party its own link id (robots their sysid, the ground station 0).
+        # Timestamps: the fixed SITL epoch plus simulated time, so signed runs repeat exactly
+        # (real time: the wall clock).
+        self.signing = sig
+        self.wall_clock = wall_clock
+        self.mission = FirmwareMission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base, sc.origin)
+        # tlog: Unix-epoch µs from the fixed SITL epoch (real time: the wall clock), or from 0.
+        self.tlog_zero_time = opt.tlog_zero_time
+        self.gcs = GroundStation(GcsMission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base),
+                                 opt.out_dir, signing=self.signing_for(GCS_LINK_ID),
+                                 tlog_epoch_us=0 if opt.tlog_zero_time else SITL_EPOCH_US)  # fmt: skip
+        if base_hz % sc.sample_hz:
+            raise ScenarioError(f"groundstation.sample_hz={sc.sample_hz} does not divide the base rate {base_hz} Hz")
+        self.sample_div = base_hz // sc.sample_hz
+        # Robot clocks: boot offset (us) and rate error (ppm) per robot, from their own stream
+        # (spawned after the others, so switching clocks on changes no other draw).
+        self.clock_offset_us = [0] * n
+        self.clock_drift_ppm = [0.0] * n
+        if sc.clock_offset_ms > 0 or sc.clock_drift_ppm > 0:
+            rng_clk = np.random.default_rng(ss.spawn(1)[0])
+            off = rng_clk.uniform(0.0, sc.clock_offset_ms * 1000.0, n)
+            drift = rng_clk.uniform(-sc.clock_drift_ppm, sc.clock_drift_ppm, n)
+            self.clock_offset_us = [int(round(v)) for v in off]
+            self.clock_drift_ppm = [float(v) for v in drift]
+        self.z = np.array(sc.robots, dtype=float)
+        self.net.positions = self.z  # ranged links see the robots where they start, from t = 0
+        self.wind = np.array(sc.wind_mps, dtype=float)
+        self._dist_state = np.zeros((n, 2))
+        self._autopilot_setup(sc, n)
 
+    # ------------------------------------------------------------ autopilots
+    def _autopilot_setup(self, sc: Scenario, n: int) -> None:
+        """Each robot's autopilot profile, EKF-origin offset and random stream.
 
-class Waypoints(Trajectory):
-    """Constant-speed travel along waypoints, looping back to the first one."""
+        Drawn from their own seed sequence (spawn key 0xA7), so adding autopilots changes
+        no other random draw and "ideal" runs are exactly what they were.
+        """
+        self.autopilots = list(sc.autopilots) if sc.autopilots else ["ideal"] * n
+        self.ekf_offsets = np.zeros((n, 2))
+        self._ap_rngs: list[np.random.Generator | None] = [None] * n
+        if all(a == "ideal" for a in self.autopilots):
+            return
+        ss = np.random.SeedSequence(self.seed, spawn_key=(0xA7,))
+        s_off, s_ap = ss.spawn(2)
+        if sc.ekf_offset_m > 0:  # uniform over the disc of radius ekf_offset_m
+            rng = np.random.default_rng(s_off)
+            r = sc.ekf_offset_m * np.sqrt(rng.uniform(0.0, 1.0, n))
+            a = rng.uniform(0.0, 2.0 * math.pi, n)
+            self.ekf_offsets = np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
+        self._ap_rngs = [np.random.default_rng(s) for s in s_ap.spawn(n)]
 
-    def __init__(self, points: np.ndarray, speed: float) -> None:
-        self.points = np.asarray(points, dtype=float)
-        self.speed = float(speed)
-        seg = np.roll(self.points, -1, axis=0) - self.points
-        length = np.hypot(seg[:, 0], seg[:, 1])
-        direction = seg / np.where(length > 0, length, 1.0)[:, None]
-        # Plain floats: evaluated every tick, one point at a time.
-        self._start = [tuple(p) for p in self.points.tolist()]
-        self._dir = [tuple(d) for d in direction.tolist()]
-        self._cum = np.concatenate([[0.0], np.cumsum(length)]).tolist()
-        self.loop_m = float(self._cum[-1])
+    def node_params(self, i: int) -> dict[str, float]:
+        """Robot ``i``'s firmware parameters: the run's, with COV_VEHICLE saying what its vehicle
+        is (1: a simulated autopilot, the firmware its companion; 0: the ideal vehicle)."""
+        return {**self.params, "COV_VEHICLE": 0 if self.autopilots[i] == "ideal" else 1}
 
-    def _locate(self, t: float) -> tuple[int, float]:
-        s = (self.speed * t) % self.loop_m
-        k = min(max(bisect.bisect_right(self._cum, s) - 1, 0), len(self._dir) - 1)
-        return k, s - self._cum[k]
+    def make_autopilot(self, i: int, send: Callable[[bytes], None]) -> SimAutopilot | None:
+        """Robot ``i``'s simulated autopilot sending to ``send`` (None: an ideal vehicle)."""
+        prof = self.autopilots[i]
+        if prof == "ideal":
+            return None
+        sc = self.sc
+        return SimAutopilot(
+            i + 1, prof, send, xy_m=tuple(self.z[i]), mission_origin=sc.origin,
+            ekf_offset_m=tuple(self.ekf_offsets[i]), start=sc.start, alt_m=sc.alt_m, vmax_mps=self.vmax,
+            rng=self._ap_rngs[i], noise_m=self.noise_m, signing=self.signing_for(AUTOPILOT_LINK_ID),
+            tau_s=sc.tau_s, climb_mps=sc.climb_mps, descent_mps=sc.descent_mps,
+            params=sc.autopilot_params.get(prof),
+        )  # fmt: skip
 
-    def position(self, t: float) -> tuple[float, float]:
-        k, s = self._locate(t)
-        (px, py), (dx, dy) = self._start[k], self._dir[k]
-        return px + s * dx, py + s * dy
+    def signing_for(self, link_id: int) -> SigningConfig | None:
+        """The run's signing configuration for the party with ``link_id`` (None unsigned)."""
+        sig = self.signing
+        if sig is None:
+            return None
+        sig = sig.for_link(link_id)
+        return sig.on_wall_clock() if self.wall_clock else sig
 
-    def velocity(self, t: float) -> tuple[float, float]:
-        k, _ = self._locate(t)
-        dx, dy = self._dir[k]
-        return self.speed * dx, self.speed * dy
+    def intruders_at(self, t_s: float) -> np.ndarray:
+        return np.array([tr.position(t_s) for tr in self.sc.intruders], dtype=float).reshape(-1, 2)
 
-
-def density_at(q: np.ndarray, intruders: np.ndarray, d: Density) -> np.ndarray:
-    """phi at points ``q`` (..., 2) for intruder positions (m, 2) (eq. 47)."""
-    q = np.asarray(q, dtype=float)
-    out = np.full(q.shape[:-1], d.base)
-    for p in np.asarray(intruders, dtype=float).reshape(-1, 2):
-        r2 = np.sum((q - p) ** 2, axis=-1)
-        out += d.amp * np.exp(-r2 / (2.0 * d.sigma**2))
-    return out
+    def disturbance(self) -> np.ndarray:
+        """Constant wind plus a first-order Gauss-Markov gust (time constant 1 s), m/s."""
+        if self.disturbance_mps == 0.0:
+            return self.wind
+        a = math.exp(-self.dt / 1.0)
+        self._dist_state = a * self._dist_state + math.sqrt(1 - a * a) * self.disturbance_mps * (
+            self.rng_dist.standard_normal(self._dist_state.shape)
+        )
+        return self.wind + self._dist_state

@@ -1,0 +1,149 @@
+"""What a scenario says of the world: domain Q, intruder trajectories, the density.
+
+Also :class:`ScenarioError`, the error every scenario check raises. Truth lives here in
+float64; robots see it only through noisy sensors. The world of one run (these, the
+network, the ground station and the vehicles) is :class:`sitl.world.World`.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class ScenarioError(ValueError):
+    """A scenario (file, table or value) is invalid; the message says where and why."""
+
+
+def check_convex_polygon(pts: np.ndarray, where: str) -> np.ndarray:
+    """Return ``pts`` as a float64 (K, 2) counter-clockwise convex polygon, or raise.
+
+    Clockwise input is reversed; repeated closing vertices are dropped.
+    """
+    a = np.asarray(pts, dtype=float)
+    if a.ndim != 2 or a.shape[1] != 2:
+        raise ScenarioError(f"{where}: expected a list of [x, y] vertices")
+    if len(a) > 1 and np.allclose(a[0], a[-1]):
+        a = a[:-1]
+    if len(a) < 3:
+        raise ScenarioError(f"{where}: a polygon needs at least 3 vertices, got {len(a)}")
+    if not np.all(np.isfinite(a)):
+        raise ScenarioError(f"{where}: vertices must be finite numbers")
+    d1 = np.roll(a, -1, axis=0) - a
+    d2 = np.roll(d1, -1, axis=0)
+    cross = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
+    if np.all(cross < 0):
+        a = a[::-1].copy()
+    elif not np.all(cross > 0):
+        raise ScenarioError(f"{where}: the domain must be a strictly convex polygon")
+    return np.ascontiguousarray(a)
+
+
+def point_in_polygon(p: np.ndarray, poly: np.ndarray) -> bool:
+    """Whether ``p`` lies in the closed convex CCW polygon ``poly``."""
+    d = np.roll(poly, -1, axis=0) - poly
+    r = p - poly
+    return bool(np.all(d[:, 0] * r[:, 1] - d[:, 1] * r[:, 0] >= -1e-12))
+
+
+@dataclass(frozen=True)
+class Density:
+    """phi(q, t) = base + sum_k A exp(-|q - p_k(t)|^2 / (2 sigma^2)), paper eq. (47)."""
+
+    amp: float = 0.64
+    sigma: float = 0.5
+    base: float = 1.0
+
+
+class Trajectory:
+    """An intruder's path: position and velocity at time t (seconds)."""
+
+    def position(self, t: float) -> tuple[float, float]:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def velocity(self, t: float) -> tuple[float, float]:  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class Static(Trajectory):
+    x: float
+    y: float
+
+    def position(self, t: float) -> tuple[float, float]:
+        return self.x, self.y
+
+    def velocity(self, t: float) -> tuple[float, float]:
+        return 0.0, 0.0
+
+
+@dataclass(frozen=True)
+class Circle(Trajectory):
+    """Uniform circular motion; starts at ``center + radius (cos phase, sin phase)``.
+
+    ``period_s`` > 0 is one revolution; ``clockwise`` flips the direction.
+    """
+
+    cx: float
+    cy: float
+    radius: float
+    period_s: float
+    phase: float = 0.0
+    clockwise: bool = False
+
+    def _angle(self, t: float) -> float:
+        w = 2.0 * math.pi / self.period_s
+        return self.phase + (-w if self.clockwise else w) * t
+
+    def position(self, t: float) -> tuple[float, float]:
+        a = self._angle(t)
+        return self.cx + self.radius * math.cos(a), self.cy + self.radius * math.sin(a)
+
+    def velocity(self, t: float) -> tuple[float, float]:
+        a = self._angle(t)
+        w = (-1.0 if self.clockwise else 1.0) * 2.0 * math.pi / self.period_s
+        return -self.radius * w * math.sin(a), self.radius * w * math.cos(a)
+
+
+class Waypoints(Trajectory):
+    """Constant-speed travel along waypoints, looping back to the first one."""
+
+    def __init__(self, points: np.ndarray, speed: float) -> None:
+        self.points = np.asarray(points, dtype=float)
+        self.speed = float(speed)
+        seg = np.roll(self.points, -1, axis=0) - self.points
+        length = np.hypot(seg[:, 0], seg[:, 1])
+        direction = seg / np.where(length > 0, length, 1.0)[:, None]
+        # Plain floats: evaluated every tick, one point at a time.
+        self._start = [tuple(p) for p in self.points.tolist()]
+        self._dir = [tuple(d) for d in direction.tolist()]
+        self._cum = np.concatenate([[0.0], np.cumsum(length)]).tolist()
+        self.loop_m = float(self._cum[-1])
+
+    def _locate(self, t: float) -> tuple[int, float]:
+        s = (self.speed * t) % self.loop_m
+        k = min(max(bisect.bisect_right(self._cum, s) - 1, 0), len(self._dir) - 1)
+        return k, s - self._cum[k]
+
+    def position(self, t: float) -> tuple[float, float]:
+        k, s = self._locate(t)
+        (px, py), (dx, dy) = self._start[k], self._dir[k]
+        return px + s * dx, py + s * dy
+
+    def velocity(self, t: float) -> tuple[float, float]:
+        k, _ = self._locate(t)
+        dx, dy = self._dir[k]
+        return self.speed * dx, self.speed * dy
+
+
+def density_at(q: np.ndarray, intruders: np.ndarray, d: Density) -> np.ndarray:
+    """phi at points ``q`` (..., 2) for intruder positions (m, 2) (eq. 47)."""
+    q = np.asarray(q, dtype=float)
+    out = np.full(q.shape[:-1], d.base)
+    for p in np.asarray(intruders, dtype=float).reshape(-1, 2):
+        r2 = np.sum((q - p) ** 2, axis=-1)
+        out += d.amp * np.exp(-r2 / (2.0 * d.sigma**2))
+    return out
