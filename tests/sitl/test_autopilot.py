@@ -578,3 +578,28 @@ def test_return_to_launch_climbs_flies_home_and_lands(profile, rtl_alt, mode):
     assert c.ap.landed and math.hypot(*c.ap.pos) < 0.2
     c.run(3.0)
     assert not c.ap.armed
+
+
+def test_airborne_autopilots_with_tau_zero_reproduce_the_ideal_e_of_t():
+    # Given 9R3I ideal, and again on PX4 autopilots started airborne with tau_s = 0 (eq. (1)
+    # exactly), EKF origins at the mission origin and no speed ramp at the start of covering
+    text = _9r3i("")
+    ideal = Simulation(loads(text, "x"), RunOptions()).run()
+    sc = loads(_9r3i('autopilot = "px4"\nstart = "airborne"\nekf_offset_m = 0\ntau_s = 0'), "x")
+    res = Simulation(sc, RunOptions(params={"COV_RAMP_S": 0.0})).run()
+    # Then E(t) follows the ideal run's within 5% of E(0) at every sample (the only differences:
+    # 30 Hz LOCAL_POSITION_NED instead of a position every tick, and frame alignment at the start)
+    assert np.max(np.abs(res.E_true - ideal.E_true)) < 0.05 * ideal.E0
+    assert res.E_true[-1] < 0.01 * res.E0
+
+
+def test_mixed_autopilots_airborne_with_seeded_ekf_offsets_converge_in_one_plane():
+    # Given 9R3I on alternating PX4 / ArduPilot autopilots, airborne, each with its own seeded EKF origin
+    mixed = '["px4", "ardupilot", "px4", "ardupilot", "px4", "ardupilot", "px4", "ardupilot", "px4"]'
+    sc = loads(_9r3i(f'autopilot = {mixed}\nstart = "airborne"'), "x")
+    sim = Simulation(sc, RunOptions())
+    assert np.hypot(*sim.ekf_offsets.T).max() > 10.0  # origins tens of metres apart
+    res = sim.run()
+    # Then the ground station's E_true (from the autopilots' true positions) falls below 1% of E(0)
+    assert res.E_true[-1] < 0.01 * res.E0
+    assert all(ap.mode in ("OFFBOARD", "GUIDED") and not ap.landed for ap in sim.aps)
