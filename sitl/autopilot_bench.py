@@ -2,10 +2,12 @@
 
 ``python -m sitl.autopilot_bench [SCENARIO] [--duration S] [--profile px4|ardupilot]`` runs the
 scenario twice in one process, with ideal vehicles and with every robot on a simulated
-autopilot (airborne, EKF offset 0, so today's firmware flies both), and prints one JSON
-object: the autopilot's own time per robot-tick (its ``receive`` and ``step``, timed around
-each call), and the whole run's wall time per robot-tick for both (the difference includes
-the firmware's own vehicle-link work: setpoint task and parsing the autopilot's telemetry).
+autopilot (airborne, EKF offset 0), and prints one JSON object: the autopilot's own time per
+robot-tick (its ``receive`` and ``step``, timed around each call), and the whole run's time
+per robot-tick for both (the difference also holds the firmware's own vehicle-link work:
+its flight manager, setpoint task and parsing the autopilot's telemetry). Times are CPU
+time of this process (``time.process_time``), so a busy machine inflates them less than
+wall-clock time would; the wall-clock times are given too.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from .trajectories import ScenarioError
 def _timed(sim: Simulation) -> list[float]:
     """Wrap every autopilot's receive and step with a timer; returns [seconds, steps]."""
     acc = [0.0, 0.0]
-    clock = time.perf_counter
+    clock = time.process_time
     for ap in sim.aps:
         if ap is None:
             continue
@@ -50,22 +52,23 @@ def measure(spec: str = "9r3i", duration_s: float = 20.0, profile: str = "px4") 
     n = len(sc.robots)
     opt = RunOptions(duration_s=duration_s)
     ideal = Simulation(sc, opt)
-    t0 = time.perf_counter()
+    c0, w0 = time.process_time(), time.perf_counter()
     r_ideal = ideal.run()
-    wall_ideal = time.perf_counter() - t0
+    cpu_ideal, wall_ideal = time.process_time() - c0, time.perf_counter() - w0
     sc.autopilots = [profile] * n
     sc.start, sc.ekf_offset_m = "airborne", 0.0
     sim = Simulation(sc, opt)
     acc = _timed(sim)
-    t0 = time.perf_counter()
+    c0, w0 = time.process_time(), time.perf_counter()
     r_ap = sim.run()
-    wall_ap = time.perf_counter() - t0
+    cpu_ap, wall_ap = time.process_time() - c0, time.perf_counter() - w0
     ticks = round(duration_s / sim.dt) * n
     return {
         "scenario": sc.name, "profile": profile, "robots": n, "duration_s": duration_s,
-        "autopilot_us_per_robot_tick": acc[0] / max(acc[1], 1) * 1e6,
-        "run_us_per_robot_tick": {"ideal": wall_ideal / ticks * 1e6, profile: wall_ap / ticks * 1e6},
-        "run_ratio": wall_ap / wall_ideal,
+        "autopilot_cpu_us_per_robot_tick": acc[0] / max(acc[1], 1) * 1e6,
+        "run_cpu_us_per_robot_tick": {"ideal": cpu_ideal / ticks * 1e6, profile: cpu_ap / ticks * 1e6},
+        "run_wall_us_per_robot_tick": {"ideal": wall_ideal / ticks * 1e6, profile: wall_ap / ticks * 1e6},
+        "run_cpu_ratio": cpu_ap / cpu_ideal,
         "E_end_over_E0": {"ideal": float(r_ideal.E_true[-1] / r_ideal.E0), profile: float(r_ap.E_true[-1] / r_ap.E0)},
     }  # fmt: skip
 
