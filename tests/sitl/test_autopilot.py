@@ -603,3 +603,24 @@ def test_mixed_autopilots_airborne_with_seeded_ekf_offsets_converge_in_one_plane
     # Then the ground station's E_true (from the autopilots' true positions) falls below 1% of E(0)
     assert res.E_true[-1] < 0.01 * res.E0
     assert all(ap.mode in ("OFFBOARD", "GUIDED") and not ap.landed for ap in sim.aps)
+
+
+def test_px4_ignores_request_data_stream_but_honours_set_message_interval():
+    # Given a PX4 streaming GLOBAL_POSITION_INT at its onboard default (50 Hz)
+    c = Companion("px4")
+    c.run(0.2)
+    # When the companion stops the POSITION group with REQUEST_DATA_STREAM, nothing changes
+    c.send(c.tx.request_data_stream_encode(1, 1, mavlink.MAV_DATA_STREAM_POSITION, 0, 0))
+    n = len(c.msgs)
+    c.run(1.0)
+    assert 45 <= sum(m.get_type() == "GLOBAL_POSITION_INT" for m in c.msgs[n:]) <= 55
+    # When it sets a 200 ms interval with SET_MESSAGE_INTERVAL, it comes at 5 Hz; 0 restores the default
+    assert c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                     200_000) == mavlink.MAV_RESULT_ACCEPTED  # fmt: skip
+    n = len(c.msgs)
+    c.run(1.0)
+    assert 4 <= sum(m.get_type() == "GLOBAL_POSITION_INT" for m in c.msgs[n:]) <= 6
+    c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0)
+    n = len(c.msgs)
+    c.run(1.0)
+    assert 45 <= sum(m.get_type() == "GLOBAL_POSITION_INT" for m in c.msgs[n:]) <= 55
