@@ -67,6 +67,13 @@ ROBOT_TOPICS = {
     mavlink.MAVLINK_MSG_ID_HEARTBEAT: "/robot/heartbeat",
 }
 _MAX_SYSID = 250  # robots; ground stations (255, ...) are not drawn
+_COV = mavlink.MAVLINK_MSG_ID_COVERAGE_STATE
+
+
+def _enum_name(enum: str, value: int, prefix: str) -> str:
+    """The dialect's name of ``value`` in ``enum`` without its prefix (the number if unknown)."""
+    entry = mavlink.enums.get(enum, {}).get(value)
+    return entry.name.removeprefix(prefix) if entry is not None else str(value)
 
 ROBOT_RGBA = (0.12, 0.47, 0.71, 1.0)  # figures.ROBOT_COLOUR (tab:blue)
 INTRUDER_RGBA = (0.84, 0.15, 0.16, 1.0)  # figures.INTRUDER_COLOUR (tab:red)
@@ -189,6 +196,7 @@ class SwarmChannels:
         self.trail_s = trail_s
         self._trails: dict[tuple[str, int], deque] = {}
         self._heard: set[int] = set()
+        self._state: dict[int, dict[str, Any]] = {}  # last COVERAGE_STATE per sysid
         self._sinks: list[Any] = []  # closed with the channels (writers, servers)
         self.pacer: Callable[[float], None] | None = None  # called with t_s before each sample
         self.clock: Callable[[int], None] | None = None  # told each sample's tlog time (a live server)
@@ -222,7 +230,10 @@ class SwarmChannels:
                 self._heard.add(fr.sysid)
                 self.event(t_us, f"robot {fr.sysid} heard (component {fr.compid})")
             channel, dec = ch
-            channel.log(json.dumps(dec.fields(fr)).encode(), log_time=t_us * 1000)
+            fields = dec.fields(fr)
+            if fr.msgid == _COV:
+                self._state[fr.sysid] = fields
+            channel.log(json.dumps(fields).encode(), log_time=t_us * 1000)
 
     def sample(self, station: GroundStation, t_us: int, s: Sample, robots: np.ndarray,
                intruders: np.ndarray, robot_ids: list[int]) -> None:  # fmt: skip
@@ -276,6 +287,27 @@ class SwarmChannels:
             q.popleft()
         return [p for _, p in q]
 
+    def _robot_label(self, sysid: int) -> tuple[str, list]:
+        """A robot's label (its sysid, and its flight state when it has a flight manager) and the
+        entity's metadata, from its last COVERAGE_STATE (shown when the entity is selected)."""
+        fm = self._fm
+        meta = [fm.KeyValuePair(key="sysid", value=str(sysid))]
+        st = self._state.get(sysid)
+        if st is None:
+            return str(sysid), meta
+        text = str(sysid)
+        flight = st.get("flight_state")
+        if flight is not None:
+            name = _enum_name("COVERAGE_FLIGHT_STATE", flight, "COVERAGE_FLIGHT_STATE_")
+            meta.append(fm.KeyValuePair(key="flight_state", value=name))
+            if flight != 0:  # 0: no flight manager (an ideal vehicle)
+                text = f"{sysid} {name}"
+        meta.append(fm.KeyValuePair(key="controller",
+                                    value=_enum_name("COVERAGE_CONTROLLER", st["controller"], "COVERAGE_CONTROLLER_")))  # fmt: skip
+        for key in ("error", "mass", "neighbours", "flags"):
+            meta.append(fm.KeyValuePair(key=key, value=str(st.get(key))))
+        return text, meta
+
     def scene_update(self, t_us: int, robots: np.ndarray, intruders: np.ndarray,
                      robot_ids: list[int]):  # fmt: skip
         """The SceneUpdate of one sample: every entity, replaced whole (so seeking works)."""
@@ -307,11 +339,11 @@ class SwarmChannels:
             cell = cell_of[i]
             if len(cell):
                 lines.append(self._line(cell, CELL_RGBA, 0.015, loop))
+            text, meta = self._robot_label(sysid)
             label = fm.TextPrimitive(pose=fm.Pose(position=fm.Vector3(x=x, y=y + 1.2 * size, z=0.0),
                                                   orientation=quat),
                                      billboard=True, font_size=14.0, scale_invariant=True,
-                                     color=self._colour(ROBOT_RGBA), text=str(sysid))  # fmt: skip
-            meta = [fm.KeyValuePair(key="sysid", value=str(sysid))]
+                                     color=self._colour(ROBOT_RGBA), text=text)  # fmt: skip
             entities.append(fm.SceneEntity(timestamp=stamp, frame_id=FRAME_ID, id=f"robot/{sysid}",
                                            spheres=[sphere(x, y, ROBOT_RGBA)], lines=lines,
                                            texts=[label], metadata=meta))  # fmt: skip

@@ -270,3 +270,36 @@ def test_sitl_realtime_writes_run_mcap_beside_its_tlog(tmp_path):
     scenes = list(_messages(out / "run.mcap", ["/scene"]))
     assert len(scenes) == len(cov) == 11
     assert [ns for _, ns, _ in scenes] == [round(float(r["t_s"]) * 1e9) for r in cov]
+
+
+def test_a_robots_entity_carries_its_last_reported_state(tmp_path):
+    # Given the channels fed one COVERAGE_STATE of robot 4 (a flight state when the dialect has one)
+    from groundstation.mcap import open_channels
+    from groundstation.station import GroundStation, Mission
+    from protocol.codec import endpoint
+
+    sc = load("9r3i")
+    gs = GroundStation(Mission(sc.domain), sink=open_channels(sc.domain, tmp_path / "run.mcap"))
+    cls = mavlink.MAVLink_coverage_state_message
+    values = dict.fromkeys(cls.fieldnames, 0)
+    values.update(pos_x=0.5, pos_y=-0.25, error=0.125, mass=2.0, neighbours=3,
+                  flags=mavlink.COVERAGE_STATE_FLAGS_VALID, controller=mavlink.COVERAGE_CONTROLLER_RAFC)  # fmt: skip
+    has_flight = "flight_state" in values
+    if has_flight:
+        values["flight_state"] = mavlink.COVERAGE_FLIGHT_STATE_COVER
+    out: list[bytes] = []
+    endpoint(4, 191, out.append).send(cls(*[values[f] for f in cls.fieldnames]))
+    gs.receive(40_000, out[0])
+    # When the station samples
+    gs.sample(0.1, np.array([[0.5, -0.25]]), np.zeros((0, 2)), [4])
+    gs.close()
+    (_, _, scene), = _messages(tmp_path / "run.mcap", ["/scene"])
+    e = {x.id: x for x in scene.entities}["robot/4"]
+    meta = {kv.key: kv.value for kv in e.metadata}
+    # Then its metadata has the reported state, and its label the flight state when there is one
+    assert meta["sysid"] == "4" and meta["controller"] == "RAFC"
+    assert float(meta["error"]) == 0.125 and meta["neighbours"] == "3"
+    if has_flight:
+        assert meta["flight_state"] == "COVER" and e.texts[0].text == "4 COVER"
+    else:
+        assert "flight_state" not in meta and e.texts[0].text == "4"
