@@ -60,6 +60,7 @@ TOPIC_SCENE = "/scene"
 TOPIC_ERROR = "/coverage/error"
 TOPIC_LINK = "/link/stats"
 TOPIC_EVENTS = "/events"
+TOPIC_FAULTS = "/faults"
 #: Robot messages recorded with all their fields: id -> topic.
 ROBOT_TOPICS = {
     mavlink.MAVLINK_MSG_ID_COVERAGE_STATE: "/robot/coverage_state",
@@ -97,6 +98,19 @@ _SENDER = {
     "properties": {k: {"type": "number"} for k in
                    ("sysid", "received", "lost", "duplicates", "reordered", "loss")},
 }  # fmt: skip
+_FAULTS_SCHEMA = {
+    "title": "swarmcov.Faults",
+    "type": "object",
+    "description": "Faults the simulator applies that are active at one sample.",
+    "properties": {
+        "t_s": {"type": "number"},
+        "n_active": {"type": "integer"},
+        "active": {"type": "array", "items": {"type": "object", "properties": {
+            "spec": {"type": "string"}, "kind": {"type": "string"},
+            "sysid": {"type": ["integer", "null"]}}}},
+    },
+}  # fmt: skip
+FAULT_RGBA = (0.55, 0.55, 0.55, 1.0)  # a robot under a fault is drawn grey
 _LINK_SCHEMA = {
     "title": "swarmcov.LinkStats",
     "type": "object",
@@ -188,6 +202,9 @@ class SwarmChannels:
         self.error = foxglove.Channel(TOPIC_ERROR, schema=_ERROR_SCHEMA, context=ctx)
         self.link = foxglove.Channel(TOPIC_LINK, schema=_LINK_SCHEMA, context=ctx)
         self.events = LogChannel(TOPIC_EVENTS, context=ctx)
+        self.faults = foxglove.Channel(TOPIC_FAULTS, schema=_FAULTS_SCHEMA, context=ctx)
+        self._faults: list[dict[str, Any]] = []  # scheduled: spec, kind, sysid, start_s, end_s
+        self._fault_phase: list[int] = []  # per fault: 0 not begun, 1 active, 2 over
         self.robot: dict[int, tuple[Any, _Decoder]] = {}
         for mid, topic in ROBOT_TOPICS.items():
             cls = mavlink.mavlink_map[mid]
@@ -218,6 +235,33 @@ class SwarmChannels:
             else:
                 s.stop()
 
+    def schedule_faults(self, faults: list[dict[str, Any]]) -> None:
+        """Faults the run will apply: dicts with ``spec`` (e.g. ``"radio:3@2+1"``), ``kind``,
+        ``sysid`` (None: the ground station), ``start_s`` and ``end_s`` (None: for good).
+
+        Each sample then logs the active ones on ``/faults``, a fault's start and end go to
+        ``/events`` (at their own times), and a robot under a fault is drawn grey, the
+        fault's kind in its label."""
+        self._faults = [dict(f) for f in faults]
+        self._fault_phase = [0] * len(self._faults)
+
+    def _active_faults(self, t_us: int, t_s: float) -> list[dict[str, Any]]:
+        now_us = round(t_s * 1e6)  # compared in whole µs: 0.1 + 0.1 is not 0.2 in floats
+        base_us = t_us - now_us  # tlog time of station time 0
+        active = []
+        for k, f in enumerate(self._faults):
+            start_us = round(f["start_s"] * 1e6)
+            end_us = None if f.get("end_s") is None else round(f["end_s"] * 1e6)
+            if self._fault_phase[k] == 0 and now_us >= start_us:
+                self._fault_phase[k] = 1
+                self.event(base_us + start_us, f"fault {f['spec']} begins", "Warning")
+            if self._fault_phase[k] == 1 and end_us is not None and now_us >= end_us:
+                self._fault_phase[k] = 2
+                self.event(base_us + end_us, f"fault {f['spec']} ends")
+            if self._fault_phase[k] == 1:
+                active.append({"spec": f["spec"], "kind": f["kind"], "sysid": f.get("sysid")})
+        return active
+
     # ------------------------------------------------- GroundStation sink API
     def frames(self, t_us: int, frames: list[Frame]) -> None:
         """Frames the station accepted, at tlog time ``t_us`` (µs)."""
@@ -243,7 +287,14 @@ class SwarmChannels:
         if self.clock is not None:
             self.clock(t_us)
         ns = t_us * 1000
-        self.scene.log(self.scene_update(t_us, robots, intruders, robot_ids), log_time=ns)
+        active = self._active_faults(t_us, s.t_s)
+        self.faults.log(json.dumps({"t_s": s.t_s, "n_active": len(active), "active": active}).encode(),
+                        log_time=ns)  # fmt: skip
+        faulty = {}
+        for f in active:
+            if f["sysid"] is not None:
+                faulty.setdefault(f["sysid"], []).append(f["kind"])
+        self.scene.log(self.scene_update(t_us, robots, intruders, robot_ids, faulty), log_time=ns)
         err = {"t_s": s.t_s, "E_true": _finite(s.E_true), "E_reported": s.E_reported,
                "robots_reporting": s.robots_reporting}  # fmt: skip
         self.error.log(json.dumps(err).encode(), log_time=ns)
@@ -309,8 +360,9 @@ class SwarmChannels:
         return text, meta
 
     def scene_update(self, t_us: int, robots: np.ndarray, intruders: np.ndarray,
-                     robot_ids: list[int]):  # fmt: skip
-        """The SceneUpdate of one sample: every entity, replaced whole (so seeking works)."""
+                     robot_ids: list[int], faulty: dict[int, list[str]] | None = None):  # fmt: skip
+        """The SceneUpdate of one sample: every entity, replaced whole (so seeking works).
+        ``faulty``: sysid -> kinds of the faults it is under (drawn grey, kinds in the label)."""
         from .coverage import voronoi_cells  # here: the CLI imports this module at start-up
 
         fm = self._fm
@@ -340,12 +392,18 @@ class SwarmChannels:
             if len(cell):
                 lines.append(self._line(cell, CELL_RGBA, 0.015, loop))
             text, meta = self._robot_label(sysid)
+            rgba = ROBOT_RGBA
+            kinds = (faulty or {}).get(sysid)
+            if kinds:
+                rgba = FAULT_RGBA
+                text = f"{text} [{' '.join(kinds)}]"
+                meta.append(fm.KeyValuePair(key="faults", value=" ".join(kinds)))
             label = fm.TextPrimitive(pose=fm.Pose(position=fm.Vector3(x=x, y=y + 1.2 * size, z=0.0),
                                                   orientation=quat),
                                      billboard=True, font_size=14.0, scale_invariant=True,
-                                     color=self._colour(ROBOT_RGBA), text=text)  # fmt: skip
+                                     color=self._colour(rgba), text=text)  # fmt: skip
             entities.append(fm.SceneEntity(timestamp=stamp, frame_id=FRAME_ID, id=f"robot/{sysid}",
-                                           spheres=[sphere(x, y, ROBOT_RGBA)], lines=lines,
+                                           spheres=[sphere(x, y, rgba)], lines=lines,
                                            texts=[label], metadata=meta))  # fmt: skip
         intr = np.asarray(intruders, dtype=float).reshape(-1, 2)
         for j in range(intr.shape[0]):

@@ -27,6 +27,7 @@ EXPECTED = {  # topic -> (schema name, schema encoding, message encoding)
     "/robot/coverage_timing": ("swarmcov.COVERAGE_TIMING", "jsonschema", "json"),
     "/robot/heartbeat": ("swarmcov.HEARTBEAT", "jsonschema", "json"),
     "/events": ("foxglove.Log", "protobuf", "protobuf"),
+    "/faults": ("swarmcov.Faults", "jsonschema", "json"),
 }
 
 
@@ -303,3 +304,36 @@ def test_a_robots_entity_carries_its_last_reported_state(tmp_path):
         assert meta["flight_state"] == "COVER" and e.texts[0].text == "4 COVER"
     else:
         assert "flight_state" not in meta and e.texts[0].text == "4"
+
+
+def test_scheduled_faults_are_logged_drawn_and_announced(tmp_path):
+    # Given a run whose channels know of two faults: robot 2's radio from 0.2 to 0.4 s, robot 3
+    # dead from 0.3 s
+    from groundstation.mcap import open_channels
+    from sitl.lockstep import RunOptions, Simulation
+
+    sc = load("5r1i")
+    sim = Simulation(sc, RunOptions(duration_s=0.6, out_dir=tmp_path))
+    ch = open_channels(sc.domain, tmp_path / "run.mcap")
+    ch.schedule_faults([{"spec": "radio:2@0.2+0.2", "kind": "radio", "sysid": 2, "start_s": 0.2, "end_s": 0.4},
+                        {"spec": "death:3@0.3", "kind": "death", "sysid": 3, "start_s": 0.3, "end_s": None}])  # fmt: skip
+    sim.gcs.sink = ch
+    sim.run()
+    # Then /faults lists the active ones at each sample
+    faults = [(round(m["t_s"], 3), [f["spec"] for f in m["active"]])
+              for _, _, m in _messages(tmp_path / "run.mcap", ["/faults"])]  # fmt: skip
+    assert faults == [(0.0, []), (0.1, []), (0.2, ["radio:2@0.2+0.2"]),
+                      (0.3, ["radio:2@0.2+0.2", "death:3@0.3"]), (0.4, ["death:3@0.3"]),
+                      (0.5, ["death:3@0.3"]), (0.6, ["death:3@0.3"])]  # fmt: skip
+    # and /events has each start and end at its own time
+    events = [(ns, m.message) for _, ns, m in _messages(tmp_path / "run.mcap", ["/events"])
+              if m.message.startswith("fault")]  # fmt: skip
+    assert events == [(200_000_000, "fault radio:2@0.2+0.2 begins"), (300_000_000, "fault death:3@0.3 begins"),
+                      (400_000_000, "fault radio:2@0.2+0.2 ends")]  # fmt: skip
+    # and a robot under a fault is grey with the fault's kind in its label
+    scenes = {round(ns / 1e9, 3): s for _, ns, s in _messages(tmp_path / "run.mcap", ["/scene"])}
+    at = {e.id: e for e in scenes[0.3].entities}
+    assert at["robot/2"].texts[0].text.endswith("[radio]") and at["robot/3"].texts[0].text.endswith("[death]")
+    assert at["robot/2"].spheres[0].color.b == pytest.approx(0.55)
+    assert at["robot/1"].texts[0].text == "1" and at["robot/1"].spheres[0].color.b > 0.7
+    assert {e.id: e for e in scenes[0.5].entities}["robot/2"].texts[0].text == "2"
