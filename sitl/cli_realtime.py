@@ -25,8 +25,8 @@ from collections.abc import Callable
 
 from firmware.params import ParamError
 
-from .viz_cli import add_viz_args
 from .trajectories import ScenarioError
+from .viz_cli import add_viz_args, open_viz
 
 
 class UsageError(ValueError):
@@ -277,7 +277,6 @@ def cmd_sitl(a: argparse.Namespace) -> int:
         print(f"{s['scenario']} {s['controller']}: E0={s['E0']:.4g} E_final={s['E_final']:.4g} -> {out}")
         return 0
     from .realtime import RealtimeError, RealtimeOptions, run_realtime
-    from .runner import open_viz
 
     if a.animate:
         raise ScenarioError("--animate is for lockstep runs (swarmcov run, or sitl without --realtime)")
@@ -287,7 +286,7 @@ def cmd_sitl(a: argparse.Namespace) -> int:
     opt.record_dir = None  # the real-time robots record themselves
     rt = RealtimeOptions(processes=a.processes, port_offset=a.port_offset, record_dir=a.record)
     out.mkdir(parents=True, exist_ok=True)
-    viz = open_viz(sc, out, a)  # run.mcap and --live: the world's ground station feeds them
+    viz = open_viz(sc.domain, out, a)  # run.mcap and --live: the world's ground station feeds them
     try:
         s = run_realtime(sc, out, opt, rt, figures=not a.no_figures, sink=viz)
     except RealtimeError as e:  # a firmware failed or never started: the swarm was stopped
@@ -310,14 +309,13 @@ def cmd_gcs(a: argparse.Namespace) -> int:
     from groundstation.live import run_gcs
     from groundstation.station import Mission
 
-    from .runner import open_viz
     from .scenario import load
 
     sc = load(a.scenario)
     mission = Mission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base)
     signing = signing_from_args(a)
     a.out.mkdir(parents=True, exist_ok=True)
-    viz = open_viz(sc, a.out, a)  # run.mcap and --live, fed by the ground station
+    viz = open_viz(sc.domain, a.out, a)  # run.mcap and --live, fed by the ground station
     stopping = [False]
 
     def _stop(signum, frame) -> None:  # SIGTERM or Ctrl-C: stop listening, write the outputs

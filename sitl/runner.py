@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import sys
 from typing import Any
 
 import numpy as np
@@ -18,6 +17,7 @@ import numpy as np
 from .links import cli_overrides
 from .lockstep import RunOptions, RunResult, Simulation
 from .scenario import Scenario
+from .viz_cli import open_viz
 
 SNAPSHOT_TIMES = (0.0, 0.2, 1.0, 3.0, 6.0, 10.0)
 
@@ -114,33 +114,6 @@ def write_figures(out: pathlib.Path, sc: Scenario, res: RunResult, k: float | No
     return paths
 
 
-def open_viz(sc: Scenario, out: pathlib.Path, a: argparse.Namespace, lockstep: bool = False):
-    """The run's Foxglove channels: ``run.mcap`` in ``out`` (unless ``--no-mcap``) and, with
-    ``--live [PORT]``, a live server (a lockstep run paced by ``--live-pace``). None when
-    neither is wanted, or, for the recording alone, when the Foxglove SDK is missing (one
-    line on stderr says how to get it). ``--live`` without the SDK raises VizError."""
-    mcap = not getattr(a, "no_mcap", False)
-    live = getattr(a, "live", None)
-    if not mcap and live is None:
-        return None
-    from groundstation.mcap import VizError, foxglove_missing, open_channels
-
-    missing = foxglove_missing()
-    if missing is not None:
-        if live is not None:
-            raise VizError(f"--live: {missing}")
-        print(f"swarmcov: no run.mcap: {missing}", file=sys.stderr)
-        return None
-    ch = open_channels(sc.domain, out / "run.mcap" if mcap else None, live)
-    if live is not None:
-        print(f"swarmcov: Foxglove live on ws://localhost:{ch.live.port}", file=sys.stderr)
-        if lockstep:
-            from groundstation.foxglove_live import Pacer
-
-            ch.pacer = Pacer(getattr(a, "live_pace", 1.0))
-    return ch
-
-
 def write_animation(out: pathlib.Path, sc: Scenario, res: RunResult, k: float | None = None) -> list[pathlib.Path]:
     """``figures/run.gif`` (and ``run.mp4`` when ffmpeg is on the PATH) of the run."""
     from groundstation.animation import animate_run
@@ -155,7 +128,7 @@ def write_animation(out: pathlib.Path, sc: Scenario, res: RunResult, k: float | 
 def run_and_write(sc: Scenario, out: pathlib.Path, a: argparse.Namespace, figures: bool = True) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     sim = Simulation(sc, options_from_args(a, out))
-    sim.gcs.sink = open_viz(sc, out, a, lockstep=True)
+    sim.gcs.sink = open_viz(sc.domain, out, a, lockstep=True)
     res = sim.run()
     summary = summary_of(sc, sim, res)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import argparse
 import math
+import pathlib
+import sys
 
 from groundstation.mcap import VizError
 
-__all__ = ["VizError", "add_viz_args"]
+__all__ = ["VizError", "add_viz_args", "open_viz"]
 
 
 def _finite(text: str) -> float:
@@ -51,3 +53,31 @@ def add_viz_args(p: argparse.ArgumentParser, lockstep: bool = True) -> None:
                        help="with --live, a lockstep run at RATE x real time (default 1; 0: as fast as it runs)")  # fmt: skip
         p.add_argument("--animate", action="store_true",
                        help="write figures/run.gif (and run.mp4 with ffmpeg): snapshots over time with E(t)")  # fmt: skip
+
+
+def open_viz(domain, out: pathlib.Path, a: argparse.Namespace, lockstep: bool = False):
+    """The run's Foxglove channels over Q (``domain``): ``run.mcap`` in ``out`` (unless
+    ``--no-mcap``) and, with ``--live [PORT]``, a live server (a lockstep run paced by
+    ``--live-pace``). None when neither is wanted, or, for the recording alone, when the
+    Foxglove SDK is missing (one line on stderr says how to get it). ``--live`` without the
+    SDK raises VizError. Light: ``swarmcov gcs`` calls it before it starts listening."""
+    mcap = not getattr(a, "no_mcap", False)
+    live = getattr(a, "live", None)
+    if not mcap and live is None:
+        return None
+    from groundstation.mcap import foxglove_missing, open_channels
+
+    missing = foxglove_missing()
+    if missing is not None:
+        if live is not None:
+            raise VizError(f"--live: {missing}")
+        print(f"swarmcov: no run.mcap: {missing}", file=sys.stderr)
+        return None
+    ch = open_channels(domain, out / "run.mcap" if mcap else None, live)
+    if live is not None:
+        print(f"swarmcov: Foxglove live on ws://localhost:{ch.live.port}", file=sys.stderr)
+        if lockstep:
+            from groundstation.foxglove_live import Pacer
+
+            ch.pacer = Pacer(getattr(a, "live_pace", 1.0))
+    return ch
