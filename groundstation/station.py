@@ -13,7 +13,8 @@ and signs whatever it sends through :meth:`GroundStation.endpoint`.
 
 A ``sink`` (such as :class:`groundstation.mcap.SwarmChannels`, which records
 ``run.mcap`` and serves Foxglove live) gets every accepted frame and every sample at
-station time, the tlog's timestamps less its epoch (:meth:`GroundStation.tlog_time_us`).
+the tlog's own timestamps (:meth:`GroundStation.tlog_time_us`), so a recording and its
+tlog share one time base.
 
 tlog timestamps are Unix-epoch microseconds, as MAVProxy and QGroundControl write them:
 ``tlog_epoch_us`` (the Unix time of station time 0) plus station time. Lockstep uses the
@@ -193,10 +194,6 @@ class GroundStation:
         ``t_us``), the low 2 bits cleared, since pymavlink's reader takes them as a link number."""
         return (self.tlog_epoch_us + t_us) & ~3
 
-    def _sink_time_us(self, t_us: int) -> int:
-        """Station time as the sink gets it: the tlog's timestamp less the epoch."""
-        return self.tlog_time_us(t_us) - (self.tlog_epoch_us & ~3)
-
     def receive(self, t_us: int, data: bytes) -> list[Frame]:
         """Bytes heard on the ground station's link at simulated time ``t_us``; returns the
         frames it accepted (CRC-valid and, when signed, verified)."""
@@ -233,7 +230,7 @@ class GroundStation:
                 if 1 <= fr.sysid <= 254 and fs != self.flight_state.get(fr.sysid, 0):
                     self._flight_change(t_us, fr.sysid, fs)
         if self.sink is not None and frames:
-            self.sink.frames(self._sink_time_us(t_us), frames)
+            self.sink.frames(self.tlog_time_us(t_us), frames)
         return frames
 
     def endpoint(self, out, compid: int = mavlink.MAV_COMP_ID_MISSIONPLANNER) -> mavlink.MAVLink:
@@ -271,7 +268,7 @@ class GroundStation:
             self._truth_w.writerows(rows)
         if self.sink is not None:
             ids = list(range(1, len(robots) + 1)) if robot_ids is None else list(robot_ids)
-            self.sink.sample(self, self._sink_time_us(round(t_s * 1e6)), s, robots, intruders, ids)
+            self.sink.sample(self, self.tlog_time_us(round(t_s * 1e6)), s, robots, intruders, ids)
         return s
 
     def link_summary(self) -> dict[str, dict[str, float]]:

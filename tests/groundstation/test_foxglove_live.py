@@ -15,6 +15,7 @@ import struct
 import subprocess
 import sys
 import threading
+import time
 
 import pytest
 from mcap.records import Schema
@@ -120,6 +121,7 @@ def test_a_client_watches_a_real_time_swarm_live(tmp_path):
     scen.write_text(TINY)
     sc = load(str(scen))
     out = tmp_path / "out"
+    started = time.time()
     swarm = RealtimeSwarm(sc, RunOptions(duration_s=2.0, out_dir=out), RealtimeOptions(port_offset=port_offset(21500)))
     ch = open_channels(sc.domain, out / "run.mcap", live_port=0)
     swarm.world.gcs.sink = ch
@@ -149,9 +151,11 @@ def test_a_client_watches_a_real_time_swarm_live(tmp_path):
     assert len(cov) == n
     by_topic = {t: [(ts, p) for cid, ts, p in client.messages if client.channels[cid]["topic"] == t]
                 for t in (TOPIC_SCENE, TOPIC_ERROR)}  # fmt: skip
+    t0_ns = by_topic[TOPIC_ERROR][0][0]  # the tlog's epoch: the wall clock at t = 0
+    assert abs(t0_ns * 1e-9 - started) < 120
     for (ts, payload), row in zip(by_topic[TOPIC_ERROR], cov):
         e = json.loads(payload)
-        assert ts == round(float(row["t_s"]) * 1e9)
+        assert ts - t0_ns == round(float(row["t_s"]) * 1e9)
         assert e["E_true"] == pytest.approx(float(row["E_true"]), rel=1e-8)
     # and each scene, decoded with the advertised schema, has both robots inside Q
     c = topics[TOPIC_SCENE]

@@ -8,6 +8,7 @@ import json
 import pathlib
 import struct
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -19,6 +20,7 @@ from protocol import mavlink_swarmcov as mavlink
 from sitl.runner import run_and_write
 from sitl.scenario import load
 
+EPOCH_NS = SITL_EPOCH_US * 1000  # a lockstep tlog's Unix time of t = 0, in ns
 EXPECTED = {  # topic -> (schema name, schema encoding, message encoding)
     "/scene": ("foxglove.SceneUpdate", "protobuf", "protobuf"),
     "/coverage/error": ("swarmcov.CoverageError", "jsonschema", "json"),
@@ -44,8 +46,7 @@ def _csv(path: pathlib.Path) -> list[dict[str, str]]:
 
 
 def _tlog(path: pathlib.Path) -> list[tuple[int, int, int]]:
-    """(station time µs, msgid, sysid) of every tlog record (all MAVLink 2 frames); the tlog
-    stamps Unix-epoch µs from the lockstep epoch."""
+    """(timestamp, Unix-epoch µs, msgid, sysid) of every tlog record (all MAVLink 2 frames)."""
     data = path.read_bytes()
     out, i = [], 0
     while i < len(data):
@@ -54,7 +55,7 @@ def _tlog(path: pathlib.Path) -> list[tuple[int, int, int]]:
         assert data[i] == 0xFD
         plen, iflags = data[i + 1], data[i + 2]
         msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-        out.append((ts - SITL_EPOCH_US, msgid, data[i + 5]))
+        out.append((ts, msgid, data[i + 5]))
         i += 12 + plen + (13 if iflags & 1 else 0)
     return out
 
@@ -110,7 +111,7 @@ def test_one_scene_per_sample_with_robots_at_the_true_positions(run_9r3i):
     area_q = 25.0
     for (_, log_ns, scene), row in zip(scenes, cov):
         t_key = row["t_s"]
-        assert log_ns == round(float(t_key) * 1e9)
+        assert log_ns == EPOCH_NS + round(float(t_key) * 1e9)  # the tlog's epoch plus sample time
         ents = {e.id: e for e in scene.entities}
         assert set(ents) == {"domain"} | {f"robot/{i}" for i in range(1, 10)} | {f"intruder/{j}" for j in (1, 2, 3)}
         area = 0.0
@@ -141,7 +142,7 @@ def test_e_series_equal_coverage_csv(run_9r3i):
     errs = list(_messages(run_9r3i / "run.mcap", ["/coverage/error"]))
     assert len(errs) == len(cov)
     for (_, log_ns, e), row in zip(errs, cov):
-        assert log_ns == round(float(row["t_s"]) * 1e9)
+        assert log_ns == EPOCH_NS + round(float(row["t_s"]) * 1e9)
         # coverage.csv holds 9 significant digits
         assert e["E_true"] == pytest.approx(float(row["E_true"]), rel=1e-8)
         assert e["E_reported"] == pytest.approx(float(row["E_reported"]), rel=1e-8)
@@ -171,7 +172,7 @@ def test_coverage_state_fields_match_the_reported_error(run_9r3i):
     # the last E_reported sample is the sum of each robot's last error reported before it
     cov = _csv(run_9r3i / "coverage.csv")
     last = {}
-    t_end_ns = round(float(cov[-1]["t_s"]) * 1e9)
+    t_end_ns = EPOCH_NS + round(float(cov[-1]["t_s"]) * 1e9)
     for _, log_ns, m in _messages(run_9r3i / "run.mcap", ["/robot/coverage_state"]):
         if log_ns <= t_end_ns and m["flags"] & mavlink.COVERAGE_STATE_FLAGS_VALID:
             last[m["sysid"]] = m["error"]
@@ -182,7 +183,7 @@ def test_link_stats_count_what_the_tlog_holds(run_9r3i):
     stats = [m for _, _, m in _messages(run_9r3i / "run.mcap", ["/link/stats"])]
     final = stats[-1]
     tlog = _tlog(run_9r3i / "telemetry.tlog")
-    t_end = round(float(final["t_s"]) * 1e6)
+    t_end = SITL_EPOCH_US + round(float(final["t_s"]) * 1e6)
     heard = [r for r in tlog if r[0] <= t_end]
     assert final["all"]["received"] == len(heard)
     assert {s["sysid"] for s in final["senders"]} == set(range(1, 10))
@@ -264,13 +265,19 @@ def test_sitl_realtime_writes_run_mcap_beside_its_tlog(tmp_path):
     scen = tmp_path / "tiny.toml"
     scen.write_text(TINY)
     out = tmp_path / "rt"
+    started = time.time()
     rc = main(["sitl", str(scen), "--realtime", "--duration", "1", "--out", str(out), "--no-figures",
                "--port-offset", str(port_offset(21700))])  # fmt: skip
     assert rc == 0
     cov = _csv(out / "coverage.csv")
     scenes = list(_messages(out / "run.mcap", ["/scene"]))
     assert len(scenes) == len(cov) == 11
-    assert [ns for _, ns, _ in scenes] == [round(float(r["t_s"]) * 1e9) for r in cov]
+    # stamped like the tlog: its wall-clock epoch (Unix time of t = 0) plus the sample time
+    ns = [n for _, n, _ in scenes]
+    assert [n - ns[0] for n in ns] == [round(float(r["t_s"]) * 1e9) for r in cov]
+    assert abs(ns[0] * 1e-9 - started) < 120
+    tlog = _tlog(out / "telemetry.tlog")
+    assert ns[0] <= tlog[0][0] * 1000 and tlog[-1][0] * 1000 <= ns[-1] + 500_000_000
 
 
 def test_a_robots_entity_carries_its_last_reported_state(tmp_path):
@@ -328,10 +335,11 @@ def test_scheduled_faults_are_logged_drawn_and_announced(tmp_path):
     # and /events has each start and end at its own time
     events = [(ns, m.message) for _, ns, m in _messages(tmp_path / "run.mcap", ["/events"])
               if m.message.startswith("fault")]  # fmt: skip
-    assert events == [(200_000_000, "fault radio:2@0.2+0.2 begins"), (300_000_000, "fault death:3@0.3 begins"),
-                      (400_000_000, "fault radio:2@0.2+0.2 ends")]  # fmt: skip
+    assert events == [(EPOCH_NS + 200_000_000, "fault radio:2@0.2+0.2 begins"),
+                      (EPOCH_NS + 300_000_000, "fault death:3@0.3 begins"),
+                      (EPOCH_NS + 400_000_000, "fault radio:2@0.2+0.2 ends")]  # fmt: skip
     # and a robot under a fault is grey with the fault's kind in its label
-    scenes = {round(ns / 1e9, 3): s for _, ns, s in _messages(tmp_path / "run.mcap", ["/scene"])}
+    scenes = {round((ns - EPOCH_NS) / 1e9, 3): s for _, ns, s in _messages(tmp_path / "run.mcap", ["/scene"])}
     at = {e.id: e for e in scenes[0.3].entities}
     assert at["robot/2"].texts[0].text.endswith("[radio]") and at["robot/3"].texts[0].text.endswith("[death]")
     assert at["robot/2"].spheres[0].color.b == pytest.approx(0.55)
