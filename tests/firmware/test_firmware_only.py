@@ -20,6 +20,7 @@ import sys
 import numba
 import numpy
 import pymavlink
+import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 FIRMWARE_DEPS = ("numpy", "numba", "llvmlite", "pymavlink", "fastcrc", "lxml")
@@ -68,6 +69,7 @@ def _run(tmp: pathlib.Path, child_src: str, *args: str) -> subprocess.CompletedP
                           timeout=300, env=env, cwd=tmp)  # fmt: skip
 
 
+@pytest.mark.realtime
 def test_firmware_runs_without_the_simulator_packages(tmp_path):
     # Given an environment with the firmware's dependencies only
     deps = _deps_dir(tmp_path)

@@ -115,6 +115,7 @@ def _refused(port: int) -> bool:
         s.close()
 
 
+@pytest.mark.realtime
 def test_a_client_watches_a_real_time_swarm_live(tmp_path):
     # Given a two-robot real-time swarm whose ground station serves Foxglove on a free port
     scen = tmp_path / "tiny.toml"
@@ -200,6 +201,7 @@ def test_pacer_holds_a_lockstep_run_to_the_wall_clock():
         Pacer(-1.0)
 
 
+@pytest.mark.realtime
 def test_live_on_a_taken_port_is_one_line_and_status_2(tmp_path):
     # Given a port some other program is listening on
     s = socket.socket()

@@ -206,6 +206,7 @@ def test_without_the_sdk_the_run_works_and_says_how_to_get_it(tmp_path, monkeypa
     assert (tmp_path / "summary.json").exists() and not (tmp_path / "run.mcap").exists()
 
 
+@pytest.mark.realtime
 def test_gcs_records_the_robots_it_hears_by_sysid(tmp_path):
     # Given `swarmcov gcs`'s loop on a loopback port, recording run.mcap
     import socket
@@ -258,6 +259,7 @@ def test_gcs_records_the_robots_it_hears_by_sysid(tmp_path):
     assert {m["sysid"] for m in states} == {3, 7}
 
 
+@pytest.mark.realtime
 def test_sitl_realtime_writes_run_mcap_beside_its_tlog(tmp_path):
     from sitl.cli import main
     from tests.netutil import TINY, port_offset

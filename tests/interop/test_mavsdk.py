@@ -36,6 +36,8 @@ from sitl.realtime import RealtimeOptions, RealtimeSwarm, gcs_port
 from sitl.scenario import load
 from tests.netutil import bindable, port_offset
 
+pytestmark = pytest.mark.realtime  # wall clock and real sockets (loopback)
+
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 OFFSET = port_offset(22000)  # ground station on UDP 36550 (+ SWARMCOV_TEST_PORT_SHIFT)
 DURATION_S = 12.0
@@ -201,12 +203,18 @@ def test_new_speed_limit_shows_in_the_next_commands(live):
     fast = _until(lambda: speed() > 0.02, 3.0)
     assert fast, "robot 1 is not moving: nothing to limit"
     # When its speed limit is set to 1 cm/s through the param plugin
+    node = live["swarm"].runtimes[0].node  # robot 1's firmware, in this process
     p1.set_param_float("CTL_VMAX", 0.01)
-    t_set = time.monotonic()
-    # Then the commanded velocity (LOCAL_POSITION_NED vx, vy) obeys it within a few frames
-    first = _until(lambda: speed() <= 0.01 + 1e-6, 1.0, 0.005)
-    t_seen = time.monotonic() - t_set
-    assert first, f"still {speed():.3f} m/s after 1 s"
+    # Then the robot holds the new limit by the time the set is acknowledged ...
+    assert node.params.get("CTL_VMAX") == pytest.approx(0.01)
+    # ... and its very next control step commands within it (an event, not a wall-clock bound:
+    # a limit applied late, at a heartbeat or a restart, fails here however loaded the machine)
+    k = node.ticks
+    assert _until(lambda: node.ticks >= k + 2, 10.0), "robot 1 stopped ticking"
+    assert math.hypot(*node.setpoint) <= 0.01 + 1e-6
+    # And the commanded velocity MAVSDK reads (LOCAL_POSITION_NED vx, vy) obeys it from then on
+    first = _until(lambda: speed() <= 0.01 + 1e-6, 10.0, 0.005)
+    assert first, f"still {speed():.3f} m/s in MAVSDK's telemetry"
     samples = []
     end = time.monotonic() + 1.0
     z0 = _truth(live["swarm"], 1)
@@ -214,9 +222,8 @@ def test_new_speed_limit_shows_in_the_next_commands(live):
         samples.append(speed())
         time.sleep(0.02)
     moved = float(np.hypot(*(_truth(live["swarm"], 1) - z0)))
+    # at most 1 cm/s over the (at most 1 s of) simulated time that passed
     assert max(samples) <= 0.01 + 1e-6 and moved <= 0.01 * 1.2 + 0.005
-    print(f"speed limit seen {t_seen * 1000:.0f} ms after the set returned; max {max(samples):.4f} m/s")
-    assert t_seen < 0.3, t_seen  # LOCAL_POSITION_NED is 20 Hz: the next step's command within a few frames
     # and another robot keeps its own limit
     p5, _ = c.plugins(5)
     assert p5.get_param_float("CTL_VMAX") == pytest.approx(2.0)

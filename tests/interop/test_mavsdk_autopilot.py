@@ -29,6 +29,8 @@ except Exception as e:  # noqa: BLE001 - not installed, the gRPC-era package (< 
 from sitl.autopilot import SimAutopilot
 from tests.netutil import bindable, port_offset
 
+pytestmark = pytest.mark.realtime  # wall clock and real sockets (loopback)
+
 PORT = 14550 + port_offset(23000)  # MAVSDK's ground-station port (+ SWARMCOV_TEST_PORT_SHIFT)
 ORIGIN = (47.397742, 8.545594, 488.0)
 TICK_S = 0.01
@@ -181,7 +183,14 @@ def test_mavsdk_offboard_velocity_setpoints_fly_it(drone):
     # Then the autopilot is in OFFBOARD and moves north, in its telemetry and in truth
     assert _until(lambda: tel.flight_mode() == FlightMode.OFFBOARD, 5.0)
     assert _until(lambda: tel.position_velocity_ned().velocity.north_m_s > 0.9, 5.0)
-    time.sleep(2.0)
+    # ... by more than 1.5 m (waited for as an event, at most 20 s of wall time)
+
+    def moved() -> bool:
+        with drone["rt"].lock:
+            y = float(ap.xy[1])
+        return tel.position_velocity_ned().position.north_m - north0 > 1.5 and y - y0 > 1.5
+
+    assert _until(moved, 20.0), "the autopilot did not fly 1.5 m north"
     pv = tel.position_velocity_ned()
     with drone["rt"].lock:
         y1 = float(ap.xy[1])

@@ -519,6 +519,7 @@ def test_signed_vehicle_link_carries_the_autopilot_both_ways():
 TINY_PX4 = TINY + '\n[vehicle]\nautopilot = "px4"\nstart = "airborne"\nekf_offset_m = 0\n'
 
 
+@pytest.mark.realtime
 def test_realtime_inprocess_swarm_flies_simulated_autopilots():
     # Given the tiny scenario on PX4 autopilots in real time, firmware in this process
     from sitl.realtime import RealtimeOptions, RealtimeSwarm
@@ -534,6 +535,7 @@ def test_realtime_inprocess_swarm_flies_simulated_autopilots():
     assert np.all(np.hypot(*(res.robot_xy[-1] - sc.robots).T) > 0.05)
 
 
+@pytest.mark.realtime
 def test_realtime_processes_swarm_flies_simulated_autopilots_and_leaves_nothing(tmp_path):
     # Given the tiny scenario on PX4 autopilots, every robot its own firmware process
     p = tmp_path / "tiny-px4.toml"

@@ -296,6 +296,7 @@ def test_a_mavlink1_autopilot_gets_one_clear_statustext_and_never_flies(tmp_path
 
 
 # ------------------------------------------------------------ real time
+@pytest.mark.realtime
 @pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT") == "1", reason="real time needs compiled kernels")
 def test_9r3i_px4_flies_ground_to_landing_in_real_time_with_processes(tmp_path):
     # Given 9R3I-PX4 in real time, every robot a `swarmcov firmware` process, a short covering

@@ -50,16 +50,19 @@ def test_paper_writes_figures_and_a_report_of_measured_numbers(tmp_path, capsys,
     ratios = [float(q) for q in claim1.groups()]
     for n, q in zip(("5r1i", "5r2i", "9r3i"), ratios):
         assert q == pytest.approx(mean[(n, "rafc")] / mean[(n, "scat")], rel=0.01)
+    # (the printed numbers are rounded: a ratio within 1 % of a criterion's bound cannot decide)
     similar = all(1 / SIMILAR <= q <= SIMILAR for q in ratios)
     verdict1 = md.split("**1. ")[1].split("\n")[0]
-    assert ("**Holds.**" in verdict1) == similar and ("**Does not hold**" in verdict1) != similar
+    if not any(abs(q / b - 1) < 0.01 for q in ratios for b in (SIMILAR, 1 / SIMILAR)):
+        assert ("**Holds.**" in verdict1) == similar and ("**Does not hold**" in verdict1) != similar
     claim2 = re.search(r"cost: ([0-9.]+) for the compiled step \(([0-9]+) ns vs ([0-9]+) ns\)", md)
     q_ns, rafc_ns, scat_ns = float(claim2[1]), float(claim2[2]), float(claim2[3])
     assert (rafc_ns, scat_ns) == (float(tables["9r3i"]["rafc"]["compiled step ns"]),
                                   float(tables["9r3i"]["scat"]["compiled step ns"]))  # fmt: skip
     assert q_ns == pytest.approx(rafc_ns / scat_ns, abs=0.006)
     verdict2 = md.split("**2. ")[1].split("\n")[0]
-    assert ("**Holds.**" in verdict2) == (q_ns <= MUCH_LOWER)
+    if abs(rafc_ns / scat_ns / MUCH_LOWER - 1) >= 0.01:
+        assert ("**Holds.**" in verdict2) == (rafc_ns / scat_ns <= MUCH_LOWER)
     assert "## Robustness (9R3I)" in md and "disturbance 0.1 m/s" in md
     # And the figures: Figs. 1-3 show every robot and intruder of their scenario in each
     # panel, Fig. 4 both methods' E_true on 9R3I from the table's E(0)

@@ -28,6 +28,8 @@ from sitl.realtime import RealtimeOptions, RealtimeSwarm, api_port, gcs_port
 from sitl.scenario import load
 from tests.netutil import TINY, bindable, env, port_offset, procs_with
 
+pytestmark = pytest.mark.realtime  # wall clock and real sockets (loopback)
+
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 _HB = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 _PV = mavlink.MAVLINK_MSG_ID_PARAM_VALUE

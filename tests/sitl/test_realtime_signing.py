@@ -27,6 +27,8 @@ from sitl.realtime import RealtimeOptions, RealtimeSwarm, api_port, gcs_port
 from sitl.scenario import load
 from tests.netutil import TINY, bindable, env, port_offset, procs_with
 
+pytestmark = pytest.mark.realtime  # wall clock and real sockets (loopback)
+
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 KEY = "real-time swarm key"
 OFF = port_offset(21600)

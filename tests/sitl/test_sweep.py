@@ -156,6 +156,7 @@ def test_bad_sweep_input_is_one_line(capsys, tmp_path, extra, where):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.realtime  # a Dask cluster on loopback TCP
 def test_dask_path_on_a_local_cluster_gives_the_local_rows(tmp_path):
     distributed = pytest.importorskip("distributed")
     spec = build_spec("5r1i", ["lloyd"], {"loss": [0.0, 0.3]}, seeds=1, duration_s=DUR)
@@ -171,6 +172,7 @@ def test_dask_path_on_a_local_cluster_gives_the_local_rows(tmp_path):
     assert [{k: v for k, v in r.items() if k != "wall_s"} for r in res.rows] == strip
 
 
+@pytest.mark.realtime  # a Dask cluster on loopback TCP
 def test_dask_address_that_nobody_serves_is_one_line(capsys, tmp_path):
     pytest.importorskip("distributed")
     argv = ["sweep", "5r1i", "--duration", "0.2", "--dask", "tcp://127.0.0.1:9", "--out", str(tmp_path / "o")]
