@@ -450,16 +450,12 @@ class SimAutopilot:
         return True
 
     def _mode_from_custom(self, custom_main: float, custom_sub: float) -> str | None:
+        """The mode a DO_SET_MODE's custom main/sub mode names (None: not a mode of this autopilot)."""
+        if not (math.isfinite(custom_main) and 0 <= custom_main < 256):
+            return None
         if self.px4:
-            main = int(custom_main)
-            sub = int(custom_sub)
-            names = {v: k for k, v in PX4_MAIN.items()}
-            if main not in names:
-                return None
-            if names[main] != "AUTO":
-                return names[main]
-            subs = {v: k for k, v in PX4_AUTO_SUB.items()}
-            return f"AUTO.{subs[sub]}" if sub in subs else None
+            sub = int(custom_sub) if math.isfinite(custom_sub) and 0 <= custom_sub < 256 else 0
+            return px4_mode_name((int(custom_main) << 16) | (sub << 24))
         return _APM_NAMES.get(int(custom_main))
 
     # ------------------------------------------------------------- commands
@@ -494,7 +490,7 @@ class SimAutopilot:
             self._disarm(t_us)
             return R_ACCEPTED
         if cmd == mavlink.MAV_CMD_DO_SET_MODE:
-            if not (int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
+            if not (math.isfinite(p[0]) and 0 <= p[0] < 256 and int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
                 return R_DENIED if px4 else R_UNSUPPORTED
             mode = self._mode_from_custom(p[1], p[2])
             if mode is None:

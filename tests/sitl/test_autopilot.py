@@ -626,3 +626,24 @@ def test_px4_ignores_request_data_stream_but_honours_set_message_interval():
     n = len(c.msgs)
     c.run(1.0)
     assert 45 <= sum(m.get_type() == "GLOBAL_POSITION_INT" for m in c.msgs[n:]) <= 55
+
+
+@pytest.mark.parametrize("profile", ["px4", "ardupilot"])
+def test_hostile_command_parameters_are_answered_never_raised(profile):
+    # Given an autopilot of either profile, flying
+    c = Companion(profile, start="airborne")
+    rng = np.random.default_rng(7)
+    odd = [NAN, float("inf"), -float("inf"), -1.0, 0.0, 1.0, 6.0, 21196.0, 1e30, -1e30, 255.0, 4.0]
+    cmds = [ARM, mavlink.MAV_CMD_DO_SET_MODE, TAKEOFF, mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+            mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 12345]  # fmt: skip
+    # When it gets 400 commands with non-finite, negative and huge parameters
+    for _ in range(400):
+        cmd = cmds[rng.integers(len(cmds))]
+        params = [odd[rng.integers(len(odd))] for _ in range(7)]
+        # Then each gets exactly one COMMAND_ACK with a MAV_RESULT (command() asserts it)
+        assert c.command(cmd, *params) in (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
+                                           mavlink.MAV_RESULT_DENIED, mavlink.MAV_RESULT_UNSUPPORTED,
+                                           mavlink.MAV_RESULT_FAILED)  # fmt: skip
+        c.run(0.01)
+    # And it still flies and reports
+    assert c.last("HEARTBEAT") is not None and math.isfinite(c.ap.alt_m)
