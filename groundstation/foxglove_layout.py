@@ -5,8 +5,9 @@ of :mod:`groundstation.mcap`, so the layout and the channels cannot drift apart:
 
 * left, a 3D panel on ``/scene`` seen from above in the ``map`` frame (Q, robots, Voronoi
   cells, intruders, trails);
-* right, a plot of ``/coverage/error.E_true`` and ``.E_reported``, a plot of the link loss
-  (``/link/stats.all.loss``) and a log panel of ``/events``.
+* right, a plot of ``/coverage/error.E_true`` and ``.E_reported``; tabs with the link loss
+  (``/link/stats.all.loss``) and the flight states of robots 1..9
+  (``/robot/coverage_state{sysid==N}.flight_state_name``); a log panel of ``/events``.
 
 ``python -m groundstation.foxglove_layout > docs/foxglove-layout.json`` writes the file.
 """
@@ -15,7 +16,11 @@ from __future__ import annotations
 
 import json
 
-from .mcap import FRAME_ID, TOPIC_ERROR, TOPIC_EVENTS, TOPIC_LINK, TOPIC_SCENE
+from protocol import mavlink_swarmcov as mavlink
+
+from .mcap import FRAME_ID, ROBOT_TOPICS, TOPIC_ERROR, TOPIC_EVENTS, TOPIC_LINK, TOPIC_SCENE
+
+FLIGHT_ROBOTS = range(1, 10)  # the flight-state panel's rows: the paper scenarios' robots
 
 
 def layout():
@@ -47,10 +52,19 @@ def layout():
         config=fl.PlotConfig(paths=[fl.PlotSeries(value=f"{TOPIC_LINK}.all.loss", label="loss (all senders)")],
                              show_legend=True, x_axis_val="timestamp", min_y_value=0.0),  # fmt: skip
     )
+    state_topic = ROBOT_TOPICS[mavlink.MAVLINK_MSG_ID_COVERAGE_STATE]
+    flight = fl.StateTransitionsPanel(
+        title="flight states",
+        config=fl.StateTransitionsConfig(paths=[
+            fl.StateTransitionsSeries(value=f"{state_topic}{{sysid=={i}}}.flight_state_name", label=f"robot {i}")
+            for i in FLIGHT_ROBOTS]),
+    )  # fmt: skip
     events = fl.LogPanel(config=fl.LogConfig(topic_to_render=TOPIC_EVENTS))
+    tabs = fl.TabContainer(tabs=[fl.TabItem(title="link loss", content=loss),
+                                 fl.TabItem(title="flight states", content=flight)])  # fmt: skip
     right = fl.SplitContainer(direction="column", items=[
         fl.SplitItem(proportion=3, content=error),
-        fl.SplitItem(proportion=2, content=loss),
+        fl.SplitItem(proportion=3, content=tabs),
         fl.SplitItem(proportion=2, content=events),
     ])  # fmt: skip
     return fl.Layout(content=fl.SplitContainer(direction="row", items=[

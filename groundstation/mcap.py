@@ -147,7 +147,16 @@ def message_schema(msg_class: type) -> dict[str, Any]:
         p: dict[str, Any] = {"type": [number, "null"] if number == "number" else number,
                              "description": typ + (f", {units[name]}" if name in units else "")}  # fmt: skip
         props[name] = p
+    for name, enum in _named_enums(msg_class).items():
+        props[f"{name}_name"] = {"type": "string", "description": f"{name} as its {enum} name"}
     return {"title": f"swarmcov.{msg_class.msgname}", "type": "object", "properties": props}
+
+
+def _named_enums(msg_class: type) -> dict[str, str]:
+    """Fields of ``msg_class`` whose values are entries of an enum (not bitmasks): name -> enum."""
+    shown = getattr(msg_class, "fielddisplays_by_name", {}) or {}
+    return {f: e for f, e in (getattr(msg_class, "fieldenums_by_name", {}) or {}).items()
+            if shown.get(f) != "bitmask"}  # fmt: skip
 
 
 def _finite(v: float) -> float | None:
@@ -163,6 +172,7 @@ class _Decoder:
                        if t in ("float", "double")}  # fmt: skip
         self._unpack = msg_class.unpacker.unpack_from
         self._size = msg_class.unpacker.size
+        self.enums = [(f, e, e + "_") for f, e in _named_enums(msg_class).items()]
 
     def fields(self, fr: Frame) -> dict[str, Any]:
         vals = fr.fields
@@ -177,6 +187,8 @@ class _Decoder:
             elif name in self.floats:
                 v = _finite(float(v))
             out[name] = v
+        for name, enum, prefix in self.enums:  # e.g. flight_state_name = "COVER": plottable as a state
+            out[f"{name}_name"] = _enum_name(enum, out[name], prefix)
         return out
 
 
@@ -276,6 +288,11 @@ class SwarmChannels:
             channel, dec = ch
             fields = dec.fields(fr)
             if fr.msgid == _COV:
+                last = self._state.get(fr.sysid)
+                now = fields.get("flight_state_name")
+                if now is not None and (last is None or last.get("flight_state_name") != now):
+                    was = "" if last is None else f"{last.get('flight_state_name')} -> "
+                    self.event(t_us, f"robot {fr.sysid} flight state {was}{now}")
                 self._state[fr.sysid] = fields
             channel.log(json.dumps(fields).encode(), log_time=t_us * 1000)
 
@@ -349,12 +366,11 @@ class SwarmChannels:
         text = str(sysid)
         flight = st.get("flight_state")
         if flight is not None:
-            name = _enum_name("COVERAGE_FLIGHT_STATE", flight, "COVERAGE_FLIGHT_STATE_")
+            name = st["flight_state_name"]
             meta.append(fm.KeyValuePair(key="flight_state", value=name))
             if flight != 0:  # 0: no flight manager (an ideal vehicle)
                 text = f"{sysid} {name}"
-        meta.append(fm.KeyValuePair(key="controller",
-                                    value=_enum_name("COVERAGE_CONTROLLER", st["controller"], "COVERAGE_CONTROLLER_")))  # fmt: skip
+        meta.append(fm.KeyValuePair(key="controller", value=st["controller_name"]))
         for key in ("error", "mass", "neighbours", "flags"):
             meta.append(fm.KeyValuePair(key=key, value=str(st.get(key))))
         return text, meta

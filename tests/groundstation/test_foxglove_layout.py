@@ -22,7 +22,7 @@ def _topics_in(node, out: set[str]) -> set[str]:
             if k == "topics" and isinstance(v, dict):
                 out.update(v)
             elif k in ("value", "topicToRender") and isinstance(v, str) and v.startswith("/"):
-                out.add(v.split(".", 1)[0])
+                out.add(v.split(".", 1)[0].split("{", 1)[0])
             else:
                 _topics_in(v, out)
     elif isinstance(node, list):
@@ -49,3 +49,9 @@ def test_the_layout_shows_the_map_and_e_of_t_from_topics_a_recording_has(tmp_pat
     text = DOC.read_text()
     assert '"panelType": "ThreeDee"' in text and '"/scene"' in text
     assert "/coverage/error.E_true" in text and "/coverage/error.E_reported" in text
+    # and the flight-state rows read a field the recording's COVERAGE_STATE schema has
+    with open(tmp_path / "run.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    schema = next(summary.schemas[c.schema_id] for c in summary.channels.values() if c.topic == "/robot/coverage_state")
+    assert "flight_state_name" in json.loads(schema.data)["properties"]
+    assert '"/robot/coverage_state{sysid==1}.flight_state_name"' in text

@@ -347,3 +347,23 @@ def test_scheduled_faults_are_logged_drawn_and_announced(tmp_path):
     assert at["robot/2"].spheres[0].color.b == pytest.approx(0.55)
     assert at["robot/1"].texts[0].text == "1" and at["robot/1"].spheres[0].color.b > 0.7
     assert {e.id: e for e in scenes[0.5].entities}["robot/2"].texts[0].text == "2"
+
+
+def test_flight_states_are_named_and_their_changes_announced(tmp_path):
+    # Given robots next to simulated autopilots (9r3i-px4), from the ground up
+    run_and_write(load("9r3i-px4"), tmp_path, _args(duration=8.0), figures=False)
+    states = [m for _, _, m in _messages(tmp_path / "run.mcap", ["/robot/coverage_state"])]
+    # Then every COVERAGE_STATE carries its flight state by name, as the dialect names it
+    enum = mavlink.enums["COVERAGE_FLIGHT_STATE"]
+    assert all(enum[m["flight_state"]].name == "COVERAGE_FLIGHT_STATE_" + m["flight_state_name"] for m in states)
+    # and /events has each robot's changes, in the order its reports show them, up to COVER
+    events = [m.message for _, _, m in _messages(tmp_path / "run.mcap", ["/events"])]
+    for sysid in range(1, 10):
+        seen = []
+        for m in states:
+            if m["sysid"] == sysid and (not seen or seen[-1] != m["flight_state_name"]):
+                seen.append(m["flight_state_name"])
+        announced = [e.rsplit(" ", 1)[-1] for e in events if e.startswith(f"robot {sysid} flight state")]
+        assert announced == seen and "COVER" in seen
+    hb = [m for _, _, m in _messages(tmp_path / "run.mcap", ["/robot/heartbeat"])]
+    assert {m["compid"] for m in hb} == {1, 191} and all(m["system_status_name"] for m in hb)
