@@ -17,7 +17,7 @@ import numpy as np
 from .links import cli_overrides
 from .lockstep import RunOptions, RunResult, Simulation
 from .scenario import Scenario
-from .viz_cli import open_viz
+from .viz_cli import fault_schedule, open_viz
 
 SNAPSHOT_TIMES = (0.0, 0.2, 1.0, 3.0, 6.0, 10.0)
 
@@ -129,6 +129,8 @@ def run_and_write(sc: Scenario, out: pathlib.Path, a: argparse.Namespace, figure
     out.mkdir(parents=True, exist_ok=True)
     sim = Simulation(sc, options_from_args(a, out))
     sim.gcs.sink = open_viz(sc.domain, out, a, lockstep=True)
+    if sim.gcs.sink is not None:  # faults the simulator applies, where it has them
+        sim.gcs.sink.schedule_faults(fault_schedule(getattr(sim, "faults", None)))
     res = sim.run()
     summary = summary_of(sc, sim, res)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

@@ -13,7 +13,7 @@ import sys
 
 from groundstation.mcap import VizError
 
-__all__ = ["VizError", "add_viz_args", "open_viz"]
+__all__ = ["VizError", "add_viz_args", "fault_schedule", "open_viz"]
 
 
 def _finite(text: str) -> float:
@@ -81,3 +81,18 @@ def open_viz(domain, out: pathlib.Path, a: argparse.Namespace, lockstep: bool = 
 
             ch.pacer = Pacer(getattr(a, "live_pace", 1.0))
     return ch
+
+
+def fault_schedule(plan) -> list[dict]:
+    """The faults of a run (a plan with ``.faults``, each with ``kind``, ``sysid``, ``t_s``,
+    ``duration_s`` and ``spec()``, as in ``sitl/faults.py``) as
+    :meth:`groundstation.mcap.SwarmChannels.schedule_faults` takes them. A ``join`` is in
+    force before its time (the robot has not booted yet); None gives none."""
+    out = []
+    for f in getattr(plan, "faults", None) or []:
+        if f.kind == "join":
+            start, end = 0.0, f.t_s
+        else:
+            start, end = f.t_s, None if f.duration_s is None else f.t_s + f.duration_s
+        out.append({"spec": f.spec(), "kind": f.kind, "sysid": f.sysid, "start_s": start, "end_s": end})
+    return out

@@ -367,3 +367,32 @@ def test_flight_states_are_named_and_their_changes_announced(tmp_path):
         assert announced == seen and "COVER" in seen
     hb = [m for _, _, m in _messages(tmp_path / "run.mcap", ["/robot/heartbeat"])]
     assert {m["compid"] for m in hb} == {1, 191} and all(m["system_status_name"] for m in hb)
+
+
+def test_a_fault_plan_becomes_the_recorded_schedule():
+    # Given faults as the simulator describes them (kind, sysid, t_s, duration_s, spec())
+    from dataclasses import dataclass
+
+    from sitl.viz_cli import fault_schedule
+
+    @dataclass
+    class F:
+        kind: str
+        sysid: int | None
+        t_s: float
+        duration_s: float | None = None
+
+        def spec(self) -> str:
+            return f"{self.kind}:{self.sysid}@{self.t_s:g}" + ("" if self.duration_s is None else f"+{self.duration_s:g}")
+
+    class Plan:
+        faults = [F("radio", 2, 1.0, 0.5), F("death", 3, 2.0), F("join", 4, 1.5), F("gcs", None, 3.0, 1.0)]
+
+    # Then each is in force from its start to its end (a death for good, a join until it boots)
+    assert fault_schedule(Plan()) == [
+        {"spec": "radio:2@1+0.5", "kind": "radio", "sysid": 2, "start_s": 1.0, "end_s": 1.5},
+        {"spec": "death:3@2", "kind": "death", "sysid": 3, "start_s": 2.0, "end_s": None},
+        {"spec": "join:4@1.5", "kind": "join", "sysid": 4, "start_s": 0.0, "end_s": 1.5},
+        {"spec": "gcs:None@3+1", "kind": "gcs", "sysid": None, "start_s": 3.0, "end_s": 4.0},
+    ]
+    assert fault_schedule(None) == []
