@@ -55,6 +55,18 @@ def add_viz_args(p: argparse.ArgumentParser, lockstep: bool = True) -> None:
                        help="write figures/run.gif (and run.mp4 with ffmpeg): snapshots over time with E(t)")  # fmt: skip
 
 
+def mcap_path(out: pathlib.Path, resume: bool = False) -> pathlib.Path:
+    """``out/run.mcap``; for a ground station that resumes (``--resume``), the first of
+    ``run-2.mcap``, ``run-3.mcap``, ... not there yet, so an earlier session's recording is
+    kept (an MCAP file cannot be appended to; Foxglove opens several files as one)."""
+    path = out / "run.mcap"
+    k = 2
+    while resume and path.exists():
+        path = out / f"run-{k}.mcap"
+        k += 1
+    return path
+
+
 def open_viz(domain, out: pathlib.Path, a: argparse.Namespace, lockstep: bool = False):
     """The run's Foxglove channels over Q (``domain``): ``run.mcap`` in ``out`` (unless
     ``--no-mcap``) and, with ``--live [PORT]``, a live server (a lockstep run paced by
@@ -73,7 +85,7 @@ def open_viz(domain, out: pathlib.Path, a: argparse.Namespace, lockstep: bool = 
             raise VizError(f"--live: {missing}")
         print(f"swarmcov: no run.mcap: {missing}", file=sys.stderr)
         return None
-    ch = open_channels(domain, out / "run.mcap" if mcap else None, live)
+    ch = open_channels(domain, mcap_path(out, getattr(a, "resume", False)) if mcap else None, live)
     if live is not None:
         print(f"swarmcov: Foxglove live on ws://localhost:{ch.live.port}", file=sys.stderr)
         if lockstep:

@@ -396,3 +396,14 @@ def test_a_fault_plan_becomes_the_recorded_schedule():
         {"spec": "gcs:None@3+1", "kind": "gcs", "sysid": None, "start_s": 3.0, "end_s": 4.0},
     ]
     assert fault_schedule(None) == []
+
+
+def test_a_resumed_ground_station_keeps_the_earlier_recordings(tmp_path):
+    from sitl.viz_cli import mcap_path
+
+    assert mcap_path(tmp_path) == tmp_path / "run.mcap"
+    (tmp_path / "run.mcap").write_bytes(b"first")
+    assert mcap_path(tmp_path) == tmp_path / "run.mcap"  # a new run overwrites
+    assert mcap_path(tmp_path, resume=True) == tmp_path / "run-2.mcap"
+    (tmp_path / "run-2.mcap").write_bytes(b"second")
+    assert mcap_path(tmp_path, resume=True) == tmp_path / "run-3.mcap"
