@@ -1,7 +1,7 @@
 """``swarmcov paper``: the paper's experiments, rerun and reported as measured.
 
-Runs 5R1I, 5R2I and 9R3I with Lloyd (eq. 7), SCAT ("Method I", eq. 18) and
-RAFC ("Method II", eq. 21) through the whole SITL, then writes:
+Runs 5R1I, 5R2I and 9R3I with Lloyd (eq. (7)), SCAT ("Method I", eq. (18)) and
+RAFC ("Method II", eq. (21)) through the whole SITL, then writes:
 
 * ``fig1_5r1i.png``, ``fig2_5r2i.png``, ``fig3_9r3i.png``: snapshots with RAFC
   (Figs. 1-3 analogues);
@@ -116,7 +116,7 @@ def run_paper(out: pathlib.Path, duration_s: float = 10.0, progress=print) -> di
         figures.plot_snapshots(out / fname, load(name).domain, res.t_s, res.robot_xy, res.intruder_xy, snaps,
                                f"{name.upper()} {main}")  # fmt: skip
     series = {}
-    for c, label in (("scat", "Method I (SCAT, eq. 18)"), ("rafc", "Method II (RAFC, eq. 21)")):
+    for c, label in (("scat", "Method I (SCAT, eq. (18))"), ("rafc", "Method II (RAFC, eq. (21))")):
         if (("9r3i", c)) in rows:
             r = rows[("9r3i", c)].result
             series[label] = (r.t_s, r.E_true)
@@ -161,7 +161,7 @@ def _report(rows, ctls, cost_us, cost_ns, robust, duration_s, fresh=None) -> str
               "last half, RAFC/SCAT: " + ", ".join(f"{n.upper()} {q:.3g}" for n, q in ratios.items())
               + f". Criterion: within a factor {SIMILAR:g} on every scenario. "
               + ("**Holds.**" if similar else "**Does not hold** on " + ", ".join(off) + ".")]
-        L += ["", "SCAT needs its neighbours' centroids C_j (eq. 14); they arrive in COVERAGE_STATE at "
+        L += ["", "SCAT needs its neighbours' centroids C_j (eq. (14)); they arrive in COVERAGE_STATE at "
               "COM_COV_HZ (10 Hz by default), so its boundary term works with centroids up to 100 ms old "
               "while RAFC needs none."]
         if fresh is not None:
@@ -179,9 +179,9 @@ def _report(rows, ctls, cost_us, cost_ns, robust, duration_s, fresh=None) -> str
               f"for the compiled step ({cost_ns['rafc']:.0f} ns vs {cost_ns['scat']:.0f} ns), {q_us:.2f} "
               f"with the Python call ({cost_us['rafc']:.2f} µs vs {cost_us['scat']:.2f} µs). Criterion: at most "
               f"{MUCH_LOWER:g} for the compiled step. " + ("**Holds.**" if much else "**Does not hold**: ")
-              + ("" if much else "both laws share the cell clipping and the cell moments (eqs. 4-6), which "
-                 "dominate; RAFC saves SCAT's boundary integrals (eqs. 14-16) and the density-rate term F_i "
-                 "(eq. 12), and Lloyd's cost "
+              + ("" if much else "both laws share the cell clipping and the cell moments (eqs. (4)–(6)), which "
+                 "dominate; RAFC saves SCAT's boundary integrals (eqs. (14)–(16)) and the density-rate term F_i "
+                 "(eq. (12)), and Lloyd's cost "
                  f"({cost_ns.get('lloyd', float('nan')):.0f} ns) is the floor both sit on.")]  # fmt: skip
     else:
         L += ["SCAT or RAFC is not available in this build; the claims cannot be tested."]

@@ -82,7 +82,7 @@ def summary_of(sc: Scenario, sim: Simulation, res: RunResult) -> dict[str, Any]:
 
 
 def reference_k(sc: Scenario, res: RunResult) -> float:
-    """k of the reference bound E(0) e^(-kt) (eq. 19): the law's own k (SCAT_K, RAFC_K);
+    """k of the reference bound E(0) e^(-kt) (eq. (19)): the law's own k (SCAT_K, RAFC_K);
     Lloyd has none, so its plot shows the scenario's RAFC_K, the paper's k."""
     from firmware.params import ParamTable
 

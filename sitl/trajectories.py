@@ -140,7 +140,7 @@ class Waypoints(Trajectory):
 
 
 def density_at(q: np.ndarray, intruders: np.ndarray, d: Density) -> np.ndarray:
-    """phi at points ``q`` (..., 2) for intruder positions (m, 2) (eq. 47)."""
+    """phi at points ``q`` (..., 2) for intruder positions (m, 2) (eq. (47))."""
     q = np.asarray(q, dtype=float)
     out = np.full(q.shape[:-1], d.base)
     for p in np.asarray(intruders, dtype=float).reshape(-1, 2):

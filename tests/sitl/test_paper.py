@@ -78,7 +78,7 @@ def test_paper_writes_figures_and_a_report_of_measured_numbers(tmp_path, capsys,
             assert dots[to_hex(ROBOT_COLOUR)].shape == (len(sc.robots), 2)
             assert dots[to_hex(INTRUDER_COLOUR)].shape == (len(sc.intruders), 2)
     lines = {ln.get_label(): ln.get_ydata() for ln in figs[3].axes[0].get_lines()}
-    for label, c in (("Method I (SCAT, eq. 18)", "scat"), ("Method II (RAFC, eq. 21)", "rafc")):
+    for label, c in (("Method I (SCAT, eq. (18))", "scat"), ("Method II (RAFC, eq. (21))", "rafc")):
         assert lines[label][0] == pytest.approx(float(tables["9r3i"][c]["E(0)"]), abs=1e-3)
         half = lines[label][len(lines[label]) // 2 :]
         assert float(np.mean(half)) == pytest.approx(mean[("9r3i", c)], rel=0.01)
