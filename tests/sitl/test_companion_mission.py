@@ -43,14 +43,13 @@ autopilot = {autopilots}
 ekf_offset_m = 40.0
 {tables}
 [firmware]
-COV_AUTO_START = 1
 COV_RAMP_S = 0.5
 {extra}
 """
 
 
-def small(tmp_path: pathlib.Path, autopilots=("px4", "ardupilot", "px4"), duration=14.0, extra="",
-          tables="") -> object:  # fmt: skip
+def small(tmp_path: pathlib.Path, autopilots=("px4", "ardupilot", "px4"), duration=14.0,
+          extra="COV_AUTO_START = 1", tables="") -> object:  # fmt: skip
     p = tmp_path / "small.toml"
     p.write_text(SMALL.format(duration=duration, autopilots=json.dumps(list(autopilots)), extra=extra,
                               tables=tables))  # fmt: skip
@@ -264,7 +263,7 @@ def test_a_refused_offboard_switch_is_reported_and_the_vehicle_lands(tmp_path):
     # Given PX4s that want 1 s of setpoint stream before OFFBOARD (the warm-up PX4's docs state)
     # and a companion that asks after 0.2 s, once
     sc = small(tmp_path, autopilots=("px4", "px4", "px4"), duration=16.0,
-               extra="COV_PREOFF_MS = 200\nCOV_TRIES = 1", tables="[vehicle.px4]\nOFFBOARD_WARMUP_S = 1.0")  # fmt: skip
+               extra="COV_AUTO_START = 1\nCOV_PREOFF_MS = 200\nCOV_TRIES = 1", tables="[vehicle.px4]\nOFFBOARD_WARMUP_S = 1.0")  # fmt: skip
     sim = Simulation(sc, RunOptions())
     sim.run()
     for node, ap in zip(sim.nodes, sim.aps):
@@ -314,3 +313,48 @@ def test_9r3i_px4_flies_ground_to_landing_in_real_time_with_processes(tmp_path):
         seen = [name for _, name in f["transitions"]]
         assert "TAKEOFF" in seen and "COVER" in seen and f["final"] == "LANDED", (sysid, seen)
     assert (out / "flight.csv").exists()
+
+
+def test_a_ground_station_arms_and_switches_one_autopilot_through_the_swarm_radio(tmp_path):
+    # Given three robots waiting for a start (COV_AUTO_START 0), and the ground station on the radio
+    from sitl.lockstep import GCS
+
+    sc = small(tmp_path, duration=6.0, extra="COV_AUTO_START = 0")
+    out: list[bytes] = []
+    gcs_mav = endpoint(255, mavlink.MAV_COMP_ID_MISSIONPLANNER, out.append)
+    heard: list = []
+
+    def hook(sim, t_us):
+        if t_us == 3_000_000:  # arm robot 3's PX4 (component 1)
+            gcs_mav.command_long_send(3, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        elif t_us == 3_500_000:  # ... and switch it to AUTO.LOITER (Hold)
+            gcs_mav.command_long_send(3, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 4, 3, 0, 0, 0, 0)
+        for d in out:
+            sim.net.transmit(GCS, d)
+        out.clear()
+
+    sim = Injecting(sc, hook)
+    receive = sim.gcs.receive
+
+    def spy(t_us, data):
+        frames = receive(t_us, data)
+        heard.extend((t_us, fr) for fr in frames)
+        return frames
+
+    sim.gcs.receive = spy
+    sim.run()
+    # Then robot 3's autopilot armed (the others did not) ...
+    assert sim.aps[2].armed and not sim.aps[0].armed and not sim.aps[1].armed
+    assert (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) in sim.aps[2].acks
+    # ... and the ground station got the autopilot's COMMAND_ACKs over the radio, from (3, 1), to itself
+    acks = []
+    for _, fr in heard:
+        if fr.msgid == mavlink.MAVLINK_MSG_ID_COMMAND_ACK:
+            m = mavlink.MAVLink_command_ack_message.unpacker.unpack_from(
+                fr.raw[10:10 + fr.raw[1]] + bytes(mavlink.MAVLink_command_ack_message.unpacker.size))
+            f = dict(zip(mavlink.MAVLink_command_ack_message.ordered_fieldnames, m))
+            acks.append((fr.sysid, fr.compid, f["command"], f["result"], f["target_system"]))
+    assert (3, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 255) in acks
+    assert (3, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 255) in acks
+    # ... and the companion stayed out of it (no start was given): READY, nothing commanded
+    assert states(sim.nodes[2])[-1] == "READY"
