@@ -100,3 +100,22 @@ def test_the_check_sees_a_forbidden_import(tmp_path):
     assert p.returncode != 0 and "No module named 'scipy'" in p.stderr
     # (and the same import works in the full environment the test suite runs in)
     assert numba and pymavlink
+
+
+def test_firmware_param_is_checked_like_run_and_prepare_reports_the_start_up_time():
+    base = [sys.executable, "-m", "sitl.cli", "firmware", "--sysid", "2", "--mission", "9r3i",
+            "--vehicle", f"udpout:127.0.0.1:{_free_port()}", "--radio", f"udpout:127.0.0.1:{_free_port()}"]  # fmt: skip
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    # Given an out-of-range --param, Then one line and exit status 2, before any loop runs
+    p = subprocess.run([*base, "--param", "COV_ALT_M=1000", "--duration", "5"], capture_output=True, text=True,
+                       timeout=120, env=env, cwd=ROOT)  # fmt: skip
+    assert p.returncode == 2 and p.stderr.strip().splitlines() == [
+        "swarmcov: error: COV_ALT_M: 1000.0 is outside [0.5, 120] m"], p.stderr
+    # Given a malformed one, Then the same
+    p = subprocess.run([*base, "--param", "COV_ALT_M"], capture_output=True, text=True, timeout=120, env=env,
+                       cwd=ROOT)  # fmt: skip
+    assert p.returncode == 2 and "expected NAME=VALUE" in p.stderr and "Traceback" not in p.stderr
+    # Given --prepare, Then the kernels are built, the start-up time printed, and it exits 0
+    p = subprocess.run([*base, "--prepare", "--param", "COV_ALT_M=3"], capture_output=True, text=True,
+                       timeout=300, env=env, cwd=ROOT)  # fmt: skip
+    assert p.returncode == 0 and "kernels ready in" in p.stderr, p.stderr
