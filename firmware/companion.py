@@ -112,7 +112,7 @@ _ACK_F = [wire_index(mavlink.MAVLink_command_ack_message, n)
 _DET_N = 1 + 2 * 16
 
 # Severity of each event's STATUSTEXT.
-_WARN = {FL.EV_MAVLINK1, FL.EV_UNKNOWN_AP, FL.EV_REFUSED, FL.EV_NBR_LOST, FL.EV_GCS_LOST, FL.EV_DISARMED}
+_WARN = {FL.EV_MAVLINK1, FL.EV_UNKNOWN_AP, FL.EV_NO_AP, FL.EV_REFUSED, FL.EV_NBR_LOST, FL.EV_GCS_LOST, FL.EV_DISARMED}
 _CRIT = {FL.EV_POS_LOST, FL.EV_POS_TIMEOUT, FL.EV_AP_LOST, FL.EV_TAKEN_OVER}
 EVENT_TEXT = {
     FL.EV_BOOT: "looking for an autopilot", FL.EV_FOUND: "autopilot found", FL.EV_MAVLINK1:
@@ -125,6 +125,7 @@ EVENT_TEXT = {
     FL.EV_LAND_CMD: "land commanded", FL.EV_LANDED: "landed", FL.EV_AP_LOST: "autopilot lost: not commanding",
     FL.EV_AP_BACK: "autopilot back", FL.EV_TAKEN_OVER: "mode changed by another: stopped",
     FL.EV_AIRBORNE_START: "airborne start", FL.EV_DISARMED: "disarmed before take-off",
+    FL.EV_NO_AP: "no MAVLink 2 autopilot heard",
 }  # fmt: skip
 
 # system_status of the companion's own HEARTBEAT, by flight state.
@@ -317,7 +318,8 @@ class Companion:
         oi, of, node = self.oi, self.of, self.node
         ev = int(oi[FL.OI_EVENT])
         if ev:
-            self.transitions.append((t_us, prev, self.state))
+            if self.state != prev:
+                self.transitions.append((t_us, prev, self.state))
             self._report(ev)
         if oi[FL.OI_REQ_STREAMS]:
             self._request_streams()

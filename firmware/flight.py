@@ -85,7 +85,8 @@ EV_AP_BACK = 23
 EV_TAKEN_OVER = 24  # mode changed or disarmed by someone else: not commanding
 EV_AIRBORNE_START = 25  # aligned while already flying in OFFBOARD / GUIDED: covering
 EV_DISARMED = 26  # disarmed before take-off completed
-EV_COUNT = 27
+EV_NO_AP = 27  # no MAVLink 2 autopilot heard for COV_AP_LOSS_MS (reported once, still listening)
+EV_COUNT = 28
 
 # Autopilot kinds (ST_KIND), from HEARTBEAT.autopilot.
 AP_NONE = 0
@@ -182,6 +183,7 @@ ST_MISSION_T0 = 11  # time covering first started, for CI_COVER_US
 ST_ACKED = 12  # 1: the state's command was accepted
 ST_LAND_RTL = 13  # the landing in progress: 0 land, 1 RTL
 ST_MISSION_SET = 14  # 1: ST_MISSION_T0 is set
+ST_NO_AP_SAID = 15  # 1: EV_NO_AP reported
 ST_SIZE = 16
 
 # sf[]: persistent float32 state.
@@ -425,6 +427,11 @@ def flight_step(t_us, u, fi, ff, ci, cf, st, sf, oi, of):  # pragma: no cover - 
                 st[ST_T_CMD] = t_us
             else:
                 _enter(t_us, FS_UNSUPPORTED, EV_UNKNOWN_AP, st, oi)
+        elif st[ST_NO_AP_SAID] == 0 and t_us - st[ST_T_ENTER] > ci[CI_AP_LOSS_US]:
+            # Nothing for COV_AP_LOSS_MS: say so once (a MAVLink 1 autopilot on a serial link is
+            # dropped by the MAVLink 2 framer before it is seen), and keep listening.
+            st[ST_NO_AP_SAID] = 1
+            oi[OI_EVENT] = EV_NO_AP
         oi[OI_STATE] = st[ST_STATE]
         return st[ST_STATE]
 

@@ -41,7 +41,6 @@ from protocol.signing import COMPANION_LINK_ID, SigningConfig
 
 from . import control as C
 from . import flight as FL
-from .companion import OWN_COMP, TARGETED_IDS, VEHICLE_IDS, Companion
 from .comms import (
     RX_BAD,
     RX_COUNTS,
@@ -54,6 +53,7 @@ from .comms import (
     rx_datagram,
     want_table,
 )
+from .companion import OWN_COMP, TARGETED_IDS, VEHICLE_IDS, Companion
 from .geometry import cell_capacity
 from .neighbours import (
     FD_BOOT,

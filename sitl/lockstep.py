@@ -76,7 +76,7 @@ class Simulation(World):
     def __init__(self, sc: Scenario, opt: RunOptions | None = None) -> None:
         opt = opt or RunOptions()
         super().__init__(sc, opt)
-        n, fm, params = self.n, self.mission, self.params
+        n, fm = self.n, self.mission
         # Robots with a simulated autopilot talk to it in bytes on their vehicle link: what the
         # node sends collects in veh_out[i] (to the autopilot), what the autopilot sends in ap_out[i].
         self.veh_out: list[list[bytes]] = [[] for _ in range(n)]

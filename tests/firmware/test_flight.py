@@ -464,3 +464,19 @@ def test_the_flight_step_has_no_float64():
     full_run("px4")
     assert F.flight_step.signatures
     assert float64_leaks(F.flight_step) == []
+
+
+def test_no_autopilot_at_all_is_said_once_and_it_keeps_listening():
+    # Given nothing on the vehicle link (e.g. a MAVLink 1 autopilot behind a MAVLink 2 serial framer)
+    ap = Script("px4")
+    ap.silent = True
+    bench = Bench(ap)
+    bench.step(1000)
+    # Then one EV_NO_AP after COV_AP_LOSS_MS, still DISCOVER, nothing sent
+    assert [e for _, e, _ in bench.events] == [F.EV_BOOT, F.EV_NO_AP]
+    assert 3_000_000 < bench.events[-1][0] <= 3_000_000 + 2 * DT
+    assert bench.state == F.FS_DISCOVER and bench.ap.cmds == [] and bench.ap.setpoints == []
+    # When the autopilot appears, Then it is found as usual
+    ap.silent = False
+    bench.step(1)
+    assert bench.state == F.FS_STREAMS
