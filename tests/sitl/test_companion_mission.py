@@ -358,3 +358,38 @@ def test_a_ground_station_arms_and_switches_one_autopilot_through_the_swarm_radi
     assert (3, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 255) in acks
     # ... and the companion stayed out of it (no start was given): READY, nothing commanded
     assert states(sim.nodes[2])[-1] == "READY"
+
+
+def reported_mode(comp) -> str:
+    """The mode the autopilot's last HEARTBEAT reported to the companion."""
+    cm = int(comp.fi[FL.FI_CUSTOM_MODE])
+    if comp.st[FL.ST_KIND] == FL.AP_PX4:
+        return "OFFBOARD" if (cm >> 16) & 0xFF == FL.PX4_MAIN_OFFBOARD else f"px4:{cm:#x}"
+    return "GUIDED" if cm == FL.APM_GUIDED else f"apm:{cm}"
+
+
+def test_no_setpoint_reaches_either_autopilot_before_it_reports_the_mode_asked_for(tmp_path):
+    # Given a PX4 and an ArduPilot robot flown from the ground to landing, every frame the
+    # autopilots receive logged with the mode each reported (its last HEARTBEAT) and the
+    # companion's flight state at that moment
+    sim = Simulation(small(tmp_path, autopilots=("px4", "ardupilot", "px4"), duration=20.0,
+                           extra="COV_AUTO_START = 1\nCOV_COVER_S = 4"), RunOptions())  # fmt: skip
+    log: list[tuple[int, int, str]] = []  # (robot, flight state, autopilot mode) per setpoint
+    for i, ap in enumerate(sim.aps):
+        receive = ap.receive
+
+        def spy(t, data, i=i, ap=ap, receive=receive):
+            if _has_msg(data, mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED):
+                comp = sim.nodes[i].comp
+                log.append((i, comp.state, reported_mode(comp)))
+            receive(t, data)
+
+        ap.receive = spy
+    sim.run()
+    # Then every setpoint came while the autopilot reported OFFBOARD / GUIDED to the companion,
+    # or in PX4's pre-offboard stream
+    assert {i for i, _, _ in log} == {0, 1, 2}
+    bad = [(i, FL.STATE_NAMES[s], m) for i, s, m in log if m not in ("OFFBOARD", "GUIDED") and s != FL.FS_PRE_OFFBOARD]
+    assert bad == []
+    assert any(s == FL.FS_PRE_OFFBOARD and m != "OFFBOARD" for i, s, m in log if i == 0)
+    assert all(states(n)[-1] == "LANDED" for n in sim.nodes)
