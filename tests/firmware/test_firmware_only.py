@@ -102,6 +102,7 @@ def test_the_check_sees_a_forbidden_import(tmp_path):
     assert numba and pymavlink
 
 
+@pytest.mark.realtime  # finds free loopback ports
 def test_firmware_param_is_checked_like_run_and_prepare_reports_the_start_up_time():
     base = [sys.executable, "-m", "sitl.cli", "firmware", "--sysid", "2", "--mission", "9r3i",
             "--vehicle", f"udpout:127.0.0.1:{_free_port()}", "--radio", f"udpout:127.0.0.1:{_free_port()}"]  # fmt: skip
