@@ -25,6 +25,7 @@ wall clock at the start; 0 gives the old tlogs counting from zero.
 from __future__ import annotations
 
 import csv
+import functools
 import pathlib
 import struct
 import time
@@ -63,6 +64,12 @@ def wall_epoch_us(t_us_now: int) -> int:
 
 COVERAGE_COLUMNS = ("t_s", "E_true", "E_reported", "robots_reporting")
 TRUTH_COLUMNS = ("t_s", "kind", "id", "x_m", "y_m")
+
+
+@functools.lru_cache(maxsize=8)
+def _rows_template(n: int, kind: str) -> str:
+    """truth.csv rows of ``n`` positions of ``kind``: ``\0`` for t_s, ``%.6f`` for x and y."""
+    return "".join(f"\0,{kind},{i + 1},%.6f,%.6f\n" for i in range(n))
 
 
 @dataclass
@@ -263,9 +270,11 @@ class GroundStation:
         if self._cov_w is not None:
             ts = f"{t_s:.3f}"
             self._cov_w.writerow((ts, f"{s.E_true:.9g}", f"{s.E_reported:.9g}", s.robots_reporting))
-            rows = [(ts, "robot", i + 1, f"{x:.6f}", f"{y:.6f}") for i, (x, y) in enumerate(robots)]
-            rows += [(ts, "intruder", i + 1, f"{x:.6f}", f"{y:.6f}") for i, (x, y) in enumerate(intruders)]
-            self._truth_w.writerows(rows)
+            # The rows csv.writer would write (nothing to quote), formatted in one call.
+            self._truth.write(_rows_template(len(robots), "robot").replace("\0", ts)
+                              % tuple(np.asarray(robots, dtype=float).ravel().tolist()))
+            self._truth.write(_rows_template(len(intruders), "intruder").replace("\0", ts)
+                              % tuple(np.asarray(intruders, dtype=float).ravel().tolist()))  # fmt: skip
         if self.sink is not None:
             ids = list(range(1, len(robots) + 1)) if robot_ids is None else list(robot_ids)
             self.sink.sample(self, self.tlog_time_us(round(t_s * 1e6)), s, robots, intruders, ids)

@@ -451,6 +451,32 @@ class RadioNetwork:
                     got.append(data)  # type: ignore[arg-type]
         return {a: out[a] for a in self._addrs if a in out}
 
+    def _joined_lists(self, events: list[tuple[int, object]]) -> list[tuple[int, bytes]]:
+        """due_joined for events without exclusion-shared entries: a list per receiver
+        (indexed by address; the ground station, -1, is the last)."""
+        recv: list[list[bytes] | None] = [None] * (self.n + 1)
+        for dst, data in events:
+            if dst == _MULTI:
+                frame = data.frame  # type: ignore[attr-defined]
+                for a in data.members:  # type: ignore[attr-defined]
+                    got = recv[a]
+                    if got is None:
+                        recv[a] = [frame]
+                    else:
+                        got.append(frame)
+            else:
+                got = recv[dst]
+                if got is None:
+                    recv[dst] = [data]  # type: ignore[list-item]
+                else:
+                    got.append(data)  # type: ignore[arg-type]
+        out = []
+        for a in self._addrs:
+            got = recv[a]
+            if got is not None:
+                out.append((a, got[0] if len(got) == 1 else b"".join(got)))
+        return out
+
     def due_joined(self, t_us: int) -> list[tuple[int, bytes]]:
         """The deliveries due at or before ``t_us``, each receiver's joined into one buffer in
         arrival order: (destination, bytes) by address. The same bytes as joining
@@ -458,6 +484,11 @@ class RadioNetwork:
         events = self._pop_due(t_us)
         if not events:
             return []
+        for dst, _ in events:
+            if dst == _SHARED:
+                break
+        else:  # nothing shared by exclusion: each receiver's frames, in order, joined
+            return self._joined_lists(events)
         frames: list[bytes] = []
         skips: list[frozenset[int]] = []
         personal: dict[int, list[tuple[int, bytes]]] = {}
@@ -479,8 +510,6 @@ class RadioNetwork:
                     personal[dst] = [(len(frames), data)]  # type: ignore[list-item]
                 else:
                     got.append((len(frames), data))  # type: ignore[arg-type]
-        if not frames:
-            return [(a, b"".join([d for _, d in personal[a]])) for a in self._addrs if a in personal]
         whole = b"".join(frames)
         offs = [0]
         acc = 0
