@@ -116,6 +116,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--duration", type=_finite_float, default=10.0,
                    help="simulated seconds of 9R3I (25R4I half of it, 100R2I a fifth, 250R4I a tenth)")  # fmt: skip
     b.add_argument("--figure", type=pathlib.Path, metavar="PNG", help="also draw the scaling figure to PNG")
+    b.add_argument("--markdown-from", type=pathlib.Path, metavar="JSON",
+                   help="measure nothing: print the scaling table of a saved --json result as Markdown")  # fmt: skip
+    b.add_argument("--into", type=pathlib.Path, metavar="MD",
+                   help="with --markdown-from: write the table into MD between its scaling-table markers")  # fmt: skip
     sub.add_parser("scenarios", help="list the built-in scenarios")
     pp = sub.add_parser("paper", help="rerun the paper's scenarios and write its figures and paper.md")
     pp.add_argument("--out", type=pathlib.Path, default=pathlib.Path("out/paper"), metavar="DIR")
@@ -164,6 +168,23 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
 def _cmd_bench(a: argparse.Namespace) -> int:
     from .bench import bench
 
+    if a.markdown_from is not None:
+        from .bench import replace_table, scaling_markdown
+
+        try:
+            table = scaling_markdown(json.loads(a.markdown_from.read_text(encoding="utf-8")))
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise ScenarioError(f"{a.markdown_from}: not a swarmcov bench --json result ({e})") from None
+        if a.into is None:
+            print(table)
+            return 0
+        try:
+            a.into.write_text(replace_table(a.into.read_text(encoding="utf-8"), table), encoding="utf-8")
+        except (OSError, ValueError) as e:
+            raise ScenarioError(f"{a.into}: {e}") from None
+        return 0
+    if a.into is not None:
+        raise ScenarioError("--into needs --markdown-from")
     if not a.duration > 0:
         raise ScenarioError(f"--duration must be positive, got {a.duration:g}")
     res = bench(steps=a.steps, duration_s=a.duration)

@@ -128,8 +128,8 @@ class _Group:
     """One sender's receivers behind one radio serialiser (or none), sorted by how their
     links are served: shared (by fixed delay), personal in-range only, or per-link."""
 
-    __slots__ = ("border", "cand", "others", "radio", "ranged", "ranged_perfect", "shared", "sure",
-                 "targets")  # fmt: skip
+    __slots__ = ("border", "cand", "others", "radio", "ranged", "ranged_perfect", "rp_dst", "rp_r", "shared",
+                 "sure", "targets")  # fmt: skip
 
     def __init__(self, radio: RadioSerializer | None) -> None:
         self.radio = radio
@@ -144,6 +144,8 @@ class _Group:
         self.sure: tuple[int, ...] = ()
         self.border: list[tuple[int, float]] = []
         self.cand: list[tuple[int, LinkModel]] = []
+        self.rp_dst = np.zeros(0, dtype=np.int64)  # ranged_perfect as arrays, for the rebuild
+        self.rp_r = np.zeros(0)
 
 
 class RadioNetwork:
@@ -220,6 +222,9 @@ class RadioNetwork:
                         g.shared.extend((delay, frozenset(), (m,)) for m in members)
                     else:
                         g.shared.append((delay, skip, tuple(members)))
+            for g in groups.values():
+                g.rp_dst = np.array(list(g.ranged_perfect), dtype=np.int64)
+                g.rp_r = np.array(list(g.ranged_perfect.values()), dtype=float)
             self._groups[src] = list(groups.values())
         # Neighbour lists with a skin (Verlet lists): valid while no robot has moved more than
         # half the skin since they were built, so a pair's distance has changed by less than
@@ -255,11 +260,11 @@ class RadioNetwork:
         p = np.array(self._positions, dtype=float)
         skin = self._skin
         lo, hi = 1.0 - 1e-12, 1.0 + 1e-12  # margins far beyond float64 rounding of a distance
+        dist = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])  # N x N
         for src, g in self._ranged:
-            d = np.hypot(p[:, 0] - p[src, 0], p[:, 1] - p[src, 1])
+            d = dist[src]
             if g.ranged_perfect:
-                dst = np.fromiter(g.ranged_perfect, dtype=np.int64, count=len(g.ranged_perfect))
-                r = np.fromiter(g.ranged_perfect.values(), dtype=float, count=len(dst))
+                dst, r = g.rp_dst, g.rp_r
                 dd = d[dst]
                 sure = dd + skin < r * lo
                 near = ~sure & (dd - skin <= r * hi)  # False for NaN: heard by nobody

@@ -54,3 +54,30 @@ def test_a_scaling_row_and_its_figure(tmp_path):
     # and the figure is a PNG
     png = scaling_figure([row, dict(row, robots=100)], tmp_path / "scaling.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_documented_scaling_table_is_generated_from_the_committed_bench_result():
+    # Given the committed `swarmcov bench --json` result and the page that shows it
+    import json
+    import pathlib
+
+    from sitl.bench import TABLE_BEGIN, TABLE_END, replace_table, scaling_markdown
+
+    root = pathlib.Path(__file__).resolve().parents[2]
+    res = json.loads((root / "docs" / "bench.json").read_text())
+    page = (root / "docs" / "performance.md").read_text()
+    # Then the table on the page is exactly what the generator makes of it
+    assert TABLE_BEGIN in page and TABLE_END in page
+    assert replace_table(page, scaling_markdown(res)) == page
+    assert [r["robots"] for r in res["scaling"]] == [9, 25, 100, 250]
+    assert set(res["sitl_realtime_factor"]) >= {"9r3i", "25r4i", "100r2i", "250r4i"}
+
+
+def test_markdown_from_a_bad_file_is_one_line_and_exit_2(capsys, tmp_path):
+    from sitl.cli import main
+
+    bad = tmp_path / "b.json"
+    bad.write_text("{}")
+    assert main(["bench", "--markdown-from", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not a swarmcov bench --json result" in err[0]
