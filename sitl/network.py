@@ -183,6 +183,9 @@ class RadioNetwork:
         self.radios = radios or {}
         self.blocked = 0  # (frame, receiver) pairs stopped by a partition
         self.transmit_ns = 0  # wall time spent in transmit (the simulator's phase timers)
+        # due_joined expands shared frames into per-receiver lists up to this many (frame,
+        # receiver) pairs per call, and slices one joined buffer above it (same bytes).
+        self.expand_max = 512
         self._addrs = (*range(n), GCS)
         self._all = frozenset(self._addrs)
         ranges: list[float] = []
@@ -457,11 +460,21 @@ class RadioNetwork:
         return {a: out[a] for a in self._addrs if a in out}
 
     def _joined_lists(self, events: list[tuple[int, object]]) -> list[tuple[int, bytes]]:
-        """due_joined for events without exclusion-shared entries: a list per receiver
-        (indexed by address; the ground station, -1, is the last)."""
+        """due_joined by expansion: a list of frames per receiver (indexed by address; the
+        ground station, -1, is the last), joined."""
         recv: list[list[bytes] | None] = [None] * (self.n + 1)
+        addrs = self._addrs
         for dst, data in events:
-            if dst == _MULTI:
+            if dst == _SHARED:
+                frame, skip = data.frame, data.skip  # type: ignore[attr-defined]
+                for a in addrs:
+                    if a not in skip:
+                        got = recv[a]
+                        if got is None:
+                            recv[a] = [frame]
+                        else:
+                            got.append(frame)
+            elif dst == _MULTI:
                 frame = data.frame  # type: ignore[attr-defined]
                 for a in data.members:  # type: ignore[attr-defined]
                     got = recv[a]
@@ -489,10 +502,13 @@ class RadioNetwork:
         events = self._pop_due(t_us)
         if not events:
             return []
+        n_shared = 0
         for dst, _ in events:
             if dst == _SHARED:
-                break
-        else:  # nothing shared by exclusion: each receiver's frames, in order, joined
+                n_shared += 1
+        # Nothing shared by exclusion, or few enough frames that one list entry per (frame,
+        # receiver) is cheaper than slicing: each receiver's frames, in order, joined.
+        if n_shared * len(self._addrs) <= self.expand_max:
             return self._joined_lists(events)
         frames: list[bytes] = []
         skips: list[frozenset[int]] = []
@@ -539,6 +555,18 @@ class RadioNetwork:
                 continue
             if ex is not None and len(ex) == n_sh and pers is None:
                 continue  # hears none of the shared frames and nothing of its own
+            if pers is None:  # skipped shared frames only (typically its own: one run)
+                parts = []
+                cur = 0
+                for k in ex:  # type: ignore[union-attr]
+                    if k > cur:
+                        parts.append(whole[offs[cur] : offs[k]])
+                    cur = k + 1
+                if cur < n_sh:
+                    parts.append(whole[offs[cur] :])
+                if parts:
+                    out.append((a, parts[0] if len(parts) == 1 else b"".join(parts)))
+                continue
             # cut points: personal deliveries (before the shared frame at their index) and
             # skipped shared frames, in arrival order
             cuts: list[tuple[int, int, int, bytes | None]] = []

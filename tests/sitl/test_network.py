@@ -87,8 +87,9 @@ def _links(n, pick, seed):
     return a, b
 
 
+@pytest.mark.parametrize("expand_max", [0, 512], ids=["sliced", "expanded"])
 @pytest.mark.parametrize("mix", ["perfect", "fixed_delay", "mixed", "ranged", "ranged_walk", "radios_and_partition"])
-def test_every_receiver_gets_the_bytes_of_one_link_per_receiver(mix):
+def test_every_receiver_gets_the_bytes_of_one_link_per_receiver(mix, expand_max):
     # Given 12 robots moving at random and a link mix, in the network and in a reference
     # that pushes every (frame, receiver) pair through its own link
     n = 12
@@ -114,6 +115,7 @@ def test_every_receiver_gets_the_bytes_of_one_link_per_receiver(mix):
                     if d != s:
                         radios_a[(s, d)], radios_b[(s, d)] = ra, rb
     net = RadioNetwork(n, links_a, part, radios_a)
+    net.expand_max = expand_max  # 0: every tick through the sliced fan-out
     ref = _Reference(n, links_b, part, radios_b)
     frames = [bytes([0xFD, k % 40, *rng.integers(0, 256, 10 + k % 40).tolist()]) for k in range(64)]
     got_all: list = []
