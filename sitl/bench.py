@@ -128,6 +128,11 @@ def scaling_markdown(res: dict) -> str:
             f"| {sh['groundstation']:.0%} | {sh['world']:.0%} |"
         )
     lines.append("")
+    load = res.get("load_average")
+    if load:
+        lines.append(f"Measured at a load average of {load[0]:.1f} (1 min) on {res.get('cpus', '?')} CPUs; "
+                     "the machine is shared, so the numbers move with its load.")  # fmt: skip
+        lines.append("")
     lines.append(f"Sweep throughput (9R3I, {res['sweep_run_s']:g} s runs, {res['sweep_workers']} workers): "
                  f"{res['sweep_runs_per_min']:.0f} runs/min.")  # fmt: skip
     return "\n".join(lines)
@@ -166,6 +171,8 @@ def bench(steps: int = 5000, duration_s: float = 10.0) -> dict:
         ratio = {"rafc_scat_step": round(ctl["rafc"] / ctl["scat"], 3),
                  "rafc_scat_compiled": round(compiled["rafc"] / compiled["scat"], 3)}  # fmt: skip
     return {
+        "load_average": [round(v, 2) for v in os.getloadavg()],  # at the end of the measurement
+        "cpus": os.cpu_count(),
         "control_step_us": ctl,
         "compiled_step_ns": compiled,
         "ratios": ratio,
