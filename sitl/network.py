@@ -31,6 +31,7 @@ state), and :meth:`RadioNetwork.due` hands them over by address.
 
 from __future__ import annotations
 
+import functools
 import heapq
 import math
 import time
@@ -101,6 +102,21 @@ class _Multi:
         self.members = members
 
 
+@functools.lru_cache(maxsize=1024)
+def _config_kind(c: NetemConfig) -> tuple[int | None, float | None]:
+    """(the constant delay in µs of a config that delivers every frame once, unchanged, after
+    it (perfect: 0), or None; the range of a config that is perfect within it, or None).
+    Either kind draws no random number and holds no state. Cached: a swarm has few configs."""
+    if c.is_perfect:
+        return 0, None
+    if c.delay_ms and NetemConfig(delay_ms=c.delay_ms, limit_frames=c.limit_frames) == c:
+        return round(c.delay_ms * 1000.0), None  # what NetemLink's fixed-delay path adds
+    if c.range_m is not None and c.range_loss_exponent is None:
+        if NetemConfig(range_m=c.range_m, limit_frames=c.limit_frames) == c:
+            return None, c.range_m
+    return None, None
+
+
 def _fixed_delay_us(link: LinkModel) -> int | None:
     """The constant delay of a link that delivers every frame once, unchanged, after it
     (perfect: 0), drawing nothing and holding no state; None for any other link."""
@@ -108,20 +124,14 @@ def _fixed_delay_us(link: LinkModel) -> int | None:
         return 0
     if type(link) is not NetemLink:
         return None
-    c: NetemConfig = link.config
-    if c.delay_ms and NetemConfig(delay_ms=c.delay_ms, limit_frames=c.limit_frames) == c:
-        return round(c.delay_ms * 1000.0)  # what NetemLink's fixed-delay path adds
-    return 0 if c.is_perfect else None
+    return _config_kind(link.config)[0]
 
 
 def _range_only(link: LinkModel) -> float | None:
     """The range of a link that is perfect within it (no other stage), else None."""
     if type(link) is not NetemLink:
         return None
-    c: NetemConfig = link.config
-    if c.range_m is None or c.range_loss_exponent is not None:
-        return None
-    return c.range_m if NetemConfig(range_m=c.range_m, limit_frames=c.limit_frames) == c else None
+    return _config_kind(link.config)[1]
 
 
 class _Group:
@@ -600,7 +610,15 @@ def build_network(
     ``opt.link_factory``); every directed link draws from its own child of ``link_seed``.
     Also returns each link's configuration (empty with a factory)."""
     addrs = [*range(n), GCS]
-    link_seeds = link_seed.spawn(len(addrs) * len(addrs))
+    # Child k of link_seed, exactly as link_seed.spawn(len(addrs) ** 2)[k] would make it, built
+    # only for the links that draw (spawning 63,000 children for 250 robots takes seconds).
+    # Nothing else spawns from link_seed.
+    base = link_seed.n_children_spawned
+
+    def child(k: int) -> np.random.SeedSequence:
+        return np.random.SeedSequence(link_seed.entropy, spawn_key=(*link_seed.spawn_key, base + k),
+                                      pool_size=link_seed.pool_size)  # fmt: skip
+
     plan = sc.link_plan
     links: dict[tuple[int, int], LinkModel] = {}
     radios: dict[tuple[int, int], RadioSerializer] = {}
@@ -608,13 +626,16 @@ def build_network(
     stripped: dict[NetemConfig, NetemConfig] = {}
     link_configs: dict[tuple[int, int], NetemConfig] = {}
     perfect = PerfectLink()  # stateless: one instance serves every perfect link
+    # Links that draw nothing and hold no state (a fixed delay, a range and nothing else)
+    # are shared too, one instance per configuration: they have no stream to keep apart.
+    stateless: dict[NetemConfig, NetemLink] = {}
     for a_i, a in enumerate(addrs):
         for b_i, b in enumerate(addrs):
             if a == b:
                 continue
-            seed = link_seeds[a_i * len(addrs) + b_i]
+            k = a_i * len(addrs) + b_i
             if opt.link_factory is not None:
-                links[(a, b)] = opt.link_factory(a, b, np.random.default_rng(seed))
+                links[(a, b)] = opt.link_factory(a, b, np.random.default_rng(child(k)))
                 continue
             cfg = plan.config(sysid_of(a), sysid_of(b), opt.links)
             link_configs[(a, b)] = cfg
@@ -632,5 +653,13 @@ def build_network(
                 cfg = stripped[cfg]
             # A perfect link draws nothing: its generator is never built (a child seed is a
             # pure function of its position, so the other links' streams do not move).
-            links[(a, b)] = perfect if cfg.is_perfect else NetemLink(cfg, np.random.default_rng(seed))
+            if cfg.is_perfect:
+                links[(a, b)] = perfect
+            elif _config_kind(cfg) != (None, None):
+                link = stateless.get(cfg)
+                if link is None:
+                    link = stateless[cfg] = NetemLink(cfg, np.random.default_rng(child(k)))
+                links[(a, b)] = link
+            else:
+                links[(a, b)] = NetemLink(cfg, np.random.default_rng(child(k)))
     return RadioNetwork(n, links, plan.partitions, radios), link_configs
