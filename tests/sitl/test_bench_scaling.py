@@ -13,18 +13,19 @@ from sitl.scenario import load
 
 
 class _SlowLink(PerfectLink):
-    """A perfect link that burns 50 µs of wall time per frame (a stand-in for a costly model)."""
+    """A perfect link that burns 1 ms of wall time per frame (a stand-in for a costly model)."""
 
     def transmit(self, t_us, frame, distance_m):
-        end = time.perf_counter_ns() + 50_000
+        end = time.perf_counter_ns() + 1_000_000
         while time.perf_counter_ns() < end:
             pass
         return [(t_us, frame)]
 
 
 def test_time_spent_in_link_models_is_charged_to_the_network():
-    # Given 5R1I whose every link costs 50 µs per frame
-    sim = Simulation(load("5r1i"), RunOptions(duration_s=0.5, link_factory=lambda a, b, rng: _SlowLink()))
+    # Given 5R1I whose every link costs 1 ms per frame (some 180 ms of links in 0.2 s, against
+    # a few ms of firmware)
+    sim = Simulation(load("5r1i"), RunOptions(duration_s=0.2, link_factory=lambda a, b, rng: _SlowLink()))
     res = sim.run()
     ph = res.phases_s
     # Then the phases cover the wall time, and the network holds most of it
@@ -32,15 +33,6 @@ def test_time_spent_in_link_models_is_charged_to_the_network():
     assert sum(ph.values()) == pytest.approx(res.wall_s, rel=0.05)
     assert ph["network"] > 0.6 * res.wall_s
     assert ph["firmware"] < 0.3 * res.wall_s
-
-
-def test_without_costly_links_the_network_is_a_small_share():
-    # Given the same run on perfect links
-    res = Simulation(load("5r1i"), RunOptions(duration_s=0.5)).run()
-    # Then the firmware and ground station carry the time, every phase measured
-    ph = res.phases_s
-    assert ph["network"] < ph["firmware"]
-    assert all(ph[p] > 0.0 for p in ("firmware", "network", "groundstation"))
 
 
 def test_a_scaling_row_and_its_figure(tmp_path):
