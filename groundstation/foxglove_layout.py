@@ -31,17 +31,19 @@ def layout():
         title="swarm",
         config=fl.ThreeDeeConfig(
             follow_tf=FRAME_ID,
-            camera_state=fl.ThreeDeeCameraState(perspective=False, distance=9.0, phi=0.0,
-                                                theta_offset=0.0, target=(0.0, 0.0, 0.0)),  # fmt: skip
+            camera_state=fl.ThreeDeeCameraState(
+                perspective=False, distance=9.0, phi=0.0, theta_offset=0.0, target=(0.0, 0.0, 0.0)
+            ),
             topics={TOPIC_SCENE: fl.BaseRendererSceneUpdateTopicSettings(visible=True)},
         ),
     )
     error = fl.PlotPanel(
         title="coverage error E(t)",
         config=fl.PlotConfig(
-            paths=[fl.PlotSeries(value=f"{TOPIC_ERROR}.E_true", label="E_true", color="#1f77b4"),
-                   fl.PlotSeries(value=f"{TOPIC_ERROR}.E_reported", label="E_reported",
-                                 color="#ff7f0e")],  # fmt: skip
+            paths=[
+                fl.PlotSeries(value=f"{TOPIC_ERROR}.E_true", label="E_true", color="#1f77b4"),
+                fl.PlotSeries(value=f"{TOPIC_ERROR}.E_reported", label="E_reported", color="#ff7f0e"),
+            ],
             show_legend=True,
             x_axis_val="timestamp",
             y_axis_label="E",
@@ -49,28 +51,37 @@ def layout():
     )
     loss = fl.PlotPanel(
         title="link loss",
-        config=fl.PlotConfig(paths=[fl.PlotSeries(value=f"{TOPIC_LINK}.all.loss", label="loss (all senders)")],
-                             show_legend=True, x_axis_val="timestamp", min_y_value=0.0),  # fmt: skip
+        config=fl.PlotConfig(
+            paths=[fl.PlotSeries(value=f"{TOPIC_LINK}.all.loss", label="loss (all senders)")],
+            show_legend=True,
+            x_axis_val="timestamp",
+            min_y_value=0.0,
+        ),
     )
     state_topic = ROBOT_TOPICS[mavlink.MAVLINK_MSG_ID_COVERAGE_STATE]
-    flight = fl.StateTransitionsPanel(
-        title="flight states",
-        config=fl.StateTransitionsConfig(paths=[
-            fl.StateTransitionsSeries(value=f"{state_topic}{{sysid=={i}}}.flight_state_name", label=f"robot {i}")
-            for i in FLIGHT_ROBOTS]),
-    )  # fmt: skip
+    rows = [
+        fl.StateTransitionsSeries(value=f"{state_topic}{{sysid=={i}}}.flight_state_name", label=f"robot {i}")
+        for i in FLIGHT_ROBOTS
+    ]
+    flight = fl.StateTransitionsPanel(title="flight states", config=fl.StateTransitionsConfig(paths=rows))
     events = fl.LogPanel(config=fl.LogConfig(topic_to_render=TOPIC_EVENTS))
-    tabs = fl.TabContainer(tabs=[fl.TabItem(title="link loss", content=loss),
-                                 fl.TabItem(title="flight states", content=flight)])  # fmt: skip
-    right = fl.SplitContainer(direction="column", items=[
-        fl.SplitItem(proportion=3, content=error),
-        fl.SplitItem(proportion=3, content=tabs),
-        fl.SplitItem(proportion=2, content=events),
-    ])  # fmt: skip
-    return fl.Layout(content=fl.SplitContainer(direction="row", items=[
-        fl.SplitItem(proportion=3, content=scene),
-        fl.SplitItem(proportion=2, content=right),
-    ]))  # fmt: skip
+    tabs = fl.TabContainer(
+        tabs=[fl.TabItem(title="link loss", content=loss), fl.TabItem(title="flight states", content=flight)]
+    )
+    right = fl.SplitContainer(
+        direction="column",
+        items=[
+            fl.SplitItem(proportion=3, content=error),
+            fl.SplitItem(proportion=3, content=tabs),
+            fl.SplitItem(proportion=2, content=events),
+        ],
+    )
+    return fl.Layout(
+        content=fl.SplitContainer(
+            direction="row",
+            items=[fl.SplitItem(proportion=3, content=scene), fl.SplitItem(proportion=2, content=right)],
+        )
+    )
 
 
 def layout_json() -> str:

@@ -78,6 +78,6 @@ def start_live(context: Any, port: int = DEFAULT_PORT, host: str = "127.0.0.1") 
     try:
         server = foxglove.start_server(name="swarmcov", host=host, port=port, context=context,
                                        capabilities=[Capability.Time])  # fmt: skip
-    except Exception as e:  # the SDK raises a RuntimeError naming the OS error
+    except RuntimeError as e:  # the SDK's error names the OS error (e.g. address in use)
         raise LiveError(f"cannot serve Foxglove on {host}:{port}: {e}") from None
     return LiveServer(server)

@@ -131,7 +131,7 @@ class VizError(ValueError):
 def foxglove_missing() -> str | None:
     """None when the Foxglove SDK imports; else the one line that says how to get it."""
     try:
-        import foxglove  # noqa: F401
+        import foxglove
         import foxglove.messages  # noqa: F401
     except ImportError:
         return f"the Foxglove SDK is not installed: {INSTALL_HINT}"

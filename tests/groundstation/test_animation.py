@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import shutil
 
 import numpy as np
@@ -35,7 +36,7 @@ def test_frame_indices_keep_first_and_last_and_stay_within_the_cap():
         idx = frame_indices(n, 150)
         assert idx[0] == 0 and idx[-1] == n - 1
         assert len(idx) == min(n, 150) or (n > 150 and len(idx) <= 150)
-        assert all(b > a for a, b in zip(idx, idx[1:]))
+        assert all(b > a for a, b in itertools.pairwise(idx))
     assert frame_indices(0) == []
 
 
@@ -52,7 +53,7 @@ def test_gif_has_one_frame_per_sample_at_the_stated_size_and_rate(run_2s, tmp_pa
     assert im.info["duration"] == 1000 // animation.FPS and im.info["loop"] == 0
     frames = _frames(paths[0])
     # and the picture moves: every frame differs from the one before, the last from the first
-    for a, b in zip(frames, frames[1:]):
+    for a, b in itertools.pairwise(frames):
         assert ImageChops.difference(a, b).getbbox() is not None
     # robots are drawn in blue on the map (left) half
     arr = np.asarray(frames[-1]).astype(int)

@@ -57,9 +57,9 @@ class Client(threading.Thread):
     def run(self) -> None:
         try:
             asyncio.run(asyncio.wait_for(self._session(), self.deadline_s))
-        except asyncio.TimeoutError:
+        except TimeoutError:
             pass
-        except BaseException as e:  # reported by the test
+        except BaseException as e:  # noqa: BLE001 -- handed to the test, which asserts on it
             self.error = e
 
     async def _session(self) -> None:
@@ -211,7 +211,7 @@ def test_live_on_a_taken_port_is_one_line_and_status_2(tmp_path):
         port = s.getsockname()[1]
         r = subprocess.run([sys.executable, "-m", "sitl.cli", "run", "5r1i", "--duration", "0.2",
                             "--out", str(tmp_path), "--live", str(port), "--no-figures"],
-                           env=env(), capture_output=True, text=True, timeout=120)  # fmt: skip
+                           env=env(), capture_output=True, text=True, timeout=120, check=False)  # fmt: skip
     finally:
         s.close()
     lines = r.stderr.strip().splitlines()
