@@ -313,6 +313,13 @@ def test_9r3i_px4_flies_ground_to_landing_in_real_time_with_processes(tmp_path):
         seen = [name for _, name in f["transitions"]]
         assert "TAKEOFF" in seen and "COVER" in seen and f["final"] == "LANDED", (sysid, seen)
     assert (out / "flight.csv").exists()
+    # ...and covering drove E_true (true positions) below 1 % of its value when covering started
+    rows = [line.split(",") for line in (out / "coverage.csv").read_text().splitlines()[1:]]
+    t_s, E = np.array([float(r[0]) for r in rows]), np.array([float(r[1]) for r in rows])
+    t0 = min(t for f in s["flight"].values() for t, name in f["transitions"] if name == "COVER")
+    t1 = min(t for f in s["flight"].values() for t, name in f["transitions"] if name == "LANDING")
+    during = (t_s > t0) & (t_s < t1)
+    assert E[during][-1] < 0.01 * float(np.interp(t0, t_s, E)), (t0, t1, E[during][-1])
 
 
 def test_a_ground_station_arms_and_switches_one_autopilot_through_the_swarm_radio(tmp_path):
