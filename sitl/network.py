@@ -138,13 +138,14 @@ class _Group:
     """One sender's receivers behind one radio serialiser (or none), sorted by how their
     links are served: shared (by fixed delay), personal in-range only, or per-link."""
 
-    __slots__ = ("border", "cand", "others", "radio", "ranged", "ranged_perfect", "rp_dst", "rp_r", "shared",
-                 "sure", "targets")  # fmt: skip
+    __slots__ = ("border", "cand", "others", "radio", "ranged", "ranged_perfect", "rp_dst", "rp_r",
+                 "shared", "sure", "targets")  # fmt: skip
 
     def __init__(self, radio: RadioSerializer | None) -> None:
         self.radio = radio
         self.targets: list[tuple[int, LinkModel, int, bool]] = []  # every receiver, in order
-        self.shared: list[tuple[int, frozenset[int], tuple[int, ...]]] = []  # (delay, skip, members)
+        # (delay, skip, members) of each shared delivery
+        self.shared: list[tuple[int, frozenset[int], tuple[int, ...]]] = []
         self.ranged_perfect: dict[int, float] = {}  # robot receiver -> range (perfect within)
         self.ranged: dict[int, LinkModel] = {}  # robot receiver -> ranged link with other stages
         self.others: list[tuple[int, LinkModel]] = []  # everything else, called per frame
@@ -188,8 +189,9 @@ class RadioNetwork:
         self._count = 0
         self.partitions = partitions if partitions is not None and partitions.windows else None
         # Partition windows in integer µs, as PartitionSchedule.blocked times them.
+        windows = self.partitions.windows if self.partitions else ()
         self._windows = tuple((round(w.start_s * 1_000_000), round(w.end_s * 1_000_000))
-                              for w in (self.partitions.windows if self.partitions else ()))  # fmt: skip
+                              for w in windows)  # fmt: skip
         self.radios = radios or {}
         self.blocked = 0  # (frame, receiver) pairs stopped by a partition
         self.transmit_ns = 0  # wall time spent in transmit (the simulator's phase timers)
@@ -243,7 +245,8 @@ class RadioNetwork:
         # half the skin since they were built, so a pair's distance has changed by less than
         # the skin. Pairs farther than range + skin are out, nearer than range - skin surely
         # in; only the pairs between are measured per frame.
-        self._ranged = [(src, g) for src in range(n) for g in self._groups[src] if g.ranged_perfect or g.ranged]
+        self._ranged = [(src, g) for src in range(n) for g in self._groups[src]
+                        if g.ranged_perfect or g.ranged]  # fmt: skip
         self._skin = min(0.5, min(ranges) / 4.0) if ranges else 0.0
         self._ref: np.ndarray | None = None  # positions the lists were built at (None: rebuild)
         self._xy: list[list[float]] | None = None
@@ -284,7 +287,8 @@ class RadioNetwork:
                 g.sure = tuple(dst[sure].tolist())
                 g.border = list(zip(dst[near].tolist(), r[near].tolist(), strict=True))
             if g.ranged:
-                g.cand = [(j, link) for j, link in g.ranged.items() if d[j] - skin <= link.config.range_m * hi]
+                g.cand = [(j, link) for j, link in g.ranged.items()
+                          if d[j] - skin <= link.config.range_m * hi]  # fmt: skip
         self._ref = p
         self.rebuilds += 1
 
@@ -379,7 +383,9 @@ class RadioNetwork:
                 self._count += 1
                 heapq.heappush(heap, (t_del, self._count, dst, out))
 
-    def _transmit_partitioned(self, src: int, frame: bytes, t: int, part: PartitionSchedule) -> None:
+    def _transmit_partitioned(
+        self, src: int, frame: bytes, t: int, part: PartitionSchedule
+    ) -> None:
         """A partition window is open: check every receiver on its own (the general path)."""
         heap = self._heap
         s_sys = sysid_of(src)
@@ -412,7 +418,7 @@ class RadioNetwork:
         return heap[0][0] if heap else None
 
     def _pop_due(self, t_us: int) -> list[tuple[int, object]]:
-        """The deliveries due at or before ``t_us`` as (destination, data), in (time, count) order."""
+        """The deliveries due at or before ``t_us``: (destination, data) in (time, count) order."""
         heap = self._heap
         inst = self._instant
         if not heap or heap[0][0] > t_us:  # only instant deliveries due: already in order
@@ -647,7 +653,8 @@ def build_network(
                 radios[(a, b)] = shared[key]
                 if cfg not in stripped:
                     stripped[cfg] = NetemConfig.from_mapping(
-                        {k: v for k, v in cfg.to_mapping().items() if k not in ("rate_bps", "limit_frames")},
+                        {k: v for k, v in cfg.to_mapping().items()
+                         if k not in ("rate_bps", "limit_frames")},  # fmt: skip
                         "link",
                     )
                 cfg = stripped[cfg]
