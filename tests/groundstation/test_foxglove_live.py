@@ -217,3 +217,37 @@ def test_live_on_a_taken_port_is_one_line_and_status_2(tmp_path):
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(lines) == 1 and lines[0].startswith("swarmcov: error:")
     assert str(port) in lines[0] and "Traceback" not in r.stderr
+
+
+@pytest.mark.realtime
+def test_a_lockstep_run_streams_live_paced_to_the_wall_clock(tmp_path):
+    # Given a lockstep run's channels opened as `swarmcov run --live 0` opens them (real-time pace)
+    import argparse
+
+    from sitl.lockstep import RunOptions as LockstepOptions
+    from sitl.lockstep import Simulation
+    from sitl.viz_cli import open_viz
+
+    sc = load("5r1i")
+    a = argparse.Namespace(no_mcap=False, live=0, live_pace=1.0)
+    ch = open_viz(sc.domain, tmp_path, a, lockstep=True)
+    sim = Simulation(sc, LockstepOptions(duration_s=1.0, out_dir=tmp_path))
+    sim.gcs.sink = ch
+    client = Client(ch.live.port, [TOPIC_SCENE, TOPIC_ERROR])
+    try:
+        client.start()
+        assert client.subscribed.wait(30), client.error
+        # When the run goes (it computes 1 s in well under 1 s of wall clock unpaced)
+        t0 = time.monotonic()
+        res = sim.run()
+        wall = time.monotonic() - t0
+        n = len(res.t_s)
+        assert _wait(lambda: client.count(TOPIC_SCENE) >= n and client.count(TOPIC_ERROR) >= n, 30)
+    finally:
+        ch.close()
+        client.join(30)
+    # Then the client got every sample, and the run took at least its simulated second
+    assert client.error is None and n == 11
+    assert wall >= 1.0  # the last sample (t = 1 s) is held until 1 s after the first
+    assert ch.pacer.waited_s > 0.5
+    assert (tmp_path / "run.mcap").stat().st_size > 0
