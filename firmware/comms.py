@@ -20,6 +20,7 @@ import numpy as np
 from numba import njit
 
 from protocol import mavlink_swarmcov as mavlink
+from protocol.codec import COVERAGE_COMPID
 
 from . import control as C
 from .neighbours import NBR_INVALID, NC_EVICTED, NC_PRESUMED_DEAD, nbr_heard_position, nbr_slot
@@ -45,6 +46,7 @@ WANT_FLAGS = 4  # COVERAGE_STATE for its validity flags only (laws that need no 
 
 MAX_MSGID = 1 << 16  # every id of this dialect is below this
 _STX = 0xFD
+_COV_COMP = COVERAGE_COMPID
 _LIMIT = np.float32(1.0e5)
 _VLIMIT = np.float32(1.0e3)  # m/s: a reported velocity beyond this is not used
 _ZERO = np.float32(0.0)
@@ -132,7 +134,8 @@ def rx_datagram(buf, own_sysid, t_us, extra, want, slot, nbr_id, nbr_f, nbr_t, n
     ``z``: own position (the table keeps the nearest neighbours); ``fd``: the failure
     detector's configuration (firmware.neighbours.FD_*). Positions and centroids count only
     from component ``pos_comp``: the robots' own component, whose frames are in the mission
-    plane (191 for companions, 1 for ideal vehicles). An autopilot's LOCAL_POSITION_NED is in
+    plane (191 for companions, 1 for ideal vehicles); centroids from the robots' coverage
+    component (protocol.codec.COVERAGE_COMPID), which sends the dialect's messages. An autopilot's LOCAL_POSITION_NED is in
     its own EKF frame and never enters the table, whoever forwards it."""
     n = len(buf)
     n_pend = 0
@@ -193,7 +196,9 @@ def rx_datagram(buf, own_sysid, t_us, extra, want, slot, nbr_id, nbr_f, nbr_t, n
             counts[RX_REJECTED] += 1
             i += flen
             continue
-        if buf[i + 6] != pos_comp:  # not a robot's mission-plane frame (e.g. an autopilot's)
+        # not a robot's mission-plane frame (e.g. an autopilot's): positions come from the
+        # robots' own component, centroids (COVERAGE_STATE) from their coverage component
+        if buf[i + 6] != (pos_comp if act == WANT_POSITION else _COV_COMP):
             counts[RX_SKIPPED] += 1
             i += flen
             continue

@@ -35,7 +35,7 @@ from importlib import metadata
 import numpy as np
 
 from protocol import mavlink_swarmcov as mavlink
-from protocol.codec import Encoder, FrameReader, endpoint, wire_index
+from protocol.codec import COVERAGE_COMPID, Encoder, FrameReader, endpoint, wire_index
 from protocol.frames import plane_to_geodetic
 from protocol.signing import COMPANION_LINK_ID, SigningConfig
 
@@ -349,7 +349,8 @@ class FirmwareNode:
         # Field order of these three is the wire order (checked by the encoder test).
         self._tx_lpn = Encoder(self.mav, mavlink.MAVLink_local_position_ned_message)
         self._tx_gpi = Encoder(self.mav, mavlink.MAVLink_global_position_int_message)
-        self._tx_cov = Encoder(self.mav, mavlink.MAVLink_coverage_state_message)
+        self.cmav = endpoint(sysid, COVERAGE_COMPID, radio_out)  # the dialect's messages: own sequence
+        self._tx_cov = Encoder(self.cmav, mavlink.MAVLink_coverage_state_message)
         # The PARAM (and, for a companion, routed) frames the comms task hands back.
         self.reader = FrameReader(wanted=_PARAM_IDS if self.comp is None else _PYTHON_IDS_C, datagram=True)
         # Vehicle link (companion computer <-> autopilot): positions and detections in,
@@ -365,9 +366,10 @@ class FirmwareNode:
         self.slips = 0  # set by a real-time loop: ticks started more than one period late
         self.overruns = 0  # ... and ticks whose tasks took longer than their budget
         self.signing = signing
-        self.signer = self.verifier = None
+        self.signer = self.csigner = self.verifier = None
         if signing is not None:
             self.signer = signing.attach(self.mav)
+            self.csigner = signing.attach(self.cmav)  # same link id, its own (sysid, compid) stream
             self.verifier = signing.verifier()
             self.reader = FrameReader(wanted=self._signed_ids(), skip_unwanted=True, verifier=self.verifier,
                                       datagram=True)
@@ -472,7 +474,7 @@ class FirmwareNode:
             div = interval_us // self.period_us
         if d.swarm and (div == 0 or div > default):
             hz = self.base_hz // default
-            return -1, f"{name}: neighbours need >= {hz} Hz ({d.param})"
+            return -1, f"{name}: min {hz} Hz, neighbours read it"  # fits STATUSTEXT
         return div, None
 
     def set_stream_div(self, msgid: int, div: int) -> None:
@@ -624,6 +626,7 @@ class FirmwareNode:
     def _radio_in_signed(self, t_us: int, data: bytes) -> None:
         """radio_in with signing: every frame verified in Python before it is used."""
         self.signer.at(t_us)  # PARAM answers sent from here carry this time
+        self.csigner.at(t_us)
         rd = self.reader
         own = self.sysid
         for fr in rd.feed(data, self.signing.timestamp(t_us)):
@@ -635,7 +638,7 @@ class FirmwareNode:
                 if fr.sysid != own and fr.compid == self.compid:  # a robot's, in the mission plane
                     self._heard_position(t_us, fr.sysid, f[_LPN_Y], f[_LPN_X], f[_LPN_VY], f[_LPN_VX])  # NED -> plane
             elif mid == _COV:
-                if fr.sysid != own and fr.compid == self.compid:
+                if fr.sysid != own and fr.compid == COVERAGE_COMPID:  # a robot's coverage component
                     self._heard_centroid(t_us, fr.sysid, f[_COV_CX], f[_COV_CY], f[_COV_FLAGS])
             elif self.comp is None or self.comp.route_from_radio(t_us, fr):
                 self._param_message(mid, f, fr.sysid, fr.compid, t_us)
@@ -928,6 +931,7 @@ class FirmwareNode:
         k = self.ticks
         if self.signer is not None:
             self.signer.at(t_us)
+            self.csigner.at(t_us)
             if self.vsigner is not None:
                 self.vsigner.at(t_us)
         for task in self._schedule[k % len(self._schedule)]:
@@ -1050,7 +1054,7 @@ class FirmwareNode:
     def _task_timing(self, t_us: int) -> None:
         """COVERAGE_TIMING: scheduler health and receive counters."""
         rx = self.rx_counts
-        self.mav.coverage_timing_send(
+        self.cmav.coverage_timing_send(
             self._boot_ms(t_us), self.ticks & 0xFFFFFFFF, self.slips & 0xFFFF, self.overruns & 0xFFFF,
             int(rx[RX_BAD]) & 0xFFFF, int(rx[RX_OK]) & 0xFFFF,
         )

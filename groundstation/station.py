@@ -35,7 +35,7 @@ from typing import Protocol
 import numpy as np
 
 from protocol import mavlink_swarmcov as mavlink
-from protocol.codec import GCS_SYSID, Frame, FrameReader, endpoint, wire_index
+from protocol.codec import COVERAGE_COMPID, GCS_SYSID, Frame, FrameReader, endpoint, wire_index
 from protocol.signing import Signer, SigningConfig, Verifier
 
 from .coverage import coverage_error
@@ -150,6 +150,14 @@ class Sink(Protocol):
                intruders: np.ndarray, robot_ids: list[int]) -> None: ...  # fmt: skip
 
     def close(self) -> None: ...
+
+
+def _summed(parts: list[SenderStats]) -> SenderStats:
+    """One sender's counts from the independent sequences of its components."""
+    if len(parts) == 1:
+        return parts[0]
+    return SenderStats(received=sum(p.received for p in parts), lost=sum(p.lost for p in parts),
+                       duplicates=sum(p.duplicates for p in parts), reordered=sum(p.reordered for p in parts))  # fmt: skip
 
 
 @dataclass
@@ -290,11 +298,22 @@ class GroundStation:
         None (not measurable) and stays out of the total."""
         out: dict[str, dict[str, float]] = {}
         rx = lost = 0
+        # A robot's coverage component (the dialect's messages, own sequence) counts with the
+        # component it belongs to: its companion, or its only other component.
+        merged: dict[tuple[int, int], list[SenderStats]] = {}
+        for sysid, compid in sorted(self.stats, key=lambda k: (k[0], k[1] == COVERAGE_COMPID, k[1])):
+            if compid == COVERAGE_COMPID:
+                own = [k for k in merged if k[0] == sysid]
+                host = (sysid, _COMPANION) if (sysid, _COMPANION) in merged else (own[0] if own else None)
+                if host is not None:
+                    merged[host].append(self.stats[sysid, compid])
+                    continue
+            merged[sysid, compid] = [self.stats[sysid, compid]]
         comps: dict[int, int] = {}
-        for sysid, _ in self.stats:
+        for sysid, _ in merged:
             comps[sysid] = comps.get(sysid, 0) + 1
-        for key in sorted(self.stats):
-            st = self.stats[key]
+        for key in sorted(merged):
+            st = _summed(merged[key])
             sysid, compid = key
             name = str(sysid) if comps[sysid] == 1 else f"{sysid}:{compid}"  # "3", or "3:191" and "3:1"
             if compid != _COMPANION and (sysid, _COMPANION) in self.stats:

@@ -33,6 +33,11 @@ SIGNATURE_LEN = 13
 IFLAG_SIGNED = 0x01
 MAX_PAYLOAD = 255
 GCS_SYSID = 255
+# A robot's dialect messages (COVERAGE_STATE, COVERAGE_TIMING) go out from this component of
+# its system, with their own sequence numbers: a ground station without the dialect skips
+# them as unknown ids and sees no gap in the standard messages' sequence (pymavlink, MAVProxy
+# and QGroundControl count loss per system and component, from the messages they know).
+COVERAGE_COMPID = 25  # MAV_COMP_ID_USER1: a component of a privately managed network
 
 _HEADER = struct.Struct("<BBBBBBBHB")
 _crc16 = mavlink.mcrf4xx  # fastcrc when installed (a declared dependency)

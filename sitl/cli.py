@@ -121,6 +121,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--into", type=pathlib.Path, metavar="MD",
                    help="with --markdown-from: write the table into MD between its scaling-table markers")  # fmt: skip
     sub.add_parser("scenarios", help="list the built-in scenarios")
+    dl = sub.add_parser("dialect", help="install the swarmcov MAVLink dialect into pymavlink (MAVProxy, mavlogdump)")
+    dl.add_argument("action", choices=("install", "uninstall", "path"),
+                    help="install: XML and modules into pymavlink's dialects; path: where they go")  # fmt: skip
+    dl.add_argument("--pymavlink", type=pathlib.Path, metavar="DIR",
+                    help="the pymavlink package directory (default: this Python's)")  # fmt: skip
     pp = sub.add_parser("paper", help="rerun the paper's scenarios and write its figures and paper.md")
     pp.add_argument("--out", type=pathlib.Path, default=pathlib.Path("out/paper"), metavar="DIR")
     pp.add_argument("--duration", type=_finite_float, default=10.0, help="simulated seconds per run")
@@ -231,8 +236,26 @@ def _cmd_scenarios(a: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_dialect(a: argparse.Namespace) -> int:
+    from protocol import dialect_install as d
+
+    if a.action == "path":
+        files = d.installed_files(a.pymavlink)
+    else:
+        try:
+            files = (d.install if a.action == "install" else d.uninstall)(a.pymavlink)
+        except d.DialectError as e:
+            raise ScenarioError(str(e)) from None
+    for f in files:
+        print(f)
+    if a.action == "install":
+        print("load it with --dialect swarmcov (MAVProxy, mavlogdump.py, mavloss.py) or MAVLINK_DIALECT=swarmcov",
+              file=sys.stderr)  # fmt: skip
+    return 0
+
+
 _COMMANDS = {"run": _cmd_run, "sweep": _cmd_sweep, "bench": _cmd_bench, "scenarios": _cmd_scenarios,
-             "paper": _cmd_paper, **_RT_COMMANDS}
+             "paper": _cmd_paper, "dialect": _cmd_dialect, **_RT_COMMANDS}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -144,7 +144,7 @@ def test_a_swarm_message_may_not_become_slower_than_its_parameter(msgid, interva
     before = run_1s(n, gcs, sent)
     ack, msgs = set_interval(gcs, n, sent, msgid, interval_us)
     assert ack.result == common.MAV_RESULT_DENIED and ack.result_param2 == 2
-    assert "neighbours need" in of(msgs, "STATUSTEXT")[0].text
+    assert "min 20 Hz" in of(msgs, "STATUSTEXT")[0].text or "min 10 Hz" in of(msgs, "STATUSTEXT")[0].text
     assert run_1s(n, gcs, sent, 1_000_000) == before
 
 

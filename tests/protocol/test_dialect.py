@@ -24,8 +24,9 @@ def _shipped_ids() -> dict[int, set[str]]:
     modules, MAVLink 1 and 2) that define a message with it."""
     root = pathlib.Path(pymavlink.__file__).resolve().parent / "dialects"
     ids: dict[int, set[str]] = {}
-    xmls = sorted(root.rglob("*.xml"))
-    mods = sorted(p for p in root.rglob("*.py") if p.name != "__init__.py")
+    # (not swarmcov.xml/.py themselves, which `swarmcov dialect install` may have put there)
+    xmls = sorted(p for p in root.rglob("*.xml") if p.stem != "swarmcov")
+    mods = sorted(p for p in root.rglob("*.py") if p.name != "__init__.py" and p.stem != "swarmcov")
     for x in xmls:
         for m in ET.parse(x).getroot().iter("message"):
             ids.setdefault(int(m.get("id")), set()).add(str(x.relative_to(root)))
