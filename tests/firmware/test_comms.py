@@ -12,7 +12,7 @@ from firmware import comms
 from firmware.control import MODE_NAMES, NBR_CX, NBR_X, NBR_Y, NBRT_POS
 from firmware.node import FirmwareNode, Mission
 from protocol import mavlink_swarmcov as mavlink
-from protocol.codec import FrameReader, endpoint, wire_index
+from protocol.codec import COVERAGE_COMPID, FrameReader, endpoint, wire_index
 
 SQUARE = np.array([[-2.5, -2.5], [2.5, -2.5], [2.5, 2.5], [-2.5, 2.5]])
 LPN = mavlink.MAVLink_local_position_ned_message
@@ -34,13 +34,14 @@ def test_crc_matches_pymavlink():
 def _stream(rng, n_frames: int, damage: bool) -> tuple[bytes, list[bytes]]:
     frames: list[bytes] = []
     mavs = {s: endpoint(s, 1, frames.append) for s in range(2, 12)}
+    cmavs = {s: endpoint(s, COVERAGE_COMPID, frames.append) for s in range(2, 12)}  # the dialect's component
     for _ in range(n_frames):
         s = int(rng.integers(2, 12))
         k = int(rng.integers(0, 3))
         if k == 0:
             mavs[s].local_position_ned_send(1, *rng.normal(0, 2, 2).tolist(), 0.0, 0.1, 0.0, 0.0)
         elif k == 1:
-            mavs[s].coverage_state_send(1, 0.0, 0.0, *rng.normal(0, 2, 2).tolist(), 3.0, 0.1, 0, 0, 0, 0, 0, 0, 1, 0, 1)
+            cmavs[s].coverage_state_send(1, 0.0, 0.0, *rng.normal(0, 2, 2).tolist(), 3.0, 0.1, 0, 0, 0, 0, 0, 0, 1, 0, 1)
         else:
             mavs[s].heartbeat_send(10, 8, 0, 0, 4)
     out = []

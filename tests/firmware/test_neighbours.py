@@ -9,7 +9,7 @@ from firmware import control as C
 from firmware.neighbours import NBR_DEAD, NBR_INVALID, NBR_LATE
 from firmware.node import FirmwareNode, Mission
 from protocol import mavlink_swarmcov as mavlink
-from protocol.codec import endpoint
+from protocol.codec import COVERAGE_COMPID, endpoint
 
 SQUARE = np.array([[-5.0, -5.0], [5.0, -5.0], [5.0, 5.0], [-5.0, 5.0]])
 
@@ -137,8 +137,8 @@ def test_a_neighbour_that_reports_no_position_is_ignored_until_it_sends_one():
     s = n._slot[2]
     # When its COVERAGE_STATE says it has no position
     out: list[bytes] = []
-    endpoint(2, 1, out.append).coverage_state_send(1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0,
-                                                    mavlink.COVERAGE_STATE_FLAGS_NO_POSITION)  # fmt: skip
+    endpoint(2, COVERAGE_COMPID, out.append).coverage_state_send(1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0,
+                                                                  mavlink.COVERAGE_STATE_FLAGS_NO_POSITION)  # fmt: skip
     n.radio_in(10_000, out[0])
     n._task_control(20_000)
     # Then the law does not use it; its next position makes it valid again
