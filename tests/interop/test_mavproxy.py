@@ -35,6 +35,8 @@ MAVPROXY = shutil.which("mavproxy.py", path=str(pathlib.Path(sys.executable).par
 if MAVPROXY is None:
     pytest.skip("needs MAVProxy (pip install mavproxy, in the test extra)", allow_module_level=True)
 
+pytestmark = pytest.mark.realtime  # a live swarm on loopback sockets, on the wall clock
+
 OFFSET = port_offset(23000)  # ground station on UDP 37550 (+ SWARMCOV_TEST_PORT_SHIFT)
 DURATION_S = 25.0  # the swarm's run; the tests need about 15 s of it
 N = 5
