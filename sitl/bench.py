@@ -63,7 +63,7 @@ def scaling_row(scenario: str, duration_s: float, controller: str = "lloyd") -> 
         "scenario": scenario,
         "robots": sim.n,
         "sim_s": round(res.duration_s, 3),
-        "wall_s": round(res.wall_s, 4),
+        "wall_s": round(res.wall_s, 6),
         "realtime_factor": round(res.realtime_factor, 2),
         "robot_tick_us": round(res.wall_s / (ticks * sim.n) * 1e6, 3),
         "share": {p: round(res.phases_s[p] / total, 3) for p in PHASES},
