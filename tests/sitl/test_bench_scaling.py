@@ -25,6 +25,7 @@ class _SlowLink(PerfectLink):
 def test_time_spent_in_link_models_is_charged_to_the_network():
     # Given 5R1I whose every link costs 1 ms per frame (some 180 ms of links in 0.2 s, against
     # a few ms of firmware)
+    Simulation(load("5r1i"), RunOptions(duration_s=0.05)).run()  # kernels compiled and loaded first
     sim = Simulation(load("5r1i"), RunOptions(duration_s=0.2, link_factory=lambda a, b, rng: _SlowLink()))
     res = sim.run()
     ph = res.phases_s
