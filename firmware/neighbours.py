@@ -22,9 +22,9 @@ NBR_FD_MEM_S. After NBR_FD_BOOT gaps, a neighbour silent for longer than
 
 is presumed dead (before that, NBR_TIMEOUT_MS). This is an accrual detector in
 the sense of Hayashibara et al. (2004): the suspicion level is silence / bound
-from the neighbour's own history, so a clean 20 Hz link is declared dead after
-a quarter of a second and a bursty one only after several times its longest
-recent burst. It does not fit a normal distribution to the gaps (the phi
+from the neighbour's own history, so a neighbour on a clean 20 Hz link is
+presumed dead after 0.3 s of silence and one on a bursty link only after six
+times its longest recent burst (at most NBR_TIMEOUT_MS). It does not fit a normal distribution to the gaps (the phi
 detector as Akka uses it): Gilbert-Elliott loss makes the gaps heavy-tailed, and
 a normal fit puts its phi = 8 point below bursts that happen every minute.
 A neighbour heard again is alive again at once.

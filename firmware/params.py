@@ -64,10 +64,10 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("COM_PARAM_ENC", INT, 0, 0, 2, "",
              "Integer parameter encoding: 0 auto (from the autopilot's heartbeat), 1 bytewise, 2 C-cast", True),
     # Failure detector of the neighbour table (firmware/neighbours.py, docs/survival.md).
-    ParamDef("NBR_FD_K", REAL, 4.0, 1.0, 100.0, "", "Dead after K x max(peak, mean) inter-arrival gap of silence"),
+    ParamDef("NBR_FD_K", REAL, 6.0, 1.0, 100.0, "", "Dead after K x max(peak, mean) inter-arrival gap of silence"),
     ParamDef("NBR_FD_MIN_MS", INT, 250, 10, 60000, "ms", "Lower bound of the failure detector's silence bound"),
     ParamDef("NBR_FD_MEM_S", REAL, 30.0, 0.1, 3600.0, "s", "Time constant over which the peak gap is forgotten"),
-    ParamDef("NBR_FD_BOOT", INT, 8, 1, 1000, "", "Gaps heard before a neighbour's history is trusted"),
+    ParamDef("NBR_FD_BOOT", INT, 40, 1, 1000, "", "Gaps heard before a neighbour's history is trusted"),
     ParamDef("NBR_EXTRAP_MS", INT, 500, 0, 10000, "ms", "Longest extrapolation of a late neighbour from its velocity"),
     # Flight manager (firmware/flight.py): the companion of a PX4 / ArduPilot autopilot.
     ParamDef("COV_VEHICLE", INT, 1, 0, 1, "",

@@ -119,8 +119,12 @@ def plot_error(
     E0: float | None,
     title: str,
     dpi: int = 100,
+    marks: Sequence[tuple[float, float | None, str]] = (),
 ) -> pathlib.Path:
     """E(t) on a log axis (Fig. 4), with the bound E(0)·e^(−kt) of eq. (19) dashed.
+
+    ``marks``: faults as (start s, end s or None, label): a dotted line at the start, a
+    shaded span to the end when it has one, the label at the top.
 
     ``series`` maps a label to (t, E). Non-finite and non-positive samples are skipped
     (a log axis cannot show them). Without ``E0`` the bound starts at the largest first
@@ -130,6 +134,12 @@ def plot_error(
     fig = _new_figure(6.4, 4.0, dpi)
     ax = fig.add_subplot(1, 1, 1)
     draw_error(ax, series, k, E0)
+    for t0, t1, label in marks:
+        ax.axvline(t0, color="0.3", ls=":", lw=1.0)
+        if t1 is not None and t1 > t0:
+            ax.axvspan(t0, t1, color="0.5", alpha=0.15, lw=0)
+        ax.annotate(label, (t0, 1.0), xycoords=("data", "axes fraction"), xytext=(2, -10),
+                    textcoords="offset points", fontsize=7, color="0.2")  # fmt: skip
     ax.set_title(title)
     fig.tight_layout()
     return _save(fig, path)

@@ -76,8 +76,25 @@ def _add_common_args(p: argparse.ArgumentParser) -> None:
                    help="firmware parameter override (repeatable)")  # fmt: skip
 
 
+def _fault(text: str):
+    from .faults import parse_spec
+
+    try:
+        return parse_spec(text)
+    except ScenarioError as e:
+        raise argparse.ArgumentTypeError(str(e).removeprefix("--fault: ")) from None
+
+
+def _fault_set(text: str):
+    """A sweep's --fault value: one run's faults, ';' between them, or none."""
+    return [] if text.strip() == "none" else [_fault(s) for s in text.split(";")]
+
+
 def _add_run_args(p: argparse.ArgumentParser) -> None:
     _add_common_args(p)
+    p.add_argument("--fault", type=_fault, action="append", default=[], metavar="SPEC",
+                   help="inject a fault (repeatable): death:SYSID@T, join:SYSID@T, gps|radio|detect|"
+                        "autopilot:SYSID@T+D, gcs@T+D (docs/survival.md)")  # fmt: skip
     p.add_argument("--controller", help="lloyd, scat or rafc (default: the scenario's)")
     p.add_argument("--seed", type=int, help="seed of every random stream")
     add_link_flags(p)
@@ -110,6 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
     add_link_flags(sw, many=True)
+    sw.add_argument("--fault", type=_fault_set, action="append", default=[], metavar="SPEC[;SPEC...]|none",
+                    help="a value of the fault axis (repeatable): one run's faults, or none")  # fmt: skip
     b = sub.add_parser("bench", help="measure control-step cost, SITL real-time factor and sweep throughput")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("--steps", type=int, default=5000, help="control steps per controller")
@@ -154,6 +173,8 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
     from .sweep import build_spec, run_sweep
 
     axes = {lf.column: getattr(a, lf.flag) for lf in LINK_FLAGS if getattr(a, lf.flag) is not None}
+    if a.fault:  # each --fault is one value of the fault axis
+        axes["fault"] = [";".join(f.spec() for f in fs) if fs else "none" for fs in a.fault]
     fixed = {"ge": list(a.ge)} if a.ge is not None else {}
     spec = build_spec(a.scenario, a.controller, axes, a.seeds, a.seed, a.duration, fixed,
                       a.noise, a.detect_noise, a.disturbance, dict(a.param))  # fmt: skip

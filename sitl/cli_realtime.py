@@ -283,6 +283,9 @@ def cmd_sitl(a: argparse.Namespace) -> int:
 
     out = a.out or pathlib.Path("out") / f"{sc.name}-{a.controller or sc.controller}-realtime"
     opt = options_from_args(a, out)
+    if opt.faults or sc.faults:
+        raise ScenarioError("faults in real time are not supported yet: use lockstep (swarmcov run --fault), "
+                            "or kill and restart `swarmcov gcs --resume` (docs/survival.md)")  # fmt: skip
     opt.record_dir = None  # the real-time robots record themselves
     rt = RealtimeOptions(processes=a.processes, port_offset=a.port_offset, record_dir=a.record)
     out.mkdir(parents=True, exist_ok=True)

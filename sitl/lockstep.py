@@ -26,6 +26,7 @@ import numpy as np
 from firmware.node import FirmwareNode
 from firmware.record import RecordingNode
 
+from .faults import Fault
 from .network import GCS, RadioNetwork, RadioSerializer, build_network
 from .scenario import Scenario
 from .world import RunOptions, World
@@ -60,6 +61,7 @@ class RunResult:
     # E_true samples, files), "world" (the rest: noise, intruders, vehicles).
     phases_s: dict[str, float] = field(default_factory=dict)
     flight: dict | None = None  # the ground station's flight-state log (GroundStation.flight_summary)
+    faults: list[Fault] = field(default_factory=list)  # the faults applied (sitl/faults.py)
 
     @property
     def E0(self) -> float:
@@ -83,22 +85,70 @@ class Simulation(World):
         self.ap_out: list[list[bytes]] = [[] for _ in range(n)]
         self.aps = [self.make_autopilot(i, self.ap_out[i].append) for i in range(n)]
         vouts = [_discard if ap is None else self.veh_out[i].append for i, ap in enumerate(self.aps)]
+        self.faults = self._fault_plan(opt)
         if opt.record_dir is not None:
             opt.record_dir.mkdir(parents=True, exist_ok=True)
             meta = {"scenario": sc.name, "seed": self.seed}
             # The setpoint stream is recorded and replayed too; a signed recording holds the
             # signing parameters and a key fingerprint, never the key.
-            self.nodes = [RecordingNode(opt.record_dir / f"robot-{i + 1}.swcrec", i + 1, fm, self.net.sender(i),
+            self.nodes = [RecordingNode(opt.record_dir / f"robot-{i + 1}.swcrec", i + 1, fm, self._sender(i),
                                         self.node_params(i), boot_us=self.clock_offset_us[i], vehicle_out=vouts[i], meta=meta,
                                         signing=self.signing_for(i + 1))
                           for i in range(n)]  # fmt: skip
         else:
-            self.nodes = [FirmwareNode(i + 1, fm, self.net.sender(i), self.node_params(i),
+            self.nodes = [FirmwareNode(i + 1, fm, self._sender(i), self.node_params(i),
                                        boot_us=self.clock_offset_us[i],
                                        signing=self.signing_for(i + 1),
                                        vehicle_out=None if self.aps[i] is None else vouts[i])
                           for i in range(n)]  # fmt: skip
         assert self.nodes[0].period_us == self.period_us
+
+    def _sender(self, i: int) -> Callable[[bytes], None]:
+        """Robot i's radio transmitter; with faults, silent while it is dead or its radio is."""
+        send = self.net.sender(i)
+        fp = self.faults
+        if fp is None or not fp.touches_robot(i):
+            return send
+        net = self.net
+
+        def gated(frame: bytes) -> None:
+            t = net.now_us
+            if fp.alive(i, t) and fp.radio_ok(i, t):
+                send(frame)
+
+        return gated
+
+    def _faulted_tick(self, i: int, node: FirmwareNode, t_us: int, x: float, y: float, det: np.ndarray,
+                      local: Callable[[int, int], int] | None) -> np.ndarray:  # fmt: skip
+        """One base tick of an ideal-vehicle robot a fault touches: a dead (or not yet booted)
+        robot neither ticks nor moves; without GPS it gets no position, without its detector
+        no detections. Returns its velocity command."""
+        fp = self.faults
+        if not fp.alive(i, t_us):
+            if local is not None:  # its clock runs on: it boots at the tick due now, not all missed ticks
+                node.ticks = (local(i, t_us) - self.clock_offset_us[i]) // self.period_us + 1
+            return np.zeros(2)
+        gps, seen = fp.gps_ok(i, t_us), fp.detect_ok(i, t_us)
+        no_det = det[:0]
+        ticks = [t_us]
+        if local is not None:
+            ticks = []
+            while (node.ticks + len(ticks)) * self.period_us <= local(i, t_us) - self.clock_offset_us[i]:
+                ticks.append(self.clock_offset_us[i] + (node.ticks + len(ticks)) * self.period_us)
+        for t in ticks:
+            if gps:
+                node.set_position(t, x, y)
+            node.set_detections(t, det if seen else no_det)
+            node.tick(t)
+        return node.setpoint
+
+    def _apply_autopilot_faults(self, t_us: int) -> None:
+        """``autopilot`` and ``gps`` faults of robots with a simulated autopilot, as its own faults."""
+        fp = self.faults
+        for i, ap in enumerate(self.aps):
+            if ap is not None and fp.touches_robot(i):
+                ap.set_fault("silent", not fp.autopilot_ok(i, t_us))
+                ap.set_fault("gps", not fp.gps_ok(i, t_us))
 
     def run(self, progress: Callable[[float], None] | None = None) -> RunResult:
         n, nodes, net, gcs = self.n, self.nodes, self.net, self.gcs
@@ -120,6 +170,7 @@ class Simulation(World):
             return offs[i] + t + int(round(t * drifts[i] * 1e-6))
 
         aps_any = any(ap is not None for ap in self.aps)
+        fp = self.faults
         clock = time.perf_counter_ns
         ns_net = ns_gcs = ns_rx = ns_fw = 0  # phase timers (the network's transmit time counts itself)
         tx0 = net.transmit_ns
@@ -136,17 +187,18 @@ class Simulation(World):
             ns_net += c1 - c0
             for dst, data in due:
                 if dst == GCS:
-                    g0 = clock()
-                    gcs.receive(t_us, data)
-                    ns_rx -= g0 - clock()
-                else:
+                    if fp is None or fp.gcs_ok(t_us):
+                        g0 = clock()
+                        gcs.receive(t_us, data)
+                        ns_rx -= g0 - clock()
+                elif fp is None or fp.alive(dst, t_us):
                     nodes[dst].radio_in(local(dst, t_us) if clocks else t_us, data)
             c2 = clock()
             ns_fw += c2 - c1
             intr = self.intruders_at(t_s)
-            if k % self.sample_div == 0:
+            if k % self.sample_div == 0 and (fp is None or fp.gcs_ok(t_us)):
                 g0 = clock()
-                s = gcs.sample(t_s, z, intr)
+                s = gcs.sample(t_s, z if fp is None else z[fp.alive_mask(t_us)], intr)  # E over live robots
                 ns_gcs -= g0 - clock()
                 ts[k_sample], Et[k_sample], Er[k_sample] = t_s, s.E_true, s.E_reported
                 robot_xy[k_sample] = z
@@ -163,6 +215,8 @@ class Simulation(World):
                 det = (intr.astype(np.float32),) * n  # the sensors' float32, converted once
             if aps_any:
                 c0 = clock()
+                if fp is not None:
+                    self._apply_autopilot_faults(t_us)
                 z = self._step_autopilots(t_us, z, zm, det, local if clocks else None)
                 ns_fw += clock() - c0
                 net.positions = z
@@ -171,6 +225,9 @@ class Simulation(World):
             u = np.empty((n, 2))
             for i, node in enumerate(nodes):
                 x, y = zm[i]
+                if fp is not None and fp.touches_robot(i):
+                    u[i] = self._faulted_tick(i, node, t_us, x, y, det[i], local if clocks else None)
+                    continue
                 if not clocks:
                     node.set_position(t_us, x, y)
                     node.set_detections(t_us, det[i])
@@ -207,7 +264,7 @@ class Simulation(World):
             duration_s=n_ticks * self.dt, t_s=ts[:k_sample], E_true=Et[:k_sample], E_reported=Er[:k_sample],
             robot_xy=robot_xy[:k_sample], intruder_xy=intr_xy[:k_sample], wall_s=wall,
             link=gcs.link_summary(), nodes=nodes, signing=gcs.signing_summary(), phases_s=phases,
-            flight=gcs.flight_summary(),
+            flight=gcs.flight_summary(), faults=[] if fp is None else fp.faults,
         )  # fmt: skip
 
     def _step_autopilots(self, t_us: int, z: np.ndarray, zm: list, det, local: Callable[[int, int], int] | None

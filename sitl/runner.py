@@ -28,6 +28,7 @@ def options_from_args(a: argparse.Namespace, out_dir: pathlib.Path | None) -> Ru
         noise_m=a.noise, detect_noise_m=a.detect_noise, disturbance_mps=a.disturbance,
         params=dict(a.param), links=cli_overrides(a), signing=getattr(a, "signing_key", None),
         record_dir=getattr(a, "record", None), tlog_zero_time=getattr(a, "tlog_zero_time", False),
+        faults=list(getattr(a, "fault", None) or []),
     )  # fmt: skip
 
 
@@ -78,6 +79,7 @@ def summary_of(sc: Scenario, sim: Simulation, res: RunResult) -> dict[str, Any]:
         "link": res.link,
         "signing": res.signing,
         "flight": res.flight,  # per robot: flight-manager states (None: ideal vehicles)
+        "faults": [] if getattr(sim, "faults", None) is None else sim.faults.summary(res.t_s, res.E_true),
     }
 
 
@@ -105,7 +107,8 @@ def write_figures(out: pathlib.Path, sc: Scenario, res: RunResult, k: float | No
     paths = [fig_dir / "snapshots.png", fig_dir / "coverage_error.png", fig_dir / "link_loss.png"]
     figures.plot_snapshots(paths[0], sc.domain, res.t_s, res.robot_xy, res.intruder_xy, snaps, title)
     series = {"E_true": (res.t_s, res.E_true), "E_reported": (res.t_s, res.E_reported)}
-    figures.plot_error(paths[1], series, k, res.E0, f"{title}: coverage error")
+    marks = [(f.t_s, None if f.duration_s is None else f.end_s, f.spec()) for f in getattr(res, "faults", [])]
+    figures.plot_error(paths[1], series, k, res.E0, f"{title}: coverage error", marks=marks)
     per = {s: (v["received"], v["lost"]) for s, v in res.link.items() if s != "all" and v["lost"] is not None}
     figures.plot_link_stats(paths[2], per)
     if res.flight:

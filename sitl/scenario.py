@@ -18,6 +18,7 @@ import numpy as np
 from protocol.signing import SigningConfig, SigningError
 
 from .autopilot import APM_PARAMS, PX4_PARAMS
+from .faults import Fault, parse_table
 from .links import LinkPlan, parse_links
 from .trajectories import Circle, Density, ScenarioError, Static, Trajectory, Waypoints, check_convex_polygon
 
@@ -57,6 +58,7 @@ class Scenario:
     clock_drift_ppm: float = 0.0  # each robot's clock runs fast or slow by up to this (uniform, seeded)
     params: dict[str, float] = field(default_factory=dict)  # firmware parameter overrides
     links: dict[str, Any] = field(default_factory=dict)  # the [links] table, verbatim
+    faults: list[Fault] = field(default_factory=list)  # [[faults]] (sitl/faults.py)
     link_plan: LinkPlan = field(default_factory=LinkPlan)  # ... validated (sitl/links.py)
     signing: SigningConfig | None = None  # the [signing] table: every party signs and verifies
     source: str = ""
@@ -368,6 +370,12 @@ def parse(data: dict, source: str = "<scenario>") -> Scenario:
     sig = top.table("signing")
     if sig is not None:
         sc.signing = _signing(sig)
+    faults = top._get("faults", False)
+    if faults is not None:
+        sc.faults = parse_table(faults, f"{source}.faults")
+        for f in sc.faults:
+            if f.sysid is not None and f.sysid > len(robots):
+                raise ScenarioError(f"{source}.faults: {f.spec()}: no robot {f.sysid} ({len(robots)} robots)")
     links = top._get("links", False)
     if links is not None:
         sc.link_plan = parse_links(links, source, len(robots))

@@ -49,6 +49,10 @@ class SweepError(ValueError):
     """A sweep cannot start or resume; the message is one line for the user."""
 
 
+FAULT_AXIS = "fault"  # sweep.csv column of the --fault axis: one run's fault specs
+NO_FAULT = "none"
+
+
 def fmt_value(v: Any) -> str:
     """Canonical text of a grid value (the resume key compares these strings)."""
     if v is None:
@@ -57,6 +61,8 @@ def fmt_value(v: Any) -> str:
         return str(v).lower()
     if isinstance(v, int):
         return str(v)
+    if isinstance(v, str):  # the fault axis
+        return v
     f = float(v)
     return str(int(f)) if f.is_integer() and abs(f) < 1e15 else repr(f)
 
@@ -91,6 +97,8 @@ class SweepSpec:
     def axis_columns(self) -> list[str]:
         cols = list(_ALWAYS)
         cols += [lf.column for lf in LINK_FLAGS if lf.column in self.axes and lf.column not in _ALWAYS]
+        if FAULT_AXIS in self.axes:
+            cols.append(FAULT_AXIS)
         return cols
 
     @property
@@ -125,7 +133,8 @@ class SweepSpec:
     def link_settings(self, point: dict[str, Any]) -> dict[str, Any]:
         out = dict(self.fixed_links)
         for col in self.axes:
-            out[_FIELD_OF[col]] = point[col]
+            if col != FAULT_AXIS:
+                out[_FIELD_OF[col]] = point[col]
         return out
 
     def grid(self) -> list[dict[str, Any]]:
@@ -151,6 +160,7 @@ class SweepSpec:
             "columns": self.columns,
             "axis_columns": self.axis_columns,
             "links": self.link_settings(point),
+            "faults": point.get(FAULT_AXIS, NO_FAULT),
             "duration_s": self.duration_s,
             "noise_m": self.noise_m,
             "detect_noise_m": self.detect_noise_m,
@@ -179,6 +189,10 @@ def run_one(task: dict[str, Any]) -> dict[str, str]:
                      noise_m=task["noise_m"], detect_noise_m=task["detect_noise_m"],
                      disturbance_mps=task["disturbance_mps"], params=dict(task["params"]),
                      links=dict(task["links"]))  # fmt: skip
+    if task.get("faults", NO_FAULT) != NO_FAULT:
+        from .faults import parse_spec
+
+        opt.faults = [parse_spec(s) for s in task["faults"].split(";")]
     res = Simulation(sc, opt).run()
     m = metrics_of(res)
     m["frames_received"] = int(res.link["all"]["received"])
@@ -460,7 +474,7 @@ def plot_sweep(fig_dir: pathlib.Path, spec: SweepSpec, rows: Sequence[dict[str, 
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    axes = [c for c in spec.axis_columns if len(spec.axes.get(c, [])) >= 2]
+    axes = [c for c in spec.axis_columns if len(spec.axes.get(c, [])) >= 2 and c != FAULT_AXIS]
     paths = []
     fig_dir.mkdir(parents=True, exist_ok=True)
     for axis in axes:
@@ -553,7 +567,13 @@ def build_spec(
     fixed = dict(fixed_links or {})
     if "ge" in fixed and "loss" in axes:
         raise ScenarioError("--loss and --ge are exclusive (netem has one loss model)")
-    unknown = [c for c in axes if c not in _FIELD_OF]
+    if FAULT_AXIS in axes:  # fault specs, ';' between the faults of one run; "none": no fault
+        from .faults import FaultPlan, parse_spec
+
+        for v in axes[FAULT_AXIS]:
+            if v != NO_FAULT:
+                FaultPlan([parse_spec(s) for s in v.split(";")], len(sc.robots))
+    unknown = [c for c in axes if c not in _FIELD_OF and c != FAULT_AXIS]
     if unknown:
         raise ScenarioError(f"unknown sweep axis '{unknown[0]}'")
     prm = dict(params or {})

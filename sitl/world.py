@@ -29,6 +29,7 @@ from protocol.link import LinkModel
 from protocol.signing import AUTOPILOT_LINK_ID, GCS_LINK_ID, SigningConfig, SigningError
 
 from .autopilot import SimAutopilot
+from .faults import Fault, FaultPlan
 from .network import build_network
 from .trajectories import (
     Circle,
@@ -72,6 +73,8 @@ class RunOptions:
     record_dir: pathlib.Path | None = None
     # tlog timestamps from 0 instead of Unix-epoch µs (the CLI's --tlog-zero-time).
     tlog_zero_time: bool = False
+    # Faults (sitl/faults.py), over the scenario's [[faults]] (the CLI's --fault).
+    faults: list[Fault] = field(default_factory=list)
 
 
 def _controller_mode(name: str) -> int:
@@ -204,6 +207,19 @@ class World:
             tau_s=sc.tau_s, climb_mps=sc.climb_mps, descent_mps=sc.descent_mps,
             params=sc.autopilot_params.get(prof),
         )  # fmt: skip
+
+    def _fault_plan(self, opt: RunOptions) -> FaultPlan | None:
+        """The scenario's [[faults]] and the run's, or None (no fault: nothing is checked)."""
+        faults = [*self.sc.faults, *opt.faults]
+        if not faults:
+            return None
+        plan = FaultPlan(faults, self.n)
+        for f in faults:
+            if f.kind == "autopilot" and (f.sysid is None or self.autopilots[f.sysid - 1] == "ideal"):
+                raise ScenarioError(f"fault {f.spec()}: robot {f.sysid} has no simulated autopilot ([vehicle] autopilot)")
+            if f.kind in ("death", "join", "detect") and self.autopilots[f.sysid - 1] != "ideal":
+                raise ScenarioError(f"fault {f.spec()}: not supported for a robot with a simulated autopilot yet")
+        return plan
 
     def signing_for(self, link_id: int) -> SigningConfig | None:
         """The run's signing configuration for the party with ``link_id`` (None unsigned)."""

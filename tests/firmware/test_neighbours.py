@@ -72,9 +72,9 @@ def _heard_every(n: FirmwareNode, sysid: int, period_us: int, until_us: int, t0:
 
 
 def test_a_neighbour_silent_for_a_few_of_its_own_periods_is_presumed_dead_on_a_clean_link():
-    # Given a neighbour heard every 50 ms for 2 s
+    # Given a neighbour heard every 50 ms for 3 s
     n = _node()
-    t = _heard_every(n, 2, 50_000, 2_000_000)
+    t = _heard_every(n, 2, 50_000, 3_000_000)
     s = n._slot[2]
     # When it falls silent
     dead_at = None
@@ -82,8 +82,8 @@ def test_a_neighbour_silent_for_a_few_of_its_own_periods_is_presumed_dead_on_a_c
         n._task_control(t + k * 10_000)
         if n.nbr_t[s, C.NBRT_STATE] == NBR_DEAD and dead_at is None:
             dead_at = k * 10_000
-    # Then it is presumed dead after NBR_FD_MIN_MS (250 ms), not the 5 s NBR_TIMEOUT_MS
-    assert dead_at is not None and 200_000 <= dead_at <= 300_000
+    # Then it is presumed dead after NBR_FD_K x 50 ms (300 ms), not the 5 s NBR_TIMEOUT_MS
+    assert dead_at is not None and 250_000 <= dead_at <= 350_000
     assert n.rx_counts[comms.RX_PRESUMED_DEAD] == 1 and not n.use[s]
     # And heard again, it is alive at once
     n.radio_in(t + 3_000_000, _lpn(2, 1.0, 1.0))
@@ -92,12 +92,12 @@ def test_a_neighbour_silent_for_a_few_of_its_own_periods_is_presumed_dead_on_a_c
 
 
 def test_a_neighbour_with_long_bursts_of_silence_is_given_longer():
-    # Given a neighbour heard every 50 ms for 2 s, then silent for 1 s, five times over,
+    # Given a neighbour heard every 50 ms for 3 s, then silent for 1 s, five times over,
     # with the control step running throughout
     n = _node()
     t = 0
     for _ in range(5):
-        t = _heard_every(n, 2, 50_000, t + 2_000_000, t0=t)
+        t = _heard_every(n, 2, 50_000, t + 3_000_000, t0=t)
         for k in range(100):
             n._task_control(t + k * 10_000)
         t += 1_000_000

@@ -1,0 +1,154 @@
+"""Faults: specs, [[faults]] tables, what each does to a lockstep run, recover_s."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from firmware import comms
+from sitl.faults import Fault, FaultPlan, parse_spec, recover_s
+from sitl.lockstep import RunOptions, Simulation
+from sitl.scenario import load, loads, read_text
+from sitl.world import ScenarioError
+
+
+@pytest.mark.parametrize("text, fault", [
+    ("death:5@5", Fault("death", 5, 5.0)),
+    ("join:3@1.5", Fault("join", 3, 1.5)),
+    ("gps:2@4+3", Fault("gps", 2, 4.0, 3.0)),
+    ("radio:1@0+0.5", Fault("radio", 1, 0.0, 0.5)),
+    ("detect:9@2+1", Fault("detect", 9, 2.0, 1.0)),
+    ("autopilot:2@1+2", Fault("autopilot", 2, 1.0, 2.0)),
+    ("gcs@5+2", Fault("gcs", None, 5.0, 2.0)),
+])  # fmt: skip
+def test_specs_parse_and_print_back(text, fault):
+    assert parse_spec(text) == fault and parse_spec(fault.spec()) == fault
+
+
+@pytest.mark.parametrize("text", ["death", "death:5", "death:5@-1", "death:5@5+1", "gps:2@4", "gps:2@4+0",
+                                  "gcs:1@5+2", "gcs@5", "quake:1@2", "death:0@1", "death:251@1", "radio:x@1+1",
+                                  "death:1@nan", "gps:1@1+inf"])  # fmt: skip
+def test_bad_specs_are_refused(text):
+    with pytest.raises(ScenarioError):
+        parse_spec(text)
+
+
+def test_bad_specs_on_the_command_line_are_one_line_and_exit_2():
+    # Given a malformed spec, and a spec naming a robot the scenario does not have
+    for spec in ("gps:1@5", "death:12@1"):
+        p = subprocess.run([sys.executable, "-m", "sitl.cli", "run", "9r3i", "--duration", "0.1", "--no-figures",
+                            "--fault", spec], capture_output=True, text=True, timeout=120)  # fmt: skip
+        # Then one line on stderr, status 2, no traceback
+        assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr, spec
+
+
+def _with_faults(table: str) -> str:
+    text, _ = read_text("5r1i")
+    return text + "\n" + table
+
+
+def test_a_scenario_faults_table_is_read_and_checked():
+    sc = loads(_with_faults('[[faults]]\nkind = "death"\nsysid = 2\nt_s = 1.0\n'
+                            '[[faults]]\nkind = "gcs"\nt_s = 2.0\nduration_s = 0.5\n'))  # fmt: skip
+    assert sc.faults == [Fault("death", 2, 1.0), Fault("gcs", None, 2.0, 0.5)]
+    for bad in ('[[faults]]\nkind = "death"\nsysid = 9\nt_s = 1.0\n',  # 5r1i has 5 robots
+                '[[faults]]\nkind = "gps"\nsysid = 1\nt_s = 1.0\n',  # no duration
+                '[[faults]]\nkind = "death"\nsysid = 1\nt_s = 1.0\nwhen = 2\n'):  # fmt: skip
+        with pytest.raises(ScenarioError):
+            loads(_with_faults(bad))
+
+
+def test_plan_windows():
+    fp = FaultPlan([parse_spec("death:2@1"), parse_spec("join:3@2"), parse_spec("radio:1@1+1"),
+                    parse_spec("gcs@3+1")], 3)  # fmt: skip
+    assert fp.alive(1, 999_999) and not fp.alive(1, 1_000_000) and not fp.alive(1, 10**9)
+    assert not fp.alive(2, 1_999_999) and fp.alive(2, 2_000_000)
+    assert fp.radio_ok(0, 999_999) and not fp.radio_ok(0, 1_500_000) and fp.radio_ok(0, 2_000_000)
+    assert not fp.gcs_ok(3_500_000) and fp.gcs_ok(4_000_000)
+    assert fp.alive_mask(2_500_000).tolist() == [True, False, True]
+
+
+def test_recover_s_is_the_time_until_E_stays_within_the_band():
+    t = np.arange(0, 10.01, 0.1)
+    E = np.where(t < 5, 1.0, np.where(t < 6, 5.0, 1.0))  # a jump at 5 s that lasts 1 s
+    E[0] = 100.0  # E(0): the 1e-3 E(0) floor is 0.1, below 10 % of the final 1.0
+    assert recover_s(t, E, 5.0) == pytest.approx(1.0)
+    E2 = E.copy()
+    E2[-1] = 50.0  # still outside at the end: it never settles
+    assert recover_s(t, E2, 5.0) is None
+    assert recover_s(t, np.ones_like(t), 5.0) == 0.0
+
+
+def test_a_dead_robot_stops_moving_and_talking_and_its_neighbours_presume_it_dead():
+    # Given 5R1I with robot 2 dying at 2.5 s (after NBR_FD_BOOT = 40 of its gaps were heard)
+    sim = Simulation(load("5r1i"), RunOptions(duration_s=3.0, faults=[parse_spec("death:2@2.5")]))
+    res = sim.run()
+    # Then it does not move after 2.5 s, and within 0.5 s every other robot presumes it
+    # dead once and leaves it out of its cell (and presumes nobody else dead)
+    i1 = int(np.argmin(np.abs(res.t_s - 2.5)))
+    assert np.array_equal(res.robot_xy[i1 + 1, 1], res.robot_xy[-1, 1])
+    for nd in res.nodes:
+        if nd.sysid != 2:
+            assert nd.rx_counts[comms.RX_PRESUMED_DEAD] == 1, nd.sysid
+            assert not nd.use[nd._slot[2]]
+    assert res.faults == [Fault("death", 2, 2.5)]
+
+
+def test_a_robot_that_joins_late_is_silent_until_it_boots():
+    sim = Simulation(load("5r1i"), RunOptions(duration_s=2.0, faults=[parse_spec("join:3@1")]))
+    res = sim.run()
+    i1 = int(np.argmin(np.abs(res.t_s - 1.0)))
+    assert np.array_equal(res.robot_xy[0, 2], res.robot_xy[i1, 2])  # parked until it boots
+    assert not np.array_equal(res.robot_xy[i1, 2], res.robot_xy[-1, 2])  # then covers
+    assert res.nodes[2].ticks == pytest.approx(100, abs=1)  # 1 s of 100 Hz ticks
+
+
+def test_without_gps_a_robot_stops_and_broadcasts_no_position_and_its_neighbours_ignore_it():
+    sim = Simulation(load("5r1i"), RunOptions(duration_s=2.0, faults=[parse_spec("gps:4@0.5+3")]))
+    res = sim.run()
+    i = np.flatnonzero(res.t_s >= 1.0)
+    assert np.allclose(res.robot_xy[i[0], 3], res.robot_xy[-1, 3])  # commands zero without a position
+    for nd in res.nodes:
+        if nd.sysid != 4:
+            assert not nd.use[nd._slot[4]]  # COVERAGE_STATE said: no position
+
+
+def test_a_silent_radio_is_not_heard_while_the_robot_still_hears():
+    sim = Simulation(load("5r1i"), RunOptions(duration_s=1.5, faults=[parse_spec("radio:1@0.5+5")]))
+    res = sim.run()
+    assert res.link["1"]["received"] < res.link["2"]["received"] / 2
+    assert res.nodes[0].n_nbr == 4  # robot 1 hears everyone
+
+
+def test_a_ground_station_outage_stops_its_sampling_in_lockstep(tmp_path):
+    sim = Simulation(load("5r1i"), RunOptions(duration_s=2.0, faults=[parse_spec("gcs@0.5+1")]))
+    res = sim.run()
+    assert not np.any((res.t_s >= 0.5) & (res.t_s < 1.5)) and np.any(res.t_s >= 1.5)
+
+
+def test_run_writes_faults_with_recover_s_into_summary_json(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "sitl.cli", "run", "5r1i", "--duration", "3", "--fault", "death:2@1",
+                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    s = json.loads((tmp_path / "summary.json").read_text())
+    (f,) = s["faults"]
+    assert (f["kind"], f["sysid"], f["t_s"], f["duration_s"]) == ("death", 2, 1.0, None)
+    assert f["recover_s"] is None or 0.0 <= f["recover_s"] <= 2.0
+    assert (tmp_path / "figures" / "coverage_error.png").stat().st_size > 0
+
+
+def test_faults_are_a_sweep_axis(tmp_path):
+    # Given a sweep over no fault and one death
+    from sitl.sweep import build_spec, run_sweep
+
+    spec = build_spec("5r1i", ["lloyd"], {"fault": ["none", "death:2@0.5"]}, 1, duration_s=1.0)
+    res = run_sweep(spec, tmp_path, workers=1, progress=False, figures=False)
+    # Then each value is one row, and the death costs coverage
+    rows = {r["fault"]: float(r["E_mean_last_half"]) for r in res.rows}
+    assert set(rows) == {"none", "death:2@0.5"} and rows["death:2@0.5"] > rows["none"]
+    with pytest.raises(ScenarioError):
+        build_spec("5r1i", ["lloyd"], {"fault": ["death:9@1"]}, 1, duration_s=1.0)
