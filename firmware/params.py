@@ -68,7 +68,7 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("NBR_FD_MIN_MS", INT, 250, 10, 60000, "ms", "Lower bound of the failure detector's silence bound"),
     ParamDef("NBR_FD_MEM_S", REAL, 30.0, 0.1, 3600.0, "s", "Time constant over which the peak gap is forgotten"),
     ParamDef("NBR_FD_BOOT", INT, 40, 1, 1000, "", "Gaps heard before a neighbour's history is trusted"),
-    ParamDef("NBR_EXTRAP_MS", INT, 500, 0, 10000, "ms", "Longest extrapolation of a late neighbour from its velocity"),
+    ParamDef("NBR_EXTRAP_MS", INT, 200, 0, 10000, "ms", "Longest extrapolation of a late neighbour from its velocity"),
     # Flight manager (firmware/flight.py): the companion of a PX4 / ArduPilot autopilot.
     ParamDef("COV_VEHICLE", INT, 1, 0, 1, "",
              "Vehicle link: 1 companion of a MAVLink autopilot (component 191, flight manager); "

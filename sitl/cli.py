@@ -145,6 +145,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="install: XML and modules into pymavlink's dialects; path: where they go")  # fmt: skip
     dl.add_argument("--pymavlink", type=pathlib.Path, metavar="DIR",
                     help="the pymavlink package directory (default: this Python's)")  # fmt: skip
+    fz = sub.add_parser("fuzz", help="valid, mutated and random MAVLink at every input; invariants checked")
+    fz.add_argument("--frames", type=_positive_int, default=100_000, metavar="N", help="frames per target")
+    fz.add_argument("--seed", type=int, default=1, metavar="S")
+    fz.add_argument("--target", type=_names, metavar="NAME,...",
+                    help="radio, radio-signed, vehicle, vehicle-signed, gcs, params (default: all)")  # fmt: skip
+    fz.add_argument("--json", action="store_true", help="one JSON object per target")
     pp = sub.add_parser("paper", help="rerun the paper's scenarios and write its figures and paper.md")
     pp.add_argument("--out", type=pathlib.Path, default=pathlib.Path("out/paper"), metavar="DIR")
     pp.add_argument("--duration", type=_finite_float, default=10.0, help="simulated seconds per run")
@@ -189,6 +195,26 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
     print(f"{spec.scenario_name}: {len(res.rows)} runs in {a.out / 'sweep.csv'} "
           f"({res.ran} run now, {res.skipped} already there{rate})")  # fmt: skip
     return 0
+
+
+def _cmd_fuzz(a: argparse.Namespace) -> int:
+    from .fuzz import TARGETS, format_report, run_fuzz
+
+    targets = tuple(a.target or TARGETS)
+    bad = [t for t in targets if t not in TARGETS]
+    if bad:
+        raise ScenarioError(f"--target: unknown target '{bad[0]}' (one of: {', '.join(TARGETS)})")
+
+    def show(r) -> None:
+        print(json.dumps(r.as_dict()) if a.json else format_report(r), flush=True)
+
+    reports = run_fuzz(a.frames, a.seed, targets, progress=show)
+    failed = sum(r.exceptions + r.violations for r in reports)
+    if not a.json:
+        total = sum(r.frames for r in reports)
+        print(f"fuzz: {total} frames over {len(reports)} targets, seed {a.seed}: "
+              f"{sum(r.exceptions for r in reports)} exceptions, {sum(r.violations for r in reports)} violations")
+    return 1 if failed else 0
 
 
 def _cmd_bench(a: argparse.Namespace) -> int:
@@ -276,7 +302,7 @@ def _cmd_dialect(a: argparse.Namespace) -> int:
 
 
 _COMMANDS = {"run": _cmd_run, "sweep": _cmd_sweep, "bench": _cmd_bench, "scenarios": _cmd_scenarios,
-             "paper": _cmd_paper, "dialect": _cmd_dialect, **_RT_COMMANDS}
+             "fuzz": _cmd_fuzz, "paper": _cmd_paper, "dialect": _cmd_dialect, **_RT_COMMANDS}
 
 
 def main(argv: list[str] | None = None) -> int:

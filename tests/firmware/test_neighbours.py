@@ -117,13 +117,13 @@ def test_a_late_neighbour_is_extrapolated_from_its_velocity_for_a_bounded_time()
     t = _heard_every(n, 2, 50_000, 1_000_000)
     n.radio_in(t, _lpn(2, 1.0, 1.0, vx=1.0))
     s = n._slot[2]
-    # When it is late by 0.2 s, then by 2 s
-    n._task_control(t + 200_000)
-    x_02 = float(n.nbr_f[s, C.NBR_X])
+    # When it is late by 0.15 s, then by 2 s
+    n._task_control(t + 150_000)
+    x_015 = float(n.nbr_f[s, C.NBR_X])
     n._task_control(t + 2_000_000)
     x_2 = float(n.nbr_f[s, C.NBR_X])
-    # Then the law sees it advanced by its velocity, at most NBR_EXTRAP_MS (0.5 s) worth
-    assert abs(x_02 - 1.2) < 1e-5 and abs(x_2 - 1.5) < 1e-5
+    # Then the law sees it advanced by its velocity, at most NBR_EXTRAP_MS (0.2 s) worth
+    assert abs(x_015 - 1.15) < 1e-5 and abs(x_2 - 1.2) < 1e-5
     # And heard again, the heard position is used
     n.radio_in(t + 2_000_000, _lpn(2, 3.0, 1.0))
     n._task_control(t + 2_000_000)

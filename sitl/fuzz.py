@@ -1,0 +1,476 @@
+"""``swarmcov fuzz``: valid, mutated and random MAVLink at every input, invariants after every batch.
+
+Targets (each gets ``--frames`` frames, in datagrams of 1 to 8 frames):
+
+* ``radio``: a robot's radio (the compiled receive task): positions, centroids and
+  flags from real and hostile sysids (0, 255, absurd and non-finite values), PARAM
+  and command frames, other traffic;
+* ``radio-signed``: the same robot with MAVLink 2 signing: correctly signed frames,
+  unsigned ones, forged signatures, replays, and a forged frame with timestamp 1e12
+  before a legitimate stream goes on;
+* ``vehicle`` and ``vehicle-signed``: the vehicle link (own position, detections);
+* ``gcs``: the ground station (COVERAGE_STATE with any E_i, everything else);
+* ``params``: the PARAM and command service (PARAM_SET of every type, range,
+  target and name; PARAM_REQUEST_*; COMMAND_LONG / COMMAND_INT with random fields).
+
+Mutations: bit flips, truncation, random bytes after an STX, a lying length byte,
+concatenations, random garbage. After every batch the invariants of
+docs/survival.md are checked against an independent parse of the same bytes
+(:class:`protocol.codec.FrameReader`); a violation is recorded with its batch.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from firmware import control as C
+from firmware.node import FirmwareNode, Mission
+from firmware.params import INT, PARAMS, param_index
+from groundstation.station import GroundStation
+from groundstation.station import Mission as GcsMission
+from protocol import mavlink_swarmcov as mavlink
+from protocol.codec import FrameReader, endpoint, wire_index
+from protocol.signing import SigningConfig
+
+TARGETS = ("radio", "radio-signed", "vehicle", "vehicle-signed", "gcs", "params")
+BATCH = 1000  # frames between invariant checks
+OWN = 1  # the fuzzed robot's sysid
+REAL = range(2, 12)  # sysids of the real neighbours
+HOSTILE = (0, 255, 12, 77, 200, 254)  # ids that send garbage (0 and 255 are never robots)
+SQUARE = np.array([[-5.0, -5.0], [5.0, -5.0], [5.0, 5.0], [-5.0, 5.0]])
+KEY = b"\x5a" * 32
+WRONG_KEY = b"\xa5" * 32
+_LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+_PSET = mavlink.MAVLINK_MSG_ID_PARAM_SET
+_COV = mavlink.MAVLINK_MSG_ID_COVERAGE_STATE
+_LPN_X = wire_index(mavlink.MAVLink_local_position_ned_message, "x")
+_LPN_Y = wire_index(mavlink.MAVLink_local_position_ned_message, "y")
+_PS_SYS = wire_index(mavlink.MAVLink_param_set_message, "target_system")
+_PS_COMP = wire_index(mavlink.MAVLink_param_set_message, "target_component")
+_PS_ID = wire_index(mavlink.MAVLink_param_set_message, "param_id")
+_PS_TYPE = wire_index(mavlink.MAVLink_param_set_message, "param_type")
+_REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
+_INT32 = mavlink.MAV_PARAM_TYPE_INT32
+_WEIRD = (float("nan"), float("inf"), -float("inf"), 1e9, -1e9, 3.4e38, 1e5, -1e-45)
+_LIMIT = 1e5
+
+
+def _rss_mib() -> float:
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return math.nan
+
+
+@dataclass
+class Report:
+    target: str
+    frames: int = 0
+    datagrams: int = 0
+    exceptions: int = 0
+    violations: int = 0
+    first: list[str] = field(default_factory=list)  # the first few, with their batch
+    slowest_us: float = 0.0
+    rss_start_mib: float = math.nan
+    rss_end_mib: float = math.nan
+    wall_s: float = 0.0
+
+    def fail(self, batch: int, what: str) -> None:
+        self.violations += 1
+        if len(self.first) < 5:
+            self.first.append(f"batch {batch}: {what}")
+
+    def as_dict(self) -> dict[str, Any]:
+        return {k: (round(v, 3) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
+
+
+class _Frames:
+    """Frame makers for the fuzz: valid frames with random (often hostile) fields."""
+
+    def __init__(self, rng: np.random.Generator, signing: SigningConfig | None = None) -> None:
+        self.rng = rng
+        self.out: list[bytes] = []
+        self.mavs: dict[tuple[int, int, bytes | None], Any] = {}
+        self.signing = signing
+        self.t_us = 0
+
+    def mav(self, sysid: int, comp: int = 1, key: bytes | None = None):
+        m = self.mavs.get((sysid, comp, key))
+        if m is None:
+            m = endpoint(sysid, comp, self.out.append)
+            if key is not None:
+                m.signing.secret_key = key
+                m.signing.link_id = sysid & 0xFF
+                m.signing.timestamp = self.signing.timestamp(0) if self.signing else 1
+                m.signing.sign_outgoing = True
+            self.mavs[(sysid, comp, key)] = m
+        if key is not None and self.signing is not None:
+            m.signing.timestamp = max(m.signing.timestamp, self.signing.timestamp(self.t_us))
+        return m
+
+    def take(self) -> bytes:
+        b = self.out[-1]
+        self.out.clear()
+        return b
+
+    def num(self) -> float:
+        r = self.rng
+        return float(r.choice(_WEIRD)) if r.random() < 0.15 else float(r.uniform(-6.0, 6.0))
+
+    def lpn(self, sysid: int, key: bytes | None = None) -> bytes:
+        self.mav(sysid, 1, key).local_position_ned_send(int(self.rng.integers(0, 2**31)), self.num(), self.num(),
+                                                         0.0, self.num(), self.num(), 0.0)  # fmt: skip
+        return self.take()
+
+    def cov(self, sysid: int, key: bytes | None = None) -> bytes:
+        r = self.rng
+        flags = int(r.choice([1, 1, 1, 4, 0, int(r.integers(0, 256))]))
+        e = float(r.choice([0.1, -1.0, 3.4e38, float("nan"), float(r.uniform(0, 10))]))
+        self.mav(sysid, 1, key).coverage_state_send(1, self.num(), self.num(), self.num(), self.num(), 3.0, e,
+                                                     0.0, 0.0, 0.0, 0.0, 0, 1, 0, 4, flags)  # fmt: skip
+        return self.take()
+
+    def param_set(self, sysid: int, key: bytes | None = None) -> bytes:
+        r = self.rng
+        p = PARAMS[int(r.integers(0, len(PARAMS)))]
+        name = p.name.encode() if r.random() < 0.9 else bytes(r.integers(32, 127, int(r.integers(1, 17))).tolist())
+        target = OWN if r.random() < 0.8 else int(r.choice([0, 2, 255]))
+        comp = int(r.choice([1, 1, 1, 0, 190, 191]))
+        ptype = int(r.choice([_REAL32, _INT32, _REAL32, 1, 2, 8, 10, 11]))
+        lo, hi = p.lo, p.hi
+        v = float(r.choice([r.uniform(lo, hi), r.uniform(lo - 10, hi + 10), p.default, float("nan"), 1e30]))
+        if p.kind == INT and ptype == _INT32 and r.random() < 0.7 and math.isfinite(v) and abs(v) < 2**31:
+            v = float(np.frombuffer(np.int32(round(v)).tobytes(), np.float32)[0])  # bytewise
+        self.mav(sysid, 190, key).param_set_send(target, comp, name, v, ptype)
+        return self.take()
+
+    def other(self, sysid: int, key: bytes | None = None) -> bytes:
+        r = self.rng
+        m = self.mav(sysid, int(r.choice([1, 190])), key)
+        k = int(r.integers(0, 6))
+        if k == 0:
+            m.heartbeat_send(int(r.integers(0, 40)), int(r.integers(0, 20)), 0, 0, 4)
+        elif k == 1:
+            m.global_position_int_send(1, int(r.integers(-2**31, 2**31)), 0, 0, 0, 0, 0, 0, 0)
+        elif k == 2:
+            m.param_request_list_send(int(r.choice([0, OWN, 9])), int(r.choice([0, 1])))
+        elif k == 3:
+            m.param_request_read_send(OWN, 1, b"CTL_VMAX", int(r.integers(-3, len(PARAMS) + 3)))
+        elif k == 4:
+            m.command_long_send(int(r.choice([0, OWN, 7])), int(r.choice([0, 1])), int(r.integers(0, 65536)),
+                                0, *[self.num() for _ in range(7)])  # fmt: skip
+        else:
+            m.command_int_send(OWN, 1, 0, int(r.integers(0, 65536)), 0, 0, *[self.num() for _ in range(4)],
+                               int(r.integers(-2**31, 2**31)), int(r.integers(-2**31, 2**31)), self.num())  # fmt: skip
+        return self.take()
+
+    def detection(self, sysid: int, key: bytes | None = None) -> bytes:
+        r = self.rng
+        n = int(r.integers(0, 20))
+        xs = [self.num() for _ in range(16)]
+        ys = [self.num() for _ in range(16)]
+        self.mav(sysid, 1, key).coverage_detection_send(1, xs, ys, n)
+        return self.take()
+
+
+def mutate(rng: np.random.Generator, frame: bytes, pool: list[bytes]) -> bytes:
+    """One damaged version of ``frame`` (or garbage)."""
+    b = bytearray(frame)
+    k = int(rng.integers(0, 7))
+    if k == 0:
+        for _ in range(int(rng.integers(1, 4))):
+            b[int(rng.integers(0, len(b)))] ^= 1 << int(rng.integers(0, 8))
+    elif k == 1:
+        b = b[: int(rng.integers(0, len(b)))]
+    elif k == 2:
+        b = bytearray(b"\xfd" + rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8).tobytes())
+    elif k == 3:
+        b[1] = int(rng.integers(0, 256))
+    elif k == 4:
+        b = b + bytearray(pool[int(rng.integers(0, len(pool)))])[: int(rng.integers(1, 40))]
+    elif k == 5:
+        b = bytearray(rng.integers(0, 256, int(rng.integers(1, 64)), dtype=np.uint8).tobytes())
+    else:
+        b[int(rng.integers(0, len(b)))] = 0xFD
+    return bytes(b)
+
+
+def _datagrams(rng: np.random.Generator, make: Callable[[], tuple[bytes, bool]], n_frames: int):
+    """Yield (datagram, frames in it, all frames intact) until ``n_frames`` are made."""
+    pool: list[bytes] = []
+    made = 0
+    while made < n_frames:
+        k = int(min(rng.integers(1, 9), n_frames - made))
+        parts = []
+        for _ in range(k):
+            f, _ = make()
+            if len(pool) < 512:
+                pool.append(f)
+            else:
+                pool[int(rng.integers(0, 512))] = f
+            parts.append(mutate(rng, f, pool) if rng.random() < 0.4 else f)
+        made += k
+        yield b"".join(parts), k
+
+
+def _check_node(rep: Report, batch: int, node: FirmwareNode, senders: set[int]) -> None:
+    ux, uy = node.setpoint.tolist()
+    vmax = node.params.get("CTL_VMAX")
+    if not (math.isfinite(ux) and math.isfinite(uy) and math.hypot(ux, uy) <= vmax * (1 + 1e-5)):
+        rep.fail(batch, f"setpoint {ux}, {uy} (CTL_VMAX {vmax})")
+    n = node.n_nbr
+    for s in node.nbr_id[:n].tolist():
+        if s not in senders:
+            rep.fail(batch, f"table entry from sysid {s}, which sent no valid position")
+    f = node.nbr_f[:n]
+    xy = f[:, [C.NBR_X, C.NBR_Y, C.NBR_HX, C.NBR_HY]]
+    if not (np.all(np.isfinite(xy)) and np.all(np.abs(xy) < _LIMIT)):
+        rep.fail(batch, "a table position is non-finite or absurd")
+    cen = f[:, [C.NBR_CX, C.NBR_CY]]
+    if not np.all(np.abs(cen) < _LIMIT):
+        rep.fail(batch, "a table centroid is non-finite or absurd")
+    for p, v in zip(PARAMS, node.params.values.tolist(), strict=True):
+        if not (math.isfinite(v) and p.lo <= v <= p.hi):
+            rep.fail(batch, f"{p.name} = {v} outside [{p.lo}, {p.hi}]")
+
+
+def _addressed_sets(frames) -> set[str]:
+    """Names of CRC-valid PARAM_SETs to this robot whose param_type it accepts for the name."""
+    names = set()
+    for fr in frames:
+        if fr.msgid != _PSET or fr.fields is None:
+            continue
+        f = fr.fields
+        name = f[_PS_ID].split(b"\0", 1)[0].decode("ascii", "replace")
+        if f[_PS_SYS] != OWN or f[_PS_COMP] not in (0, 1):
+            continue
+        try:
+            p = PARAMS[param_index(name)]
+        except Exception:
+            continue
+        if f[_PS_TYPE] == _REAL32 or (p.kind == INT and f[_PS_TYPE] == _INT32):
+            names.add(name)
+    return names
+
+
+def _run_node_target(rep: Report, n_frames: int, rng: np.random.Generator, signed: bool, vehicle: bool,
+                     params_only: bool) -> None:  # fmt: skip
+    sig = SigningConfig(KEY, link_id=OWN) if signed else None
+    sent: list[bytes] = []
+    node = FirmwareNode(OWN, Mission(SQUARE), sent.append, {"CTL_MODE": C.MODE_SCAT}, signing=sig,
+                        vehicle_out=(lambda b: None) if vehicle else None)  # fmt: skip
+    fm = _Frames(rng, sig)
+    ref = FrameReader(wanted=(_LPN, _PSET, _COV), datagram=True)
+    senders: set[int] = set()
+    t_us = 0
+    node.set_position(0, 0.5, 0.5)
+    own = (0.5, 0.5)
+    good_key = KEY if signed else None
+
+    def make() -> tuple[bytes, bool]:
+        r = rng.random()
+        if vehicle:
+            sysid = OWN if r < 0.8 else int(rng.choice([2, 0, 255]))
+            return (fm.lpn(sysid, good_key) if rng.random() < 0.5 else fm.detection(sysid, good_key)), True
+        sysid = int(rng.choice(REAL)) if r < 0.7 else int(rng.choice(HOSTILE))
+        key = good_key
+        if signed and rng.random() < 0.2:
+            key = None if rng.random() < 0.5 else WRONG_KEY  # unsigned or forged: must have no effect
+        if params_only:
+            return (fm.param_set(sysid, key) if rng.random() < 0.7 else fm.other(sysid, key)), True
+        k = rng.random()
+        if k < 0.45:
+            return fm.lpn(sysid, key), True
+        if k < 0.7:
+            return fm.cov(sysid, key), True
+        if k < 0.8:
+            return fm.param_set(sysid, key), True
+        return fm.other(sysid, key), True
+
+    feed = node.vehicle_in if vehicle else node.radio_in
+    verifier = sig.verifier() if signed else None
+    if signed:
+        ref = FrameReader(wanted=(_LPN, _PSET, _COV), datagram=True, verifier=verifier)
+    batch = 0
+    in_batch = 0
+    batch_frames: list = []
+    before = node.params.values.copy()
+    replay: list[bytes] = []
+    rss_mark = None
+    for data, k in _datagrams(rng, make, n_frames):
+        t_us += 2_000
+        fm.t_us = t_us
+        # the reference parse first: what a correct receiver accepts from these bytes
+        now = sig.timestamp(t_us) if signed else None
+        frames = ref.feed(data, now)
+        batch_frames += frames
+        for fr in frames:
+            if vehicle and fr.msgid == _LPN and fr.fields is not None and fr.sysid == OWN:
+                x, y = fr.fields[_LPN_Y], fr.fields[_LPN_X]
+                if -_LIMIT < x < _LIMIT and -_LIMIT < y < _LIMIT:
+                    own = (float(np.float32(x)), float(np.float32(y)))
+            if fr.msgid == _LPN and fr.fields is not None and fr.sysid not in (0, 255, OWN):
+                x, y = fr.fields[_LPN_Y], fr.fields[_LPN_X]
+                if -_LIMIT < x < _LIMIT and -_LIMIT < y < _LIMIT:
+                    senders.add(fr.sysid)
+        if signed and len(replay) < 64 and rng.random() < 0.05:
+            replay.append(data)
+        t0 = time.perf_counter()
+        try:
+            feed(t_us, data)
+        except Exception:
+            rep.exceptions += 1
+            if len(rep.first) < 5:
+                rep.first.append(f"batch {batch}: {traceback.format_exc(limit=3)}")
+        if batch:  # after the first batch: compiled kernels and caches are warm
+            rep.slowest_us = max(rep.slowest_us, (time.perf_counter() - t0) * 1e6)
+        rep.datagrams += 1
+        rep.frames += k
+        in_batch += k
+        if in_batch < BATCH:
+            continue
+        # --- end of a batch: tick, then check
+        in_batch = 0
+        try:
+            for _ in range(5):
+                if not vehicle:
+                    node.set_position(t_us, 0.5, 0.5)
+                node.tick(t_us)
+                t_us += node.period_us
+        except Exception:
+            rep.exceptions += 1
+            if len(rep.first) < 5:
+                rep.first.append(f"batch {batch} tick: {traceback.format_exc(limit=3)}")
+        if vehicle:
+            z = tuple(node.z.tolist())
+            if z != own:  # the last valid own-sysid position, nothing else
+                rep.fail(batch, f"own position {z}, the last valid one sent was {own}")
+            if not np.all(np.isfinite(node.intr[: node.n_intr])):
+                rep.fail(batch, "a non-finite detection was kept")
+        _check_node(rep, batch, node, senders if not vehicle else set())
+        allowed = _addressed_sets(batch_frames)
+        now_vals = node.params.values
+        for i in np.flatnonzero(now_vals != before).tolist():
+            if PARAMS[i].name not in allowed:
+                rep.fail(batch, f"{PARAMS[i].name} changed without a well-formed PARAM_SET for it")
+        before = now_vals.copy()
+        batch_frames = []
+        if signed and replay:  # replays of legitimate datagrams: no effect at all
+            snap = (node.nbr_f.copy(), node.nbr_t.copy(), node.params.values.copy(), node.n_nbr)
+            for d in replay:
+                node.radio_in(t_us, d) if not vehicle else node.vehicle_in(t_us, d)
+            after = (node.nbr_f, node.nbr_t, node.params.values, node.n_nbr)
+            if not (np.array_equal(snap[0], after[0]) and np.array_equal(snap[1], after[1])
+                    and np.array_equal(snap[2], after[2]) and snap[3] == after[3]):  # fmt: skip
+                rep.fail(batch, "a replayed datagram changed the table or the parameters")
+            replay.clear()
+        if signed and not vehicle and batch % 10 == 0:
+            # a forged frame with timestamp 1e12 on a real stream, then that stream goes on
+            s = int(rng.choice(REAL))
+            m = fm.mav(s, 1, WRONG_KEY)
+            m.signing.timestamp = 10**12
+            m.local_position_ned_send(1, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0)
+            node.radio_in(t_us, fm.take())
+            t_us += 1000
+            fm.t_us = t_us
+            m2 = fm.mav(s, 1, KEY)
+            m2.local_position_ned_send(1, 0.25, -0.25, 0.0, 0.0, 0.0, 0.0)
+            node.radio_in(t_us, fm.take())
+            slot = int(node._slot[s])
+            if slot < 0 or node.nbr_t[slot, C.NBRT_POS] != t_us:
+                rep.fail(batch, f"sysid {s}'s legitimate frame after a 1e12 forgery was refused")
+            senders.add(s)
+        if batch == 1:
+            rss_mark = _rss_mib()
+        batch += 1
+    rep.rss_start_mib = rss_mark if rss_mark is not None else _rss_mib()
+    rep.rss_end_mib = _rss_mib()
+
+
+def _run_gcs_target(rep: Report, n_frames: int, rng: np.random.Generator) -> None:
+    gcs = GroundStation(GcsMission(SQUARE))
+    fm = _Frames(rng)
+    t_us = 0
+    robots = np.array([[1.0, 1.0], [-1.0, -1.0]])
+
+    def make() -> tuple[bytes, bool]:
+        sysid = int(rng.choice(REAL)) if rng.random() < 0.7 else int(rng.choice(HOSTILE))
+        k = rng.random()
+        return (fm.cov(sysid) if k < 0.6 else fm.lpn(sysid) if k < 0.8 else fm.other(sysid)), True
+
+    batch = in_batch = 0
+    rss_mark = None
+    for data, k in _datagrams(rng, make, n_frames):
+        t_us += 2_000
+        t0 = time.perf_counter()
+        try:
+            gcs.receive(t_us, data)
+        except Exception:
+            rep.exceptions += 1
+            if len(rep.first) < 5:
+                rep.first.append(f"batch {batch}: {traceback.format_exc(limit=3)}")
+        if batch:
+            rep.slowest_us = max(rep.slowest_us, (time.perf_counter() - t0) * 1e6)
+        rep.datagrams += 1
+        rep.frames += k
+        in_batch += k
+        if in_batch < BATCH:
+            continue
+        in_batch = 0
+        try:
+            s = gcs.sample(t_us * 1e-6, robots, np.zeros((0, 2)))
+        except Exception:
+            rep.exceptions += 1
+            continue
+        bound = gcs._E_max * len(gcs.reported_E)
+        if not (math.isfinite(s.E_reported) and 0.0 <= s.E_reported <= bound + 1e-9):
+            rep.fail(batch, f"E_reported {s.E_reported}")
+        if not math.isfinite(s.E_true):
+            rep.fail(batch, f"E_true {s.E_true}")
+        if any(not 1 <= sid <= 254 for sid in gcs.reported_E):
+            rep.fail(batch, "a report from a non-robot sysid is summed")
+        if batch == 1:
+            rss_mark = _rss_mib()
+        batch += 1
+    rep.rss_start_mib = rss_mark if rss_mark is not None else _rss_mib()
+    rep.rss_end_mib = _rss_mib()
+
+
+def run_fuzz(frames: int, seed: int, targets: tuple[str, ...] = TARGETS,
+             progress: Callable[[Report], None] | None = None) -> list[Report]:  # fmt: skip
+    """Fuzz each target with ``frames`` frames; the reports, one per target."""
+    out = []
+    seeds = np.random.SeedSequence(seed).spawn(len(TARGETS))
+    for name in targets:
+        rng = np.random.default_rng(seeds[TARGETS.index(name)])
+        rep = Report(name)
+        t0 = time.perf_counter()
+        if name == "gcs":
+            _run_gcs_target(rep, frames, rng)
+        else:
+            _run_node_target(rep, frames, rng, signed=name.endswith("signed"), vehicle=name.startswith("vehicle"),
+                             params_only=name == "params")  # fmt: skip
+        rep.wall_s = time.perf_counter() - t0
+        out.append(rep)
+        if progress is not None:
+            progress(rep)
+    return out
+
+
+def format_report(r: Report) -> str:
+    grow = r.rss_end_mib - r.rss_start_mib
+    line = (f"{r.target:15s} {r.frames:>9d} frames {r.datagrams:>8d} datagrams  exceptions {r.exceptions}  "
+            f"violations {r.violations}  slowest datagram {r.slowest_us:.0f} us  "
+            f"RSS {r.rss_start_mib:.0f} -> {r.rss_end_mib:.0f} MiB ({grow:+.1f})  {r.wall_s:.0f} s")  # fmt: skip
+    return "\n".join([line, *("    " + f for f in r.first)])

@@ -1,0 +1,55 @@
+"""swarmcov fuzz: a short run of every target, and checks that can fail."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+
+from firmware import control as C
+from sitl.fuzz import TARGETS, Report, _check_node, run_fuzz
+from tests.firmware.test_neighbours import _lpn, _node
+
+
+def test_a_short_fuzz_of_every_target_finds_no_exception_and_no_violation():
+    # Given 3000 valid, mutated and random frames at each input
+    reports = run_fuzz(3000, seed=7)
+    # Then every target saw its frames, nothing raised and every invariant held
+    assert [r.target for r in reports] == list(TARGETS)
+    for r in reports:
+        assert r.frames == 3000 and r.datagrams > 300, r
+        assert r.exceptions == 0 and r.violations == 0, r.first
+
+
+def test_the_table_check_fails_on_an_entry_from_a_sender_that_sent_no_valid_position():
+    # Given a node that holds robot 2, and a check that knows only robot 3 sent a position
+    node = _node()
+    node.radio_in(0, _lpn(2, 1.0, 1.0))
+    rep = Report("negative-control")
+    _check_node(rep, 0, node, {3})
+    # Then the check reports it; with robot 2 known it passes
+    assert rep.violations == 1 and "sysid 2" in rep.first[0]
+    ok = Report("control")
+    _check_node(ok, 0, node, {2})
+    assert ok.violations == 0
+
+
+def test_the_setpoint_and_value_checks_fail_on_garbage():
+    node = _node()
+    node.radio_in(0, _lpn(2, 1.0, 1.0))
+    node.out[C.OUT_UX] = np.nan
+    node.nbr_f[0, C.NBR_X] = 1e9
+    rep = Report("negative-control")
+    _check_node(rep, 0, node, {2})
+    assert rep.violations == 2
+
+
+def test_fuzz_command_prints_a_summary_and_refuses_unknown_targets():
+    p = subprocess.run([sys.executable, "-m", "sitl.cli", "fuzz", "--frames", "1000", "--target", "gcs,params"],
+                       capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    assert "fuzz: 2000 frames over 2 targets" in p.stdout and "0 exceptions, 0 violations" in p.stdout
+    bad = subprocess.run([sys.executable, "-m", "sitl.cli", "fuzz", "--target", "toaster"],
+                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
