@@ -51,6 +51,7 @@ def run_gcs(
     signing: SigningConfig | None = None,
     sink: Sink | None = None,
     tlog_zero_time: bool = False,
+    resume: bool = False,
 ) -> dict:
     """Collect until ``duration_s`` has passed (or ``stop()``); write the outputs; return the summary.
 
@@ -59,7 +60,7 @@ def run_gcs(
     link = open_link(listen)
     if signing is not None:
         signing = signing.for_link(GCS_LINK_ID)
-    gs = GroundStation(mission, out_dir, signing=signing, sink=sink)
+    gs = GroundStation(mission, out_dir, signing=signing, sink=sink, resume=resume)
     pos: dict[int, tuple[float, float]] = {}
     heartbeats: dict[int, int] = {}
     t_s_list: list[float] = []
@@ -79,7 +80,8 @@ def run_gcs(
             now = time.monotonic_ns() // 1000
             if end is not None and now >= end:
                 break
-            for data in link.recv_all():
+            got = link.recv_all()
+            for data in got:
                 t = time.monotonic_ns() // 1000 - t0
                 for fr in gs.receive(t, data):  # only what the station accepted (verified, when signed)
                     if fr.sysid > _MAX_SYSID:
@@ -103,6 +105,8 @@ def run_gcs(
                 t_s_list.append(t_s)
                 rows.append(dict(pos))
                 k += 1
+            if got:
+                gs.flush()  # a killed station loses at most the record being written
             time.sleep(0.001)
     finally:
         gs.close()

@@ -160,6 +160,31 @@ def _summed(parts: list[SenderStats]) -> SenderStats:
                        duplicates=sum(p.duplicates for p in parts), reordered=sum(p.reordered for p in parts))  # fmt: skip
 
 
+def repair_tlog(path: pathlib.Path) -> tuple[int, int]:
+    """Cut ``path`` back to its last whole record (8-byte timestamp, then one MAVLink 1 or 2
+    frame of the length its header gives); returns (records kept, bytes cut). A station
+    killed mid-write leaves at most one partial record; what follows a damaged record
+    cannot be framed and is cut too."""
+    data = path.read_bytes()
+    i, n, records = 0, len(data), 0
+    while i + 8 < n:
+        stx = data[i + 8]
+        if stx == 0xFD and i + 11 <= n:
+            flen = 12 + data[i + 9] + (13 if data[i + 10] & 1 else 0)
+        elif stx == 0xFE and i + 10 <= n:
+            flen = 8 + data[i + 9]
+        else:
+            break
+        if i + 8 + flen > n:
+            break
+        i += 8 + flen
+        records += 1
+    if i < n:
+        with open(path, "r+b") as f:
+            f.truncate(i)
+    return records, n - i
+
+
 @dataclass
 class GroundStation:
     """Collects telemetry; optionally records a tlog, coverage.csv and truth.csv in ``out_dir``."""
@@ -175,6 +200,9 @@ class GroundStation:
     signing: SigningConfig | None = None
     sink: Sink | None = None  # closed with the station
     tlog_epoch_us: int = SITL_EPOCH_US  # Unix time (µs) of station time 0; 0: tlog from zero
+    # Write on after an earlier station's files in out_dir (a restart): the tlog is cut back
+    # to its last whole record, then appended to; the CSVs are appended to.
+    resume: bool = False
 
     def __post_init__(self) -> None:
         self.flight_state: dict[int, int] = {}  # sysid -> last COVERAGE_STATE.flight_state
@@ -195,13 +223,20 @@ class GroundStation:
         self._cov_w = self._truth_w = None
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
-            self._tlog = open(self.out_dir / "telemetry.tlog", "wb")
-            self._cov = open(self.out_dir / "coverage.csv", "w", newline="")
-            self._truth = open(self.out_dir / "truth.csv", "w", newline="")
+            tlog = self.out_dir / "telemetry.tlog"
+            self.resumed_records = repair_tlog(tlog)[0] if self.resume and tlog.exists() else 0
+            mode = "a" if self.resume else "w"
+            new = {n: not self.resume or not (self.out_dir / n).exists() or (self.out_dir / n).stat().st_size == 0
+                   for n in ("coverage.csv", "truth.csv")}  # fmt: skip
+            self._tlog = open(tlog, mode + "b")
+            self._cov = open(self.out_dir / "coverage.csv", mode, newline="")
+            self._truth = open(self.out_dir / "truth.csv", mode, newline="")
             self._cov_w = csv.writer(self._cov, lineterminator="\n")
             self._truth_w = csv.writer(self._truth, lineterminator="\n")
-            self._cov_w.writerow(COVERAGE_COLUMNS)
-            self._truth_w.writerow(TRUTH_COLUMNS)
+            if new["coverage.csv"]:
+                self._cov_w.writerow(COVERAGE_COLUMNS)
+            if new["truth.csv"]:
+                self._truth_w.writerow(TRUTH_COLUMNS)
 
     # ------------------------------------------------------------ MAVLink in
     def tlog_time_us(self, t_us: int) -> int:
@@ -355,6 +390,13 @@ class GroundStation:
             d["final"] = name
             d["transitions"].append([t, name])
         return {k: out[k] for k in sorted(out, key=int)}
+
+    def flush(self) -> None:
+        """Push what is recorded to the files (a real-time station does after each batch, so a
+        killed station loses at most the record being written, which a restart cuts away)."""
+        for f in (self._tlog, self._cov, self._truth):
+            if f is not None:
+                f.flush()
 
     def close(self) -> None:
         sink, self.sink = self.sink, None

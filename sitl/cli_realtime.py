@@ -164,6 +164,8 @@ def add_parsers(sub, add_run_args: Callable, finite_float: Callable, param_arg: 
     g.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     g.add_argument("--tlog-zero-time", action="store_true",
                    help="telemetry.tlog timestamps from 0 (default: Unix-epoch µs, as MAVProxy writes them)")  # fmt: skip
+    g.add_argument("--resume", action="store_true",
+                   help="restart after a crash: cut the tlog back to its last whole record and write on")  # fmt: skip
     add_viz_args(g, lockstep=False)
     _add_signing_args(g, "the swarm signs with: unsigned, badly signed and replayed frames are dropped")
 
@@ -329,7 +331,7 @@ def cmd_gcs(a: argparse.Namespace) -> int:
     try:
         s = run_gcs(a.listen, a.out, mission, a.duration, sc.sample_hz, figures=not a.no_figures,
                     title=f"{sc.name.upper()} live", stop=lambda: stopping[0], signing=signing,
-                    sink=viz, tlog_zero_time=a.tlog_zero_time)  # fmt: skip
+                    sink=viz, tlog_zero_time=a.tlog_zero_time, resume=a.resume)  # fmt: skip
     finally:
         if viz is not None:
             viz.close()
