@@ -62,6 +62,10 @@ _WEIRD = (float("nan"), float("inf"), -float("inf"), 1e9, -1e9, 3.4e38, 1e5, -1e
 _LIMIT = 1e5
 
 
+def _discard(data: bytes) -> None:
+    """The fuzzed robot's transmitter: nobody listens (a list would grow with its answers)."""
+
+
 def _rss_mib() -> float:
     try:
         with open("/proc/self/status") as f:
@@ -81,7 +85,8 @@ class Report:
     exceptions: int = 0
     violations: int = 0
     first: list[str] = field(default_factory=list)  # the first few, with their batch
-    slowest_us: float = 0.0
+    slowest_us: float = 0.0  # wall clock (on a shared machine: includes being descheduled)
+    slowest_cpu_us: float = 0.0  # this thread's CPU time
     rss_start_mib: float = math.nan
     rss_end_mib: float = math.nan
     wall_s: float = 0.0
@@ -267,8 +272,7 @@ def _addressed_sets(frames) -> set[str]:
 def _run_node_target(rep: Report, n_frames: int, rng: np.random.Generator, signed: bool, vehicle: bool,
                      params_only: bool) -> None:  # fmt: skip
     sig = SigningConfig(KEY, link_id=OWN) if signed else None
-    sent: list[bytes] = []
-    node = FirmwareNode(OWN, Mission(SQUARE), sent.append, {"CTL_MODE": C.MODE_SCAT}, signing=sig,
+    node = FirmwareNode(OWN, Mission(SQUARE), _discard, {"CTL_MODE": C.MODE_SCAT}, signing=sig,
                         vehicle_out=(lambda b: None) if vehicle else None)  # fmt: skip
     fm = _Frames(rng, sig)
     ref = FrameReader(wanted=(_LPN, _PSET, _COV), datagram=True)
@@ -327,6 +331,7 @@ def _run_node_target(rep: Report, n_frames: int, rng: np.random.Generator, signe
         if signed and len(replay) < 64 and rng.random() < 0.05:
             replay.append(data)
         t0 = time.perf_counter()
+        c0 = time.thread_time()
         try:
             feed(t_us, data)
         except Exception:
@@ -335,6 +340,7 @@ def _run_node_target(rep: Report, n_frames: int, rng: np.random.Generator, signe
                 rep.first.append(f"batch {batch}: {traceback.format_exc(limit=3)}")
         if batch:  # after the first batch: compiled kernels and caches are warm
             rep.slowest_us = max(rep.slowest_us, (time.perf_counter() - t0) * 1e6)
+            rep.slowest_cpu_us = max(rep.slowest_cpu_us, (time.thread_time() - c0) * 1e6)
         rep.datagrams += 1
         rep.frames += k
         in_batch += k
@@ -414,6 +420,7 @@ def _run_gcs_target(rep: Report, n_frames: int, rng: np.random.Generator) -> Non
     for data, k in _datagrams(rng, make, n_frames):
         t_us += 2_000
         t0 = time.perf_counter()
+        c0 = time.thread_time()
         try:
             gcs.receive(t_us, data)
         except Exception:
@@ -422,6 +429,7 @@ def _run_gcs_target(rep: Report, n_frames: int, rng: np.random.Generator) -> Non
                 rep.first.append(f"batch {batch}: {traceback.format_exc(limit=3)}")
         if batch:
             rep.slowest_us = max(rep.slowest_us, (time.perf_counter() - t0) * 1e6)
+            rep.slowest_cpu_us = max(rep.slowest_cpu_us, (time.thread_time() - c0) * 1e6)
         rep.datagrams += 1
         rep.frames += k
         in_batch += k
@@ -471,6 +479,6 @@ def run_fuzz(frames: int, seed: int, targets: tuple[str, ...] = TARGETS,
 def format_report(r: Report) -> str:
     grow = r.rss_end_mib - r.rss_start_mib
     line = (f"{r.target:15s} {r.frames:>9d} frames {r.datagrams:>8d} datagrams  exceptions {r.exceptions}  "
-            f"violations {r.violations}  slowest datagram {r.slowest_us:.0f} us  "
+            f"violations {r.violations}  slowest datagram {r.slowest_us:.0f} us wall, {r.slowest_cpu_us:.0f} us CPU  "
             f"RSS {r.rss_start_mib:.0f} -> {r.rss_end_mib:.0f} MiB ({grow:+.1f})  {r.wall_s:.0f} s")  # fmt: skip
     return "\n".join([line, *("    " + f for f in r.first)])

@@ -80,7 +80,26 @@ def summary_of(sc: Scenario, sim: Simulation, res: RunResult) -> dict[str, Any]:
         "signing": res.signing,
         "flight": res.flight,  # per robot: flight-manager states (None: ideal vehicles)
         "faults": [] if getattr(sim, "faults", None) is None else sim.faults.summary(res.t_s, res.E_true),
+        "survival": survival_counters(res.nodes),
     }
+
+
+def survival_counters(nodes) -> dict[str, int]:
+    """The swarm's totals of the counters docs/survival.md describes."""
+    from firmware import comms
+
+    out = {"evicted": 0, "refused": 0, "presumed_dead": 0, "rejected": 0, "crc_bad": 0, "guard_resets": 0}
+    for nd in nodes or []:
+        rx = getattr(nd, "rx_counts", None)
+        if rx is None or len(rx) < comms.RX_COUNTS:  # a robot in its own process: not visible here
+            continue
+        out["evicted"] += int(rx[comms.RX_EVICTED])
+        out["refused"] += int(rx[comms.RX_DROPPED])
+        out["presumed_dead"] += int(rx[comms.RX_PRESUMED_DEAD])
+        out["rejected"] += int(rx[comms.RX_REJECTED]) + int(getattr(nd, "rejected_inputs", 0))
+        out["crc_bad"] += int(rx[comms.RX_BAD])
+        out["guard_resets"] += int(getattr(nd, "guard_resets", 0))
+    return out
 
 
 def reference_k(sc: Scenario, res: RunResult) -> float:
