@@ -21,6 +21,7 @@ from numba import njit
 
 from protocol import mavlink_swarmcov as mavlink
 from protocol.codec import COVERAGE_COMPID
+from protocol.scan import prefix_crc, slice_crc
 
 from . import control as C
 from .neighbours import NBR_INVALID, NC_EVICTED, NC_PRESUMED_DEAD, nbr_heard_position, nbr_slot
@@ -127,7 +128,7 @@ def _f32_at(buf, off, u32, f32):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def rx_datagram(buf, own_sysid, t_us, extra, want, slot, nbr_id, nbr_f, nbr_t, nbr_count,
-                counts, pending, pay, u32, f32, z, fd, pos_comp):  # pragma: no cover - compiled  # fmt: skip
+                counts, pending, pay, u32, f32, z, fd, pos_comp, pre, shift):  # pragma: no cover - compiled  # fmt: skip
     """Process every frame in ``buf`` (one datagram). Returns the number of frames put
     in ``pending`` (rows: start offset, length) for the node to handle in Python.
 
@@ -136,7 +137,13 @@ def rx_datagram(buf, own_sysid, t_us, extra, want, slot, nbr_id, nbr_f, nbr_t, n
     from component ``pos_comp``: the robots' own component, whose frames are in the mission
     plane (191 for companions, 1 for ideal vehicles); centroids from the robots' coverage
     component (protocol.codec.COVERAGE_COMPID), which sends the dialect's messages. An autopilot's LOCAL_POSITION_NED is in
-    its own EKF frame and never enters the table, whoever forwards it."""
+    its own EKF frame and never enters the table, whoever forwards it. ``pre`` (scratch, one more
+    slot than the longest datagram it serves) and ``shift`` (protocol.scan.SHIFT) make
+    each candidate frame's CRC O(1), whatever length its header claims; a longer
+    datagram is checked byte by byte."""
+    fast = len(buf) < pre.shape[0]
+    if fast:
+        prefix_crc(buf, pre)
     n = len(buf)
     n_pend = 0
     i = 0
@@ -168,7 +175,10 @@ def rx_datagram(buf, own_sysid, t_us, extra, want, slot, nbr_id, nbr_f, nbr_t, n
         # Check the CRC before trusting the length byte, even for a frame of no use:
         # skipping an unchecked claimed length would lose the valid frames it covers.
         end = i + 10 + plen
-        crc = crc16_byte(extra[msgid], crc16(buf, i + 1, end, 0xFFFF))
+        if fast:
+            crc = crc16_byte(extra[msgid], slice_crc(pre, shift, i + 1, end, 0xFFFF))
+        else:
+            crc = crc16_byte(extra[msgid], crc16(buf, i + 1, end, 0xFFFF))
         if crc != (buf[end] | (buf[end + 1] << 8)):
             counts[RX_BAD] += 1
             i += 1

@@ -37,6 +37,7 @@ import numpy as np
 from protocol import mavlink_swarmcov as mavlink
 from protocol.codec import COVERAGE_COMPID, Encoder, FrameReader, endpoint, wire_index
 from protocol.frames import plane_to_geodetic
+from protocol.scan import SHIFT as _SHIFT
 from protocol.signing import COMPANION_LINK_ID, SigningConfig
 
 from . import control as C
@@ -148,6 +149,7 @@ _LPN_VY = wire_index(mavlink.MAVLink_local_position_ned_message, "vy")  # east
 
 _PARAM_IDS = (_PSET, _PREAD, _PLIST, _CMDL, _CMDI, _RDS)  # handled in Python: PARAM, commands, streams
 _CRC_EXTRA = crc_extra_table()
+_UDP_MAX = 65_507  # the largest UDP payload: the longest datagram with O(1) CRC per candidate
 _WANT_POSITIONS = want_table(False, _PARAM_IDS)
 _WANT_CENTROIDS = want_table(True, _PARAM_IDS)
 # A companion also routes: every targeted message, and heartbeats (a ground station's goes on
@@ -381,6 +383,7 @@ class FirmwareNode:
         self.rx_counts = np.zeros(RX_COUNTS, dtype=np.int64)
         self._pending = np.zeros((8, 2), dtype=np.int64)
         self._pay = np.zeros(256, dtype=np.uint8)
+        self._pre = np.zeros(_UDP_MAX + 1, dtype=np.uint16)  # prefix CRCs of one datagram
         self._u32 = np.zeros(1, dtype=np.uint32)
         self._f32 = self._u32.view(F32)
         self._param_next = len(PARAMS)  # index of the next PARAM_VALUE of a list request
@@ -610,7 +613,7 @@ class FirmwareNode:
         n_pend = rx_datagram(
             data, self.sysid, t_us, _CRC_EXTRA, self._want, self._slot, self.nbr_id, self.nbr_f,
             self.nbr_t, self.nbr_count, self.rx_counts, self._pending, self._pay, self._u32, self._f32,
-            self.z, self.fd, self.compid,
+            self.z, self.fd, self.compid, self._pre, _SHIFT,
         )  # fmt: skip
         for k in range(n_pend):
             start, length = self._pending[k]

@@ -96,18 +96,18 @@ def _crc16(buf, start, stop, crc):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _prefix(buf, pre):  # pragma: no cover - compiled
+def prefix_crc(buf, pre):  # pragma: no cover - compiled
     """pre[k]: CRC state after buf[0:k] from 0 (pre[0] = 0)."""
     crc = np.int64(0)
     pre[0] = 0
-    for k in range(buf.shape[0]):
+    for k in range(len(buf)):
         crc = (crc >> 8) ^ _TABLE[(crc ^ np.int64(buf[k])) & 0xFF]
         pre[k + 1] = crc
     return pre
 
 
 @njit(cache=True)
-def _slice_crc(pre, shift, start, stop, crc):  # pragma: no cover - compiled
+def slice_crc(pre, shift, start, stop, crc):  # pragma: no cover - compiled
     """CRC of buf[start:stop] continuing ``crc``, from the prefix states: O(1)."""
     s = crc ^ pre[start]
     n = stop - start
@@ -124,7 +124,7 @@ def scan(buf, extra, stream, out, counts, pre, shift):  # pragma: no cover - com
     scratch of at least ``len(buf) + 1`` (prefix CRC states: each candidate's CRC costs
     O(1), whatever length its header claims); ``shift``: :data:`SHIFT`.
     """
-    _prefix(buf, pre)
+    prefix_crc(buf, pre)
     n = buf.shape[0]
     n_ext = extra.shape[0]
     cap = out.shape[0]
@@ -165,7 +165,7 @@ def scan(buf, extra, stream, out, counts, pre, shift):  # pragma: no cover - com
             i += 1
             continue
         end = i + HEADER_LEN + plen
-        crc = _crc_step(extra[msgid], _slice_crc(pre, shift, i + 1, end, 0xFFFF))
+        crc = _crc_step(extra[msgid], slice_crc(pre, shift, i + 1, end, 0xFFFF))
         if crc != (np.int64(buf[end]) | (np.int64(buf[end + 1]) << 8)):
             counts[SCAN_BAD] += 1
             counts[SCAN_DROPPED] += 1

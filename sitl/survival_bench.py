@@ -5,6 +5,7 @@
     death [--duration S]                   9R3I --fault death:5@5: recover_s per law
     presumed [--duration S]                9R3I at 50 % bursty loss: live robots presumed dead
     memory [--duration S]                  RSS at the start and end of a long 9R3I run
+    reader                                 FrameReader cost on hostile 64 KiB datagrams, µs per KiB
 
 Each prints one JSON object per measurement.
 """
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import resource
 import sys
 import time
@@ -106,9 +108,31 @@ def memory(duration: float) -> None:
     print(json.dumps({"duration_s": duration, "rss_mib": marks}), flush=True)
 
 
+def reader() -> None:
+    from protocol.codec import FrameReader
+
+    rng = np.random.default_rng(0)
+    cases = {
+        "headers claiming 255-byte payloads every 10 bytes": (bytes.fromhex("fdff0000000000000000") * 6600)[:65536],
+        "random bytes, 10 % STX": bytes(np.where(rng.random(65536) < 0.1, 0xFD,
+                                                  rng.integers(0, 256, 65536)).astype(np.uint8)),
+        "random bytes": rng.integers(0, 256, 65536, dtype=np.uint8).tobytes(),
+    }  # fmt: skip
+    for name, data in cases.items():
+        for datagram in (True, False):
+            best = math.inf
+            for _ in range(5):
+                r = FrameReader(wanted=(0,), datagram=datagram)
+                t = time.perf_counter()
+                r.feed(data)
+                best = min(best, time.perf_counter() - t)
+            print(json.dumps({"bytes": name, "reader": "datagram" if datagram else "stream",
+                              "us_per_KiB": round(best * 1e6 / 64, 2)}), flush=True)  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m sitl.survival_bench")
-    ap.add_argument("what", choices=("capacity", "ge", "death", "presumed", "memory"))
+    ap.add_argument("what", choices=("capacity", "ge", "death", "presumed", "memory", "reader"))
     ap.add_argument("--robots", type=int, default=100)
     ap.add_argument("--duration", type=float)
     a = ap.parse_args(argv)
@@ -121,6 +145,8 @@ def main(argv: list[str] | None = None) -> int:
         death(d or 10.0)
     elif a.what == "presumed":
         presumed(d or 60.0)
+    elif a.what == "reader":
+        reader()
     else:
         memory(d or 3600.0)
     return 0
