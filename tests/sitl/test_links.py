@@ -285,13 +285,15 @@ def _watch(sim: Simulation, fn) -> list:
 
 
 def test_partitioned_robot_covers_alone_then_rejoins():
+    # The partition starts once every failure detector has its history (NBR_FD_BOOT gaps:
+    # 2 s at 20 Hz); before that a silent neighbour is kept for NBR_TIMEOUT_MS.
     sc = loads(five("""
 [[links.partition]]
-start_s = 1.0
-end_s = 3.0
+start_s = 2.5
+end_s = 4.5
 groups = [[5], [1, 2, 3, 4]]
 """), "split.toml")  # fmt: skip
-    sim = Simulation(sc, RunOptions(duration_s=5.0))
+    sim = Simulation(sc, RunOptions(duration_s=6.5))
     nodes = sim.nodes
 
     def mass_of_q(t):
@@ -306,10 +308,10 @@ groups = [[5], [1, 2, 3, 4]]
                 five_.flags, np.array(five_.setpoint), sim.gcs.E_reported(), sim.net.positions[4].copy())  # fmt: skip
 
     rows = _watch(sim, look)
-    timeout = 0.5  # NBR_TIMEOUT_MS default
-    before = [r for r in rows if 0.5 <= r[0] < 1.0]
-    alone = [r for r in rows if 1.0 + timeout + 0.05 <= r[0] < 3.0]
-    after = [r for r in rows if r[0] >= 3.0 + 0.3]
+    timeout = 0.3  # the failure detector's bound on a clean 20 Hz link: NBR_FD_K x 50 ms
+    before = [r for r in rows if 2.0 <= r[0] < 2.5]
+    alone = [r for r in rows if 2.5 + timeout + 0.05 <= r[0] < 4.5]
+    after = [r for r in rows if r[0] >= 4.5 + 0.3]
     assert before and alone and after
     assert all(r[1] == 4 for r in before)
     for t, nused, m5, m_q, others, flags, u, _, _ in alone:
@@ -320,7 +322,7 @@ groups = [[5], [1, 2, 3, 4]]
         assert flags & C.FLAG_VALID and np.isfinite(u).all()
     assert max(r[2] for r in before) < 0.5 * alone[0][2]
     # it kept covering with what it knew: it moved during the window
-    z_in, z_out = alone[0][8], [r for r in rows if r[0] < 3.0][-1][8]
+    z_in, z_out = alone[0][8], [r for r in rows if r[0] < 4.5][-1][8]
     assert np.hypot(*(z_out - z_in)) > 0.05
     # rejoined: heard again and back in everyone's cell
     assert all(r[1] == 4 and r[4] == [4, 4, 4, 4] for r in after)
