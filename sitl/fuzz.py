@@ -8,7 +8,8 @@ Targets (each gets ``--frames`` frames, in datagrams of 1 to 8 frames):
 * ``radio-signed``: the same robot with MAVLink 2 signing: correctly signed frames,
   unsigned ones, forged signatures, replays, and a forged frame with timestamp 1e12
   before a legitimate stream goes on;
-* ``vehicle`` and ``vehicle-signed``: the vehicle link (own position, detections);
+* ``vehicle`` and ``vehicle-signed``: the vehicle link of an ideal vehicle (own position,
+  detections; ``COV_VEHICLE`` 0, so the last valid own position is an exact oracle);
 * ``gcs``: the ground station (COVERAGE_STATE with any E_i, everything else);
 * ``params``: the PARAM and command service (PARAM_SET of every type, range,
   target and name; PARAM_REQUEST_*; COMMAND_LONG / COMMAND_INT with random fields).
@@ -272,7 +273,10 @@ def _addressed_sets(frames) -> set[str]:
 def _run_node_target(rep: Report, n_frames: int, rng: np.random.Generator, signed: bool, vehicle: bool,
                      params_only: bool) -> None:  # fmt: skip
     sig = SigningConfig(KEY, link_id=OWN) if signed else None
-    node = FirmwareNode(OWN, Mission(SQUARE), _discard, {"CTL_MODE": C.MODE_SCAT}, signing=sig,
+    # COV_VEHICLE 0: the vehicle link carries the vehicle's own plane-frame position (the
+    # ideal vehicle), so the own position has an exact oracle; a companion's goes through
+    # its flight manager's frame alignment first.
+    node = FirmwareNode(OWN, Mission(SQUARE), _discard, {"CTL_MODE": C.MODE_SCAT, "COV_VEHICLE": 0}, signing=sig,
                         vehicle_out=(lambda b: None) if vehicle else None)  # fmt: skip
     fm = _Frames(rng, sig)
     ref = FrameReader(wanted=(_LPN, _PSET, _COV), datagram=True)
