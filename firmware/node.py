@@ -179,6 +179,11 @@ def _sw_version() -> int:
 SW_VERSION = _sw_version()
 
 
+def _whole(v: float) -> bool:
+    """A command parameter that is a whole number (``int(NaN)`` and ``int(inf)`` raise)."""
+    return math.isfinite(v) and v == int(v)
+
+
 def _wire_int(v: float, limit: int) -> int:
     """A telemetry value rounded for an integer field: clamped to +-``limit``, 0 for NaN
     (``round(NaN)`` raises, and telemetry must never stop the task table)."""
@@ -796,7 +801,7 @@ class FirmwareNode:
         if msgid == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return self._send_autopilot_version
         if msgid == mavlink.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
-            return lambda: self._send_interval(int(p2))
+            return (lambda: self._send_interval(int(p2))) if _whole(p2) and 0 <= p2 < 1 << 24 else None
         t = self._stream_task.get(msgid)
         if t is not None:
             return lambda: t.run(t_us)
@@ -805,7 +810,7 @@ class FirmwareNode:
     def _cmd_request_message(self, c: Command) -> Ack:
         """MAV_CMD_REQUEST_MESSAGE: ack, then the message once; an unknown one is DENIED."""
         msgid = c.params[0]
-        then = self._requestable(int(msgid), c.params[1], c.t_us) if msgid == int(msgid) else None
+        then = self._requestable(int(msgid), c.params[1], c.t_us) if _whole(msgid) else None
         if then is None:
             return Ack(mavlink.MAV_RESULT_DENIED)  # no such message here
         return Ack(mavlink.MAV_RESULT_ACCEPTED, then=then)
@@ -822,9 +827,9 @@ class FirmwareNode:
         the radio is one broadcast channel). Refusals say why in a STATUSTEXT; result_param2
         names the refused parameter (1 message id, 2 interval, 7 response target)."""
         p1, p2, p7 = c.params[0], c.params[1], c.params[6]
-        if p1 != int(p1) or not 0 <= p1 < 1 << 24:
+        if not (_whole(p1) and 0 <= p1 < 1 << 24):
             return self._refuse(f"SET_MESSAGE_INTERVAL: message id {p1:g} not valid", param=1)
-        if p2 != int(p2):
+        if not _whole(p2):
             return self._refuse(f"SET_MESSAGE_INTERVAL: interval {p2:g} us is not whole", param=2)
         if p7 not in (0, 1, 2):
             return self._refuse(f"SET_MESSAGE_INTERVAL: response target {p7:g} not supported", param=7)
@@ -837,7 +842,7 @@ class FirmwareNode:
     def _cmd_get_message_interval(self, c: Command) -> Ack:
         """MAV_CMD_GET_MESSAGE_INTERVAL: ack, then MESSAGE_INTERVAL (0 µs: not streamed here)."""
         p1 = c.params[0]
-        if p1 != int(p1) or not 0 <= p1 < 1 << 16:
+        if not (_whole(p1) and 0 <= p1 < 1 << 16):
             return self._refuse(f"GET_MESSAGE_INTERVAL: message id {p1:g} not valid", param=1)
         return Ack(mavlink.MAV_RESULT_ACCEPTED, then=lambda: self._send_interval(int(p1)))
 

@@ -61,6 +61,13 @@ _REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
 _INT32 = mavlink.MAV_PARAM_TYPE_INT32
 _WEIRD = (float("nan"), float("inf"), -float("inf"), 1e9, -1e9, 3.4e38, 1e5, -1e-45)
 _LIMIT = 1e5
+# Commands a robot or its companion answers: message requests and intervals, capabilities,
+# mission start, arm, mode, land, return, reboot, take-off, data streams.
+_COMMANDS = (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+             mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+             mavlink.MAV_CMD_MISSION_START, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_DO_SET_MODE,
+             mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, mavlink.MAV_CMD_NAV_TAKEOFF,
+             mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION)
 
 
 def _discard(data: bytes) -> None:
@@ -164,7 +171,7 @@ class _Frames:
     def other(self, sysid: int, key: bytes | None = None) -> bytes:
         r = self.rng
         m = self.mav(sysid, int(r.choice([1, 190])), key)
-        k = int(r.integers(0, 6))
+        k = int(r.integers(0, 7))
         if k == 0:
             m.heartbeat_send(int(r.integers(0, 40)), int(r.integers(0, 20)), 0, 0, 4)
         elif k == 1:
@@ -174,12 +181,29 @@ class _Frames:
         elif k == 3:
             m.param_request_read_send(OWN, 1, b"CTL_VMAX", int(r.integers(-3, len(PARAMS) + 3)))
         elif k == 4:
-            m.command_long_send(int(r.choice([0, OWN, 7])), int(r.choice([0, 1])), int(r.integers(0, 65536)),
-                                0, *[self.num() for _ in range(7)])  # fmt: skip
+            m.command_long_send(int(r.choice([0, OWN, 7])), int(r.choice([0, 1, 191])), self.command(),
+                                0, *[self.cmd_param() for _ in range(7)])  # fmt: skip
+        elif k == 5:
+            m.command_int_send(OWN, int(r.choice([0, 1, 191])), 0, self.command(), 0, 0,
+                               *[self.cmd_param() for _ in range(4)],
+                               int(r.integers(-2**31, 2**31)), int(r.integers(-2**31, 2**31)), self.cmd_param())  # fmt: skip
         else:
-            m.command_int_send(OWN, 1, 0, int(r.integers(0, 65536)), 0, 0, *[self.num() for _ in range(4)],
-                               int(r.integers(-2**31, 2**31)), int(r.integers(-2**31, 2**31)), self.num())  # fmt: skip
+            m.request_data_stream_send(int(r.choice([0, OWN])), int(r.choice([0, 1, 191])), int(r.integers(0, 256)),
+                                       int(r.integers(0, 65536)), int(r.integers(0, 3)))  # fmt: skip
         return self.take()
+
+    def command(self) -> int:
+        """Half the time a command the robot implements (or refuses by name), else any id."""
+        r = self.rng
+        if r.random() < 0.5:
+            return int(r.choice(_COMMANDS))
+        return int(r.integers(0, 65536))
+
+    def cmd_param(self) -> float:
+        r = self.rng
+        if r.random() < 0.3:
+            return float(r.choice([0.0, 1.0, -1.0, 2.0, 30.0, 33.0, 245.0, 20000.0, 1e6, 50000.0, 59000.0]))
+        return self.num()
 
     def detection(self, sysid: int, key: bytes | None = None) -> bytes:
         r = self.rng

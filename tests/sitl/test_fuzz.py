@@ -53,3 +53,25 @@ def test_fuzz_command_prints_a_summary_and_refuses_unknown_targets():
     bad = subprocess.run([sys.executable, "-m", "sitl.cli", "fuzz", "--target", "toaster"],
                          capture_output=True, text=True, timeout=120)  # fmt: skip
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_message_interval_commands_with_non_finite_parameters_are_refused_not_raised():
+    # Given SET/GET_MESSAGE_INTERVAL and REQUEST_MESSAGE(MESSAGE_INTERVAL) with NaN and inf
+    # parameters (the fuzz found int(NaN) raising in the command handler)
+    from protocol import mavlink_swarmcov as mavlink
+    from protocol.codec import endpoint
+
+    node = _node()
+    out: list[bytes] = []
+    g = endpoint(255, 190, out.append)
+    nan, inf = float("nan"), float("inf")
+    for cmd, p1, p2 in ((mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, nan, 0.0),
+                        (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 32.0, inf),
+                        (mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, inf, 0.0),
+                        (mavlink.MAV_CMD_REQUEST_MESSAGE, nan, 0.0),
+                        (mavlink.MAV_CMD_REQUEST_MESSAGE, float(mavlink.MAVLINK_MSG_ID_MESSAGE_INTERVAL), nan)):  # fmt: skip
+        g.command_long_send(1, 1, cmd, 0, p1, p2, 0, 0, 0, 0, 0)
+    # Then the robot answers every one (no exception), and goes on ticking
+    for k, f in enumerate(out):
+        node.radio_in(k * 10_000, f)
+        node.tick(k * 10_000)
