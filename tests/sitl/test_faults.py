@@ -152,3 +152,23 @@ def test_faults_are_a_sweep_axis(tmp_path):
     assert set(rows) == {"none", "death:2@0.5"} and rows["death:2@0.5"] > rows["none"]
     with pytest.raises(ScenarioError):
         build_spec("5r1i", ["lloyd"], {"fault": ["death:9@1"]}, 1, duration_s=1.0)
+
+
+def test_an_autopilot_fault_silences_the_simulated_autopilot_for_its_duration():
+    # Given 9R3I on PX4 autopilots with robot 2's autopilot silent from 1 s for 0.5 s
+    sim = Simulation(load("9r3i-px4"), RunOptions(duration_s=2.0, faults=[parse_spec("autopilot:2@1+0.5")]))
+    seen = []
+    orig = sim._apply_autopilot_faults
+
+    def spy(t_us: int) -> None:
+        orig(t_us)
+        seen.append((t_us, "silent" in sim.aps[1].faults, "silent" in sim.aps[0].faults))
+
+    sim._apply_autopilot_faults = spy
+    sim.run()
+    # Then its autopilot is silent exactly in [1, 1.5) s, and nobody else's is
+    assert all(s == (1_000_000 <= t < 1_500_000) and not other for t, s, other in seen)
+    assert any(s for _, s, _ in seen)
+    # And an autopilot fault on an ideal vehicle is refused
+    with pytest.raises(ScenarioError):
+        Simulation(load("5r1i"), RunOptions(duration_s=1.0, faults=[parse_spec("autopilot:1@0.5+0.1")]))
