@@ -11,6 +11,8 @@ import threading
 import time
 import uuid
 
+import pytest
+
 from groundstation.station import repair_tlog
 from protocol.codec import endpoint
 from sitl.realtime import gcs_port
@@ -36,6 +38,7 @@ def _wait_for_growth(path, size: int, timeout_s: float = 20.0) -> int:
     raise AssertionError(f"{path} did not grow past {size} bytes")
 
 
+@pytest.mark.realtime
 def test_a_killed_and_restarted_ground_station_keeps_and_extends_its_tlog(tmp_path):
     # Given `swarmcov gcs` hearing a stream of heartbeats over UDP
     port = gcs_port(port_offset(21700))
