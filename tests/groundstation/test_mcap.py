@@ -407,3 +407,24 @@ def test_a_resumed_ground_station_keeps_the_earlier_recordings(tmp_path):
     assert mcap_path(tmp_path, resume=True) == tmp_path / "run-2.mcap"
     (tmp_path / "run-2.mcap").write_bytes(b"second")
     assert mcap_path(tmp_path, resume=True) == tmp_path / "run-3.mcap"
+
+
+def test_swarmcov_run_records_its_faults(tmp_path):
+    # Given a run with a radio fault on robot 2 and robot 3's death (--fault, sitl/faults.py)
+    from sitl.cli import main
+
+    rc = main(["run", "5r1i", "--duration", "1", "--out", str(tmp_path), "--no-figures",
+               "--fault", "radio:2@0.2+0.3", "--fault", "death:3@0.5"])  # fmt: skip
+    assert rc == 0
+    # Then /faults has them in force exactly over their windows, at every sample
+    faults = {round(m["t_s"], 3): sorted(f["spec"] for f in m["active"])
+              for _, _, m in _messages(tmp_path / "run.mcap", ["/faults"])}  # fmt: skip
+    for t, active in faults.items():
+        want = (["death:3@0.5"] if t >= 0.5 else []) + (["radio:2@0.2+0.3"] if 0.2 <= t < 0.5 else [])
+        assert active == sorted(want), t
+    assert len(faults) == 11
+    # and /events announces each, at its own time on the tlog's clock
+    events = [(ns - EPOCH_NS, m.message) for _, ns, m in _messages(tmp_path / "run.mcap", ["/events"])
+              if m.message.startswith("fault")]  # fmt: skip
+    assert events == [(200_000_000, "fault radio:2@0.2+0.3 begins"), (500_000_000, "fault radio:2@0.2+0.3 ends"),
+                      (500_000_000, "fault death:3@0.5 begins")]  # fmt: skip
