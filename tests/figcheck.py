@@ -73,10 +73,3 @@ def column_runs(m: np.ndarray) -> list[tuple[int, int, int]]:
             start = None
     return runs
 
-
-def trend(m: np.ndarray) -> tuple[float, float]:
-    """Mean pixel row of the ``m`` pixels in the left and in the right third of their extent."""
-    ys, xs = np.nonzero(m)
-    lo, hi = xs.min(), xs.max()
-    third = (hi - lo) / 3.0
-    return float(ys[xs <= lo + third].mean()), float(ys[xs >= hi - third].mean())

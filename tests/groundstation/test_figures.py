@@ -19,7 +19,7 @@ from groundstation.figures import (
     plot_link_stats,
     plot_snapshots,
 )
-from tests.figcheck import capture_figures, column_runs, image, mask, panels, trend
+from tests.figcheck import capture_figures, column_runs, image, mask, panels
 
 SQUARE = np.array([(-2.5, -2.5), (2.5, -2.5), (2.5, 2.5), (-2.5, 2.5)])
 TITLE_PX = 20  # the 0.4 in title band of the snapshot grid at 50 dpi

@@ -42,7 +42,8 @@ def test_a_scaling_row_and_its_figure(tmp_path):
     # Then it is consistent: µs per robot-tick from wall time, shares summing to one
     assert row["robots"] == 25 and row["sim_s"] == 0.5
     assert row["robot_tick_us"] == pytest.approx(row["wall_s"] / (50 * 25) * 1e6, rel=1e-3)
-    assert row["realtime_factor"] == pytest.approx(0.5 / row["wall_s"], rel=1e-2)
+    # (the factor is printed to two decimals: within half a unit of the last one)
+    assert row["realtime_factor"] == pytest.approx(0.5 / row["wall_s"], rel=1e-3, abs=0.005)
     assert sum(row["share"].values()) == pytest.approx(1.0, abs=0.01)
     # and the figure is a PNG
     png = scaling_figure([row, dict(row, robots=100)], tmp_path / "scaling.png")
