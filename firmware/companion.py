@@ -43,6 +43,11 @@ AUTOPILOT_COMP = mavlink.MAV_COMP_ID_AUTOPILOT1
 OWN_COMP = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 LPN_HZ = 50  # LOCAL_POSITION_NED asked of the autopilot (ArduPilot streams at most 50 Hz)
 STATUS_HZ = 2  # EXTENDED_SYS_STATE and SYS_STATUS
+# Vehicle-link values beyond these are absurd and rejected (counted in rejected_inputs): the
+# node's own position domain (firmware.node._POS_LIMIT_M, which set_position applies), and a
+# speed that GLOBAL_POSITION_INT's int16 cm/s can carry.
+POS_LIMIT_M = 1.0e5
+VEL_LIMIT_MPS = 300.0
 
 _HB = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 _LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
@@ -149,6 +154,11 @@ SETPOINT_POSITION = (_M.POSITION_TARGET_TYPEMASK_VX_IGNORE | _M.POSITION_TARGET_
                      | _M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)  # fmt: skip
 
 
+def _within(a: float, b: float, c: float, limit: float) -> bool:
+    """All three strictly within +-``limit`` (False for NaN)."""
+    return -limit < a < limit and -limit < b < limit and -limit < c < limit
+
+
 class Companion:
     """The vehicle-side edge of one node in companion mode (see the module docstring)."""
 
@@ -240,11 +250,19 @@ class Companion:
                 node._detections_in(t_us, f)
             elif mid == _ORIGIN:
                 lat, lon, alt = f[_OR_F[0]] * 1e-7, f[_OR_F[1]] * 1e-7, f[_OR_F[2]] * 1e-3
-                self.off = geodetic_to_plane(lat, lon, self.origin)
+                off = geodetic_to_plane(lat, lon, self.origin) if abs(lat) <= 90.0 and abs(lon) <= 180.0 else None
+                if off is None or not (_within(off[0], off[1], alt - self.origin[2], POS_LIMIT_M)):
+                    node.rejected_inputs += 1  # an EKF origin off the planet or far from the mission
+                    continue
+                self.off = off
                 self.ekf_alt_m = alt
                 self._aligned()
             elif mid == _HOME:
-                self.home = (f[_HOME_F[0]] * 1e-3, f[_HOME_F[1]])
+                amsl, z = f[_HOME_F[0]] * 1e-3, f[_HOME_F[1]]
+                if not _within(z, amsl - self.origin[2], 0.0, POS_LIMIT_M):  # False for NaN
+                    node.rejected_inputs += 1
+                    continue
+                self.home = (amsl, z)
                 ff[FL.FF_HOME_AMSL] = self.home[0]
                 ff[FL.FF_HOME_D] = self.home[1]
                 self._aligned()
@@ -262,7 +280,7 @@ class Companion:
 
     def _position(self, t_us: int, f: tuple) -> None:
         n, e, d, vn, ve, vd = (f[i] for i in _LPN_F)
-        if not all(math.isfinite(v) for v in (n, e, d)):
+        if not (_within(n, e, d, POS_LIMIT_M) and _within(vn, ve, vd, VEL_LIMIT_MPS)):  # False for NaN
             self.node.rejected_inputs += 1
             return
         ff = self.ff

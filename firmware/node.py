@@ -1007,8 +1007,10 @@ class FirmwareNode:
                 alt = self.mission.origin[2] - comp.z_down_m
                 vn, ve, vd = comp.vel_ned
                 self._tx_gpi.send(
-                    self._boot_ms(t_us), round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
-                    round(comp.alt_m * 1000), round(vn * 100), round(ve * 100), round(vd * 100), 65535,
+                    self._boot_ms(t_us), _wire_int(lat * 1e7, 2**31 - 1), _wire_int(lon * 1e7, 2**31 - 1),
+                    _wire_int(alt * 1000, 2**31 - 1), _wire_int(comp.alt_m * 1000, 2**31 - 1),
+                    _wire_int(vn * 100, 2**15 - 1), _wire_int(ve * 100, 2**15 - 1), _wire_int(vd * 100, 2**15 - 1),
+                    65535,
                 )  # fmt: skip
         if not self._pos_ok(t_us):
             return
