@@ -44,7 +44,7 @@ OWN_COMP = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 LPN_HZ = 50  # LOCAL_POSITION_NED asked of the autopilot (ArduPilot streams at most 50 Hz)
 STATUS_HZ = 2  # EXTENDED_SYS_STATE and SYS_STATUS
 # Vehicle-link values beyond these are absurd and rejected (counted in rejected_inputs): the
-# node's own position domain (firmware.node._POS_LIMIT_M, which set_position applies), and a
+# position domain of the whole node (firmware.node takes it from here for set_position), and a
 # speed that GLOBAL_POSITION_INT's int16 cm/s can carry.
 POS_LIMIT_M = 1.0e5
 VEL_LIMIT_MPS = 300.0

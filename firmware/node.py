@@ -54,7 +54,7 @@ from .comms import (
     rx_datagram,
     want_table,
 )
-from .companion import OWN_COMP, TARGETED_IDS, VEHICLE_IDS, Companion
+from .companion import OWN_COMP, POS_LIMIT_M, TARGETED_IDS, VEHICLE_IDS, Companion
 from .geometry import cell_capacity
 from .neighbours import (
     FD_BOOT,
@@ -84,7 +84,7 @@ from .rafc import rafc_beta
 from .tracker import track_detections
 
 F32 = np.float32
-_POS_LIMIT_M = 1.0e5  # inputs farther than this from the origin are rejected as out of domain
+_POS_LIMIT_M = POS_LIMIT_M  # inputs farther than this from the origin are rejected as out of domain
 _POS_TIMEOUT_US = 250_000  # own estimate older than this: no valid position
 
 _LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
@@ -1012,6 +1012,7 @@ class FirmwareNode:
                     _wire_int(vn * 100, 2**15 - 1), _wire_int(ve * 100, 2**15 - 1), _wire_int(vd * 100, 2**15 - 1),
                     65535,
                 )  # fmt: skip
+            return  # a companion reports its vehicle's altitude and measured velocity, once
         if not self._pos_ok(t_us):
             return
         x, y = self.z.tolist()

@@ -222,6 +222,20 @@ def test_broadcast_position_has_altitude_and_measured_velocity_when_flying():
     assert any(abs(g["vx"] - rig.node.setpoint[1]) > 1e-3 for g in sent[-5:]) or np.allclose(rig.ap.v, rig.ap.cmd)
 
 
+def test_global_position_goes_out_once_per_period_with_the_vehicles_altitude():
+    # Given a companion covering at COV_ALT_M, for one second (COM_GPOS_HZ = 5)
+    rig = Rig()
+    rig.until(FL.FS_COVER)
+    rig.radio.clear()
+    rig.step(100)
+    gpi = [dict(zip(M.MAVLink_global_position_int_message.ordered_fieldnames, fr.fields))
+           for fr in rig.radio_frames() if fr.msgid == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT]
+    # Then it sends five GLOBAL_POSITION_INT, every one with the vehicle's height above home
+    # (no second, ideal-vehicle copy with relative_alt 0)
+    assert len(gpi) == 5
+    assert all(g["relative_alt"] == pytest.approx(rig.ap.alt * 1000, abs=100) for g in gpi)
+
+
 def test_no_setpoint_before_the_autopilot_reports_offboard_except_the_pre_offboard_stream():
     # Given a full flight from the ground
     rig = Rig()
