@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import pathlib
 import sys
 
@@ -16,6 +15,7 @@ from firmware.params import ParamError
 
 from .links import LINK_FLAGS, add_link_flags
 from .viz_cli import add_viz_args
+from .viz_cli import finite_float as _finite_float
 from .cli_realtime import COMMANDS as _RT_COMMANDS
 from .cli_realtime import USAGE_ERRORS as _RT_USAGE_ERRORS
 from .cli_realtime import add_parsers as _add_realtime_parsers
@@ -30,16 +30,6 @@ EXIT_USAGE = 2
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, status 2, like every other bad input
         self.exit(EXIT_USAGE, f"swarmcov: error: {message}\n")
-
-
-def _finite_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-    return v
 
 
 def _param(text: str) -> tuple[str, float]:

@@ -13,10 +13,11 @@ import sys
 
 from groundstation.mcap import VizError
 
-__all__ = ["VizError", "add_viz_args", "fault_schedule", "open_viz"]
+__all__ = ["VizError", "add_viz_args", "fault_schedule", "finite_float", "open_viz"]
 
 
-def _finite(text: str) -> float:
+def finite_float(text: str) -> float:
+    """argparse type: a finite number (not nan, not inf)."""
     try:
         v = float(text)
     except ValueError:
@@ -37,7 +38,7 @@ def _live_port(text: str) -> int:
 
 
 def _pace(text: str) -> float:
-    v = _finite(text)
+    v = finite_float(text)
     if v < 0:
         raise argparse.ArgumentTypeError(f"expected a rate >= 0 (0: as fast as it runs), got {text!r}")
     return v
