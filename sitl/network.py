@@ -448,36 +448,12 @@ class RadioNetwork:
     def due(self, t_us: int) -> dict[int, list[bytes]]:
         """Pop the deliveries due at or before ``t_us``: destination -> datagrams in arrival
         order (one datagram per delivered frame)."""
-        out: dict[int, list[bytes]] = {}
-        for dst, data in self._pop_due(t_us):
-            if dst == _SHARED:
-                frame, skip = data.frame, data.skip  # type: ignore[attr-defined]
-                for a in self._addrs:
-                    if a not in skip:
-                        got = out.get(a)
-                        if got is None:
-                            out[a] = [frame]
-                        else:
-                            got.append(frame)
-            elif dst == _MULTI:
-                frame = data.frame  # type: ignore[attr-defined]
-                for a in data.members:  # type: ignore[attr-defined]
-                    got = out.get(a)
-                    if got is None:
-                        out[a] = [frame]
-                    else:
-                        got.append(frame)
-            else:
-                got = out.get(dst)
-                if got is None:
-                    out[dst] = [data]  # type: ignore[list-item]
-                else:
-                    got.append(data)  # type: ignore[arg-type]
-        return {a: out[a] for a in self._addrs if a in out}
+        recv = self._expand(self._pop_due(t_us))
+        return {a: got for a in self._addrs if (got := recv[a]) is not None}
 
-    def _joined_lists(self, events: list[tuple[int, object]]) -> list[tuple[int, bytes]]:
-        """due_joined by expansion: a list of frames per receiver (indexed by address; the
-        ground station, -1, is the last), joined."""
+    def _expand(self, events: list[tuple[int, object]]) -> list[list[bytes] | None]:
+        """Each receiver's frames of ``events``, in arrival order, indexed by address (the
+        ground station, -1, is the last); None for a receiver that gets nothing."""
         recv: list[list[bytes] | None] = [None] * (self.n + 1)
         addrs = self._addrs
         for dst, data in events:
@@ -504,6 +480,11 @@ class RadioNetwork:
                     recv[dst] = [data]  # type: ignore[list-item]
                 else:
                     got.append(data)  # type: ignore[arg-type]
+        return recv
+
+    def _joined_lists(self, events: list[tuple[int, object]]) -> list[tuple[int, bytes]]:
+        """due_joined by expansion: :meth:`_expand`'s list of frames per receiver, joined."""
+        recv = self._expand(events)
         out = []
         for a in self._addrs:
             got = recv[a]
