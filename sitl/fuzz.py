@@ -104,6 +104,26 @@ class Report:
         if len(self.first) < 5:
             self.first.append(f"batch {batch}: {what}")
 
+    def feed(
+        self, batch: int, fn: Callable[[int, bytes], object], t_us: int, data: bytes, k: int
+    ) -> None:
+        """Give ``fn`` one datagram of ``k`` frames at ``t_us``: an exception it raises is
+        counted (the first few kept, with their batch); after the first batch (compiled
+        kernels and caches warm) its wall and CPU time are kept if the slowest."""
+        t0 = time.perf_counter()
+        c0 = time.thread_time()
+        try:
+            fn(t_us, data)
+        except Exception:
+            self.exceptions += 1
+            if len(self.first) < 5:
+                self.first.append(f"batch {batch}: {traceback.format_exc(limit=3)}")
+        if batch:
+            self.slowest_us = max(self.slowest_us, (time.perf_counter() - t0) * 1e6)
+            self.slowest_cpu_us = max(self.slowest_cpu_us, (time.thread_time() - c0) * 1e6)
+        self.datagrams += 1
+        self.frames += k
+
     def as_dict(self) -> dict[str, Any]:
         return {k: (round(v, 3) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
 
@@ -358,19 +378,7 @@ def _run_node_target(rep: Report, n_frames: int, rng: np.random.Generator, signe
                     senders.add(fr.sysid)
         if signed and len(replay) < 64 and rng.random() < 0.05:
             replay.append(data)
-        t0 = time.perf_counter()
-        c0 = time.thread_time()
-        try:
-            feed(t_us, data)
-        except Exception:
-            rep.exceptions += 1
-            if len(rep.first) < 5:
-                rep.first.append(f"batch {batch}: {traceback.format_exc(limit=3)}")
-        if batch:  # after the first batch: compiled kernels and caches are warm
-            rep.slowest_us = max(rep.slowest_us, (time.perf_counter() - t0) * 1e6)
-            rep.slowest_cpu_us = max(rep.slowest_cpu_us, (time.thread_time() - c0) * 1e6)
-        rep.datagrams += 1
-        rep.frames += k
+        rep.feed(batch, feed, t_us, data, k)
         in_batch += k
         if in_batch < BATCH:
             continue
@@ -447,19 +455,7 @@ def _run_gcs_target(rep: Report, n_frames: int, rng: np.random.Generator) -> Non
     rss_mark = None
     for data, k in _datagrams(rng, make, n_frames):
         t_us += 2_000
-        t0 = time.perf_counter()
-        c0 = time.thread_time()
-        try:
-            gcs.receive(t_us, data)
-        except Exception:
-            rep.exceptions += 1
-            if len(rep.first) < 5:
-                rep.first.append(f"batch {batch}: {traceback.format_exc(limit=3)}")
-        if batch:
-            rep.slowest_us = max(rep.slowest_us, (time.perf_counter() - t0) * 1e6)
-            rep.slowest_cpu_us = max(rep.slowest_cpu_us, (time.thread_time() - c0) * 1e6)
-        rep.datagrams += 1
-        rep.frames += k
+        rep.feed(batch, gcs.receive, t_us, data, k)
         in_batch += k
         if in_batch < BATCH:
             continue
