@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import pathlib
 import socket
+import threading
 import time
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -12,6 +13,33 @@ MARK_VAR = "SWARMCOV_TEST_MARK"
 # Every port offset a test uses is shifted by this (default 0), so two checkouts can run
 # their network tests side by side on one machine.
 PORT_SHIFT = int(os.environ.get("SWARMCOV_TEST_PORT_SHIFT", "0"))
+
+
+def until(cond, timeout_s: float, step_s: float):
+    """Poll ``cond`` every ``step_s`` until it returns something true or ``timeout_s`` passes;
+    its last value (checked once more at the end)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        v = cond()
+        if v:
+            return v
+        time.sleep(step_s)
+    return cond()
+
+
+def swarm_thread(swarm, duration_s: float) -> tuple[threading.Thread, dict]:
+    """A daemon thread (not started) that runs ``swarm`` for ``duration_s``, and the dict it
+    fills: ``"res"``, the run's result, or ``"error"``, what it raised (for the test that
+    joins to report)."""
+    result: dict = {}
+
+    def run() -> None:
+        try:
+            result["res"] = swarm.run(duration_s)
+        except BaseException as e:  # noqa: BLE001 - reported by the test that joins
+            result["error"] = e
+
+    return threading.Thread(target=run, daemon=True), result
 
 
 def port_offset(base: int) -> int:

@@ -29,7 +29,7 @@ from protocol import dialect_install
 from sitl.lockstep import RunOptions
 from sitl.realtime import RealtimeOptions, RealtimeSwarm, gcs_port
 from sitl.scenario import load
-from tests.netutil import bindable, env, port_offset, procs_with
+from tests.netutil import bindable, env, port_offset, procs_with, swarm_thread
 
 MAVPROXY = shutil.which("mavproxy.py", path=str(pathlib.Path(sys.executable).parent))
 if MAVPROXY is None:
@@ -107,15 +107,7 @@ def live(dialect, tmp_path_factory):
     swarm = RealtimeSwarm(load("5r1i"), RunOptions(duration_s=DURATION_S, out_dir=out, params={"COM_PARAM_ENC": 2}),
                           RealtimeOptions(port_offset=OFFSET))  # fmt: skip
     mp = MAVProxy(gcs_port(OFFSET), work, marker)
-    result: dict = {}
-
-    def run() -> None:
-        try:
-            result["res"] = swarm.run(DURATION_S)
-        except BaseException as e:  # noqa: BLE001 - reported by the test that joins
-            result["error"] = e
-
-    t = threading.Thread(target=run, daemon=True)
+    t, result = swarm_thread(swarm, DURATION_S)
     t.start()
     try:
         yield {"swarm": swarm, "mp": mp, "thread": t, "result": result, "work": work}

@@ -14,7 +14,6 @@ import math
 import pathlib
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
@@ -34,7 +33,7 @@ from protocol.frames import geodetic_to_plane
 from sitl.lockstep import RunOptions
 from sitl.realtime import RealtimeOptions, RealtimeSwarm, gcs_port
 from sitl.scenario import load
-from tests.netutil import bindable, port_offset
+from tests.netutil import bindable, port_offset, swarm_thread, until
 
 pytestmark = pytest.mark.realtime  # wall clock and real sockets (loopback)
 
@@ -45,13 +44,7 @@ N = 5
 
 
 def _until(cond, timeout_s: float, step_s: float = 0.02):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        v = cond()
-        if v:
-            return v
-        time.sleep(step_s)
-    return cond()
+    return until(cond, timeout_s, step_s)
 
 
 class Client:
@@ -90,16 +83,8 @@ def live(tmp_path_factory):
     FirmwareNode(1, Mission(np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0]])), lambda b: None)  # kernels loaded
     swarm = RealtimeSwarm(load("5r1i"), RunOptions(duration_s=DURATION_S, out_dir=out),
                           RealtimeOptions(port_offset=OFFSET))  # fmt: skip
-    result: dict = {}
-
-    def run() -> None:
-        try:
-            result["res"] = swarm.run(DURATION_S)
-        except BaseException as e:  # noqa: BLE001 - reported by the test that joins
-            result["error"] = e
-
     client = Client(gcs_port(OFFSET))
-    t = threading.Thread(target=run, daemon=True)
+    t, result = swarm_thread(swarm, DURATION_S)
     t0 = time.monotonic()
     t.start()
     try:

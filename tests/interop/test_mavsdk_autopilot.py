@@ -27,7 +27,7 @@ except Exception as e:  # noqa: BLE001 - not installed, the gRPC-era package (< 
     pytest.skip(f"needs the native MAVSDK binding (pip install 'mavsdk>=4'): {e}", allow_module_level=True)
 
 from sitl.autopilot import SimAutopilot
-from tests.netutil import bindable, port_offset
+from tests.netutil import bindable, port_offset, until
 
 pytestmark = pytest.mark.realtime  # wall clock and real sockets (loopback)
 
@@ -91,13 +91,7 @@ class RealtimeAutopilot:
 
 
 def _until(cond, timeout_s: float, step_s: float = 0.05):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        v = cond()
-        if v:
-            return v
-        time.sleep(step_s)
-    return cond()
+    return until(cond, timeout_s, step_s)
 
 
 @pytest.fixture
