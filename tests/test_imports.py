@@ -109,16 +109,20 @@ def test_no_module_imports_itself_through_others():
 
 def test_the_cycle_finder_finds_a_cycle():
     # Given a graph with bench -> sweep -> bench (the shape this test is here to catch)
-    graph = {"sitl.bench": {"sitl.sweep"}, "sitl.sweep": {"sitl.bench"}, "sitl.cli": {"sitl.bench"}}
+    graph = {
+        "sitl.app.bench": {"sitl.app.sweep"},
+        "sitl.app.sweep": {"sitl.app.bench"},
+        "sitl.app.cli": {"sitl.app.bench"},
+    }
     # Then the finder reports it
-    assert _cycle(graph) == ["sitl.bench", "sitl.sweep", "sitl.bench"]
+    assert _cycle(graph) == ["sitl.app.bench", "sitl.app.sweep", "sitl.app.bench"]
 
 
 def test_function_level_imports_are_seen():
     # Given sweep.py, whose build_spec imports firmware.control inside the function
     graph = _graph()
     # Then the edge is in the graph
-    assert "firmware.control" in graph["sitl.sweep"]
+    assert "firmware.control" in graph["sitl.app.sweep"]
 
 
 def test_annotation_only_imports_are_not_edges(tmp_path):

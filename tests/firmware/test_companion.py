@@ -4,7 +4,7 @@
 link (HEARTBEAT with PX4's custom-mode encoding, LOCAL_POSITION_NED in its own EKF frame,
 GPS_GLOBAL_ORIGIN / HOME_POSITION on MAV_CMD_REQUEST_MESSAGE, EXTENDED_SYS_STATE,
 COMMAND_ACK for every COMMAND_LONG addressed to it). It is enough to check the node's
-edge; the full PX4 / ArduPilot behaviour is the simulator's (sitl/autopilot.py).
+edge; the full PX4 / ArduPilot behaviour is the simulator's (sitl/sim/autopilot.py).
 """
 
 from __future__ import annotations

@@ -29,7 +29,7 @@ FORBIDDEN = ("matplotlib", "scipy", "dask", "distributed", "mavsdk", "shapely")
 _CHILD = """
 import json, sys
 sys.path[:0] = [{deps!r}, {root!r}]
-from sitl.cli import main
+from sitl.app.cli import main
 try:
     rc = main(sys.argv[1:])
 except SystemExit as e:
@@ -104,7 +104,7 @@ def test_the_check_sees_a_forbidden_import(tmp_path):
 
 @pytest.mark.realtime  # finds free loopback ports
 def test_firmware_param_is_checked_like_run_and_prepare_reports_the_start_up_time():
-    base = [sys.executable, "-m", "sitl.cli", "firmware", "--sysid", "2", "--mission", "9r3i",
+    base = [sys.executable, "-m", "sitl.app.cli", "firmware", "--sysid", "2", "--mission", "9r3i",
             "--vehicle", f"udpout:127.0.0.1:{_free_port()}", "--radio", f"udpout:127.0.0.1:{_free_port()}"]  # fmt: skip
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     # Given an out-of-range --param, Then one line and exit status 2, before any loop runs

@@ -13,8 +13,8 @@ import pytest
 _SCRIPT = textwrap.dedent(
     """
     import json, sys
-    from sitl.lockstep import RunOptions, Simulation
-    from sitl.scenario import load
+    from sitl.sim.lockstep import RunOptions, Simulation
+    from sitl.sim.scenario import load
     out = {}
     for c in sys.argv[1:]:
         res = Simulation(load("5r1i"), RunOptions(controller=c, duration_s=0.2)).run()

@@ -240,8 +240,8 @@ def test_a_non_finite_input_is_neither_applied_nor_integrated():
 
 # ------------------------------------------------------------------- closed loop
 def _run(name, duration_s, params=None, poke=None):
-    from sitl.lockstep import RunOptions, Simulation
-    from sitl.scenario import load
+    from sitl.sim.lockstep import RunOptions, Simulation
+    from sitl.sim.scenario import load
 
     sim = Simulation(
         load(name), RunOptions(controller="rafc", duration_s=duration_s, params=params or {})

@@ -9,9 +9,9 @@ import sys
 import pytest
 
 from firmware import record
-from sitl.cli import main
-from sitl.lockstep import RunOptions, Simulation
-from sitl.scenario import load
+from sitl.app.cli import main
+from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.scenario import load
 
 
 @pytest.fixture(scope="module")
@@ -71,6 +71,6 @@ def test_replay_cli_says_match(degraded_recording, capsys):
 def test_a_file_that_is_not_a_recording_is_bad_input(tmp_path):
     f = tmp_path / "x.swcrec"
     f.write_bytes(b"hello")
-    p = subprocess.run([sys.executable, "-m", "sitl.cli", "replay", str(f)], check=False, capture_output=True,
+    p = subprocess.run([sys.executable, "-m", "sitl.app.cli", "replay", str(f)], check=False, capture_output=True,
                        text=True, timeout=60)  # fmt: skip
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and "not a swarmcov recording" in p.stderr

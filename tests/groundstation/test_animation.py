@@ -11,9 +11,9 @@ from PIL import Image, ImageChops
 
 from groundstation import animation
 from groundstation.animation import animate_run, frame_indices
-from sitl.cli import main
-from sitl.lockstep import RunOptions, Simulation
-from sitl.scenario import load
+from sitl.app.cli import main
+from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.scenario import load
 
 
 @pytest.fixture(scope="module")

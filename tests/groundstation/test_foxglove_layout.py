@@ -9,8 +9,8 @@ import pathlib
 from mcap.reader import make_reader
 
 from groundstation.foxglove_layout import layout_json
-from sitl.runner import run_and_write
-from sitl.scenario import load
+from sitl.app.runner import run_and_write
+from sitl.sim.scenario import load
 
 DOC = pathlib.Path(__file__).resolve().parents[2] / "docs" / "foxglove-layout.json"
 

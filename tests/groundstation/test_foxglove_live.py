@@ -24,9 +24,9 @@ from tornado.websocket import websocket_connect
 
 from groundstation.foxglove_live import Pacer
 from groundstation.mcap import TOPIC_ERROR, TOPIC_SCENE, open_channels
-from sitl.lockstep import RunOptions
-from sitl.realtime import RealtimeOptions, RealtimeSwarm
-from sitl.scenario import load
+from sitl.sim.lockstep import RunOptions
+from sitl.sim.realtime import RealtimeOptions, RealtimeSwarm
+from sitl.sim.scenario import load
 from tests.netutil import TINY, env, port_offset
 
 OFFERED = ["foxglove.websocket.v1", "foxglove.sdk.v1"]
@@ -209,7 +209,7 @@ def test_live_on_a_taken_port_is_one_line_and_status_2(tmp_path):
     s.listen(1)
     try:
         port = s.getsockname()[1]
-        r = subprocess.run([sys.executable, "-m", "sitl.cli", "run", "5r1i", "--duration", "0.2",
+        r = subprocess.run([sys.executable, "-m", "sitl.app.cli", "run", "5r1i", "--duration", "0.2",
                             "--out", str(tmp_path), "--live", str(port), "--no-figures"],
                            env=env(), capture_output=True, text=True, timeout=120, check=False)  # fmt: skip
     finally:
@@ -224,9 +224,9 @@ def test_a_lockstep_run_streams_live_paced_to_the_wall_clock(tmp_path):
     # Given a lockstep run's channels opened as `swarmcov run --live 0` opens them (real-time pace)
     import argparse
 
-    from sitl.lockstep import RunOptions as LockstepOptions
-    from sitl.lockstep import Simulation
-    from sitl.viz_cli import open_viz
+    from sitl.sim.lockstep import RunOptions as LockstepOptions
+    from sitl.sim.lockstep import Simulation
+    from sitl.app.viz_cli import open_viz
 
     sc = load("5r1i")
     a = argparse.Namespace(no_mcap=False, live=0, live_pace=1.0)

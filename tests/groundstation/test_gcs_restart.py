@@ -15,7 +15,7 @@ import pytest
 
 from groundstation.station import repair_tlog
 from protocol.codec import endpoint
-from sitl.realtime import gcs_port
+from sitl.sim.realtime import gcs_port
 from tests.netutil import env, port_offset, procs_with
 
 
@@ -44,7 +44,7 @@ def test_a_killed_and_restarted_ground_station_keeps_and_extends_its_tlog(tmp_pa
     port = gcs_port(port_offset(21700))
     out = tmp_path / "gcs"
     mark = uuid.uuid4().hex
-    argv = [sys.executable, "-m", "sitl.cli", "gcs", "--listen", f"udpin:127.0.0.1:{port}", "--out", str(out),
+    argv = [sys.executable, "-m", "sitl.app.cli", "gcs", "--listen", f"udpin:127.0.0.1:{port}", "--out", str(out),
             "--scenario", "5r1i", "--no-figures"]  # fmt: skip
     stop = threading.Event()
     sent = [0]

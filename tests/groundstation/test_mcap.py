@@ -17,8 +17,8 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from groundstation.station import SITL_EPOCH_US
 from protocol import mavlink_swarmcov as mavlink
-from sitl.runner import run_and_write
-from sitl.scenario import load
+from sitl.app.runner import run_and_write
+from sitl.sim.scenario import load
 
 EPOCH_NS = SITL_EPOCH_US * 1000  # a lockstep tlog's Unix time of t = 0, in ns
 EXPECTED = {  # topic -> (schema name, schema encoding, message encoding)
@@ -261,7 +261,7 @@ def test_gcs_records_the_robots_it_hears_by_sysid(tmp_path):
 
 @pytest.mark.realtime
 def test_sitl_realtime_writes_run_mcap_beside_its_tlog(tmp_path):
-    from sitl.cli import main
+    from sitl.app.cli import main
     from tests.netutil import TINY, port_offset
 
     scen = tmp_path / "tiny.toml"
@@ -319,7 +319,7 @@ def test_scheduled_faults_are_logged_drawn_and_announced(tmp_path):
     # Given a run whose channels know of two faults: robot 2's radio from 0.2 to 0.4 s, robot 3
     # dead from 0.3 s
     from groundstation.mcap import open_channels
-    from sitl.lockstep import RunOptions, Simulation
+    from sitl.sim.lockstep import RunOptions, Simulation
 
     sc = load("5r1i")
     sim = Simulation(sc, RunOptions(duration_s=0.6, out_dir=tmp_path))
@@ -373,7 +373,7 @@ def test_a_fault_plan_becomes_the_recorded_schedule():
     # Given faults as the simulator describes them (kind, sysid, t_s, duration_s, spec())
     from dataclasses import dataclass
 
-    from sitl.viz_cli import fault_schedule
+    from sitl.app.viz_cli import fault_schedule
 
     @dataclass
     class F:
@@ -399,7 +399,7 @@ def test_a_fault_plan_becomes_the_recorded_schedule():
 
 
 def test_a_resumed_ground_station_keeps_the_earlier_recordings(tmp_path):
-    from sitl.viz_cli import mcap_path
+    from sitl.app.viz_cli import mcap_path
 
     assert mcap_path(tmp_path) == tmp_path / "run.mcap"
     (tmp_path / "run.mcap").write_bytes(b"first")
@@ -410,8 +410,8 @@ def test_a_resumed_ground_station_keeps_the_earlier_recordings(tmp_path):
 
 
 def test_swarmcov_run_records_its_faults(tmp_path):
-    # Given a run with a radio fault on robot 2 and robot 3's death (--fault, sitl/faults.py)
-    from sitl.cli import main
+    # Given a run with a radio fault on robot 2 and robot 3's death (--fault, sitl/sim/faults.py)
+    from sitl.app.cli import main
 
     rc = main(["run", "5r1i", "--duration", "1", "--out", str(tmp_path), "--no-figures",
                "--fault", "radio:2@0.2+0.3", "--fault", "death:3@0.5"])  # fmt: skip

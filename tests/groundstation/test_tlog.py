@@ -16,8 +16,8 @@ from firmware.params import ParamTable
 from groundstation.station import SITL_EPOCH_US
 from protocol import mavlink_swarmcov as swarmcov
 from protocol.codec import FrameReader
-from sitl.lockstep import RunOptions, Simulation
-from sitl.scenario import load
+from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.scenario import load
 
 
 @pytest.fixture(scope="module")

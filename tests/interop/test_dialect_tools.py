@@ -18,8 +18,8 @@ import pymavlink
 import pytest
 
 from protocol import dialect_install
-from sitl.lockstep import RunOptions, Simulation
-from sitl.scenario import load
+from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.scenario import load
 from tests.netutil import env
 
 TOOLS = pathlib.Path(pymavlink.__file__).parent / "tools"
@@ -95,11 +95,11 @@ def test_a_pymavlink_script_reads_the_dialect_through_mavlink_dialect(tlog, inst
 
 
 def test_dialect_path_lists_the_files_and_a_bad_target_is_one_line(tmp_path):
-    ok = subprocess.run([sys.executable, "-m", "sitl.cli", "dialect", "path"], capture_output=True, text=True,
+    ok = subprocess.run([sys.executable, "-m", "sitl.app.cli", "dialect", "path"], capture_output=True, text=True,
                         timeout=60, env=env())  # fmt: skip
     assert ok.returncode == 0
     assert [pathlib.Path(ln) for ln in ok.stdout.split()] == dialect_install.installed_files()
-    bad = subprocess.run([sys.executable, "-m", "sitl.cli", "dialect", "install", "--pymavlink", str(tmp_path)],
+    bad = subprocess.run([sys.executable, "-m", "sitl.app.cli", "dialect", "install", "--pymavlink", str(tmp_path)],
                          capture_output=True, text=True, timeout=60, env=env())  # fmt: skip
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
     assert bad.stderr.strip().count("\n") == 0 and bad.stderr.startswith("swarmcov: error:")

@@ -3,7 +3,7 @@
 The ``mavsdk`` package (v4, the native binding) runs MAVSDK's C++ core inside this
 process (``libcmavsdk``, no ``mavsdk_server`` and no gRPC): ``Mavsdk.add_any_connection``
 binds the ground-station port on 127.0.0.1 and ``Mavsdk.destroy`` stops its threads and
-closes the socket. The swarm is 5R1I in real time (:class:`sitl.realtime.RealtimeSwarm`)
+closes the socket. The swarm is 5R1I in real time (:class:`sitl.sim.realtime.RealtimeSwarm`)
 on loopback, with a port offset far from a user's 14540-14560; every test is bounded
 in time and leaves the ports free.
 """
@@ -30,9 +30,9 @@ except Exception as e:  # noqa: BLE001 - not installed, the gRPC-era package (< 
 from firmware.node import FirmwareNode, Mission
 from firmware.params import PARAMS
 from protocol.frames import geodetic_to_plane
-from sitl.lockstep import RunOptions
-from sitl.realtime import RealtimeOptions, RealtimeSwarm, gcs_port
-from sitl.scenario import load
+from sitl.sim.lockstep import RunOptions
+from sitl.sim.realtime import RealtimeOptions, RealtimeSwarm, gcs_port
+from sitl.sim.scenario import load
 from tests.netutil import bindable, port_offset, swarm_thread, until
 
 pytestmark = pytest.mark.realtime  # wall clock and real sockets (loopback)

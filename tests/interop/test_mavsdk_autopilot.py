@@ -2,7 +2,7 @@
 
 A ground station (or companion) written against MAVSDK arms, takes off, flies offboard
 velocity setpoints and lands the simulated ``px4`` autopilot exactly as it would PX4
-SITL: no special cases on the client side. The autopilot (:class:`sitl.autopilot.SimAutopilot`)
+SITL: no special cases on the client side. The autopilot (:class:`sitl.sim.autopilot.SimAutopilot`)
 runs in real time in a thread of this process, on its own UDP socket, sending to the port
 MAVSDK listens on (127.0.0.1 only); everything is bounded in time and closed at the end.
 """
@@ -26,7 +26,7 @@ try:
 except Exception as e:  # noqa: BLE001 - not installed, the gRPC-era package (< 4), or no libcmavsdk
     pytest.skip(f"needs the native MAVSDK binding (pip install 'mavsdk>=4'): {e}", allow_module_level=True)
 
-from sitl.autopilot import SimAutopilot
+from sitl.sim.autopilot import SimAutopilot
 from tests.netutil import bindable, port_offset, until
 
 pytestmark = pytest.mark.realtime  # wall clock and real sockets (loopback)

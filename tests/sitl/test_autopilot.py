@@ -1,4 +1,4 @@
-"""The simulated autopilot (sitl/autopilot.py), driven over MAVLink bytes as a companion would.
+"""The simulated autopilot (sitl/sim/autopilot.py), driven over MAVLink bytes as a companion would.
 
 Every test talks to :class:`SimAutopilot` only through bytes: pymavlink's generated
 encoder for what the companion sends, pymavlink's parser for what comes back, so the
@@ -19,10 +19,10 @@ import pytest
 
 from protocol import mavlink_swarmcov as mavlink
 from protocol.frames import geodetic_to_plane, plane_to_geodetic
-from sitl.autopilot import SimAutopilot, px4_custom_mode
-from sitl.lockstep import RunOptions, Simulation
-from sitl.scenario import loads, read_text
-from sitl.world import ScenarioError
+from sitl.sim.autopilot import SimAutopilot, px4_custom_mode
+from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.scenario import loads, read_text
+from sitl.sim.world import ScenarioError
 from tests.netutil import TINY, env, port_offset, procs_with
 
 ORIGIN = (47.397742, 8.545594, 488.0)
@@ -493,7 +493,7 @@ def test_malformed_vehicle_keys_are_one_line_scenario_errors(extra, message):
 def test_cli_reports_a_malformed_autopilot_in_one_line(tmp_path):
     p = tmp_path / "bad.toml"
     p.write_text(_9r3i('autopilot = "px5"'))
-    r = subprocess.run([sys.executable, "-m", "sitl.cli", "run", str(p), "--out", str(tmp_path / "o")],
+    r = subprocess.run([sys.executable, "-m", "sitl.app.cli", "run", str(p), "--out", str(tmp_path / "o")],
                        capture_output=True, text=True, timeout=120)  # fmt: skip
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and "px5" in r.stderr
@@ -522,7 +522,7 @@ TINY_PX4 = TINY + '\n[vehicle]\nautopilot = "px4"\nstart = "airborne"\nekf_offse
 @pytest.mark.realtime
 def test_realtime_inprocess_swarm_flies_simulated_autopilots():
     # Given the tiny scenario on PX4 autopilots in real time, firmware in this process
-    from sitl.realtime import RealtimeOptions, RealtimeSwarm
+    from sitl.sim.realtime import RealtimeOptions, RealtimeSwarm
 
     sc = loads(TINY_PX4, "tiny-px4")
     swarm = RealtimeSwarm(sc, RunOptions(duration_s=2.0), RealtimeOptions(port_offset=port_offset(23100)))
@@ -542,7 +542,7 @@ def test_realtime_processes_swarm_flies_simulated_autopilots_and_leaves_nothing(
     p.write_text(TINY_PX4)
     mark = uuid.uuid4().hex
     off = port_offset(23200)
-    argv = [sys.executable, "-m", "sitl.cli", "sitl", str(p), "--realtime", "--processes", "--duration", "2",
+    argv = [sys.executable, "-m", "sitl.app.cli", "sitl", str(p), "--realtime", "--processes", "--duration", "2",
             "--port-offset", str(off), "--out", str(tmp_path / "out"), "--no-figures"]  # fmt: skip
     r = subprocess.run(argv, env=env(mark), check=False, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr

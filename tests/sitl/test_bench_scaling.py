@@ -7,9 +7,9 @@ import time
 import pytest
 
 from protocol.link import PerfectLink
-from sitl.bench import PHASES, scaling_figure, scaling_row
-from sitl.lockstep import RunOptions, Simulation
-from sitl.scenario import load
+from sitl.app.bench import PHASES, scaling_figure, scaling_row
+from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.scenario import load
 
 
 class _SlowLink(PerfectLink):
@@ -55,7 +55,7 @@ def test_the_documented_scaling_table_is_generated_from_the_committed_bench_resu
     import json
     import pathlib
 
-    from sitl.bench import TABLE_BEGIN, TABLE_END, replace_table, scaling_markdown
+    from sitl.app.bench import TABLE_BEGIN, TABLE_END, replace_table, scaling_markdown
 
     root = pathlib.Path(__file__).resolve().parents[2]
     res = json.loads((root / "docs" / "bench.json").read_text())
@@ -68,7 +68,7 @@ def test_the_documented_scaling_table_is_generated_from_the_committed_bench_resu
 
 
 def test_markdown_from_a_bad_file_is_one_line_and_exit_2(capsys, tmp_path):
-    from sitl.cli import main
+    from sitl.app.cli import main
 
     bad = tmp_path / "b.json"
     bad.write_text("{}")

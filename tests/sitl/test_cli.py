@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from sitl.cli import main
+from sitl.app.cli import main
 
 GOOD = """
 name = "tiny"
@@ -87,6 +87,6 @@ def test_a_good_file_runs(capsys, tmp_path):
 
 
 def test_the_installed_command_reports_without_traceback(tmp_path):
-    p = subprocess.run([sys.executable, "-m", "sitl.cli", "run", "nosuch"], capture_output=True,
+    p = subprocess.run([sys.executable, "-m", "sitl.app.cli", "run", "nosuch"], capture_output=True,
                        text=True, timeout=120)  # fmt: skip
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and "Traceback" not in p.stderr

@@ -6,9 +6,9 @@ import math
 
 import pytest
 
-from sitl.cli import main
-from sitl.lockstep import RunOptions, Simulation
-from sitl.scenario import load
+from sitl.app.cli import main
+from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.scenario import load
 
 
 def _sim(offset_ms: float, drift_ppm: float, duration: float = 5.0, seed: int = 3) -> Simulation:

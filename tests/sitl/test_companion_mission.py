@@ -21,9 +21,9 @@ import pytest
 from firmware import flight as FL
 from protocol import mavlink_swarmcov as mavlink
 from protocol.codec import endpoint
-from sitl.autopilot import SimAutopilot
-from sitl.lockstep import RunOptions, Simulation
-from sitl.scenario import load
+from sitl.sim.autopilot import SimAutopilot
+from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.scenario import load
 from tests.netutil import port_offset
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -300,7 +300,7 @@ def test_a_mavlink1_autopilot_gets_one_clear_statustext_and_never_flies(tmp_path
 def test_9r3i_px4_flies_ground_to_landing_in_real_time_with_processes(tmp_path):
     # Given 9R3I-PX4 in real time, every robot a `swarmcov firmware` process, a short covering
     out = tmp_path / "rt"
-    argv = [sys.executable, "-m", "sitl.cli", "sitl", "9r3i-px4", "--realtime", "--processes",
+    argv = [sys.executable, "-m", "sitl.app.cli", "sitl", "9r3i-px4", "--realtime", "--processes",
             "--duration", "17", "--param", "COV_COVER_S=5", "--out", str(out), "--no-figures",
             "--port-offset", str(port_offset(26000))]  # fmt: skip
     p = subprocess.run(argv, capture_output=True, text=True, timeout=240, cwd=ROOT,
@@ -324,7 +324,7 @@ def test_9r3i_px4_flies_ground_to_landing_in_real_time_with_processes(tmp_path):
 
 def test_a_ground_station_arms_and_switches_one_autopilot_through_the_swarm_radio(tmp_path):
     # Given three robots waiting for a start (COV_AUTO_START 0), and the ground station on the radio
-    from sitl.lockstep import GCS
+    from sitl.sim.lockstep import GCS
 
     sc = small(tmp_path, duration=6.0, extra="COV_AUTO_START = 0")
     out: list[bytes] = []

@@ -23,7 +23,7 @@ FILES = ("telemetry.tlog", "coverage.csv", "truth.csv")
 
 def _run(out: pathlib.Path, hashseed: str, extra: list[str]) -> None:
     env = dict(os.environ, PYTHONHASHSEED=hashseed)
-    cmd = [sys.executable, "-m", "sitl.cli", "run", *extra, "--no-figures", "--out", str(out)]
+    cmd = [sys.executable, "-m", "sitl.app.cli", "run", *extra, "--no-figures", "--out", str(out)]
     res = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
 

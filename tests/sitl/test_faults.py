@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from firmware import comms
-from sitl.faults import Fault, FaultPlan, parse_spec, recover_s
-from sitl.lockstep import RunOptions, Simulation
-from sitl.scenario import load, loads, read_text
-from sitl.world import ScenarioError
+from sitl.sim.faults import Fault, FaultPlan, parse_spec, recover_s
+from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.scenario import load, loads, read_text
+from sitl.sim.world import ScenarioError
 
 
 @pytest.mark.parametrize("text, fault", [
@@ -40,7 +40,7 @@ def test_bad_specs_are_refused(text):
 def test_bad_specs_on_the_command_line_are_one_line_and_exit_2():
     # Given a malformed spec, and a spec naming a robot the scenario does not have
     for spec in ("gps:1@5", "death:12@1"):
-        p = subprocess.run([sys.executable, "-m", "sitl.cli", "run", "9r3i", "--duration", "0.1", "--no-figures",
+        p = subprocess.run([sys.executable, "-m", "sitl.app.cli", "run", "9r3i", "--duration", "0.1", "--no-figures",
                             "--fault", spec], capture_output=True, text=True, timeout=120)  # fmt: skip
         # Then one line on stderr, status 2, no traceback
         assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr, spec
@@ -131,7 +131,7 @@ def test_a_ground_station_outage_stops_its_sampling_in_lockstep(tmp_path):
 
 
 def test_run_writes_faults_with_recover_s_into_summary_json(tmp_path):
-    p = subprocess.run([sys.executable, "-m", "sitl.cli", "run", "5r1i", "--duration", "3", "--fault", "death:2@1",
+    p = subprocess.run([sys.executable, "-m", "sitl.app.cli", "run", "5r1i", "--duration", "3", "--fault", "death:2@1",
                         "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)  # fmt: skip
     assert p.returncode == 0, p.stderr
     s = json.loads((tmp_path / "summary.json").read_text())
@@ -143,7 +143,7 @@ def test_run_writes_faults_with_recover_s_into_summary_json(tmp_path):
 
 def test_faults_are_a_sweep_axis(tmp_path):
     # Given a sweep over no fault and one death
-    from sitl.sweep import build_spec, run_sweep
+    from sitl.app.sweep import build_spec, run_sweep
 
     spec = build_spec("5r1i", ["lloyd"], {"fault": ["none", "death:2@0.5"]}, 1, duration_s=1.0)
     res = run_sweep(spec, tmp_path, workers=1, progress=False, figures=False)

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 
 from firmware import control as C
-from sitl.fuzz import TARGETS, Report, _check_node, run_fuzz
+from sitl.app.fuzz import TARGETS, Report, _check_node, run_fuzz
 from tests.firmware.test_neighbours import _lpn, _node
 
 
@@ -46,11 +46,11 @@ def test_the_setpoint_and_value_checks_fail_on_garbage():
 
 
 def test_fuzz_command_prints_a_summary_and_refuses_unknown_targets():
-    p = subprocess.run([sys.executable, "-m", "sitl.cli", "fuzz", "--frames", "1000", "--target", "gcs,params"],
+    p = subprocess.run([sys.executable, "-m", "sitl.app.cli", "fuzz", "--frames", "1000", "--target", "gcs,params"],
                        capture_output=True, text=True, timeout=300)  # fmt: skip
     assert p.returncode == 0, p.stderr
     assert "fuzz: 2000 frames over 2 targets" in p.stdout and "0 exceptions, 0 violations" in p.stdout
-    bad = subprocess.run([sys.executable, "-m", "sitl.cli", "fuzz", "--target", "toaster"],
+    bad = subprocess.run([sys.executable, "-m", "sitl.app.cli", "fuzz", "--target", "toaster"],
                          capture_output=True, text=True, timeout=120)  # fmt: skip
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
 

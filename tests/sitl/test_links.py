@@ -16,9 +16,9 @@ from firmware import control as C
 from firmware.comms import RX_BAD
 from groundstation.coverage import coverage_error
 from protocol.netem import NetemConfig
-from sitl.cli import main
-from sitl.lockstep import GCS, RunOptions, Simulation
-from sitl.scenario import load, loads
+from sitl.app.cli import main
+from sitl.sim.lockstep import GCS, RunOptions, Simulation
+from sitl.sim.scenario import load, loads
 
 Z = 5.0
 
@@ -34,7 +34,7 @@ FIVE = load("5r1i")
 
 
 def five(links: str) -> str:
-    from sitl.scenario import read_text
+    from sitl.sim.scenario import read_text
 
     return read_text("5r1i")[0] + "\n" + links
 

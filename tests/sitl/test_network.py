@@ -10,8 +10,8 @@ import pytest
 
 from protocol.link import PerfectLink
 from protocol.netem import NetemConfig, NetemLink, PartitionSchedule, PartitionWindow
-from sitl.links import sysid_of
-from sitl.network import GCS, RadioNetwork, RadioSerializer
+from sitl.sim.links import sysid_of
+from sitl.sim.network import GCS, RadioNetwork, RadioSerializer
 
 
 class _Reference:

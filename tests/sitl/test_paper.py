@@ -12,9 +12,9 @@ from matplotlib.colors import to_hex
 from firmware.control import available_controllers
 from groundstation.coverage import coverage_error
 from groundstation.figures import INTRUDER_COLOUR, ROBOT_COLOUR
-from sitl.cli import main
-from sitl.paper import MUCH_LOWER, SIMILAR
-from sitl.scenario import load
+from sitl.app.cli import main
+from sitl.app.paper import MUCH_LOWER, SIMILAR
+from sitl.sim.scenario import load
 from tests.figcheck import capture_figures, image, markers
 
 

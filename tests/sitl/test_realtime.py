@@ -23,9 +23,9 @@ from firmware import record
 from groundstation.station import TRUTH_COLUMNS
 from protocol import mavlink_swarmcov as mavlink
 from protocol.codec import FrameReader, endpoint
-from sitl.lockstep import RunOptions
-from sitl.realtime import RealtimeOptions, RealtimeSwarm, api_port, gcs_port
-from sitl.scenario import load
+from sitl.sim.lockstep import RunOptions
+from sitl.sim.realtime import RealtimeOptions, RealtimeSwarm, api_port, gcs_port
+from sitl.sim.scenario import load
 from tests.netutil import TINY, bindable, env, port_offset, procs_with
 
 pytestmark = pytest.mark.realtime  # wall clock and real sockets (loopback)
@@ -76,7 +76,7 @@ def test_firmware_process_sends_what_its_replay_sends(tmp_path):
         s.bind(("127.0.0.1", 0))
         s.settimeout(0.01)
     rec = tmp_path / "robot-2.swcrec"
-    argv = [sys.executable, "-m", "sitl.cli", "firmware", "--sysid", "2", "--mission", "5r1i",
+    argv = [sys.executable, "-m", "sitl.app.cli", "firmware", "--sysid", "2", "--mission", "5r1i",
             "--vehicle", f"udpout:127.0.0.1:{veh.getsockname()[1]}",
             "--radio", f"udpout:127.0.0.1:{rad.getsockname()[1]}", "--duration", "12", "--record", str(rec),
             "--param", "COV_VEHICLE=0"]  # the test plays an ideal vehicle: mission-plane positions  # fmt: skip
@@ -180,7 +180,7 @@ def test_processes_swarm_exits_by_itself_and_leaves_nothing_behind(tmp_path):
     sc.write_text(TINY)
     mark = uuid.uuid4().hex
     off = port_offset(21100)
-    argv = [sys.executable, "-m", "sitl.cli", "sitl", str(sc), "--realtime", "--processes", "--duration", "1.5",
+    argv = [sys.executable, "-m", "sitl.app.cli", "sitl", str(sc), "--realtime", "--processes", "--duration", "1.5",
             "--port-offset", str(off), "--out", str(tmp_path / "out"), "--no-figures"]  # fmt: skip
     p = subprocess.run(argv, env=env(mark), check=False, capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
@@ -201,7 +201,7 @@ def test_two_swarms_run_side_by_side_with_different_port_offsets(tmp_path):
     for li in listeners:
         li.start()
     mark = uuid.uuid4().hex
-    procs = [subprocess.Popen([sys.executable, "-m", "sitl.cli", "sitl", str(sc), "--realtime", "--duration", "2",
+    procs = [subprocess.Popen([sys.executable, "-m", "sitl.app.cli", "sitl", str(sc), "--realtime", "--duration", "2",
                                "--port-offset", str(o), "--out", str(tmp_path / f"o{o}"), "--no-figures"],
                               env=env(mark), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
              for o in offs]  # fmt: skip
@@ -227,7 +227,7 @@ def test_gcs_program_collects_a_live_swarm_into_a_tlog_mavlogdump_reads(tmp_path
     out = tmp_path / "gcs"
     swarm = RealtimeSwarm(load("5r1i"), RunOptions(duration_s=2.0), RealtimeOptions(port_offset=off))
     wall0_us = time.time_ns() // 1000
-    g = subprocess.Popen([sys.executable, "-m", "sitl.cli", "gcs", "--listen", f"udpin:127.0.0.1:{gcs_port(off)}",
+    g = subprocess.Popen([sys.executable, "-m", "sitl.app.cli", "gcs", "--listen", f"udpin:127.0.0.1:{gcs_port(off)}",
                           "--out", str(out), "--scenario", "5r1i", "--duration", "6", "--no-figures"],
                          env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
     try:

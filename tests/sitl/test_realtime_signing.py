@@ -21,10 +21,10 @@ from firmware import record
 from protocol import mavlink_swarmcov as mavlink
 from protocol.codec import FrameReader, endpoint
 from protocol.signing import SigningConfig
-from sitl.cli import main
-from sitl.lockstep import RunOptions
-from sitl.realtime import RealtimeOptions, RealtimeSwarm, api_port, gcs_port
-from sitl.scenario import load
+from sitl.app.cli import main
+from sitl.sim.lockstep import RunOptions
+from sitl.sim.realtime import RealtimeOptions, RealtimeSwarm, api_port, gcs_port
+from sitl.sim.scenario import load
 from tests.netutil import TINY, bindable, env, port_offset, procs_with
 
 pytestmark = pytest.mark.realtime  # wall clock and real sockets (loopback)
@@ -81,7 +81,7 @@ def signed_run(tmp_path_factory):
     # every robot recorded, and an injector on robot 3's API port
     tmp = tmp_path_factory.mktemp("signed")
     out = tmp / "gcs"
-    g = subprocess.Popen([sys.executable, "-m", "sitl.cli", "gcs", "--listen", f"udpin:127.0.0.1:{gcs_port(OFF)}",
+    g = subprocess.Popen([sys.executable, "-m", "sitl.app.cli", "gcs", "--listen", f"udpin:127.0.0.1:{gcs_port(OFF)}",
                           "--out", str(out), "--scenario", "5r1i", "--duration", "30", "--no-figures",
                           "--signing-key", KEY], env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          start_new_session=True)  # fmt: skip
@@ -190,7 +190,7 @@ def test_signed_processes_swarm_verifies_every_link(tmp_path):
     sc = tmp_path / "tiny.toml"
     sc.write_text(TINY)
     mark = uuid.uuid4().hex
-    argv = [sys.executable, "-m", "sitl.cli", "sitl", str(sc), "--realtime", "--processes", "--duration", "1.5",
+    argv = [sys.executable, "-m", "sitl.app.cli", "sitl", str(sc), "--realtime", "--processes", "--duration", "1.5",
             "--port-offset", str(OFF + 100), "--out", str(tmp_path / "out"), "--no-figures",
             "--signing-key", KEY]  # fmt: skip
     p = subprocess.run(argv, env=env(mark), check=False, capture_output=True, text=True, timeout=60)
@@ -212,7 +212,7 @@ def test_signed_processes_swarm_verifies_every_link(tmp_path):
 def test_key_files_give_the_key_and_the_scenario_options(tmp_path):
     import argparse
 
-    from sitl.cli_realtime import signing_from_args
+    from sitl.app.cli_realtime import signing_from_args
 
     plain = tmp_path / "key"
     plain.write_text(KEY + "\n")

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sitl.cli import main
-from sitl.lockstep import RunOptions, Simulation
-from sitl.scenario import load, loads
+from sitl.app.cli import main
+from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.scenario import load, loads
 
 Q = 'name = "gen"\n[domain]\nvertices = [[-10.0, -10.0], [10.0, -10.0], [10.0, 10.0], [-10.0, 10.0]]\n'
 TRI = 'name = "tri"\n[domain]\nvertices = [[0.0, 0.0], [10.0, 0.0], [0.0, 10.0]]\n'

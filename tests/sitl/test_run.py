@@ -12,9 +12,9 @@ import pytest
 from matplotlib.colors import to_hex
 
 from groundstation.figures import INTRUDER_COLOUR, ROBOT_COLOUR
-from sitl.lockstep import RunOptions, Simulation
-from sitl.runner import run_and_write
-from sitl.scenario import load
+from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.app.runner import run_and_write
+from sitl.sim.scenario import load
 from tests.figcheck import capture_figures, image, markers
 
 PAPER = ("5r1i", "5r2i", "9r3i")

@@ -10,12 +10,12 @@ import time
 import numpy as np
 import pytest
 
-from sitl.bench import sweep_runs_per_min
-from sitl.cli import main
-from sitl.lockstep import RunOptions, Simulation
-from sitl.runner import metrics_of
-from sitl.scenario import load
-from sitl.sweep import build_spec, run_sweep
+from sitl.app.bench import sweep_runs_per_min
+from sitl.app.cli import main
+from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.app.runner import metrics_of
+from sitl.sim.scenario import load
+from sitl.app.sweep import build_spec, run_sweep
 from tests.figcheck import capture_figures, image
 
 REQUIRED = ("controller", "loss", "latency_ms", "seed", "E_final", "E_mean_last_half", "t_5pct_s",
@@ -176,7 +176,7 @@ def test_dask_path_on_a_local_cluster_gives_the_local_rows(tmp_path):
 def test_dask_address_that_nobody_serves_is_one_line(capsys, tmp_path):
     pytest.importorskip("distributed")
     argv = ["sweep", "5r1i", "--duration", "0.2", "--dask", "tcp://127.0.0.1:9", "--out", str(tmp_path / "o")]
-    import sitl.sweep as sw
+    import sitl.app.sweep as sw
 
     orig = sw._dask
 
@@ -196,7 +196,7 @@ def test_bench_reports_sweep_throughput():
 
 
 def test_progress_bar_is_plain_text():
-    from sitl.sweep import Progress
+    from sitl.app.sweep import Progress
 
     buf = io.StringIO()
     p = Progress(4, 1, buf)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from sitl.trajectories import Circle, Density, ScenarioError, Static, Waypoints, check_convex_polygon, density_at
+from sitl.sim.trajectories import Circle, Density, ScenarioError, Static, Waypoints, check_convex_polygon, density_at
 
 
 def _fd_velocity(tr, t, h=1e-6):

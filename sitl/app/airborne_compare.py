@@ -1,6 +1,6 @@
 """The paper scenarios on the ideal vehicle and through a simulated PX4 that starts airborne.
 
-``python -m sitl.airborne_compare [SCENARIO ...]`` runs, in this one process and back to
+``python -m sitl.app.airborne_compare [SCENARIO ...]`` runs, in this one process and back to
 back per scenario (RAFC, the scenario's seed and duration, lockstep): the ideal vehicle
 (eq. (1), the paper's); the same scenario with ``[vehicle] autopilot = "px4"`` and
 ``start = "airborne"`` (the companion firmware, the autopilot's velocity response
@@ -14,9 +14,9 @@ from __future__ import annotations
 import json
 import sys
 
-from .lockstep import RunOptions, Simulation
+from ..sim.lockstep import RunOptions, Simulation
 from .runner import metrics_of
-from .scenario import load, loads, read_text
+from ..sim.scenario import load, loads, read_text
 
 
 def compare(name: str) -> dict:

@@ -1,8 +1,8 @@
 """Scenario files: TOML in, a validated :class:`Scenario` out.
 
-Built-in scenarios live in ``sitl/scenarios/NAME.toml``; a path to any TOML
+Built-in scenarios live in ``sitl/sim/scenarios/NAME.toml``; a path to any TOML
 file works the same way. Every problem is reported as one
-:class:`~sitl.trajectories.ScenarioError` naming the file and the key.
+:class:`~sitl.sim.trajectories.ScenarioError` naming the file and the key.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ class Scenario:
     disturbance_mps: float = 0.0  # additive velocity disturbance amplitude
     wind_mps: tuple[float, float] = (0.0, 0.0)  # constant part of the disturbance
     sample_hz: int = 10  # ground-station sampling of coverage.csv / truth.csv
-    # [vehicle] autopilot side (sitl/autopilot.py): one profile per robot ("ideal": today's direct vehicle).
+    # [vehicle] autopilot side (sitl/sim/autopilot.py): one profile per robot ("ideal": today's direct vehicle).
     autopilots: list[str] = field(default_factory=list)  # empty: every robot "ideal"
     start: str = "ground"  # "ground" (disarmed, landed) | "airborne" (armed, in OFFBOARD / GUIDED)
     alt_m: float = 2.0  # altitude of an airborne start, m above home
@@ -58,8 +58,8 @@ class Scenario:
     clock_drift_ppm: float = 0.0  # each robot's clock runs fast or slow by up to this (uniform, seeded)
     params: dict[str, float] = field(default_factory=dict)  # firmware parameter overrides
     links: dict[str, Any] = field(default_factory=dict)  # the [links] table, verbatim
-    faults: list[Fault] = field(default_factory=list)  # [[faults]] (sitl/faults.py)
-    link_plan: LinkPlan = field(default_factory=LinkPlan)  # ... validated (sitl/links.py)
+    faults: list[Fault] = field(default_factory=list)  # [[faults]] (sitl/sim/faults.py)
+    link_plan: LinkPlan = field(default_factory=LinkPlan)  # ... validated (sitl/sim/links.py)
     signing: SigningConfig | None = None  # the [signing] table: every party signs and verifies
     source: str = ""
 

@@ -1,6 +1,6 @@
 """What a simulated autopilot costs per robot and tick in lockstep.
 
-``python -m sitl.autopilot_bench [SCENARIO] [--duration S] [--profile px4|ardupilot]`` runs the
+``python -m sitl.app.autopilot_bench [SCENARIO] [--duration S] [--profile px4|ardupilot]`` runs the
 scenario twice in one process, with ideal vehicles and with every robot on a simulated
 autopilot (airborne, EKF offset 0), and prints one JSON object: the autopilot's own time per
 robot-tick (its ``receive`` and ``step``, timed around each call), and the whole run's time
@@ -17,9 +17,9 @@ import json
 import sys
 import time
 
-from .lockstep import RunOptions, Simulation
-from .scenario import load
-from .trajectories import ScenarioError
+from ..sim.lockstep import RunOptions, Simulation
+from ..sim.scenario import load
+from ..sim.trajectories import ScenarioError
 
 
 def _timed(sim: Simulation) -> list[float]:
@@ -74,7 +74,7 @@ def measure(spec: str = "9r3i", duration_s: float = 20.0, profile: str = "px4") 
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sitl.autopilot_bench", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m sitl.app.autopilot_bench", description=__doc__.splitlines()[0])
     ap.add_argument("scenario", nargs="?", default="9r3i")
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--profile", choices=("px4", "ardupilot"), default="px4")

@@ -31,8 +31,8 @@ from .network import GCS, RadioNetwork, RadioSerializer, build_network
 from .scenario import Scenario
 from .world import RunOptions, World
 
-# RunOptions and World live in sitl.world, the network in sitl.network; re-exported here,
-# where they used to be, so ``from sitl.lockstep import World, RunOptions, Simulation`` works.
+# RunOptions and World live in sitl.sim.world, the network in sitl.sim.network; re-exported here,
+# where they used to be, so ``from sitl.sim.lockstep import World, RunOptions, Simulation`` works.
 __all__ = ["GCS", "RadioNetwork", "RadioSerializer", "RunOptions", "RunResult", "Simulation", "World",
            "build_network"]  # fmt: skip
 
@@ -61,7 +61,7 @@ class RunResult:
     # E_true samples, files), "world" (the rest: noise, intruders, vehicles).
     phases_s: dict[str, float] = field(default_factory=dict)
     flight: dict | None = None  # the ground station's flight-state log (GroundStation.flight_summary)
-    faults: list[Fault] = field(default_factory=list)  # the faults applied (sitl/faults.py)
+    faults: list[Fault] = field(default_factory=list)  # the faults applied (sitl/sim/faults.py)
 
     @property
     def E0(self) -> float:

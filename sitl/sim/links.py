@@ -39,7 +39,7 @@ order < command-line flags (``--loss``, ``--latency`` ...). Every field is a
 
 Addresses here are MAVLink sysids: robots 1..N, the ground station 255 (``"gcs"``).
 Everything is checked when the scenario is loaded, so a bad value is one
-:class:`~sitl.trajectories.ScenarioError` naming the file and the key, before any run.
+:class:`~sitl.sim.trajectories.ScenarioError` naming the file and the key, before any run.
 """
 
 from __future__ import annotations

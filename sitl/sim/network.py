@@ -593,7 +593,7 @@ def build_network(
     sc: Scenario, opt: Any, n: int, link_seed: np.random.SeedSequence
 ) -> tuple[RadioNetwork, dict[tuple[int, int], NetemConfig]]:
     """The radio network of ``n`` robots and the ground station, from the scenario's [links]
-    and the run's overrides ``opt`` (a :class:`~sitl.world.RunOptions`: ``opt.links``, or
+    and the run's overrides ``opt`` (a :class:`~sitl.sim.world.RunOptions`: ``opt.links``, or
     ``opt.link_factory``); every directed link draws from its own child of ``link_seed``.
     Also returns each link's configuration (empty with a factory)."""
     addrs = [*range(n), GCS]

@@ -1,4 +1,4 @@
-"""The survival targets of docs/survival.md, measured: ``python -m sitl.survival_bench WHAT``.
+"""The survival targets of docs/survival.md, measured: ``python -m sitl.app.survival_bench WHAT``.
 
     capacity [--robots N] [--duration S]   E_true after S s, NBR_CAPACITY 64 vs >= N
     ge [--duration S]                      9R3I at --ge 0.1,0.1,1,0: mean E_true last half / E(0)
@@ -21,9 +21,9 @@ import time
 
 import numpy as np
 
-from .faults import parse_spec
-from .lockstep import RunOptions, Simulation
-from .scenario import load, parse
+from ..sim.faults import parse_spec
+from ..sim.lockstep import RunOptions, Simulation
+from ..sim.scenario import load, parse
 
 LAWS = ("lloyd", "scat", "rafc")
 GE_50 = {"ge": [0.1, 0.1, 1.0, 0.0]}  # p, r, 1-h, 1-k: 50 % average loss, bursts of ~10 frames
@@ -131,7 +131,7 @@ def reader() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sitl.survival_bench")
+    ap = argparse.ArgumentParser(prog="python -m sitl.app.survival_bench")
     ap.add_argument("what", choices=("capacity", "ge", "death", "presumed", "memory", "reader"))
     ap.add_argument("--robots", type=int, default=100)
     ap.add_argument("--duration", type=float)

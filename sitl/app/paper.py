@@ -26,9 +26,9 @@ import numpy as np
 from firmware.control import available_controllers
 from firmware.params import ParamTable
 
-from .lockstep import RunOptions, RunResult, Simulation
+from ..sim.lockstep import RunOptions, RunResult, Simulation
 from .runner import SNAPSHOT_TIMES
-from .scenario import Scenario, load
+from ..sim.scenario import Scenario, load
 from .timing import compiled_step_ns, control_step_us
 
 SCENARIOS = ("5r1i", "5r2i", "9r3i")

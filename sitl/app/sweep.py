@@ -2,7 +2,7 @@
 
 The grid is controllers x every combination of the swept link values x seeds.
 Each run is one lockstep simulation of the scenario (no tlog, no CSVs: only the
-numbers of :func:`sitl.runner.metrics_of`). Runs go to local worker processes
+numbers of :func:`sitl.app.runner.metrics_of`). Runs go to local worker processes
 (:class:`concurrent.futures.ProcessPoolExecutor`) or, with ``--dask ADDRESS``,
 to a Dask distributed scheduler.
 
@@ -34,8 +34,8 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from typing import Any
 
-from .links import LINK_FLAGS
-from .trajectories import ScenarioError
+from ..sim.links import LINK_FLAGS
+from ..sim.trajectories import ScenarioError
 
 SWEEP_VERSION = 1
 #: Metric columns, after the key columns (controller, axes, seed).
@@ -176,9 +176,9 @@ _SCENARIOS: dict[str, Any] = {}
 
 def run_one(task: dict[str, Any]) -> dict[str, str]:
     """Run one grid point (in a worker process or on a Dask worker): its sweep.csv row."""
-    from .lockstep import RunOptions, Simulation
+    from ..sim.lockstep import RunOptions, Simulation
     from .runner import metrics_of
-    from .scenario import loads
+    from ..sim.scenario import loads
 
     text = task["scenario_text"]
     sc = _SCENARIOS.get(text)
@@ -190,7 +190,7 @@ def run_one(task: dict[str, Any]) -> dict[str, str]:
                      disturbance_mps=task["disturbance_mps"], params=dict(task["params"]),
                      links=dict(task["links"]))  # fmt: skip
     if task.get("faults", NO_FAULT) != NO_FAULT:
-        from .faults import parse_spec
+        from ..sim.faults import parse_spec
 
         opt.faults = [parse_spec(s) for s in task["faults"].split(";")]
     res = Simulation(sc, opt).run()
@@ -544,7 +544,7 @@ def build_spec(
     from firmware.control import MODE_NAMES, available_controllers
     from firmware.params import ParamTable
 
-    from .scenario import loads, read_text
+    from ..sim.scenario import loads, read_text
 
     text, shown = read_text(scenario)
     sc = loads(text, shown)
@@ -568,7 +568,7 @@ def build_spec(
     if "ge" in fixed and "loss" in axes:
         raise ScenarioError("--loss and --ge are exclusive (netem has one loss model)")
     if FAULT_AXIS in axes:  # fault specs, ';' between the faults of one run; "none": no fault
-        from .faults import FaultPlan, parse_spec
+        from ..sim.faults import FaultPlan, parse_spec
 
         for v in axes[FAULT_AXIS]:
             if v != NO_FAULT:

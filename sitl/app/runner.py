@@ -14,9 +14,9 @@ from typing import Any
 
 import numpy as np
 
-from .links import cli_overrides
-from .lockstep import RunOptions, RunResult, Simulation
-from .scenario import Scenario
+from ..sim.links import cli_overrides
+from ..sim.lockstep import RunOptions, RunResult, Simulation
+from ..sim.scenario import Scenario
 from .viz_cli import fault_schedule, open_viz
 
 SNAPSHOT_TIMES = (0.0, 0.2, 1.0, 3.0, 6.0, 10.0)

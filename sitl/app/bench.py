@@ -4,7 +4,7 @@
   filled with the other eight, three intruder detections; the node's control
   task (Python call plus compiled kernel) timed call by call after warm-up;
   the median over ``steps`` calls, in microseconds; and the compiled step alone,
-  in nanoseconds (both measured by ``sitl.timing``, which ``swarmcov paper`` uses too).
+  in nanoseconds (both measured by ``sitl.app.timing``, which ``swarmcov paper`` uses too).
 * SITL real-time factor: 9R3I end to end with all MAVLink traffic (every robot's
   broadcasts parsed by every other robot and by the ground station, tlog and
   CSV written), simulated seconds per wall-clock second.
@@ -28,8 +28,8 @@ from pathlib import Path
 
 from firmware.control import available_controllers
 
-from .lockstep import RunOptions, Simulation
-from .scenario import load
+from ..sim.lockstep import RunOptions, Simulation
+from ..sim.scenario import load
 from .sweep import build_spec, run_sweep
 from .timing import compiled_step_ns, control_step_us
 

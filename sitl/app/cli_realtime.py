@@ -25,7 +25,7 @@ from collections.abc import Callable
 
 from firmware.params import ParamError
 
-from .trajectories import ScenarioError
+from ..sim.trajectories import ScenarioError
 from .viz_cli import add_viz_args, open_viz
 
 
@@ -96,7 +96,7 @@ def signing_from_args(a: argparse.Namespace):
     """The SigningConfig of ``--signing-key`` / ``--signing-key-file``, or None."""
     from protocol.signing import SigningConfig, SigningError
 
-    from .scenario import parse_signing
+    from ..sim.scenario import parse_signing
 
     text, path = getattr(a, "signing_key", None), getattr(a, "signing_key_file", None)
     if text is None and path is None:
@@ -177,7 +177,7 @@ def add_parsers(sub, add_run_args: Callable, finite_float: Callable, param_arg: 
 def _load_mission(text: str):
     from firmware.node import Mission
 
-    from .scenario import load
+    from ..sim.scenario import load
 
     p = pathlib.Path(text)
     if p.suffix == ".json":
@@ -266,7 +266,7 @@ def cmd_firmware(a: argparse.Namespace) -> int:
 
 def cmd_sitl(a: argparse.Namespace) -> int:
     from .runner import options_from_args
-    from .scenario import load
+    from ..sim.scenario import load
 
     sc = load(a.scenario)
     if not a.realtime:
@@ -278,7 +278,7 @@ def cmd_sitl(a: argparse.Namespace) -> int:
         s = run_and_write(sc, out, a, figures=not a.no_figures)
         print(f"{s['scenario']} {s['controller']}: E0={s['E0']:.4g} E_final={s['E_final']:.4g} -> {out}")
         return 0
-    from .realtime import RealtimeError, RealtimeOptions, run_realtime
+    from ..sim.realtime import RealtimeError, RealtimeOptions, run_realtime
 
     if a.animate:
         raise ScenarioError("--animate is for lockstep runs (swarmcov run, or sitl without --realtime)")
@@ -314,7 +314,7 @@ def cmd_gcs(a: argparse.Namespace) -> int:
     from groundstation.live import run_gcs
     from groundstation.station import Mission
 
-    from .scenario import load
+    from ..sim.scenario import load
 
     sc = load(a.scenario)
     mission = Mission(sc.domain, sc.density.amp, sc.density.sigma, sc.density.base)

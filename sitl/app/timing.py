@@ -22,7 +22,7 @@ from numba import njit
 from firmware.control import MODE_NAMES, control_step
 from firmware.node import FirmwareNode, Mission
 
-from .scenario import Scenario, load
+from ..sim.scenario import Scenario, load
 
 
 def timing_node(controller: str, scenario: str = "9r3i", robot: int = 3) -> tuple[FirmwareNode, Scenario]:

@@ -2,12 +2,12 @@
 
 :class:`World` resolves a run's options (:class:`RunOptions`) against the scenario and
 builds the random streams, the radio network, the ground station, the vehicles' state,
-their autopilots and the intruders. Lockstep (:class:`sitl.lockstep.Simulation`) adds N
-in-memory firmware nodes; the real-time swarm (:mod:`sitl.realtime`) puts its robots on
+their autopilots and the intruders. Lockstep (:class:`sitl.sim.lockstep.Simulation`) adds N
+in-memory firmware nodes; the real-time swarm (:mod:`sitl.sim.realtime`) puts its robots on
 sockets.
 
 What a scenario describes (Q, the density, intruder trajectories, ScenarioError) is in
-:mod:`sitl.trajectories`; those names are re-exported here, where they used to live.
+:mod:`sitl.sim.trajectories`; those names are re-exported here, where they used to live.
 """
 
 from __future__ import annotations
@@ -73,7 +73,7 @@ class RunOptions:
     record_dir: pathlib.Path | None = None
     # tlog timestamps from 0 instead of Unix-epoch µs (the CLI's --tlog-zero-time).
     tlog_zero_time: bool = False
-    # Faults (sitl/faults.py), over the scenario's [[faults]] (the CLI's --fault).
+    # Faults (sitl/sim/faults.py), over the scenario's [[faults]] (the CLI's --fault).
     faults: list[Fault] = field(default_factory=list)
 
 
@@ -89,7 +89,7 @@ class World:
     streams, the radio network, the ground station, vehicles and intruders.
 
     Lockstep (:class:`Simulation`) adds N in-memory firmware nodes; the real-time swarm
-    (:mod:`sitl.realtime`) puts its robots on sockets. ``wall_clock``: the ground station
+    (:mod:`sitl.sim.realtime`) puts its robots on sockets. ``wall_clock``: the ground station
     signs and verifies on the wall clock (real time), not on the fixed SITL epoch.
     """
 

@@ -98,7 +98,7 @@ def open_viz(domain, out: pathlib.Path, a: argparse.Namespace, lockstep: bool = 
 
 def fault_schedule(plan) -> list[dict]:
     """The faults of a run (a plan with ``.faults``, each with ``kind``, ``sysid``, ``t_s``,
-    ``duration_s`` and ``spec()``, as in ``sitl/faults.py``) as
+    ``duration_s`` and ``spec()``, as in ``sitl/sim/faults.py``) as
     :meth:`groundstation.mcap.SwarmChannels.schedule_faults` takes them. A ``join`` is in
     force before its time (the robot has not booted yet); None gives none."""
     out = []

@@ -4,7 +4,7 @@ One thread runs the world: vehicles (eq. 1) and intruders at the firmware's base
 rate, an autopilot-like vehicle link per robot (LOCAL_POSITION_NED and
 COVERAGE_DETECTION out, SET_POSITION_TARGET_LOCAL_NED in), and a radio hub that
 forwards real datagrams between robots and to the ground station through the
-scenario's link models (the lockstep :class:`~sitl.lockstep.RadioNetwork`, timed in
+scenario's link models (the lockstep :class:`~sitl.sim.lockstep.RadioNetwork`, timed in
 wall-clock microseconds since the start). The robots are either
 :class:`~firmware.runtime.FirmwareRuntime` instances stepped by the same thread
 (in-process endpoints, still on their own sockets) or ``swarmcov firmware``
@@ -139,7 +139,7 @@ class _Vehicle:
         self.addr: tuple | None = None  # the firmware's address, learnt from its first frame
         self._out: list[bytes] = []
         self.datagrams = 0  # datagrams heard from the firmware
-        # A simulated autopilot (sitl/autopilot.py) replaces the direct vehicle: it gets the
+        # A simulated autopilot (sitl/sim/autopilot.py) replaces the direct vehicle: it gets the
         # firmware's bytes and flies; the camera's COVERAGE_DETECTION still comes from here.
         self.sim = None if autopilot is None else autopilot(self._out.append)
         self.ap = endpoint(sysid, mavlink.MAV_COMP_ID_AUTOPILOT1, self._out.append)
@@ -293,7 +293,7 @@ class RealtimeSwarm:
         # A firmware never outlives its bound, even if this process is killed outright.
         bound = self.rt.startup_timeout_s + duration_s + 10.0
         for i in range(self.n):
-            argv = [sys.executable, "-m", "sitl.cli", "firmware", "--sysid", str(i + 1),
+            argv = [sys.executable, "-m", "sitl.app.cli", "firmware", "--sysid", str(i + 1),
                     "--vehicle", f"udpout:{LOCALHOST}:{self.vehicles[i].port}",
                     "--radio", f"udpout:{LOCALHOST}:{self.radio[i].getsockname()[1]}",
                     "--params", str(pfile), "--mission", str(mfile), "--duration", f"{bound:g}",
@@ -554,7 +554,7 @@ def run_realtime(sc: Scenario, out: pathlib.Path, opt: RunOptions, rt: RealtimeO
     """Run in real time and write what ``swarmcov run`` writes (plus a ``realtime`` section).
 
     ``sink``: also handed what the ground station hears and samples (run.mcap, live)."""
-    from .runner import summary_of, write_figures
+    from ..app.runner import summary_of, write_figures
 
     out.mkdir(parents=True, exist_ok=True)
     swarm = RealtimeSwarm(sc, opt, rt)

@@ -2,7 +2,7 @@
 
 Also :class:`ScenarioError`, the error every scenario check raises. Truth lives here in
 float64; robots see it only through noisy sensors. The world of one run (these, the
-network, the ground station and the vehicles) is :class:`sitl.world.World`.
+network, the ground station and the vehicles) is :class:`sitl.sim.world.World`.
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ import sys
 
 from firmware.params import ParamError
 
-from .links import LINK_FLAGS, add_link_flags
+from ..sim.links import LINK_FLAGS, add_link_flags
 from .viz_cli import add_viz_args
 from .viz_cli import finite_float as _finite_float
 from .cli_realtime import COMMANDS as _RT_COMMANDS
@@ -22,7 +22,7 @@ from .cli_realtime import add_parsers as _add_realtime_parsers
 from .cli_realtime import signing_key as _signing_key
 from .sweep import SweepError
 from .viz_cli import VizError
-from .trajectories import ScenarioError
+from ..sim.trajectories import ScenarioError
 
 EXIT_USAGE = 2
 
@@ -67,7 +67,7 @@ def _add_common_args(p: argparse.ArgumentParser) -> None:
 
 
 def _fault(text: str):
-    from .faults import parse_spec
+    from ..sim.faults import parse_spec
 
     try:
         return parse_spec(text)
@@ -152,7 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _cmd_run(a: argparse.Namespace) -> int:
     from .runner import run_and_write
-    from .scenario import load
+    from ..sim.scenario import load
 
     sc = load(a.scenario)
     out = a.out or pathlib.Path("out") / f"{sc.name}-{a.controller or sc.controller}"
@@ -265,7 +265,7 @@ def _cmd_paper(a: argparse.Namespace) -> int:
 
 
 def _cmd_scenarios(a: argparse.Namespace) -> int:
-    from .scenario import builtin_names, load
+    from ..sim.scenario import builtin_names, load
 
     for name in builtin_names():
         sc = load(name)
