@@ -12,13 +12,22 @@ import pathlib
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PACKAGES = ("protocol", "firmware", "groundstation", "sitl")
-# What each layer may import of ours (docs/architecture.md, the layer table).
+# What each layer may import of ours (docs/architecture.md, the layer table). sitl/ is two
+# layers: the simulator (sitl.sim) and the application built on it (sitl.app).
 ALLOWED = {
     "protocol": {"protocol"},
     "firmware": {"protocol", "firmware"},
     "groundstation": {"protocol", "groundstation"},
-    "sitl": {"protocol", "firmware", "groundstation", "sitl"},
+    "sitl": {"sitl"},  # sitl/__init__.py
+    "sitl.sim": {"protocol", "firmware", "groundstation", "sitl", "sitl.sim"},
+    "sitl.app": {"protocol", "firmware", "groundstation", "sitl", "sitl.sim", "sitl.app"},
 }
+
+
+def _layer(module: str) -> str:
+    """The layer of a module: its top-level package, or sitl.sim / sitl.app inside sitl/."""
+    parts = module.split(".")
+    return ".".join(parts[:2]) if parts[0] == "sitl" and len(parts) > 1 else parts[0]
 
 
 def _modules() -> dict[str, pathlib.Path]:
@@ -134,10 +143,28 @@ def test_annotation_only_imports_are_not_edges(tmp_path):
     assert _imports("sitl.a", mod, {"sitl.a", "sitl.b", "sitl.c"}) == {"sitl.c"}
 
 
+def _upward(graph: dict[str, set[str]]) -> list[str]:
+    """Every edge of ``graph`` into a layer its module's layer may not import."""
+    return [f"{m} imports {d}" for m, deps in sorted(graph.items()) for d in sorted(deps)
+            if _layer(d) not in ALLOWED[_layer(m)]]  # fmt: skip
+
+
 def test_layers_import_only_downward():
-    # Given the layer table of docs/architecture.md
-    for mod, deps in _graph().items():
-        layer = mod.split(".")[0]
-        # Then no module imports a layer above (or beside) its own
-        bad = sorted(d for d in deps if d.split(".")[0] not in ALLOWED[layer])
-        assert not bad, f"{mod} imports {bad}"
+    # Given the layer table of docs/architecture.md and every import of ours
+    # Then no module imports a layer above (or beside) its own
+    assert _upward(_graph()) == []
+
+
+def test_every_module_is_in_a_layer():
+    # Given every module of ours
+    layers = {_layer(m) for m in _modules()}
+    # Then each falls in a row of the layer table (a new sitl/ subpackage needs its row)
+    assert layers <= set(ALLOWED), sorted(layers - set(ALLOWED))
+
+
+def test_the_simulator_may_not_import_the_application():
+    # Given the simulator importing the runner (as real time once did, for its figures),
+    # and the runner importing the simulator
+    graph = {"sitl.sim.realtime": {"sitl.app.runner"}, "sitl.app.runner": {"sitl.sim.realtime"}}
+    # Then only the upward edge is reported
+    assert _upward(graph) == ["sitl.sim.realtime imports sitl.app.runner"]

@@ -14,7 +14,8 @@ from __future__ import annotations
 import json
 import sys
 
-from ..sim.lockstep import RunOptions, Simulation
+from ..sim.lockstep import Simulation
+from ..sim.world import RunOptions
 from .runner import metrics_of
 from ..sim.scenario import load, loads, read_text
 

@@ -17,7 +17,8 @@ import json
 import sys
 import time
 
-from ..sim.lockstep import RunOptions, Simulation
+from ..sim.lockstep import Simulation
+from ..sim.world import RunOptions
 from ..sim.scenario import load
 from ..sim.trajectories import ScenarioError
 

@@ -28,7 +28,8 @@ from pathlib import Path
 
 from firmware.control import available_controllers
 
-from ..sim.lockstep import RunOptions, Simulation
+from ..sim.lockstep import Simulation
+from ..sim.world import RunOptions
 from ..sim.scenario import load
 from .sweep import build_spec, run_sweep
 from .timing import compiled_step_ns, control_step_us

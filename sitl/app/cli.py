@@ -13,7 +13,7 @@ import sys
 
 from firmware.params import ParamError
 
-from ..sim.links import LINK_FLAGS, add_link_flags
+from .link_flags import LINK_FLAGS, add_link_flags
 from .viz_cli import add_viz_args
 from .viz_cli import finite_float as _finite_float
 from .cli_realtime import COMMANDS as _RT_COMMANDS

@@ -278,7 +278,8 @@ def cmd_sitl(a: argparse.Namespace) -> int:
         s = run_and_write(sc, out, a, figures=not a.no_figures)
         print(f"{s['scenario']} {s['controller']}: E0={s['E0']:.4g} E_final={s['E_final']:.4g} -> {out}")
         return 0
-    from ..sim.realtime import RealtimeError, RealtimeOptions, run_realtime
+    from ..sim.realtime import RealtimeError, RealtimeOptions
+    from .runner import run_realtime
 
     if a.animate:
         raise ScenarioError("--animate is for lockstep runs (swarmcov run, or sitl without --realtime)")

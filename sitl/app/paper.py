@@ -26,7 +26,8 @@ import numpy as np
 from firmware.control import available_controllers
 from firmware.params import ParamTable
 
-from ..sim.lockstep import RunOptions, RunResult, Simulation
+from ..sim.lockstep import Simulation
+from ..sim.world import RunOptions, RunResult
 from .runner import SNAPSHOT_TIMES
 from ..sim.scenario import Scenario, load
 from .timing import compiled_step_ns, control_step_us

@@ -14,9 +14,11 @@ from typing import Any
 
 import numpy as np
 
-from ..sim.links import cli_overrides
-from ..sim.lockstep import RunOptions, RunResult, Simulation
+from ..sim.lockstep import Simulation
+from ..sim.realtime import RealtimeOptions, RealtimeSwarm
 from ..sim.scenario import Scenario
+from ..sim.world import RunOptions, RunResult
+from .link_flags import cli_overrides
 from .viz_cli import fault_schedule, open_viz
 
 SNAPSHOT_TIMES = (0.0, 0.2, 1.0, 3.0, 6.0, 10.0)
@@ -160,4 +162,21 @@ def run_and_write(sc: Scenario, out: pathlib.Path, a: argparse.Namespace, figure
         write_figures(out, sc, res)
     if getattr(a, "animate", False):
         write_animation(out, sc, res)
+    return summary
+
+
+def run_realtime(sc: Scenario, out: pathlib.Path, opt: RunOptions, rt: RealtimeOptions,
+                 figures: bool = True, sink=None) -> dict:  # fmt: skip
+    """Run in real time and write what ``swarmcov run`` writes (plus a ``realtime`` section).
+
+    ``sink``: also handed what the ground station hears and samples (run.mcap, live)."""
+    out.mkdir(parents=True, exist_ok=True)
+    swarm = RealtimeSwarm(sc, opt, rt)
+    swarm.world.gcs.sink = sink
+    res = swarm.run(opt.duration_s)
+    summary = summary_of(sc, swarm.world, res)
+    summary["realtime"] = swarm.realtime_summary()
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if figures:
+        write_figures(out, sc, res)
     return summary

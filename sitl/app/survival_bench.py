@@ -22,7 +22,8 @@ import time
 import numpy as np
 
 from ..sim.faults import parse_spec
-from ..sim.lockstep import RunOptions, Simulation
+from ..sim.lockstep import Simulation
+from ..sim.world import RunOptions
 from ..sim.scenario import load, parse
 
 LAWS = ("lloyd", "scat", "rafc")

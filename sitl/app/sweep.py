@@ -34,7 +34,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from typing import Any
 
-from ..sim.links import LINK_FLAGS
+from .link_flags import LINK_FLAGS
 from ..sim.trajectories import ScenarioError
 
 SWEEP_VERSION = 1
@@ -176,7 +176,8 @@ _SCENARIOS: dict[str, Any] = {}
 
 def run_one(task: dict[str, Any]) -> dict[str, str]:
     """Run one grid point (in a worker process or on a Dask worker): its sweep.csv row."""
-    from ..sim.lockstep import RunOptions, Simulation
+    from ..sim.lockstep import Simulation
+    from ..sim.world import RunOptions
     from .runner import metrics_of
     from ..sim.scenario import loads
 

@@ -19,57 +19,21 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from firmware.node import FirmwareNode
 from firmware.record import RecordingNode
 
-from .faults import Fault
-from .network import GCS, RadioNetwork, RadioSerializer, build_network
+from .network import GCS
 from .scenario import Scenario
-from .world import RunOptions, World
+from .world import RunOptions, RunResult, World
 
-# RunOptions and World live in sitl.sim.world, the network in sitl.sim.network; re-exported here,
-# where they used to be, so ``from sitl.sim.lockstep import World, RunOptions, Simulation`` works.
-__all__ = ["GCS", "RadioNetwork", "RadioSerializer", "RunOptions", "RunResult", "Simulation", "World",
-           "build_network"]  # fmt: skip
+__all__ = ["Simulation"]
 
 
 def _discard(data: bytes) -> None:
     """A vehicle link nobody listens to (lockstep moves the vehicle from ``setpoint``)."""
-
-
-@dataclass
-class RunResult:
-    scenario: str
-    controller: str
-    seed: int
-    duration_s: float
-    t_s: np.ndarray
-    E_true: np.ndarray
-    E_reported: np.ndarray
-    robot_xy: np.ndarray  # (T, N, 2) at the sample times
-    intruder_xy: np.ndarray  # (T, m, 2)
-    wall_s: float
-    link: dict
-    nodes: list[FirmwareNode]
-    signing: dict | None = None  # the ground station's verifier counters, when signed
-    # Wall seconds per phase of the loop, from timers around each phase: "firmware" (radio_in,
-    # sensor hand-over, tick), "network" (queueing and fan-out), "groundstation" (receive,
-    # E_true samples, files), "world" (the rest: noise, intruders, vehicles).
-    phases_s: dict[str, float] = field(default_factory=dict)
-    flight: dict | None = None  # the ground station's flight-state log (GroundStation.flight_summary)
-    faults: list[Fault] = field(default_factory=list)  # the faults applied (sitl/sim/faults.py)
-
-    @property
-    def E0(self) -> float:
-        return float(self.E_true[0])
-
-    @property
-    def realtime_factor(self) -> float:
-        return self.duration_s / self.wall_s if self.wall_s > 0 else math.inf
 
 
 class Simulation(World):

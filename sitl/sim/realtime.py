@@ -4,7 +4,7 @@ One thread runs the world: vehicles (eq. 1) and intruders at the firmware's base
 rate, an autopilot-like vehicle link per robot (LOCAL_POSITION_NED and
 COVERAGE_DETECTION out, SET_POSITION_TARGET_LOCAL_NED in), and a radio hub that
 forwards real datagrams between robots and to the ground station through the
-scenario's link models (the lockstep :class:`~sitl.sim.lockstep.RadioNetwork`, timed in
+scenario's link models (the lockstep :class:`~sitl.sim.network.RadioNetwork`, timed in
 wall-clock microseconds since the start). The robots are either
 :class:`~firmware.runtime.FirmwareRuntime` instances stepped by the same thread
 (in-process endpoints, still on their own sockets) or ``swarmcov firmware``
@@ -58,9 +58,10 @@ from protocol.signing import AUTOPILOT_LINK_ID, GCS_LINK_ID, SigningConfig
 from protocol.transport import open_link
 
 from .autopilot import SimAutopilot
-from .lockstep import GCS, RunOptions, RunResult, World
+from .network import GCS
 from .scenario import Scenario
-from .world import ScenarioError
+from .trajectories import ScenarioError
+from .world import RunOptions, RunResult, World
 
 GCS_PORT = 14550
 API_PORT = 14540
@@ -547,22 +548,3 @@ def signing_toml(cfg: SigningConfig) -> str:
     names = sorted(mavlink.mavlink_map[m].msgname for m in cfg.allow_unsigned)
     allow = ", ".join(json.dumps(n) for n in names)
     return f'[signing]\nkey = "{cfg.key.hex()}"\nwindow_s = {cfg.window_s!r}\nallow_unsigned = [{allow}]\n'
-
-
-def run_realtime(sc: Scenario, out: pathlib.Path, opt: RunOptions, rt: RealtimeOptions,
-                 figures: bool = True, sink=None) -> dict:  # fmt: skip
-    """Run in real time and write what ``swarmcov run`` writes (plus a ``realtime`` section).
-
-    ``sink``: also handed what the ground station hears and samples (run.mcap, live)."""
-    from ..app.runner import summary_of, write_figures
-
-    out.mkdir(parents=True, exist_ok=True)
-    swarm = RealtimeSwarm(sc, opt, rt)
-    swarm.world.gcs.sink = sink
-    res = swarm.run(opt.duration_s)
-    summary = summary_of(sc, swarm.world, res)
-    summary["realtime"] = swarm.realtime_summary()
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    if figures:
-        write_figures(out, sc, res)
-    return summary

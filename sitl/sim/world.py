@@ -7,7 +7,7 @@ in-memory firmware nodes; the real-time swarm (:mod:`sitl.sim.realtime`) puts it
 sockets.
 
 What a scenario describes (Q, the density, intruder trajectories, ScenarioError) is in
-:mod:`sitl.sim.trajectories`; those names are re-exported here, where they used to live.
+:mod:`sitl.sim.trajectories`. Both ways of running a world return a :class:`RunResult`.
 """
 
 from __future__ import annotations
@@ -31,23 +31,14 @@ from protocol.signing import AUTOPILOT_LINK_ID, GCS_LINK_ID, SigningConfig, Sign
 from .autopilot import SimAutopilot
 from .faults import Fault, FaultPlan
 from .network import build_network
-from .trajectories import (
-    Circle,
-    Density,
-    ScenarioError,
-    Static,
-    Trajectory,
-    Waypoints,
-    check_convex_polygon,
-    density_at,
-    point_in_polygon,
-)
+from .trajectories import ScenarioError
 
 if TYPE_CHECKING:
+    from firmware.node import FirmwareNode
+
     from .scenario import Scenario
 
-__all__ = ["Circle", "Density", "RunOptions", "ScenarioError", "Static", "Trajectory", "Waypoints", "World",
-           "check_convex_polygon", "density_at", "point_in_polygon"]  # fmt: skip
+__all__ = ["RunOptions", "RunResult", "World"]
 
 
 @dataclass
@@ -75,6 +66,37 @@ class RunOptions:
     tlog_zero_time: bool = False
     # Faults (sitl/sim/faults.py), over the scenario's [[faults]] (the CLI's --fault).
     faults: list[Fault] = field(default_factory=list)
+
+
+@dataclass
+class RunResult:
+    scenario: str
+    controller: str
+    seed: int
+    duration_s: float
+    t_s: np.ndarray
+    E_true: np.ndarray
+    E_reported: np.ndarray
+    robot_xy: np.ndarray  # (T, N, 2) at the sample times
+    intruder_xy: np.ndarray  # (T, m, 2)
+    wall_s: float
+    link: dict
+    nodes: list[FirmwareNode]
+    signing: dict | None = None  # the ground station's verifier counters, when signed
+    # Wall seconds per phase of the loop, from timers around each phase: "firmware" (radio_in,
+    # sensor hand-over, tick), "network" (queueing and fan-out), "groundstation" (receive,
+    # E_true samples, files), "world" (the rest: noise, intruders, vehicles).
+    phases_s: dict[str, float] = field(default_factory=dict)
+    flight: dict | None = None  # the ground station's flight-state log (GroundStation.flight_summary)
+    faults: list[Fault] = field(default_factory=list)  # the faults applied (sitl/sim/faults.py)
+
+    @property
+    def E0(self) -> float:
+        return float(self.E_true[0])
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.duration_s / self.wall_s if self.wall_s > 0 else math.inf
 
 
 def _controller_mode(name: str) -> int:

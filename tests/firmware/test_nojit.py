@@ -13,7 +13,8 @@ import pytest
 _SCRIPT = textwrap.dedent(
     """
     import json, sys
-    from sitl.sim.lockstep import RunOptions, Simulation
+    from sitl.sim.lockstep import Simulation
+    from sitl.sim.world import RunOptions
     from sitl.sim.scenario import load
     out = {}
     for c in sys.argv[1:]:

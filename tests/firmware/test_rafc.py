@@ -240,7 +240,8 @@ def test_a_non_finite_input_is_neither_applied_nor_integrated():
 
 # ------------------------------------------------------------------- closed loop
 def _run(name, duration_s, params=None, poke=None):
-    from sitl.sim.lockstep import RunOptions, Simulation
+    from sitl.sim.lockstep import Simulation
+    from sitl.sim.world import RunOptions
     from sitl.sim.scenario import load
 
     sim = Simulation(

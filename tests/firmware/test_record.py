@@ -10,7 +10,8 @@ import pytest
 
 from firmware import record
 from sitl.app.cli import main
-from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.lockstep import Simulation
+from sitl.sim.world import RunOptions
 from sitl.sim.scenario import load
 
 

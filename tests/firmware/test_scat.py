@@ -402,7 +402,8 @@ def test_tracker_restarts_a_lost_track():
 
 # -------------------------------------------------------------- closed loop
 def run_sitl(name: str, duration_s: float, negate: bool = False):
-    from sitl.sim.lockstep import RunOptions, Simulation
+    from sitl.sim.lockstep import Simulation
+    from sitl.sim.world import RunOptions
     from sitl.sim.scenario import load
 
     sim = Simulation(load(name), RunOptions(controller="scat", duration_s=duration_s))

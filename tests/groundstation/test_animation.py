@@ -12,7 +12,8 @@ from PIL import Image, ImageChops
 from groundstation import animation
 from groundstation.animation import animate_run, frame_indices
 from sitl.app.cli import main
-from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.lockstep import Simulation
+from sitl.sim.world import RunOptions
 from sitl.sim.scenario import load
 
 

@@ -24,7 +24,7 @@ from tornado.websocket import websocket_connect
 
 from groundstation.foxglove_live import Pacer
 from groundstation.mcap import TOPIC_ERROR, TOPIC_SCENE, open_channels
-from sitl.sim.lockstep import RunOptions
+from sitl.sim.world import RunOptions
 from sitl.sim.realtime import RealtimeOptions, RealtimeSwarm
 from sitl.sim.scenario import load
 from tests.netutil import TINY, env, port_offset
@@ -224,7 +224,7 @@ def test_a_lockstep_run_streams_live_paced_to_the_wall_clock(tmp_path):
     # Given a lockstep run's channels opened as `swarmcov run --live 0` opens them (real-time pace)
     import argparse
 
-    from sitl.sim.lockstep import RunOptions as LockstepOptions
+    from sitl.sim.world import RunOptions as LockstepOptions
     from sitl.sim.lockstep import Simulation
     from sitl.app.viz_cli import open_viz
 

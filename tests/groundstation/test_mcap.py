@@ -319,7 +319,8 @@ def test_scheduled_faults_are_logged_drawn_and_announced(tmp_path):
     # Given a run whose channels know of two faults: robot 2's radio from 0.2 to 0.4 s, robot 3
     # dead from 0.3 s
     from groundstation.mcap import open_channels
-    from sitl.sim.lockstep import RunOptions, Simulation
+    from sitl.sim.lockstep import Simulation
+    from sitl.sim.world import RunOptions
 
     sc = load("5r1i")
     sim = Simulation(sc, RunOptions(duration_s=0.6, out_dir=tmp_path))

@@ -16,7 +16,8 @@ from firmware.params import ParamTable
 from groundstation.station import SITL_EPOCH_US
 from protocol import mavlink_swarmcov as swarmcov
 from protocol.codec import FrameReader
-from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.lockstep import Simulation
+from sitl.sim.world import RunOptions
 from sitl.sim.scenario import load
 
 

@@ -18,7 +18,8 @@ import pymavlink
 import pytest
 
 from protocol import dialect_install
-from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.lockstep import Simulation
+from sitl.sim.world import RunOptions
 from sitl.sim.scenario import load
 from tests.netutil import env
 

@@ -26,7 +26,7 @@ import pytest
 from firmware.node import FirmwareNode, Mission
 from firmware.params import PARAMS
 from protocol import dialect_install
-from sitl.sim.lockstep import RunOptions
+from sitl.sim.world import RunOptions
 from sitl.sim.realtime import RealtimeOptions, RealtimeSwarm, gcs_port
 from sitl.sim.scenario import load
 from tests.netutil import bindable, env, port_offset, procs_with, swarm_thread

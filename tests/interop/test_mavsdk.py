@@ -30,7 +30,7 @@ except Exception as e:  # noqa: BLE001 - not installed, the gRPC-era package (< 
 from firmware.node import FirmwareNode, Mission
 from firmware.params import PARAMS
 from protocol.frames import geodetic_to_plane
-from sitl.sim.lockstep import RunOptions
+from sitl.sim.world import RunOptions
 from sitl.sim.realtime import RealtimeOptions, RealtimeSwarm, gcs_port
 from sitl.sim.scenario import load
 from tests.netutil import bindable, port_offset, swarm_thread, until

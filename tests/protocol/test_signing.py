@@ -227,7 +227,8 @@ def _lpn(mav, t_ms: int, x: float, y: float) -> None:
 
 
 def test_a_signed_run_converges_like_the_unsigned_one_and_shrugs_off_injected_frames(tmp_path):
-    from sitl.sim.lockstep import RunOptions, Simulation
+    from sitl.sim.lockstep import Simulation
+    from sitl.sim.world import RunOptions
     from sitl.sim.scenario import load
 
     plain = Simulation(load("5r1i"), RunOptions(duration_s=5.0)).run()
@@ -278,7 +279,8 @@ def test_a_signed_run_converges_like_the_unsigned_one_and_shrugs_off_injected_fr
 
 
 def test_two_signed_runs_with_one_seed_give_byte_identical_tlogs(tmp_path):
-    from sitl.sim.lockstep import RunOptions, Simulation
+    from sitl.sim.lockstep import Simulation
+    from sitl.sim.world import RunOptions
     from sitl.sim.scenario import load
 
     kw = {"duration_s": 1.5, "noise_m": 0.01, "detect_noise_m": 0.02, "disturbance_mps": 0.1, "seed": 7,
@@ -303,7 +305,7 @@ vertices = [[-2.0, -2.0], [2.0, -2.0], [2.0, 2.0], [-2.0, 2.0]]
 
 def test_the_scenario_signing_table():
     from sitl.sim.scenario import loads
-    from sitl.sim.world import ScenarioError
+    from sitl.sim.trajectories import ScenarioError
 
     sc = loads(SCEN + '[signing]\nkey = "swarm key"\nallow_unsigned = ["RADIO_STATUS"]\n')
     assert sc.signing.key == KEY and sc.signing.allow_unsigned == {mavlink.MAVLINK_MSG_ID_RADIO_STATUS}
@@ -352,7 +354,8 @@ def test_a_signed_reader_skips_unwanted_ids_before_verifying():
 
 
 def test_a_signed_scat_run_fills_centroids_through_the_verified_path():
-    from sitl.sim.lockstep import RunOptions, Simulation
+    from sitl.sim.lockstep import Simulation
+    from sitl.sim.world import RunOptions
     from sitl.sim.scenario import load
 
     res = Simulation(load("5r1i"), RunOptions(controller="scat", duration_s=1.0, signing="swarm key")).run()

@@ -20,9 +20,10 @@ import pytest
 from protocol import mavlink_swarmcov as mavlink
 from protocol.frames import geodetic_to_plane, plane_to_geodetic
 from sitl.sim.autopilot import SimAutopilot, px4_custom_mode
-from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.lockstep import Simulation
+from sitl.sim.world import RunOptions
 from sitl.sim.scenario import loads, read_text
-from sitl.sim.world import ScenarioError
+from sitl.sim.trajectories import ScenarioError
 from tests.netutil import TINY, env, port_offset, procs_with
 
 ORIGIN = (47.397742, 8.545594, 488.0)

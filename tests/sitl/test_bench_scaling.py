@@ -8,7 +8,8 @@ import pytest
 
 from protocol.link import PerfectLink
 from sitl.app.bench import PHASES, scaling_figure, scaling_row
-from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.lockstep import Simulation
+from sitl.sim.world import RunOptions
 from sitl.sim.scenario import load
 
 

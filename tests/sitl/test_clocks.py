@@ -7,7 +7,8 @@ import math
 import pytest
 
 from sitl.app.cli import main
-from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.lockstep import Simulation
+from sitl.sim.world import RunOptions
 from sitl.sim.scenario import load
 
 

@@ -22,7 +22,8 @@ from firmware import flight as FL
 from protocol import mavlink_swarmcov as mavlink
 from protocol.codec import endpoint
 from sitl.sim.autopilot import SimAutopilot
-from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.lockstep import Simulation
+from sitl.sim.world import RunOptions
 from sitl.sim.scenario import load
 from tests.netutil import port_offset
 
@@ -324,7 +325,7 @@ def test_9r3i_px4_flies_ground_to_landing_in_real_time_with_processes(tmp_path):
 
 def test_a_ground_station_arms_and_switches_one_autopilot_through_the_swarm_radio(tmp_path):
     # Given three robots waiting for a start (COV_AUTO_START 0), and the ground station on the radio
-    from sitl.sim.lockstep import GCS
+    from sitl.sim.network import GCS
 
     sc = small(tmp_path, duration=6.0, extra="COV_AUTO_START = 0")
     out: list[bytes] = []

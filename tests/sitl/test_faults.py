@@ -11,9 +11,10 @@ import pytest
 
 from firmware import comms
 from sitl.sim.faults import Fault, FaultPlan, parse_spec, recover_s
-from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.lockstep import Simulation
+from sitl.sim.world import RunOptions
 from sitl.sim.scenario import load, loads, read_text
-from sitl.sim.world import ScenarioError
+from sitl.sim.trajectories import ScenarioError
 
 
 @pytest.mark.parametrize("text, fault", [

@@ -17,7 +17,9 @@ from firmware.comms import RX_BAD
 from groundstation.coverage import coverage_error
 from protocol.netem import NetemConfig
 from sitl.app.cli import main
-from sitl.sim.lockstep import GCS, RunOptions, Simulation
+from sitl.sim.lockstep import Simulation
+from sitl.sim.network import GCS
+from sitl.sim.world import RunOptions
 from sitl.sim.scenario import load, loads
 
 Z = 5.0

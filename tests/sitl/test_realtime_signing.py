@@ -22,7 +22,7 @@ from protocol import mavlink_swarmcov as mavlink
 from protocol.codec import FrameReader, endpoint
 from protocol.signing import SigningConfig
 from sitl.app.cli import main
-from sitl.sim.lockstep import RunOptions
+from sitl.sim.world import RunOptions
 from sitl.sim.realtime import RealtimeOptions, RealtimeSwarm, api_port, gcs_port
 from sitl.sim.scenario import load
 from tests.netutil import TINY, bindable, env, port_offset, procs_with

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from sitl.app.cli import main
-from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.lockstep import Simulation
+from sitl.sim.world import RunOptions
 from sitl.sim.scenario import load, loads
 
 Q = 'name = "gen"\n[domain]\nvertices = [[-10.0, -10.0], [10.0, -10.0], [10.0, 10.0], [-10.0, 10.0]]\n'

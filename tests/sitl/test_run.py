@@ -12,7 +12,8 @@ import pytest
 from matplotlib.colors import to_hex
 
 from groundstation.figures import INTRUDER_COLOUR, ROBOT_COLOUR
-from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.lockstep import Simulation
+from sitl.sim.world import RunOptions
 from sitl.app.runner import run_and_write
 from sitl.sim.scenario import load
 from tests.figcheck import capture_figures, image, markers

@@ -12,7 +12,8 @@ import pytest
 
 from sitl.app.bench import sweep_runs_per_min
 from sitl.app.cli import main
-from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.lockstep import Simulation
+from sitl.sim.world import RunOptions
 from sitl.app.runner import metrics_of
 from sitl.sim.scenario import load
 from sitl.app.sweep import build_spec, run_sweep
