@@ -82,9 +82,42 @@ class Sink:
         self._out(bytes(data))
 
 
-def endpoint(sysid: int, compid: int, out: Callable[[bytes], None]) -> mavlink.MAVLink:
-    """A MAVLink 2 sender for one system/component writing frames to ``out``."""
-    mav = mavlink.MAVLink(Sink(out), srcSystem=sysid, srcComponent=compid)
+class SharedSeqMAVLink(mavlink.MAVLink):
+    """A ``MAVLink`` endpoint whose sequence number lives in ``seqs[slot]`` (a uint8 array).
+
+    Compiled code that writes frames of the same (sysid, compid)
+    (:mod:`firmware.txframe`) reads and advances the same element, so its frames
+    and the ones pymavlink packs here (PARAM_VALUE, STATUSTEXT, COMMAND_ACK, signed
+    frames) form one gap-free sequence. Constructing the endpoint sets the element to 0.
+    """
+
+    def __init__(self, file: Sink, sysid: int, compid: int, seqs: np.ndarray, slot: int) -> None:
+        if seqs.dtype != np.uint8 or not 0 <= slot < seqs.shape[0]:
+            raise ValueError("seqs must be a uint8 array and slot one of its indices")
+        self._seqs = seqs
+        self._slot = slot
+        super().__init__(file, srcSystem=sysid, srcComponent=compid)
+
+    @property
+    def seq(self) -> int:  # type: ignore[override]
+        return int(self._seqs[self._slot])
+
+    @seq.setter
+    def seq(self, value: int) -> None:
+        self._seqs[self._slot] = value
+
+
+def endpoint(sysid: int, compid: int, out: Callable[[bytes], None],
+             seqs: np.ndarray | None = None, slot: int = 0) -> mavlink.MAVLink:  # fmt: skip
+    """A MAVLink 2 sender for one system/component writing frames to ``out``.
+
+    With ``seqs`` (uint8 array) the endpoint's sequence number is ``seqs[slot]``, shared
+    with compiled senders of the same identity (:class:`SharedSeqMAVLink`).
+    """
+    if seqs is None:
+        mav = mavlink.MAVLink(Sink(out), srcSystem=sysid, srcComponent=compid)
+    else:
+        mav = SharedSeqMAVLink(Sink(out), sysid, compid, seqs, slot)
     mav.robust_parsing = True
     return mav
 

@@ -137,3 +137,24 @@ def test_the_firmwares_encoded_messages_take_declaration_order_on_the_wire():
     for cls in (mavlink.MAVLink_local_position_ned_message, mavlink.MAVLink_global_position_int_message,
                 mavlink.MAVLink_coverage_state_message):  # fmt: skip
         assert list(cls.fieldnames) == list(cls.ordered_fieldnames), cls.msgname
+
+
+def test_an_endpoint_on_a_shared_sequence_counter_reads_and_advances_its_slot():
+    from protocol.codec import Encoder
+
+    # Given two endpoints whose sequence numbers are slots of one uint8 array
+    sent: list[bytes] = []
+    seqs = np.array([0, 0], dtype=np.uint8)
+    a = endpoint(2, 1, sent.append, seqs, 0)
+    b = endpoint(2, 25, sent.append, seqs, 1)
+    seqs[0] = 254  # as a compiled sender would leave it
+    # When pymavlink and the Encoder send on the first
+    a.heartbeat_send(mavlink.MAV_TYPE_GROUND_ROVER, mavlink.MAV_AUTOPILOT_GENERIC, 0, 0, 4)
+    Encoder(a, mavlink.MAVLink_local_position_ned_message).send(1, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0)
+    a.heartbeat_send(mavlink.MAV_TYPE_GROUND_ROVER, mavlink.MAV_AUTOPILOT_GENERIC, 0, 0, 4)
+    # Then their frames carry 254, 255, 0 from the array, the array advanced, the other slot not
+    assert [f.seq for fr in sent for f in FrameReader().feed(fr)] == [254, 255, 0]
+    assert seqs.tolist() == [1, 0] and a.seq == 1 and b.seq == 0
+    # ...and a counter that is not a uint8 array is refused
+    with pytest.raises(ValueError, match="uint8"):
+        endpoint(2, 1, sent.append, np.zeros(2, dtype=np.int64), 0)
