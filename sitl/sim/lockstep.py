@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -27,13 +28,33 @@ from firmware.record import RecordingNode
 
 from .network import GCS
 from .scenario import Scenario
-from .world import RunOptions, RunResult, World
+from .world import RunOptions, RunResult, SampleLog, World
 
 __all__ = ["Simulation"]
 
 
 def _discard(data: bytes) -> None:
     """A vehicle link nobody listens to (lockstep moves the vehicle from ``setpoint``)."""
+
+
+@dataclass
+class _Phases:
+    """Wall nanoseconds per phase of the loop, from timers around each phase."""
+
+    tx0: int  # the network's transmit timer at the start
+    net: int = 0  # queueing and fan-out
+    gcs: int = 0  # E_true samples
+    rx: int = 0  # the ground station's receive, inside the delivery span
+    fw: int = 0  # radio_in, sensor hand-over, ticks
+
+    def seconds(self, transmit_ns: int, wall: float) -> dict[str, float]:
+        """``RunResult.phases_s``. The ground station's receive timer ran inside the delivery
+        span, the network's transmit timer inside the robots' ticks: each moves to its own phase."""
+        tx = transmit_ns - self.tx0
+        out = {"firmware": (self.fw - self.rx - tx) * 1e-9, "network": (self.net + tx) * 1e-9,
+               "groundstation": (self.gcs + self.rx) * 1e-9}  # fmt: skip
+        out["world"] = max(0.0, wall - sum(out.values()))
+        return out
 
 
 class Simulation(World):
@@ -114,120 +135,121 @@ class Simulation(World):
                 ap.set_fault("silent", not fp.autopilot_ok(i, t_us))
                 ap.set_fault("gps", not fp.gps_ok(i, t_us))
 
+    def _local(self, i: int, t: int) -> int:
+        """Robot i's clock (us) at world time t: boot offset plus a rate error in ppm."""
+        return self.clock_offset_us[i] + t + int(round(t * self.clock_drift_ppm[i] * 1e-6))
+
     def run(self, progress: Callable[[float], None] | None = None) -> RunResult:
-        n, nodes, net, gcs = self.n, self.nodes, self.net, self.gcs
+        """Run the scenario to its end, one base tick at a time (the module's steps 1 to 5)."""
+        net, fp, clock = self.net, self.faults, time.perf_counter_ns
         n_ticks = int(round(self.duration_s / self.dt))
-        m = len(self.sc.intruders)
-        T = n_ticks // self.sample_div + 1
-        robot_xy = np.zeros((T, n, 2))
-        intr_xy = np.zeros((T, m, 2))
-        ts = np.zeros(T)
-        Et = np.zeros(T)
-        Er = np.zeros(T)
-        z = self.z
-        vmax = self.vmax
+        rec = SampleLog(n_ticks // self.sample_div + 1, self.n, len(self.sc.intruders))
+        ph = _Phases(tx0=net.transmit_ns)
         clocks = any(self.clock_offset_us) or any(self.clock_drift_ppm)
-        offs, drifts = self.clock_offset_us, self.clock_drift_ppm
-
-        def local(i: int, t: int) -> int:
-            """Robot i's clock (us) at world time t: boot offset plus a rate error in ppm."""
-            return offs[i] + t + int(round(t * drifts[i] * 1e-6))
-
+        local = self._local if clocks else None
         aps_any = any(ap is not None for ap in self.aps)
-        fp = self.faults
-        clock = time.perf_counter_ns
-        ns_net = ns_gcs = ns_rx = ns_fw = 0  # phase timers (the network's transmit time counts itself)
-        tx0 = net.transmit_ns
+        z = self.z
         wall0 = time.perf_counter()
-        k_sample = 0
         for k in range(n_ticks + 1):
             t_us = k * self.period_us
             t_s = t_us * 1e-6
             net.now_us = t_us
-            # Each receiver takes the datagrams due this tick in one pass, in arrival order.
-            c0 = clock()
-            due = net.due_joined(t_us)
-            c1 = clock()
-            ns_net += c1 - c0
-            for dst, data in due:
-                if dst == GCS:
-                    if fp is None or fp.gcs_ok(t_us):
-                        g0 = clock()
-                        gcs.receive(t_us, data)
-                        ns_rx -= g0 - clock()
-                elif fp is None or fp.alive(dst, t_us):
-                    nodes[dst].radio_in(local(dst, t_us) if clocks else t_us, data)
-            c2 = clock()
-            ns_fw += c2 - c1
+            self._deliver(t_us, local, ph)
             intr = self.intruders_at(t_s)
             if k % self.sample_div == 0 and (fp is None or fp.gcs_ok(t_us)):
                 g0 = clock()
-                s = gcs.sample(t_s, z if fp is None else z[fp.alive_mask(t_us)], intr)  # E over live robots
-                ns_gcs -= g0 - clock()
-                ts[k_sample], Et[k_sample], Er[k_sample] = t_s, s.E_true, s.E_reported
-                robot_xy[k_sample] = z
-                intr_xy[k_sample] = intr
-                k_sample += 1
+                rec.add(t_s, self.gcs.sample(t_s, z if fp is None else z[fp.alive_mask(t_us)], intr), z, intr)
+                ph.gcs += clock() - g0  # E over live robots
                 if progress is not None:
                     progress(t_s / self.duration_s)
             if k == n_ticks:
                 break
-            zm = (z + self.rng_pos.normal(0.0, self.noise_m, z.shape) if self.noise_m > 0 else z).tolist()
-            if self.detect_noise_m > 0:  # every robot's detector has its own noise
-                det = (intr + self.rng_det.normal(0.0, self.detect_noise_m, (n, *intr.shape))).astype(np.float32)
-            else:
-                det = (intr.astype(np.float32),) * n  # the sensors' float32, converted once
+            zm, det = self._sense(z, intr)
+            c0 = clock()
             if aps_any:
-                c0 = clock()
                 if fp is not None:
                     self._apply_autopilot_faults(t_us)
-                z = self._step_autopilots(t_us, z, zm, det, local if clocks else None)
-                ns_fw += clock() - c0
-                net.positions = z
-                continue
-            c0 = clock()
-            u = np.empty((n, 2))
-            for i, node in enumerate(nodes):
-                x, y = zm[i]
-                if fp is not None and fp.touches_robot(i):
-                    u[i] = self._faulted_tick(i, node, t_us, x, y, det[i], local if clocks else None)
-                    continue
-                if not clocks:
-                    node.set_position(t_us, x, y)
-                    node.set_detections(t_us, det[i])
-                    node.tick(t_us)
-                else:  # the robot's own clock: 0, 1 or 2 of its ticks fall in this world tick
-                    while node.ticks * self.period_us <= local(i, t_us) - self.clock_offset_us[i]:
-                        t_loc = self.clock_offset_us[i] + node.ticks * self.period_us
-                        node.set_position(t_loc, x, y)
-                        node.set_detections(t_loc, det[i])
-                        node.tick(t_loc)
-                u[i] = node.setpoint
-            ns_fw += clock() - c0
-            # Vehicle: single integrator (eq. 1) with the vehicle's own speed limit.
-            sp = np.hypot(u[:, 0], u[:, 1])
-            over = sp > vmax
-            if over.any():
-                u[over] *= (vmax / sp[over])[:, None]
-            z = z + (u + self.disturbance()) * self.dt
+                z = self._step_autopilots(t_us, z, zm, det, local)
+                ph.fw += clock() - c0
+            else:
+                u = self._tick_robots(t_us, zm, det, local)
+                ph.fw += clock() - c0
+                z = self._move(z, u)
             net.positions = z
         wall = time.perf_counter() - wall0
         self.z = z
+        return self._finish(rec, n_ticks * self.dt, wall, ph)
+
+    def _deliver(self, t_us: int, local: Callable[[int, int], int] | None, ph: _Phases) -> None:
+        """Step 1: each receiver takes the datagrams due this tick in one pass, in arrival order."""
+        net, gcs, nodes, fp, clock = self.net, self.gcs, self.nodes, self.faults, time.perf_counter_ns
+        c0 = clock()
+        due = net.due_joined(t_us)
+        c1 = clock()
+        ph.net += c1 - c0
+        for dst, data in due:
+            if dst == GCS:
+                if fp is None or fp.gcs_ok(t_us):
+                    g0 = clock()
+                    gcs.receive(t_us, data)
+                    ph.rx += clock() - g0
+            elif fp is None or fp.alive(dst, t_us):
+                nodes[dst].radio_in(t_us if local is None else local(dst, t_us), data)
+        ph.fw += clock() - c1
+
+    def _sense(self, z: np.ndarray, intr: np.ndarray) -> tuple[list, np.ndarray | tuple]:
+        """Step 2: each robot's noisy own position (a list of (x, y)) and its detections
+        (float32, one array per robot, or one shared array without detection noise)."""
+        n = self.n
+        zm = (z + self.rng_pos.normal(0.0, self.noise_m, z.shape) if self.noise_m > 0 else z).tolist()
+        if self.detect_noise_m > 0:  # every robot's detector has its own noise
+            det = (intr + self.rng_det.normal(0.0, self.detect_noise_m, (n, *intr.shape))).astype(np.float32)
+        else:
+            det = (intr.astype(np.float32),) * n  # the sensors' float32, converted once
+        return zm, det
+
+    def _tick_robots(self, t_us: int, zm: list, det, local: Callable[[int, int], int] | None) -> np.ndarray:
+        """Step 3 with ideal vehicles: every firmware's task table; returns the velocity commands."""
+        fp = self.faults
+        u = np.empty((self.n, 2))
+        for i, node in enumerate(self.nodes):
+            x, y = zm[i]
+            if fp is not None and fp.touches_robot(i):
+                u[i] = self._faulted_tick(i, node, t_us, x, y, det[i], local)
+                continue
+            if local is None:
+                node.set_position(t_us, x, y)
+                node.set_detections(t_us, det[i])
+                node.tick(t_us)
+            else:  # the robot's own clock: 0, 1 or 2 of its ticks fall in this world tick
+                while node.ticks * self.period_us <= local(i, t_us) - self.clock_offset_us[i]:
+                    t_loc = self.clock_offset_us[i] + node.ticks * self.period_us
+                    node.set_position(t_loc, x, y)
+                    node.set_detections(t_loc, det[i])
+                    node.tick(t_loc)
+            u[i] = node.setpoint
+        return u
+
+    def _move(self, z: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Step 4, ideal vehicles: single integrator (eq. (1)) with the vehicle's own speed limit."""
+        vmax = self.vmax
+        sp = np.hypot(u[:, 0], u[:, 1])
+        over = sp > vmax
+        if over.any():
+            u[over] *= (vmax / sp[over])[:, None]
+        return z + (u + self.disturbance()) * self.dt
+
+    def _finish(self, rec: SampleLog, duration_s: float, wall: float, ph: _Phases) -> RunResult:
+        """Close the ground station's files and the recordings; the run's result."""
+        gcs, fp = self.gcs, self.faults
         gcs.close()
-        for node in nodes:
+        for node in self.nodes:
             if isinstance(node, RecordingNode):
                 node.close()
-        # The ground station's receive timer ran inside the delivery span, the network's
-        # transmit timer inside the robots' ticks: each is moved to its own phase.
-        ns_tx = net.transmit_ns - tx0
-        phases = {"firmware": (ns_fw - ns_rx - ns_tx) * 1e-9, "network": (ns_net + ns_tx) * 1e-9,
-                  "groundstation": (ns_gcs + ns_rx) * 1e-9}  # fmt: skip
-        phases["world"] = max(0.0, wall - sum(phases.values()))
         return RunResult(
-            scenario=self.sc.name, controller=self.controller, seed=self.seed,
-            duration_s=n_ticks * self.dt, t_s=ts[:k_sample], E_true=Et[:k_sample], E_reported=Er[:k_sample],
-            robot_xy=robot_xy[:k_sample], intruder_xy=intr_xy[:k_sample], wall_s=wall,
-            link=gcs.link_summary(), nodes=nodes, signing=gcs.signing_summary(), phases_s=phases,
+            scenario=self.sc.name, controller=self.controller, seed=self.seed, duration_s=duration_s,
+            **rec.series(), wall_s=wall, link=gcs.link_summary(), nodes=self.nodes, signing=gcs.signing_summary(),
+            phases_s=ph.seconds(self.net.transmit_ns, wall),
             flight=gcs.flight_summary(), faults=[] if fp is None else fp.faults,
         )  # fmt: skip
 

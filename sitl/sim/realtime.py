@@ -61,7 +61,7 @@ from .autopilot import SimAutopilot
 from .network import GCS
 from .scenario import Scenario
 from .trajectories import ScenarioError
-from .world import RunOptions, RunResult, World
+from .world import RunOptions, RunResult, SampleLog, World
 
 GCS_PORT = 14550
 API_PORT = 14540
@@ -425,17 +425,52 @@ class RealtimeSwarm:
                     _send(self.radio[dst], d, self.radio_addr[dst])
 
     def _loop(self, duration_s: float) -> RunResult:
-        world, n = self.world, self.n
-        period = world.period_us
+        """Serve the sockets and the firmware deadlines between world ticks; tick the world on
+        time (sample, sensors out, integrate, as lockstep does)."""
+        world, period = self.world, self.world.period_us
         n_ticks = round(duration_s * 1e6 / period)
-        m = len(world.sc.intruders)
-        T = n_ticks // world.sample_div + 1
-        robot_xy, intr_xy = np.zeros((T, n, 2)), np.zeros((T, m, 2))
-        ts, Et, Er = np.zeros(T), np.zeros(T), np.zeros(T)
-        k_sample = 0
+        rec = SampleLog(n_ticks // world.sample_div + 1, self.n, len(world.sc.intruders))
         z = world.z
-        ws = self.world_stats
-        net = world.net
+        t0 = self._begin()
+        wall0 = time.perf_counter()
+        k = 0
+        check_at = 0
+        while k <= n_ticks:
+            now = self._serve_until(k * period, t0)
+            if now < k * period:
+                continue
+            late = now - k * period
+            ws = self.world_stats
+            if late > period:
+                ws.slips += 1
+            ws.max_late_us = max(ws.max_late_us, late)
+            ws.ticks += 1
+            t_us = k * period
+            t_s = t_us * 1e-6
+            intr = world.intruders_at(t_s)
+            if k % world.sample_div == 0:
+                rec.add(t_s, world.gcs.sample(t_s, z, intr), z, intr)
+            if k == n_ticks:
+                break
+            z = self._world_tick(t_us, z, intr)
+            k += 1
+            if self.procs and k >= check_at:
+                self._check_procs()
+                check_at = k + 10
+        wall = time.perf_counter() - wall0
+        world.z = z
+        world.gcs.close()
+        return RunResult(
+            scenario=world.sc.name, controller=world.controller, seed=world.seed, duration_s=n_ticks * world.dt,
+            **rec.series(), wall_s=wall, link=world.gcs.link_summary(),
+            nodes=[r.node for r in self.runtimes], signing=world.gcs.signing_summary(),
+            flight=world.gcs.flight_summary(),
+        )  # fmt: skip
+
+    def _begin(self) -> int:
+        """Start the clock: the ground station's tlog epoch and the world's signing from the
+        wall clock now, the in-process firmware loops. Returns t0 (monotonic us)."""
+        world = self.world
         t0 = monotonic_us()
         if not world.tlog_zero_time:  # tlog: Unix time of t = 0, as MAVProxy stamps its own
             world.gcs.tlog_epoch_us = wall_epoch_us(0)
@@ -446,81 +481,58 @@ class RealtimeSwarm:
         for r in self.runtimes:
             r.start(t0)
         self._sims = [i for i, v in enumerate(self.vehicles) if v.sim is not None]
-        wall0 = time.perf_counter()
-        k = 0
-        check_at = 0
-        while k <= n_ticks:
-            now = monotonic_us() - t0
-            nxt = k * period
-            t_net = net.next_due_us()
-            if t_net is not None:
-                nxt = min(nxt, t_net)
-            for r in self.runtimes:
-                nxt = min(nxt, r.deadline_us - t0)
-            wait = nxt - now
-            for key, _ in self.sel.select(max(wait, 0) * 1e-6 if wait > 0 else 0):
-                kind, i = key.data
-                self._hub(kind, i, monotonic_us() - t0)
-            now = monotonic_us() - t0
-            self._deliver(now)
-            for r in self.runtimes:
-                if r.deadline_us - t0 <= now:
-                    r.step()
-            if now < k * period:
-                continue
-            # World tick k (t = k * period): sample, sensors out, integrate (as lockstep does).
-            late = now - k * period
-            if late > period:
-                ws.slips += 1
-            ws.max_late_us = max(ws.max_late_us, late)
-            ws.ticks += 1
-            t_us = k * period
-            t_s = t_us * 1e-6
-            intr = world.intruders_at(t_s)
-            if k % world.sample_div == 0:
-                s = world.gcs.sample(t_s, z, intr)
-                ts[k_sample], Et[k_sample], Er[k_sample] = t_s, s.E_true, s.E_reported
-                robot_xy[k_sample], intr_xy[k_sample] = z, intr
-                k_sample += 1
-            if k == n_ticks:
-                break
-            zm = z + world.rng_pos.normal(0.0, world.noise_m, z.shape) if world.noise_m > 0 else z
-            if world.detect_noise_m > 0:  # every robot's detector has its own noise, as in lockstep
-                det = intr + world.rng_det.normal(0.0, world.detect_noise_m, (n, *intr.shape))
-            else:
-                det = (intr,) * n
-            u = np.empty((n, 2))
-            for i, v in enumerate(self.vehicles):
-                u[i] = v.command(t_us) if v.sim is None else 0.0
-                v.send_sensors(t_us, zm[i], u[i], det[i])
-            sp = np.hypot(u[:, 0], u[:, 1])
-            over = sp > world.vmax
-            if over.any():
-                u[over] *= (world.vmax / sp[over])[:, None]
-            dist = world.disturbance()
-            z = z + (u + dist) * world.dt
-            if self._sims:  # simulated autopilots fly themselves (and send their telemetry)
-                per_robot = dist.ndim == 2
-                for i in self._sims:
-                    v = self.vehicles[i]
-                    v.sim.step(t_us, world.dt, dist[i] if per_robot else dist)
-                    z[i] = v.sim.xy
-                    v.flush()
-            world.net.positions = z
-            k += 1
-            if self.procs and k >= check_at:
-                self._check_procs()
-                check_at = k + 10
-        wall = time.perf_counter() - wall0
-        world.z = z
-        world.gcs.close()
-        return RunResult(
-            scenario=world.sc.name, controller=world.controller, seed=world.seed, duration_s=n_ticks * world.dt,
-            t_s=ts[:k_sample], E_true=Et[:k_sample], E_reported=Er[:k_sample], robot_xy=robot_xy[:k_sample],
-            intruder_xy=intr_xy[:k_sample], wall_s=wall, link=world.gcs.link_summary(),
-            nodes=[r.node for r in self.runtimes], signing=world.gcs.signing_summary(),
-            flight=world.gcs.flight_summary(),
-        )  # fmt: skip
+        return t0
+
+    def _serve_until(self, tick_us: int, t0: int) -> int:
+        """Wait for the next of: the world tick at ``tick_us``, a delivery due, a firmware
+        deadline, or a datagram; serve what is ready. Returns the time now (us since t0)."""
+        net = self.world.net
+        now = monotonic_us() - t0
+        nxt = tick_us
+        t_net = net.next_due_us()
+        if t_net is not None:
+            nxt = min(nxt, t_net)
+        for r in self.runtimes:
+            nxt = min(nxt, r.deadline_us - t0)
+        wait = nxt - now
+        for key, _ in self.sel.select(max(wait, 0) * 1e-6 if wait > 0 else 0):
+            kind, i = key.data
+            self._hub(kind, i, monotonic_us() - t0)
+        now = monotonic_us() - t0
+        self._deliver(now)
+        for r in self.runtimes:
+            if r.deadline_us - t0 <= now:
+                r.step()
+        return now
+
+    def _world_tick(self, t_us: int, z: np.ndarray, intr: np.ndarray) -> np.ndarray:
+        """Sensors out to every vehicle link, then the vehicles move (eq. (1), or a simulated
+        autopilot's own flight). Returns the new positions."""
+        world, n = self.world, self.n
+        zm = z + world.rng_pos.normal(0.0, world.noise_m, z.shape) if world.noise_m > 0 else z
+        if world.detect_noise_m > 0:  # every robot's detector has its own noise, as in lockstep
+            det = intr + world.rng_det.normal(0.0, world.detect_noise_m, (n, *intr.shape))
+        else:
+            det = (intr,) * n
+        u = np.empty((n, 2))
+        for i, v in enumerate(self.vehicles):
+            u[i] = v.command(t_us) if v.sim is None else 0.0
+            v.send_sensors(t_us, zm[i], u[i], det[i])
+        sp = np.hypot(u[:, 0], u[:, 1])
+        over = sp > world.vmax
+        if over.any():
+            u[over] *= (world.vmax / sp[over])[:, None]
+        dist = world.disturbance()
+        z = z + (u + dist) * world.dt  # eq. (1)
+        if self._sims:  # simulated autopilots fly themselves (and send their telemetry)
+            per_robot = dist.ndim == 2
+            for i in self._sims:
+                v = self.vehicles[i]
+                v.sim.step(t_us, world.dt, dist[i] if per_robot else dist)
+                z[i] = v.sim.xy
+                v.flush()
+        world.net.positions = z
+        return z
 
     def realtime_summary(self) -> dict:
         return {

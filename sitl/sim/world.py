@@ -38,7 +38,7 @@ if TYPE_CHECKING:
 
     from .scenario import Scenario
 
-__all__ = ["RunOptions", "RunResult", "World"]
+__all__ = ["RunOptions", "RunResult", "SampleLog", "World"]
 
 
 @dataclass
@@ -97,6 +97,30 @@ class RunResult:
     @property
     def realtime_factor(self) -> float:
         return self.duration_s / self.wall_s if self.wall_s > 0 else math.inf
+
+
+class SampleLog:
+    """What the ground station's sample ticks record: time, E_true, E_reported, positions."""
+
+    def __init__(self, T: int, n: int, m: int) -> None:
+        self.t_s, self.E_true, self.E_reported = np.zeros(T), np.zeros(T), np.zeros(T)
+        self.robot_xy = np.zeros((T, n, 2))
+        self.intruder_xy = np.zeros((T, m, 2))
+        self.k = 0
+
+    def add(self, t_s: float, s, z: np.ndarray, intr: np.ndarray) -> None:
+        """One sample ``s`` (a ground-station sample: ``E_true``, ``E_reported``) at ``t_s``."""
+        k = self.k
+        self.t_s[k], self.E_true[k], self.E_reported[k] = t_s, s.E_true, s.E_reported
+        self.robot_xy[k] = z
+        self.intruder_xy[k] = intr
+        self.k = k + 1
+
+    def series(self) -> dict[str, np.ndarray]:
+        """The samples taken, as :class:`RunResult`'s fields."""
+        k = self.k
+        return {"t_s": self.t_s[:k], "E_true": self.E_true[:k], "E_reported": self.E_reported[:k],
+                "robot_xy": self.robot_xy[:k], "intruder_xy": self.intruder_xy[:k]}  # fmt: skip
 
 
 def _controller_mode(name: str) -> int:
