@@ -46,6 +46,19 @@ def frame_indices(n_samples: int, max_frames: int = MAX_FRAMES) -> list[int]:
     return idx
 
 
+def _mp4_encoder(path: pathlib.Path, w: int, h: int, fps: int) -> subprocess.Popen | None:
+    """An ffmpeg process that encodes raw RGB frames of ``w`` x ``h`` on its stdin into
+    ``path`` (H.264), or None when ffmpeg is not on the PATH."""
+    ffmpeg = shutil.which("ffmpeg")
+    if ffmpeg is None:
+        return None
+    return subprocess.Popen(
+        [ffmpeg, "-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24",
+         "-s", f"{w}x{h}", "-r", str(fps), "-i", "-", "-an", "-vcodec", "libx264",
+         "-pix_fmt", "yuv420p", str(path)],
+        stdin=subprocess.PIPE, stderr=subprocess.DEVNULL)  # fmt: skip
+
+
 def animate_run(
     path: str | pathlib.Path,
     domain: np.ndarray,
@@ -89,15 +102,8 @@ def animate_run(
     background = canvas.copy_from_bbox(fig.bbox)
     w, h = canvas.get_width_height()
 
-    ffmpeg = shutil.which("ffmpeg") if mp4 else None
-    enc = None
     mp4_path = gif.with_suffix(".mp4")
-    if ffmpeg is not None:
-        enc = subprocess.Popen(
-            [ffmpeg, "-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24",
-             "-s", f"{w}x{h}", "-r", str(fps), "-i", "-", "-an", "-vcodec", "libx264",
-             "-pix_fmt", "yuv420p", str(mp4_path)],
-            stdin=subprocess.PIPE, stderr=subprocess.DEVNULL)  # fmt: skip
+    enc = _mp4_encoder(mp4_path, w, h, fps) if mp4 else None
     frames: list[Image.Image] = []
     try:
         for i in frame_indices(len(t), max_frames):

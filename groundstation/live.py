@@ -39,6 +39,50 @@ _HB = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 _MAX_SYSID = 250  # robots; 255 and other ground stations are not drawn
 
 
+class _Heard:
+    """What the live station has heard: each robot's last reported position and its
+    heartbeats, and the samples taken (time, E at the reported positions, E_reported)."""
+
+    def __init__(self) -> None:
+        self.pos: dict[int, tuple[float, float]] = {}
+        self.heartbeats: dict[int, int] = {}
+        self.t_s: list[float] = []
+        self.rows: list[dict[int, tuple[float, float]]] = []
+        self.E_true: list[float] = []
+        self.E_rep: list[float] = []
+
+    def hear(self, frames) -> None:
+        """Frames the station accepted (verified, when signed): heartbeats and positions."""
+        for fr in frames:
+            if fr.sysid > _MAX_SYSID:
+                continue
+            if fr.msgid == _HB:
+                self.heartbeats[fr.sysid] = self.heartbeats.get(fr.sysid, 0) + 1
+            elif fr.msgid == _COV and fr.fields is not None:
+                x, y = fr.fields[_COV_X], fr.fields[_COV_Y]
+                if math.isfinite(x) and math.isfinite(y):
+                    self.pos[fr.sysid] = (x, y)
+
+    def sample(self, gs: GroundStation, t_s: float) -> None:
+        """A coverage.csv row: eq. (10) at the reported positions, and E_reported."""
+        ids = sorted(self.pos)
+        xy = np.array([self.pos[i] for i in ids], dtype=float).reshape(-1, 2)
+        self.E_true.append(gs.sample(t_s, xy, np.zeros((0, 2)), ids).E_true if ids else math.nan)
+        self.E_rep.append(gs.E_reported())
+        self.t_s.append(t_s)
+        self.rows.append(dict(self.pos))
+
+    def robot_xy(self) -> tuple[list[int], np.ndarray]:
+        """Every robot heard, and its position at each sample (NaN before it was heard)."""
+        ids = sorted({i for r in self.rows for i in r})
+        xy = np.full((len(self.rows), len(ids), 2), np.nan)
+        for t, r in enumerate(self.rows):
+            for j, i in enumerate(ids):
+                if i in r:
+                    xy[t, j] = r[i]
+        return ids, xy
+
+
 def run_gcs(
     listen: str,
     out_dir: pathlib.Path,
@@ -61,12 +105,7 @@ def run_gcs(
     if signing is not None:
         signing = signing.for_link(GCS_LINK_ID)
     gs = GroundStation(mission, out_dir, signing=signing, sink=sink, resume=resume)
-    pos: dict[int, tuple[float, float]] = {}
-    heartbeats: dict[int, int] = {}
-    t_s_list: list[float] = []
-    rows: list[dict[int, tuple[float, float]]] = []
-    E_true: list[float] = []
-    E_rep: list[float] = []
+    heard = _Heard()
     period_us = 1_000_000 // sample_hz
     t0 = time.monotonic_ns() // 1000
     gs.tlog_epoch_us = 0 if tlog_zero_time else wall_epoch_us(0)  # tlog in Unix-epoch µs, as MAVProxy's
@@ -82,28 +121,9 @@ def run_gcs(
                 break
             got = link.recv_all()
             for data in got:
-                t = time.monotonic_ns() // 1000 - t0
-                for fr in gs.receive(t, data):  # only what the station accepted (verified, when signed)
-                    if fr.sysid > _MAX_SYSID:
-                        continue
-                    if fr.msgid == _HB:
-                        heartbeats[fr.sysid] = heartbeats.get(fr.sysid, 0) + 1
-                    elif fr.msgid == _COV and fr.fields is not None:
-                        x, y = fr.fields[_COV_X], fr.fields[_COV_Y]
-                        if math.isfinite(x) and math.isfinite(y):
-                            pos[fr.sysid] = (x, y)
+                heard.hear(gs.receive(time.monotonic_ns() // 1000 - t0, data))
             if now - t0 >= k * period_us:
-                t_s = k * period_us * 1e-6
-                ids = sorted(pos)
-                xy = np.array([pos[i] for i in ids], dtype=float).reshape(-1, 2)
-                if len(ids):
-                    s = gs.sample(t_s, xy, np.zeros((0, 2)), ids)  # coverage.csv row (E from reported positions)
-                    E_true.append(s.E_true)
-                else:
-                    E_true.append(math.nan)
-                E_rep.append(gs.E_reported())
-                t_s_list.append(t_s)
-                rows.append(dict(pos))
+                heard.sample(gs, k * period_us * 1e-6)
                 k += 1
             if got:
                 gs.flush()  # a killed station loses at most the record being written
@@ -114,40 +134,40 @@ def run_gcs(
     truth = out_dir / "truth.csv"
     if truth.exists():
         truth.replace(out_dir / "positions.csv")
-    ids = sorted({i for r in rows for i in r})
-    T = len(rows)
-    robot_xy = np.full((T, len(ids), 2), np.nan)
-    for t, r in enumerate(rows):
-        for j, i in enumerate(ids):
-            if i in r:
-                robot_xy[t, j] = r[i]
-    ts = np.array(t_s_list)
-    Et, Er = np.array(E_true), np.array(E_rep)
-    link_stats = gs.link_summary()
+    ids, robot_xy = heard.robot_xy()
+    T = len(heard.rows)
+    ts, Et, Er = np.array(heard.t_s), np.array(heard.E_true), np.array(heard.E_rep)
     finite = Et[np.isfinite(Et)]
     summary = {
         "listen": listen, "duration_s": float(ts[-1]) if T else 0.0, "robots": ids,
-        "heartbeats": {str(i): heartbeats[i] for i in sorted(heartbeats)},
+        "heartbeats": {str(i): heard.heartbeats[i] for i in sorted(heard.heartbeats)},
         "E_from_reported_positions": "E_true column: eq. (10) at the reported positions, intruders unknown",
         "E_first": float(finite[0]) if len(finite) else None, "E_final": float(finite[-1]) if len(finite) else None,
         "E_reported_final": float(Er[-1]) if T else None, "wall_s": time.perf_counter() - wall0,
-        "link": link_stats, "signing": gs.signing_summary(), "tlog_epoch_us": gs.tlog_epoch_us,
+        "link": gs.link_summary(), "signing": gs.signing_summary(), "tlog_epoch_us": gs.tlog_epoch_us,
         "flight": gs.flight_summary(),
     }  # fmt: skip
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if figures and T and ids:
-        from . import figures as fig
-
-        d = out_dir / "figures"
-        d.mkdir(parents=True, exist_ok=True)
-        snaps = [t for t in (0.0, 0.2, 1.0, 3.0, 6.0, 10.0) if t <= ts[-1]] or [float(ts[-1])]
-        if snaps[-1] < ts[-1]:
-            snaps.append(float(ts[-1]))
-        fig.plot_snapshots(d / "snapshots.png", mission.domain, ts, robot_xy, np.zeros((T, 0, 2)), snaps, title)
-        fig.plot_error(d / "coverage_error.png", {"E (reported positions)": (ts, Et), "E_reported": (ts, Er)},
-                       None, None, f"{title}: coverage error")  # fmt: skip
-        per = {s: (v["received"], v["lost"]) for s, v in link_stats.items() if s != "all" and v["lost"] is not None}
-        fig.plot_link_stats(d / "link_loss.png", per)
-        if summary["flight"]:
-            fig.plot_flight_states(d / "flight_states.png", summary["flight"], float(ts[-1]), f"{title}: flight states")
+        _write_figures(out_dir / "figures", mission, title, ts, robot_xy, Et, Er, summary)
     return summary
+
+
+def _write_figures(d: pathlib.Path, mission: Mission, title: str, ts: np.ndarray, robot_xy: np.ndarray,
+                   Et: np.ndarray, Er: np.ndarray, summary: dict) -> None:  # fmt: skip
+    """The figures ``swarmcov run`` draws, from what the live station heard."""
+    from . import figures as fig
+
+    d.mkdir(parents=True, exist_ok=True)
+    snaps = [t for t in (0.0, 0.2, 1.0, 3.0, 6.0, 10.0) if t <= ts[-1]] or [float(ts[-1])]
+    if snaps[-1] < ts[-1]:
+        snaps.append(float(ts[-1]))
+    T = len(ts)
+    fig.plot_snapshots(d / "snapshots.png", mission.domain, ts, robot_xy, np.zeros((T, 0, 2)), snaps, title)
+    fig.plot_error(d / "coverage_error.png", {"E (reported positions)": (ts, Et), "E_reported": (ts, Er)},
+                   None, None, f"{title}: coverage error")  # fmt: skip
+    link = summary["link"]
+    per = {s: (v["received"], v["lost"]) for s, v in link.items() if s != "all" and v["lost"] is not None}
+    fig.plot_link_stats(d / "link_loss.png", per)
+    if summary["flight"]:
+        fig.plot_flight_states(d / "flight_states.png", summary["flight"], float(ts[-1]), f"{title}: flight states")

@@ -303,6 +303,38 @@ def parse_signing(data: dict, where: str) -> SigningConfig:
     return _signing(_Table(data, where))
 
 
+def _settings(top: _Table, sc: Scenario, n_robots: int) -> None:
+    """The run's settings tables into ``sc``: [vehicle], [clocks], [sensors], [groundstation]
+    and [firmware] (each optional)."""
+    veh = top.table("vehicle")
+    if veh is not None:
+        sc.vmax_mps = veh.number("vmax_mps", sc.vmax_mps, 0.01, 100.0)
+        sc.noise_m = veh.number("noise_m", 0.0, 0.0, 10.0)
+        sc.disturbance_mps = veh.number("disturbance_mps", 0.0, 0.0, 100.0)
+        if "wind_mps" in veh.data:
+            sc.wind_mps = tuple(veh.point("wind_mps"))  # type: ignore[assignment]
+        _vehicle_autopilot(veh, sc, n_robots)
+        veh.done()
+    clk = top.table("clocks")
+    if clk is not None:
+        sc.clock_offset_ms = clk.number("offset_ms", 0.0, 0.0, 1e6)
+        sc.clock_drift_ppm = clk.number("drift_ppm", 0.0, 0.0, 1e5)
+        clk.done()
+    sen = top.table("sensors")
+    if sen is not None:
+        sc.detect_noise_m = sen.number("detect_noise_m", 0.0, 0.0, 10.0)
+        sen.done()
+    gcs = top.table("groundstation")
+    if gcs is not None:
+        sc.sample_hz = gcs.integer("sample_hz", 10, 1, 100)
+        gcs.done()
+    fw = top.table("firmware")
+    if fw is not None:
+        for k in fw.data:
+            sc.params[k] = fw.number(k)
+        fw.done()
+
+
 def parse(data: dict, source: str = "<scenario>") -> Scenario:
     """Validate a scenario mapping (the parsed TOML) into a :class:`Scenario`."""
     top = _Table(data, source)
@@ -340,33 +372,7 @@ def parse(data: dict, source: str = "<scenario>") -> Scenario:
     sc.duration_s = top.number("duration_s", 10.0, 0.01, 1e6)
     sc.controller = top.string("controller", "lloyd")
     sc.seed = top.integer("seed", 1, 0, 2**63 - 1)
-    veh = top.table("vehicle")
-    if veh is not None:
-        sc.vmax_mps = veh.number("vmax_mps", sc.vmax_mps, 0.01, 100.0)
-        sc.noise_m = veh.number("noise_m", 0.0, 0.0, 10.0)
-        sc.disturbance_mps = veh.number("disturbance_mps", 0.0, 0.0, 100.0)
-        if "wind_mps" in veh.data:
-            sc.wind_mps = tuple(veh.point("wind_mps"))  # type: ignore[assignment]
-        _vehicle_autopilot(veh, sc, len(robots))
-        veh.done()
-    clk = top.table("clocks")
-    if clk is not None:
-        sc.clock_offset_ms = clk.number("offset_ms", 0.0, 0.0, 1e6)
-        sc.clock_drift_ppm = clk.number("drift_ppm", 0.0, 0.0, 1e5)
-        clk.done()
-    sen = top.table("sensors")
-    if sen is not None:
-        sc.detect_noise_m = sen.number("detect_noise_m", 0.0, 0.0, 10.0)
-        sen.done()
-    gcs = top.table("groundstation")
-    if gcs is not None:
-        sc.sample_hz = gcs.integer("sample_hz", 10, 1, 100)
-        gcs.done()
-    fw = top.table("firmware")
-    if fw is not None:
-        for k in fw.data:
-            sc.params[k] = fw.number(k)
-        fw.done()
+    _settings(top, sc, len(robots))
     sig = top.table("signing")
     if sig is not None:
         sc.signing = _signing(sig)
