@@ -126,6 +126,9 @@ def _f32_at(buf, off, u32, f32):  # pragma: no cover - compiled
     return f32[0]
 
 
+# One kernel on purpose (122 lines): splitting it (the centroid and position updates as helper
+# kernels) made it 1.2-1.7x slower per datagram, measured on robot 1's datagrams of a 25R4I run
+# against this body (the same frames, 20 passes, 7 repeats, best of each).
 @njit(cache=True)
 def rx_datagram(buf, own_sysid, t_us, extra, want, slot, nbr_id, nbr_f, nbr_t, nbr_count,
                 counts, pending, pay, u32, f32, z, fd, pos_comp, pre, shift):  # pragma: no cover - compiled  # fmt: skip
