@@ -40,7 +40,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from . import control as C
+from . import state as C  # C.NBR_*, C.NBRT_*: the table's columns
 
 F32 = np.float32
 
@@ -57,7 +57,7 @@ FD_MAX_S = 2  # upper clamp (NBR_TIMEOUT_MS), s; also the bound before FD_BOOT g
 FD_MEM_S = 3  # decay time constant of the peak gap, s
 FD_EXTRAP_S = 4  # longest extrapolation of a late neighbour, s
 FD_BOOT = 5  # gaps heard before the history is trusted
-FD_SIZE = 8
+FD_SIZE = C.FD_SIZE
 
 # Counter slots of the node's rx_counts array that these kernels write (firmware.comms
 # names them RX_EVICTED and RX_PRESUMED_DEAD; RX_DROPPED counts refused newcomers).

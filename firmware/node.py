@@ -63,9 +63,7 @@ from .neighbours import (
     FD_MAX_S,
     FD_MEM_S,
     FD_MIN_S,
-    FD_SIZE,
     NBR_INVALID,
-    nbr_assess,
     nbr_heard_position,
     nbr_slot,
 )
@@ -81,12 +79,14 @@ from .params import (
     param_index,
 )
 from .rafc import rafc_beta
-from .tracker import track_detections
+from .state import LAW_STATE_FIELDS, OUT_FIELDS, POS_TIMEOUT_US, new_records, out_view, robot_dtype
 
 F32 = np.float32
 _POS_LIMIT_M = POS_LIMIT_M  # inputs farther than this from the origin are rejected as out of domain
-_POS_TIMEOUT_US = 250_000  # own estimate older than this: no valid position
+_POS_LIMIT_F32 = F32(POS_LIMIT_M)
+_POS_TIMEOUT_US = POS_TIMEOUT_US  # own estimate older than this: no valid position
 
+_NUSED = OUT_FIELDS.index("nused")
 _LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 _COV = mavlink.MAVLINK_MSG_ID_COVERAGE_STATE
 _PSET = mavlink.MAVLINK_MSG_ID_PARAM_SET
@@ -303,42 +303,22 @@ class FirmwareNode:
         self.capacity = cap
         self.max_det = p.get("DET_MAX")
 
-        # Neighbour table: fixed capacity, O(1) sysid -> slot.
-        self.nbr_id = np.full(cap, -1, dtype=np.int32)
-        self.nbr_f = np.zeros((cap, C.NBR_COLS), dtype=F32)
-        self.nbr_t = np.full((cap, C.NBRT_COLS), -(2**62), dtype=np.int64)
-        self.nbr_count = np.zeros(1, dtype=np.int64)  # slots in use
-        self._slot = np.full(256, -1, dtype=np.int16)
-        self.fd = np.zeros(FD_SIZE, dtype=F32)  # failure detector configuration (firmware/neighbours.py)
-
-        # Sensor buffers.
-        self.z = np.zeros(2, dtype=F32)
-        self._z_t_us = -(2**62)
-        self.intr = np.zeros((self.max_det, 2), dtype=F32)
-        self.intr_v = np.zeros((self.max_det, 2), dtype=F32)  # estimated intruder velocities, m/s
-        self.n_intr = 0
-        # Intruder tracker state, one alpha-beta filter per detection slot (firmware/tracker.py).
-        self.trk_x = np.zeros((self.max_det, 2), dtype=F32)  # filtered position, m
-        self.trk_v = np.zeros((self.max_det, 2), dtype=F32)  # velocity estimate, m/s
-        self.trk_t = np.full(self.max_det, -(2**62), dtype=np.int64)  # last accepted detection, us
-        self.trk_dt = np.zeros(self.max_det, dtype=F32)  # the interval before it, s
-        self.guard_resets = 0  # filters and laws restarted by a divergence guard (FLAG_GUARD_RESET)
-        self._guard_flag_until = -1  # tick until which COVERAGE_STATE carries FLAG_GUARD_RESET
-        self._det_raw = np.zeros((self.max_det, 2), dtype=F32)  # detections as given, float32
-        self.rejected_inputs = 0
-
-        # Control buffers.
+        # Every buffer, the control configuration, the controller state and its outputs: one
+        # record (firmware/state.py), here the only row of its own array; a batched simulator
+        # may move it into a shared one (adopt_record).
         vcap = cell_capacity(self.n_dom, cap)
-        self.cell = np.zeros((vcap, 2), dtype=F32)
-        self.edge_src = np.zeros(vcap, dtype=np.int32)
-        self.scratch = np.zeros((vcap, 2), dtype=F32)
-        self.scratch_lab = np.zeros(vcap, dtype=np.int32)
-        self.state = np.zeros(C.STATE_SIZE, dtype=F32)
-        self.use = np.zeros(cap, dtype=np.bool_)
-        self.cfg = np.zeros(C.CFG_SIZE, dtype=F32)
-        self.out = np.zeros(C.OUT_SIZE, dtype=F32)
-        self.setpoint = self.out[C.OUT_UX : C.OUT_UY + 1]  # view: velocity command, m/s
-        self.flags = 0
+        records = new_records(robot_dtype(cap, vcap, self.max_det, self.n_dom, RX_COUNTS))
+        rec = records[0]
+        rec["nbr_id"][:] = -1  # neighbour table: fixed capacity, O(1) sysid -> slot
+        rec["nbr_t"][:] = -(2**62)
+        rec["slot"][:] = -1
+        rec["z_t_us"] = -(2**62)
+        rec["trk_t"][:] = -(2**62)  # tracker: never detected
+        rec["guard_flag_until"] = -1
+        rec["domain"][:] = dom
+        rec["sysid"], rec["n_dom"], rec["capacity"], rec["base_hz"] = sysid, self.n_dom, cap, self.base_hz
+        self._bind(records, 0)
+        self.rejected_inputs = 0
         self._params_seen = -1
         # Identity. Next to an autopilot (a vehicle link and COV_VEHICLE = 1) the node is its
         # companion: component 191 of the autopilot's system, with a flight manager. Driving an
@@ -385,7 +365,6 @@ class FirmwareNode:
             self.vsigner = signing.for_link(COMPANION_LINK_ID).attach(self.vmav)
             self.vverifier = signing.verifier()
             self.vreader = FrameReader(wanted=self._vwanted, verifier=self.vverifier, datagram=True)
-        self.rx_counts = np.zeros(RX_COUNTS, dtype=np.int64)
         self._pending = np.zeros((8, 2), dtype=np.int64)
         self._pay = np.zeros(256, dtype=np.uint8)
         self._pre = np.zeros(_UDP_MAX + 1, dtype=np.uint16)  # prefix CRCs of one datagram
@@ -410,8 +389,68 @@ class FirmwareNode:
             comp.warm()
         self.radio_in(boot_us, b"")  # ... and the comms task, not at the first datagram
         self.out[:] = 0.0
-        self.state[:] = 0.0
+        self._reset_law()
         self.flags = 0
+
+    # ---------------------------------------------------------------- record
+    def _bind(self, records: np.ndarray, i: int) -> None:
+        """Make row ``i`` of ``records`` this robot's state record: the node's arrays are views
+        of its fields (the receive task, tools and tests read and write the record through them)."""
+        r = records[i]
+        self.records, self.index, self.rec = records, i, r
+        self.ctl = r["ctl"]  # configuration, outputs, law state (firmware/state.CTL), by name
+        for name in ("z", "nbr_id", "nbr_f", "nbr_t", "nbr_count", "fd", "rx_counts", "use", "domain", "intr",
+                     "intr_v", "trk_x", "trk_v", "trk_t", "trk_dt", "cell", "edge_src", "scratch",
+                     "scratch_lab"):  # fmt: skip
+            setattr(self, name, r[name])
+        self._slot = r["slot"]
+        self._det_raw = r["det_raw"]
+        self.setpoint = self.ctl["u"]  # view: velocity command, m/s
+        self.out = out_view(records, i)  # the step's outputs, float32, in state.OUT_FIELDS order
+        # One-element views of the scalars Python reads and writes on its own paths.
+        self._flags, self._mode, self._n_intr, self._z_t, self._guards, self._guard_until, self._timeout = (
+            records[f][i : i + 1] for f in ("cov_flags", "mode", "n_intr", "z_t_us", "guard_resets",
+                                            "guard_flag_until", "timeout_us"))  # fmt: skip
+
+    def adopt_record(self, records: np.ndarray, i: int) -> None:
+        """Move this robot's state into row ``i`` of ``records`` (same dtype: :attr:`rec`'s),
+        e.g. one array of every robot's record for a batched step; the node then works on it."""
+        records[i] = self.rec
+        self._bind(records, i)
+
+    @property
+    def flags(self) -> int:
+        """COVERAGE_STATE flags of the last control step."""
+        return int(self._flags[0])
+
+    @flags.setter
+    def flags(self, v: int) -> None:
+        self._flags[0] = v
+
+    @property
+    def mode(self) -> int:
+        """The law in use (CTL_MODE: control.MODE_*)."""
+        return int(self._mode[0])
+
+    @property
+    def n_intr(self) -> int:
+        """Intruder detections accepted at the last :meth:`set_detections`."""
+        return int(self._n_intr[0])
+
+    @property
+    def guard_resets(self) -> int:
+        """Filters and laws restarted by a divergence guard (FLAG_GUARD_RESET)."""
+        return int(self._guards[0])
+
+    @property
+    def timeout_us(self) -> int:
+        """NBR_TIMEOUT_MS in µs: the hard bound on a neighbour's silence."""
+        return int(self._timeout[0])
+
+    def _reset_law(self) -> None:
+        """The law's persistent state back to its initial values (RAFC: theta = 0)."""
+        for f in LAW_STATE_FIELDS:
+            self.ctl[f] = 0.0
 
     # ---------------------------------------------------------------- setup
     def _rate_div(self, name: str) -> int:
@@ -494,34 +533,23 @@ class FirmwareNode:
 
     def _refresh(self) -> None:
         """Copy parameters into the control configuration (on a set event, never in the step)."""
-        p, m, cfg = self.params, self.mission, self.cfg
-        cfg[C.CFG_A] = m.amp
-        cfg[C.CFG_SIGMA] = m.sigma
-        cfg[C.CFG_BASE] = m.base
-        cfg[C.CFG_VMAX] = p.get("CTL_VMAX")
-        cfg[C.CFG_LLOYD_K] = p.get("CTL_LLOYD_K")
-        cfg[C.CFG_DT] = 1.0 / self.base_hz
-        cfg[C.CFG_SCAT_K] = p.get("SCAT_K")
-        cfg[C.CFG_TRK_A] = p.get("TRK_ALPHA")
-        cfg[C.CFG_TRK_B] = p.get("TRK_BETA")
+        p, m, c = self.params, self.mission, self.ctl
         # RAFC gains (eqs. (21), (33)–(36)); beta is the root of (36), solved here, not in the step.
         k, rho, r, alpha = p.get("RAFC_K"), p.get("RAFC_RHO"), p.get("RAFC_R"), p.get("RAFC_ALPHA")
-        cfg[C.CFG_RAFC_K] = k
-        cfg[C.CFG_GAMMA1] = p.get("RAFC_GAMMA1")
-        cfg[C.CFG_GAMMA2] = p.get("RAFC_GAMMA2")
-        cfg[C.CFG_RHO] = rho
-        cfg[C.CFG_R] = r
-        cfg[C.CFG_ALPHA] = alpha
-        cfg[C.CFG_BETA] = rafc_beta(k, rho, r, alpha)  # eq. (36)
-        cfg[C.CFG_LEAK] = p.get("RAFC_LEAK")
-        cfg[C.CFG_GCAP] = p.get("RAFC_GCAP")
-        cfg[C.CFG_EPS] = p.get("RAFC_EPS")
-        cfg[C.CFG_D_F] = p.get("RAFC_D_F")
-        cfg[C.CFG_D_G] = p.get("RAFC_D_G")
+        for name, v in (
+            ("amp", m.amp), ("sigma", m.sigma), ("floor", m.base), ("vmax", p.get("CTL_VMAX")),
+            ("lloyd_k", p.get("CTL_LLOYD_K")), ("dt", 1.0 / self.base_hz), ("scat_k", p.get("SCAT_K")),
+            ("trk_a", p.get("TRK_ALPHA")), ("trk_b", p.get("TRK_BETA")), ("rafc_k", k),
+            ("gamma1", p.get("RAFC_GAMMA1")), ("gamma2", p.get("RAFC_GAMMA2")), ("rho", rho), ("r", r),
+            ("alpha", alpha), ("beta", rafc_beta(k, rho, r, alpha)),  # eq. (36)
+            ("leak", p.get("RAFC_LEAK")), ("gcap", p.get("RAFC_GCAP")), ("eps", p.get("RAFC_EPS")),
+            ("d_f", p.get("RAFC_D_F")), ("d_g", p.get("RAFC_D_G")),
+        ):  # fmt: skip
+            c[name] = v
         mode = p.get("CTL_MODE")
-        if mode != getattr(self, "mode", mode):
-            self.state[:] = 0.0  # a new law starts from its initial state (RAFC: theta = 0)
-        self.mode = mode
+        if self._params_seen >= 0 and mode != self.mode:
+            self._reset_law()  # a new law starts from its initial state (RAFC: theta = 0)
+        self._mode[0] = mode
         if self.comp is None:
             self._want = _WANT_CENTROIDS if self.mode == C.MODE_SCAT else _WANT_POSITIONS  # SCAT needs C_j
         else:
@@ -529,7 +557,7 @@ class FirmwareNode:
             self.comp.refresh(p)
         if getattr(self, "verifier", None) is not None:
             self.reader.set_wanted(self._signed_ids())
-        self.timeout_us = p.get("NBR_TIMEOUT_MS") * 1000
+        self._timeout[0] = p.get("NBR_TIMEOUT_MS") * 1000
         fd = self.fd
         fd[FD_K] = p.get("NBR_FD_K")
         fd[FD_MIN_S] = p.get("NBR_FD_MIN_MS") * 1e-3
@@ -547,7 +575,7 @@ class FirmwareNode:
             return False
         self.z[0] = x
         self.z[1] = y
-        self._z_t_us = t_us
+        self._z_t[0] = t_us
         return True
 
     def set_detections(self, t_us: int, xy: np.ndarray) -> int:
@@ -558,20 +586,13 @@ class FirmwareNode:
         Rows that are non-finite or absurd are rejected and counted (their
         estimator is not updated); rows beyond DET_MAX are ignored (and counted).
         """
-        cfg = self.cfg
         m = min(len(xy), self.max_det)
         if isinstance(xy, np.ndarray) and xy.dtype == F32 and xy.flags.c_contiguous and xy.shape[1:] == (2,):
             raw = xy  # already the kernel's type: no copy
         else:
             raw = self._det_raw
             raw[:m] = xy[:m]  # in-place cast to float32 at the edge; NaN stays NaN
-        n, bad, resets = track_detections(t_us, raw, m, F32(_POS_LIMIT_M), cfg[C.CFG_TRK_A], cfg[C.CFG_TRK_B],
-                                          self.trk_x, self.trk_v, self.trk_t, self.trk_dt, self.intr,
-                                          self.intr_v)  # fmt: skip
-        if resets:
-            self.guard_resets += resets
-            self._guard_flag_until = self.ticks + self.base_hz  # flagged in COVERAGE_STATE for 1 s
-        self.n_intr = n
+        n, bad = C.detections_task(self.records, self.index, t_us, raw, m, self.ticks, _POS_LIMIT_F32)
         self.rejected_inputs += bad + len(xy) - m
         return n
 
@@ -948,26 +969,14 @@ class FirmwareNode:
 
     def _pos_ok(self, t_us: int) -> bool:
         """A valid own position: one fix at least, none older than _POS_TIMEOUT_US."""
-        return t_us - self._z_t_us <= _POS_TIMEOUT_US
+        return t_us - int(self._z_t[0]) <= _POS_TIMEOUT_US
 
     def _task_control(self, t_us: int) -> None:
-        pos_ok = self._pos_ok(t_us)
-        nbr_assess(t_us, self.nbr_f, self.nbr_t, self.nbr_count, self.fd, self.use, self.rx_counts)
-        self.flags = C.control_step(
-            self.mode, self.sysid, self.z, pos_ok, t_us, self.timeout_us,
-            self.nbr_id, self.nbr_f, self.nbr_t, self.nbr_count,
-            self.domain, self.n_dom, self.intr, self.intr_v, self.n_intr,
-            self.cfg, self.state, self.cell, self.edge_src, self.scratch, self.scratch_lab, self.use, self.out,
-        )  # fmt: skip
-        if self.flags & C.FLAG_GUARD_RESET:
-            self.guard_resets += 1
-            self._guard_flag_until = self.ticks + self.base_hz
-        elif self.ticks < self._guard_flag_until:
-            self.flags |= C.FLAG_GUARD_RESET  # reported for a second after a reset
-        if self.nbr_count[0] >= self.capacity:
-            self.flags |= C.FLAG_TABLE_FULL
+        """Failure detector, control step, guard and table-full flags: one compiled call
+        (control.control_task); then a companion's flight manager, which needs Python."""
+        C.control_task(self.records, self.index, t_us, self.ticks)
         if self.comp is not None:  # the flight manager decides whether and how the law's velocity flies
-            self.comp.step(t_us, self.setpoint, int(self.out[C.OUT_NUSED]))
+            self.comp.step(t_us, self.setpoint, int(self.out[_NUSED]))
 
     def _task_setpoint(self, t_us: int) -> None:
         """Stream the velocity command to the autopilot (plane -> NED: vx = north, vy = east).
@@ -1025,13 +1034,12 @@ class FirmwareNode:
         )  # fmt: skip
 
     def _task_coverage(self, t_us: int) -> None:
-        o = self.out.tolist()
+        m, _, _, cx, cy, e, ux, uy, ncell, nused, theta_f, theta_g = self.out.tolist()  # state.OUT_FIELDS
         x, y = self.z.tolist()
         rejected = (self.rejected_inputs + int(self.rx_counts[RX_REJECTED])) & 0xFFFF
         self._tx_cov.send(
-            self._boot_ms(t_us), x, y, o[C.OUT_CX], o[C.OUT_CY], o[C.OUT_M], o[C.OUT_E],
-            o[C.OUT_UX], o[C.OUT_UY], o[C.OUT_THETA_F], o[C.OUT_THETA_G],
-            rejected, self.mode, int(o[C.OUT_NUSED]), int(o[C.OUT_NCELL]), self.flags,
+            self._boot_ms(t_us), x, y, cx, cy, m, e, ux, uy, theta_f, theta_g,
+            rejected, self.mode, int(nused), int(ncell), self.flags,
             0 if self.comp is None else self.comp.state,  # flight state; 0 is trimmed off the wire
         )  # fmt: skip
 

@@ -81,6 +81,7 @@ from numba import njit
 
 from .geometry import COINCIDENT_M as _COINCIDENT_M
 from .geometry import GL_N, GL_T, GL_W, edge_gauss
+from .state import FLAG_GAIN_GUARD, NBR_CX, NBR_CY, NBR_X, NBR_Y, NBRT_CEN, NBRT_POS
 
 F32 = np.float32
 
@@ -92,26 +93,6 @@ _HALF = F32(0.5)
 _ONE = F32(1.0)
 _TWO = F32(2.0)
 _GUARD_SQ = F32(100.0) * SCAT_EPS * SCAT_EPS
-
-# Slots of cfg[], out[], the neighbour table and the flag bit, as laid out in
-# firmware/control.py (repeated because control.py imports this module; a test
-# checks that they agree).
-_FLAG_GAIN_GUARD = 8
-_CFG_A = 0
-_CFG_SIGMA = 1
-_CFG_BASE = 2
-_CFG_SCAT_K = 6
-_OUT_M = 0
-_OUT_CX = 3
-_OUT_CY = 4
-_OUT_E = 5
-_NBR_X = 0
-_NBR_Y = 1
-_NBR_CX = 2
-_NBR_CY = 3
-_NBRT_POS = 0
-_NBRT_CEN = 1
-
 
 @njit(cache=True)
 def boundary_term(
@@ -130,19 +111,19 @@ def boundary_term(
         j = edge_src[k]
         if j < 0:
             continue  # an edge of Q does not move with z_i
-        zjx = nbr_f[j, _NBR_X]
-        zjy = nbr_f[j, _NBR_Y]
+        zjx = nbr_f[j, NBR_X]
+        zjy = nbr_f[j, NBR_Y]
         dx = zjx - zx
         dy = zjy - zy
         d = np.sqrt(dx * dx + dy * dy)
         if d < _COINCIDENT_M:
             continue  # split line of coincident robots: no gradient
-        if nbr_t[j, _NBRT_POS] - nbr_t[j, _NBRT_CEN] > CEN_STALE_US:
+        if nbr_t[j, NBRT_POS] - nbr_t[j, NBRT_CEN] > CEN_STALE_US:
             cjx = zjx  # centroid never heard (or stale): assume the neighbour sits on it
             cjy = zjy
         else:
-            cjx = nbr_f[j, _NBR_CX]
-            cjy = nbr_f[j, _NBR_CY]
+            cjx = nbr_f[j, NBR_CX]
+            cjy = nbr_f[j, NBR_CY]
         # Everything relative to z_i: r = q - z_i.
         dcx = cx - cjx  # C_i - C_j
         dcy = cy - cjy
@@ -183,17 +164,16 @@ def boundary_term(
 
 @njit(cache=True)
 def coverage_gradient(
-    zx, zy, cell, edge_src, n, nbr_f, nbr_t, intr, n_intr, cfg, out
+    zx, zy, cell, edge_src, n, nbr_f, nbr_t, intr, n_intr, c
 ):  # pragma: no cover
     """G_i = ∂E/∂z_i = -2 (L_i + R_i - M_i z_i) (eq. (13)); returns (G_x, G_y).
 
-    Needs out[OUT_M], out[OUT_CX], out[OUT_CY] of this cell.
+    ``c``: the control record (firmware/state.CTL); needs its m, cx, cy of this cell.
     """
-    mass = out[_OUT_M]
-    cx = out[_OUT_CX]
-    cy = out[_OUT_CY]
-    rx, ry = boundary_term(zx, zy, cx, cy, cell, edge_src, n, nbr_f, nbr_t, intr, n_intr,
-                           cfg[_CFG_A], cfg[_CFG_SIGMA], cfg[_CFG_BASE])  # fmt: skip
+    mass = c.m
+    cx = c.cx
+    cy = c.cy
+    rx, ry = boundary_term(zx, zy, cx, cy, cell, edge_src, n, nbr_f, nbr_t, intr, n_intr, c.amp, c.sigma, c.floor)
     # L_i - M_i z_i = M_i (C_i - z_i), computed from the difference for float32.
     gx = -_TWO * (mass * (cx - zx) + rx)  # eq. (13)
     gy = -_TWO * (mass * (cy - zy) + ry)
@@ -251,21 +231,20 @@ def density_rate_term(
 
 @njit(cache=True)
 def scat_law(
-    zx, zy, cell, edge_src, n, nbr_f, nbr_t, use, intr, intr_v, n_intr, cfg, out, u
+    zx, zy, cell, edge_src, n, nbr_f, nbr_t, use, intr, intr_v, n_intr, c, u
 ):  # pragma: no cover
     """Write u_i = -G_i (k E_i + F_i) / (|G_i|^2 + SCAT_EPS^2) (eq. (18)) into ``u``; return flags.
 
-    Called after the control step filled out[OUT_M], out[OUT_LX:OUT_LY+1],
-    out[OUT_CX:OUT_CY+1] and out[OUT_E]; ``use`` is already reflected in
-    ``edge_src`` (only trusted neighbours clip the cell).
+    Called after the control step filled the moments m, lx, ly, the centroid cx, cy
+    and E_i (e) of the control record ``c`` (firmware/state.CTL); ``use`` is already
+    reflected in ``edge_src`` (only trusted neighbours clip the cell).
     """
-    gx, gy = coverage_gradient(zx, zy, cell, edge_src, n, nbr_f, nbr_t, intr, n_intr, cfg, out)
-    f = density_rate_term(zx, zy, out[_OUT_CX], out[_OUT_CY], cell, n, intr, intr_v, n_intr,
-                          cfg[_CFG_A], cfg[_CFG_SIGMA])  # fmt: skip
+    gx, gy = coverage_gradient(zx, zy, cell, edge_src, n, nbr_f, nbr_t, intr, n_intr, c)
+    f = density_rate_term(zx, zy, c.cx, c.cy, cell, n, intr, intr_v, n_intr, c.amp, c.sigma)
     g2 = gx * gx + gy * gy
-    s = -(cfg[_CFG_SCAT_K] * out[_OUT_E] + f) / (g2 + SCAT_EPS * SCAT_EPS)  # eq. (18)
+    s = -(c.scat_k * c.e + f) / (g2 + SCAT_EPS * SCAT_EPS)  # eq. (18)
     u[0] = s * gx  # eq. (18)
     u[1] = s * gy
     if g2 < _GUARD_SQ:
-        return _FLAG_GAIN_GUARD
+        return FLAG_GAIN_GUARD
     return 0

@@ -68,14 +68,11 @@ def control_step_us(controller: str, steps: int = 5000, scenario: str = "9r3i", 
 
 
 @njit(cache=False)
-def _step_loop(n, mode, own_id, z, pos_ok, t_us, timeout_us, nbr_id, nbr_f, nbr_t, nbr_count,
-               domain, n_dom, intr, intr_v, n_intr, cfg, state, cell, edge_src, scratch,
-               scratch_lab, use, out):  # pragma: no cover - compiled  # fmt: skip
+def _step_loop(n, records, i, pos_ok, t_us):  # pragma: no cover - compiled
     f = 0
+    r = records[i]
     for _ in range(n):
-        f = control_step(mode, own_id, z, pos_ok, t_us, timeout_us, nbr_id, nbr_f, nbr_t, nbr_count,
-                         domain, n_dom, intr, intr_v, n_intr, cfg, state, cell, edge_src, scratch,
-                         scratch_lab, use, out)  # fmt: skip
+        f = control_step(r, pos_ok, t_us)
     return f
 
 
@@ -91,9 +88,7 @@ def compiled_step_ns(controller: str, scenario: str = "9r3i", robot: int = 3, n:
         t = k * nd.period_us
         nd.set_detections(t, np.array([tr.position(t * 1e-6) for tr in sc.intruders]))
     nd.set_position(t, float(sc.robots[robot, 0]), float(sc.robots[robot, 1]))
-    args = (nd.mode, nd.sysid, nd.z, True, t, nd.timeout_us, nd.nbr_id, nd.nbr_f, nd.nbr_t, nd.nbr_count,
-            nd.domain, nd.n_dom, nd.intr, nd.intr_v, nd.n_intr, nd.cfg, nd.state, nd.cell, nd.edge_src,
-            nd.scratch, nd.scratch_lab, nd.use, nd.out)  # fmt: skip
+    args = (nd.records, nd.index, True, t)
     _step_loop(1, *args)
     times = []
     for _ in range(reps):

@@ -10,6 +10,7 @@ import pytest
 
 from firmware import comms
 from firmware.control import MODE_NAMES, NBR_CX, NBR_X, NBR_Y, NBRT_POS
+from firmware.state import LAW_STATE_FIELDS
 from firmware.node import FirmwareNode, Mission
 from protocol import mavlink_swarmcov as mavlink
 from protocol.codec import COVERAGE_COMPID, FrameReader, endpoint, wire_index
@@ -128,11 +129,11 @@ def test_switching_the_law_starts_it_from_its_initial_state():
 
     n, _ = node("rafc")
     drive(n, 30)
-    assert np.any(n.state != 0.0)  # RAFC adapted its weights
+    assert np.any(n.ctl["theta_f"] != 0.0)  # RAFC adapted its weights
     assert n.set_param("CTL_MODE", MODE_NAMES.index("lloyd"))
-    assert np.all(n.state == 0.0)
+    assert all(np.all(n.ctl[f] == 0.0) for f in LAW_STATE_FIELDS)
     assert n.set_param("CTL_MODE", MODE_NAMES.index("rafc"))
-    assert np.all(n.state == 0.0)
+    assert all(np.all(n.ctl[f] == 0.0) for f in LAW_STATE_FIELDS)
 
 
 def test_hostile_datagrams_never_crash_the_compiled_task_or_corrupt_the_table():

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from firmware import control as C
 from firmware.node import FirmwareNode, Mission
 from firmware.params import PARAMS, REAL, param_index
-from firmware.rafc import ST_THETA_F, ST_ZETA
+from firmware.state import LAW_STATE_FIELDS
 from firmware.tracker import track_detections
 from tests.firmware.test_properties import I3, R9, SQUARE
 
@@ -83,11 +83,12 @@ def test_a_non_finite_law_output_is_zeroed_counted_and_flagged():
     # Given a RAFC node whose adaptive state has been poisoned with NaN
     node = _node(C.MODE_RAFC, {})
     _run(node, 5, set(), lambda t: I3)
-    node.state[:] = np.nan
+    for f in LAW_STATE_FIELDS:
+        node.ctl[f] = np.nan
     node.tick(5 * node.period_us)
     # Then the command is zero, the weights restart from zero, the reset is counted and flagged
     assert node.setpoint.tolist() == [0.0, 0.0]
-    assert np.all(node.state[ST_THETA_F:ST_ZETA] == 0.0)
+    assert np.all(node.ctl["theta_f"] == 0.0) and np.all(node.ctl["theta_g"] == 0.0)
     assert node.guard_resets == 1 and node.flags & C.FLAG_GUARD_RESET
     # ... the law recovers (a non-zero command again), the flag stays up for a second, then clears
     _run(node, 50, set(), lambda t: I3)
@@ -102,7 +103,7 @@ def test_global_position_of_a_nan_setpoint_does_not_raise():
     sent: list[bytes] = []
     node = _node(C.MODE_LLOYD, {}, sent.append)
     node.set_position(0, 1.0, 1.0)
-    node.out[C.OUT_UX] = np.nan
+    node.setpoint[0] = np.nan
     # Then GLOBAL_POSITION_INT is still sent, with a zero velocity field
     node._task_global_position(0)
     assert sent

@@ -123,10 +123,33 @@ def test_no_float64_in_the_control_step():
     assert leaks == []
 
 
+def float_fields_not_float32(dtype: np.dtype, prefix: str = "") -> list[str]:
+    """Fields of a structured dtype (nested included) that are floating point but not float32."""
+    bad = []
+    for name, (ft, _) in dtype.fields.items():
+        base = ft.base
+        if base.fields is not None:
+            bad += float_fields_not_float32(base, prefix + name + ".")
+        elif base.kind == "f" and base != np.float32:
+            bad.append(prefix + name)
+    return bad
+
+
+def test_float32_field_checker_catches_a_float64_field():
+    # Given a record with one float64 field nested in a float32 one
+    inner = np.dtype([("a", np.float32), ("b", np.float64, (2,))])
+    # Then the checker names it
+    assert float_fields_not_float32(np.dtype([("c", inner), ("d", np.float32)])) == ["c.b"]
+
+
 def test_control_buffers_are_float32():
+    # Given a node: every float field of its state record (configuration, outputs, law state,
+    # buffers) is float32, and the node's arrays are views of the record
     n = make_node("lloyd")
-    for name in ("z", "intr", "intr_v", "nbr_f", "cell", "scratch", "cfg", "state", "out"):
+    assert float_fields_not_float32(n.records.dtype) == []
+    for name in ("z", "intr", "intr_v", "nbr_f", "cell", "scratch", "setpoint", "out"):
         assert getattr(n, name).dtype == np.float32, name
+        assert np.shares_memory(getattr(n, name), n.records), name
 
 
 # ---------------------------------------------------------- allocation-free
@@ -137,7 +160,7 @@ _ALLOC_SCRIPT = textwrap.dedent(
     from numba import njit
     from numba.core.runtime import rtsys
     sys.path.insert(0, {root!r})
-    from firmware.control import control_step
+    from firmware.control import control_task
     from tests.firmware.test_properties import drive, make_node
 
     @njit(cache=False)
@@ -154,14 +177,10 @@ _ALLOC_SCRIPT = textwrap.dedent(
         return s
 
     @njit(cache=False)
-    def step_loop(n, mode, own_id, z, pos_ok, t_us, timeout_us, nbr_id, nbr_f, nbr_t, nbr_count,
-                  domain, n_dom, intr, intr_v, n_intr, cfg, state, cell, edge_src, scratch,
-                  scratch_lab, use, out):
+    def step_loop(n, records, i, t_us, tick):
         f = 0
         for _ in range(n):
-            f = control_step(mode, own_id, z, pos_ok, t_us, timeout_us, nbr_id, nbr_f, nbr_t,
-                             nbr_count, domain, n_dom, intr, intr_v, n_intr, cfg, state, cell,
-                             edge_src, scratch, scratch_lab, use, out)
+            f = control_task(records, i, t_us, tick)
         return f
 
     def allocs(fn, *args):
@@ -179,10 +198,10 @@ _ALLOC_SCRIPT = textwrap.dedent(
         node = make_node(c)
         drive(node, 50)  # warm-up: neighbours heard, position and detections set
         t = 10**6
-        n = node
-        args = (n.mode, n.sysid, n.z, True, t, n.timeout_us + t, n.nbr_id, n.nbr_f, n.nbr_t,
-                n.nbr_count, n.domain, n.n_dom, n.intr, n.intr_v, n.n_intr, n.cfg, n.state, n.cell,
-                n.edge_src, n.scratch, n.scratch_lab, n.use, n.out)
+        node.set_position(t, float(node.z[0]), float(node.z[1]))
+        node.rec["timeout_us"] += t  # the neighbours heard during warm-up stay trusted
+        node.rec["fd"][2] += 1e-6 * t  # (FD_MAX_S: the failure detector's bound too)
+        args = (node.records, node.index, t, node.ticks)
         step_loop(1, *args)
         kernel = allocs(step_loop, 1000, *args) - allocs(step_loop, 1, *args)
         valid = int(step_loop(1, *args))
@@ -210,7 +229,8 @@ def test_control_step_allocates_nothing_after_warm_up():
     res = json.loads(p.stdout.strip().splitlines()[-1])
     # Then the counters see the negative control allocate once per iteration...
     assert res["negative_control"] >= 999
-    # ...and 1000 control steps of every controller (with a valid cell) allocate nothing
+    # ...and 1000 control tasks (failure detector, control step, flags) of every controller
+    # (with a valid cell) allocate nothing
     # in compiled code, and the node's Python glue does not grow from 1000 steps to 2000.
     for c in controllers():
         assert res[c]["flags"] & control.FLAG_VALID, (c, res[c])

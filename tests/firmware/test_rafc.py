@@ -17,10 +17,8 @@ from firmware import rafc
 from firmware.fuzzy import N_RULES, fuzzy_basis
 from firmware.node import FirmwareNode, Mission
 from firmware.params import ParamError, ParamTable
+from firmware.state import CTL, LAW_STATE_FIELDS
 from firmware.rafc import (
-    ST_THETA_F,
-    ST_THETA_G,
-    ST_ZETA,
     rafc_beta,
     rafc_beta_printed,
     rafc_law,
@@ -58,12 +56,12 @@ def test_beta_for_the_paper_gains():
 def test_beta_is_recomputed_when_a_gain_is_set():
     # Given a robot with the default gains (k = 20)
     node = make_node()
-    assert node.cfg[C.CFG_BETA] == pytest.approx(rafc_beta(20, **PAPER), rel=1e-6)
+    assert node.ctl["beta"] == pytest.approx(rafc_beta(20, **PAPER), rel=1e-6)
     # When the ground station sets RAFC_K = 40
     assert node.set_param("RAFC_K", 40.0)
     # Then beta follows at once, and the step's configuration holds the new k
-    assert node.cfg[C.CFG_BETA] == pytest.approx(rafc_beta(40, **PAPER), rel=1e-6)
-    assert node.cfg[C.CFG_RAFC_K] == 40.0
+    assert node.ctl["beta"] == pytest.approx(rafc_beta(40, **PAPER), rel=1e-6)
+    assert node.ctl["rafc_k"] == 40.0
 
 
 # ------------------------------------------------------------------ Remark 1
@@ -71,7 +69,7 @@ def test_a_set_that_breaks_remark_1_is_refused_with_the_reason():
     # Given a robot with rho = 0.1 (so r may be at most 2 rho^2 = 0.02)
     sent: list[bytes] = []
     node = make_node(sent=sent)
-    beta0 = float(node.cfg[C.CFG_BETA])
+    beta0 = float(node.ctl["beta"])
     # When r = 0.03 is set, or rho lowered to 0.05 under r = 0.015
     for name, value in (("RAFC_R", 0.03), ("RAFC_RHO", 0.05)):
         sent.clear()
@@ -79,7 +77,7 @@ def test_a_set_that_breaks_remark_1_is_refused_with_the_reason():
         assert not node.set_param(name, value)
         # Then the value is unchanged, beta too, and a STATUSTEXT names Remark 1
         assert node.params.get(name) == old
-        assert float(node.cfg[C.CFG_BETA]) == beta0
+        assert float(node.ctl["beta"]) == beta0
         assert any(b"Remark 1" in frame for frame in sent)
     # A set that keeps r <= 2 rho^2 is accepted (the boundary included)
     assert node.set_param("RAFC_R", 0.02)
@@ -138,104 +136,91 @@ def test_the_mass_rules_saturate_at_the_paper_masses():
 
 # --------------------------------------------------------------- the kernel itself
 def kernel_case(ex=0.3, ey=-0.2, mass=2.0, params=None):
-    """cfg from a real node, θ = 0, one cell's moments placed in ``out``."""
-    cfg = make_node(params).cfg.copy()
-    state = np.zeros(C.STATE_SIZE, dtype=F32)
-    out = np.zeros(C.OUT_SIZE, dtype=F32)
+    """The control record of a real node (configuration), θ = 0, one cell's moments in it."""
+    a = np.zeros(1, CTL).view(np.recarray)  # rows with attribute access (r.cx), as the kernels read
+    a[0] = make_node(params).ctl
+    c = a[0]
     zx, zy = F32(0.4), F32(0.1)
-    out[C.OUT_M] = mass
-    out[C.OUT_CX] = zx + F32(ex)
-    out[C.OUT_CY] = zy + F32(ey)
-    out[C.OUT_LX] = out[C.OUT_M] * out[C.OUT_CX]
-    out[C.OUT_LY] = out[C.OUT_M] * out[C.OUT_CY]
-    e = np.array([out[C.OUT_CX] - zx, out[C.OUT_CY] - zy], dtype=np.float64)
-    out[C.OUT_E] = mass * float(e @ e)
-    return zx, zy, cfg, state, out, e
-
-
-def test_slots_agree_with_the_control_step():
-    assert (rafc._CFG_VMAX, rafc._CFG_DT, rafc._CFG_K, rafc._CFG_GAMMA1, rafc._CFG_GAMMA2) == (
-        C.CFG_VMAX, C.CFG_DT, C.CFG_RAFC_K, C.CFG_GAMMA1, C.CFG_GAMMA2)  # fmt: skip
-    assert (rafc._CFG_R, rafc._CFG_BETA, rafc._CFG_LEAK, rafc._CFG_GCAP, rafc._CFG_EPS) == (
-        C.CFG_R, C.CFG_BETA, C.CFG_LEAK, C.CFG_GCAP, C.CFG_EPS)  # fmt: skip
-    assert (rafc._CFG_D_F, rafc._CFG_D_G) == (C.CFG_D_F, C.CFG_D_G)
-    assert (rafc._OUT_M, rafc._OUT_LX, rafc._OUT_LY, rafc._OUT_CX, rafc._OUT_CY, rafc._OUT_E) == (
-        C.OUT_M, C.OUT_LX, C.OUT_LY, C.OUT_CX, C.OUT_CY, C.OUT_E)  # fmt: skip
-    assert (rafc._OUT_THETA_F, rafc._OUT_THETA_G) == (C.OUT_THETA_F, C.OUT_THETA_G)
-    assert (rafc._FLAG_SATURATED, rafc._FLAG_GAIN_GUARD) == (C.FLAG_SATURATED, C.FLAG_GAIN_GUARD)
-    assert rafc.STATE_BASE + rafc.STATE_LEN <= C.STATE_SIZE
+    c.m = mass
+    c.cx = zx + F32(ex)
+    c.cy = zy + F32(ey)
+    c.lx = c.m * c.cx
+    c.ly = c.m * c.cy
+    e = np.array([c.cx - zx, c.cy - zy], dtype=np.float64)
+    c.e = mass * float(e @ e)
+    return zx, zy, c, e
 
 
 def test_from_theta_zero_the_law_moves_toward_the_centroid_at_rate_k_plus_beta_over_r():
     # Given θ = 0 (paper Sect. 5), a cell whose centroid is 0.36 m away, no speed limit in reach
-    zx, zy, cfg, state, out, e = kernel_case(ex=0.03, ey=-0.02)
+    zx, zy, c, e = kernel_case(ex=0.03, ey=-0.02)
     u = np.zeros(2, dtype=F32)
-    flags = rafc_law(zx, zy, cfg, state, out, u)
+    flags = rafc_law(zx, zy, c, u)
     # Then u is not 0/0: Ĝ = -2M e is known, so u = (k + β/r) e / 2 exactly (dE_i/dt = -(k + β/r) E_i)
-    lam = float(cfg[C.CFG_RAFC_K]) + float(cfg[C.CFG_BETA]) / float(cfg[C.CFG_R])
+    lam = float(c.rafc_k) + float(c.beta) / float(c.r)
     np.testing.assert_allclose(u, lam * e / 2, rtol=1e-5)
     assert flags == 0
     # And one Euler step of the adaptation (eqs. 34-35, + signs) has moved θ
-    zeta = state[ST_ZETA : ST_ZETA + N_RULES].astype(np.float64)
-    a = float(cfg[C.CFG_BETA]) * float(out[C.OUT_E]) * float(cfg[C.CFG_DT])
-    th_f = state[ST_THETA_F : ST_THETA_F + 2 * N_RULES].reshape(N_RULES, 2)
-    th_g = state[ST_THETA_G : ST_THETA_G + 2 * N_RULES].reshape(N_RULES, 2)
-    want_f = float(cfg[C.CFG_GAMMA1]) * a * np.outer(zeta, e)
-    want_g = float(cfg[C.CFG_GAMMA2]) * a * np.outer(zeta, u)
+    zeta = c.zeta.astype(np.float64)
+    a = float(c.beta) * float(c.e) * float(c.dt)
+    th_f = c.theta_f
+    th_g = c.theta_g
+    want_f = float(c.gamma1) * a * np.outer(zeta, e)
+    want_g = float(c.gamma2) * a * np.outer(zeta, u)
     np.testing.assert_allclose(th_f, want_f, rtol=1e-5, atol=1e-6 * np.abs(want_f).max())
     np.testing.assert_allclose(th_g, want_g, rtol=1e-5, atol=1e-6 * np.abs(want_g).max())
-    assert out[C.OUT_THETA_F] == pytest.approx(np.linalg.norm(th_f), rel=1e-5)
-    assert out[C.OUT_THETA_G] == pytest.approx(np.linalg.norm(th_g), rel=1e-5)
+    assert c.theta_f_norm == pytest.approx(np.linalg.norm(th_f), rel=1e-5)
+    assert c.theta_g_norm == pytest.approx(np.linalg.norm(th_g), rel=1e-5)
 
 
 def test_projection_keeps_theta_in_its_ball():
     # Given an error so large and adaptation so fast that one step would leave Ω_F, Ω_G
-    zx, zy, cfg, state, out, _ = kernel_case(ex=1.5, ey=1.0, params={"RAFC_GAMMA1": 1000, "RAFC_GAMMA2": 1000,
+    zx, zy, c, _ = kernel_case(ex=1.5, ey=1.0, params={"RAFC_GAMMA1": 1000, "RAFC_GAMMA2": 1000,
                                                                     "RAFC_D_F": 0.5, "RAFC_D_G": 0.25})  # fmt: skip
     u = np.zeros(2, dtype=F32)
     for _ in range(50):
-        rafc_law(zx, zy, cfg, state, out, u)
+        rafc_law(zx, zy, c, u)
         # Then |Θ_F| <= D_F and |Θ_G| <= D_G after every step (eqs. 28-29), and they are on the boundary
-        nf = np.linalg.norm(state[ST_THETA_F : ST_THETA_F + 2 * N_RULES].astype(np.float64))
-        ng = np.linalg.norm(state[ST_THETA_G : ST_THETA_G + 2 * N_RULES].astype(np.float64))
+        nf = np.linalg.norm(c.theta_f.astype(np.float64))
+        ng = np.linalg.norm(c.theta_g.astype(np.float64))
         assert nf <= 0.5 * (1 + 1e-6) and ng <= 0.25 * (1 + 1e-6)
     assert nf == pytest.approx(0.5, rel=1e-5) and ng == pytest.approx(0.25, rel=1e-5)
-    assert out[C.OUT_THETA_F] == pytest.approx(0.5, rel=1e-5)
+    assert c.theta_f_norm == pytest.approx(0.5, rel=1e-5)
 
 
 def test_the_fuzzy_correction_bends_G_hat_but_never_cancels_it():
     # Given a Θ_G correction many times the known part, pointing so as to cancel it
-    zx, zy, cfg, state, out, e = kernel_case(ex=0.02, ey=0.0)
+    zx, zy, c, e = kernel_case(ex=0.02, ey=0.0)
     # x-components: the known part of Ĝ is along -x here
-    state[ST_THETA_G : ST_THETA_G + 2 * N_RULES : 2] = 10.0
+    c.theta_g[:, 0] = 10.0
     u = np.zeros(2, dtype=F32)
-    rafc_law(zx, zy, cfg, state, out, u)
+    rafc_law(zx, zy, c, u)
     # Then u still points toward the centroid, within asin(GCAP) = 30° of e, and is finite
     cosang = float(u @ e) / (np.linalg.norm(u) * np.linalg.norm(e))
-    assert np.all(np.isfinite(u)) and cosang >= math.cos(math.asin(float(cfg[C.CFG_GCAP]))) - 1e-6
+    assert np.all(np.isfinite(u)) and cosang >= math.cos(math.asin(float(c.gcap))) - 1e-6
 
 
 @pytest.mark.parametrize("ex", [0.0, 1e-7, 1e-5])
 def test_the_gain_guard_keeps_u_finite_when_G_hat_vanishes(ex):
     # Given a robot (almost) at its centroid, with a learned F̂ (so the numerator is not 0 there)
-    zx, zy, cfg, state, out, _ = kernel_case(ex=ex, ey=0.0, mass=1.0)
-    state[ST_THETA_F : ST_THETA_F + 2 * N_RULES] = 2.0
+    zx, zy, c, _ = kernel_case(ex=ex, ey=0.0, mass=1.0)
+    c.theta_f[:] = 2.0
     u = np.full(2, np.nan, dtype=F32)
-    flags = rafc_law(zx, zy, cfg, state, out, u)
+    flags = rafc_law(zx, zy, c, u)
     # Then u is finite and bounded (|u| <= |F̂| / eps), and the guard says it acted
-    assert np.all(np.isfinite(u)) and np.linalg.norm(u) <= float(cfg[C.CFG_VMAX]) * (1 + 1e-6)
+    assert np.all(np.isfinite(u)) and np.linalg.norm(u) <= float(c.vmax) * (1 + 1e-6)
     assert flags & C.FLAG_GAIN_GUARD
-    assert np.all(np.isfinite(state[: rafc.STATE_LEN]))
+    assert all(np.all(np.isfinite(c[f])) for f in LAW_STATE_FIELDS)
 
 
 def test_a_non_finite_input_is_neither_applied_nor_integrated():
-    zx, zy, cfg, state, out, _ = kernel_case()
-    out[C.OUT_E] = np.nan
-    rafc_reset(state)
+    zx, zy, c, _ = kernel_case()
+    c.e = np.nan
+    rafc_reset(c)
     u = np.ones(2, dtype=F32)
-    rafc_law(zx, zy, cfg, state, out, u)
-    assert np.all(u == 0) and np.all(state[ST_THETA_F:ST_ZETA] == 0)
-    assert state[rafc.ST_REJECTED] == 1
+    rafc_law(zx, zy, c, u)
+    assert np.all(u == 0) and np.all(c.theta_f == 0) and np.all(c.theta_g == 0)
+    assert c.rafc_rejected == 1
 
 
 # ------------------------------------------------------------------- closed loop
@@ -272,7 +257,7 @@ def test_rafc_covers_and_keeps_tracking_the_moving_intruders(name, k):
     # Given a paper scenario with its k from the scenario file, the whole SITL (radio, tracker, vehicles)
     res = _run(name, 10.0)
     t, E, E0 = res.t_s, res.E_true, res.E0
-    assert res.nodes[0].cfg[C.CFG_RAFC_K] == k
+    assert res.nodes[0].ctl["rafc_k"] == k
     # Then E_true falls below 2% of E(0) within 1 s ...
     assert t[np.argmax(E < 0.02 * E0)] <= 1.0 and np.any(E < 0.02 * E0)
     # ... and stays below it while the intruders keep moving (over 2 m of path each)
@@ -282,15 +267,15 @@ def test_rafc_covers_and_keeps_tracking_the_moving_intruders(name, k):
     assert np.all(path > 2.0)
     # ... with every step valid and θ bounded
     for node in res.nodes:
-        assert node.flags & C.FLAG_VALID and node.state[rafc.ST_REJECTED] == 0
-        assert np.all(np.isfinite(node.state[: rafc.STATE_LEN]))
+        assert node.flags & C.FLAG_VALID and node.ctl["rafc_rejected"] == 0
+        assert all(np.all(np.isfinite(node.ctl[f])) for f in LAW_STATE_FIELDS)
 
 
 @closed_loop
 def test_a_robust_term_of_the_printed_sign_diverges():
-    # Given 9R3I with u_a = -(β/r) E_i, the sign of (33) as printed (injected through the cfg)
+    # Given 9R3I with u_a = -(β/r) E_i, the sign of (33) as printed (injected through the configuration)
     def flip(node):
-        node.cfg[C.CFG_R] = -node.cfg[C.CFG_R]
+        node.ctl["r"] = -node.ctl["r"]
 
     res = _run("9r3i", 1.0, poke=flip)
     # Then dE_i/dt = (β/r - k) E_i > 0: the coverage error grows instead of falling below 2%
@@ -304,8 +289,8 @@ def test_adaptation_is_live_and_freezing_theta_changes_the_run():
     live = _run("9r3i", 1.5)
     frozen = _run("9r3i", 1.5, params={"RAFC_GAMMA1": 0.0, "RAFC_GAMMA2": 0.0})
     # Then the frozen robots report |θ| = 0, the adaptive ones do not
-    assert all(n.out[C.OUT_THETA_F] == 0 and n.out[C.OUT_THETA_G] == 0 for n in frozen.nodes)
-    assert all(n.out[C.OUT_THETA_F] > 0 and n.out[C.OUT_THETA_G] > 0 for n in live.nodes)
+    assert all(n.ctl["theta_f_norm"] == 0 and n.ctl["theta_g_norm"] == 0 for n in frozen.nodes)
+    assert all(n.ctl["theta_f_norm"] > 0 and n.ctl["theta_g_norm"] > 0 for n in live.nodes)
     # And the trajectories differ measurably (a factor of 2 in E somewhere in the transient).
     # Both converge: the known part -2 M (C - z) of Ĝ carries the loop (docs/controllers.md).
     ratio = np.abs(np.log(live.E_true[1:] / frozen.E_true[1:]))

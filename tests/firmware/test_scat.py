@@ -26,6 +26,7 @@ from firmware import control as C
 from firmware import scat
 from firmware.geometry import GL_T, GL_W, cell_capacity, cell_moments, voronoi_cell
 from firmware.node import FirmwareNode, Mission
+from firmware.state import CTL
 from firmware.scat import SCAT_EPS, boundary_term, coverage_gradient, density_rate_term, scat_law
 from firmware.tracker import TRK_LOST_US, track_detections
 from tests.reference import ref_cells, ref_moments
@@ -80,8 +81,7 @@ class View:
     nbr_t: np.ndarray
     use: np.ndarray
     intr: np.ndarray
-    cfg: np.ndarray
-    out: np.ndarray
+    c: np.record  # the control record (firmware/state.CTL): configuration and moments
 
 
 def robot_view(i: int, pos: np.ndarray, intr: np.ndarray, cen: np.ndarray, k: float = 20.0) -> View:
@@ -101,34 +101,34 @@ def robot_view(i: int, pos: np.ndarray, intr: np.ndarray, cen: np.ndarray, k: fl
     z = pos[i].astype(F32)
     n = voronoi_cell(z[0], z[1], i + 1, nbr_f, nbr_id, use, len(others), SQUARE.astype(F32), len(SQUARE),
                      cell, edge_src, np.zeros_like(cell), np.zeros_like(edge_src))  # fmt: skip
-    cfg = np.zeros(C.CFG_SIZE, dtype=F32)
-    cfg[C.CFG_A], cfg[C.CFG_SIGMA], cfg[C.CFG_BASE], cfg[C.CFG_SCAT_K] = A, SIGMA, BASE, k
-    out = np.zeros(C.OUT_SIZE, dtype=F32)
+    c = np.zeros(1, CTL).view(np.recarray)[0]  # attribute access (c.cx), as the kernels read
+    c.amp, c.sigma, c.floor, c.scat_k = A, SIGMA, BASE, k
     it = np.ascontiguousarray(intr, dtype=F32).reshape(-1, 2)
-    assert cell_moments(cell, n, it, len(it), cfg[C.CFG_A], cfg[C.CFG_SIGMA], cfg[C.CFG_BASE], out)
-    out[C.OUT_CX] = out[C.OUT_LX] / out[C.OUT_M]  # as control_step does (eqs. 6, 9)
-    out[C.OUT_CY] = out[C.OUT_LY] / out[C.OUT_M]
-    e = out[C.OUT_CX : C.OUT_CY + 1] - z
-    out[C.OUT_E] = out[C.OUT_M] * (e[0] * e[0] + e[1] * e[1])
-    return View(z, cell, edge_src, n, nbr_f, nbr_t, use, it, cfg, out)
+    mom = np.zeros(3, dtype=F32)
+    assert cell_moments(cell, n, it, len(it), c.amp, c.sigma, c.floor, mom)
+    c.m, c.lx, c.ly = mom
+    c.cx = c.lx / c.m  # as control_step does (eqs. 6, 9)
+    c.cy = c.ly / c.m
+    ex, ey = c.cx - z[0], c.cy - z[1]
+    c.e = c.m * (ex * ex + ey * ey)
+    return View(z, cell, edge_src, n, nbr_f, nbr_t, use, it, c)
 
 
 def fw_gradient(v: View) -> np.ndarray:
     g = coverage_gradient(v.z[0], v.z[1], v.cell, v.edge_src, v.n, v.nbr_f, v.nbr_t, v.intr, len(v.intr),
-                          v.cfg, v.out)  # fmt: skip
+                          v.c)  # fmt: skip
     return np.array(g, dtype=float)
 
 
 def fw_rate(v: View, vel: np.ndarray) -> float:
-    return float(density_rate_term(v.z[0], v.z[1], v.out[C.OUT_CX], v.out[C.OUT_CY], v.cell, v.n, v.intr,
-                                   np.ascontiguousarray(vel, dtype=F32), len(v.intr), v.cfg[C.CFG_A],
-                                   v.cfg[C.CFG_SIGMA]))  # fmt: skip
+    return float(density_rate_term(v.z[0], v.z[1], v.c.cx, v.c.cy, v.cell, v.n, v.intr,
+                                   np.ascontiguousarray(vel, dtype=F32), len(v.intr), v.c.amp, v.c.sigma))  # fmt: skip
 
 
 def fw_law(v: View, vel: np.ndarray) -> tuple[np.ndarray, int]:
     u = np.zeros(2, dtype=F32)
     flags = scat_law(v.z[0], v.z[1], v.cell, v.edge_src, v.n, v.nbr_f, v.nbr_t, v.use, v.intr,
-                     np.ascontiguousarray(vel, dtype=F32), len(v.intr), v.cfg, v.out, u)  # fmt: skip
+                     np.ascontiguousarray(vel, dtype=F32), len(v.intr), v.c, u)  # fmt: skip
     return u.astype(float), flags
 
 
@@ -138,7 +138,7 @@ def paper_R(v: View, transpose: bool = True) -> np.ndarray:
     ``transpose=False`` is the literal reading L_ij (C_i - C_j), which the notes found wrong.
     """
     z = v.z.astype(float)
-    ci = v.out[C.OUT_CX : C.OUT_CY + 1].astype(float)
+    ci = np.array([v.c.cx, v.c.cy], dtype=F32).astype(float)
     p = v.intr.astype(float)
     t = np.concatenate([(s + GL_T.astype(float)) / 8 for s in range(8)])
     w = np.tile(GL_W.astype(float), 8) / 8
@@ -200,25 +200,6 @@ def rel(a: np.ndarray, b: np.ndarray) -> float:
 
 
 # --------------------------------------------------------------------- G_i
-def test_slot_constants_match_the_control_step():
-    assert scat._FLAG_GAIN_GUARD == C.FLAG_GAIN_GUARD
-    assert (scat._CFG_A, scat._CFG_SIGMA, scat._CFG_BASE, scat._CFG_SCAT_K) == (
-        C.CFG_A, C.CFG_SIGMA, C.CFG_BASE, C.CFG_SCAT_K)  # fmt: skip
-    assert (scat._OUT_M, scat._OUT_CX, scat._OUT_CY, scat._OUT_E) == (
-        C.OUT_M,
-        C.OUT_CX,
-        C.OUT_CY,
-        C.OUT_E,
-    )
-    assert (scat._NBR_X, scat._NBR_Y, scat._NBR_CX, scat._NBR_CY) == (
-        C.NBR_X,
-        C.NBR_Y,
-        C.NBR_CX,
-        C.NBR_CY,
-    )
-    assert (scat._NBRT_POS, scat._NBRT_CEN) == (C.NBRT_POS, C.NBRT_CEN)
-
-
 def test_gradient_matches_finite_difference_of_the_swarm_error(gradients):
     # Given >= 20 seeded configurations (the paper's 9R3I start among them, some with an
     # intruder on a shared edge) and exact neighbour centroids
@@ -248,15 +229,15 @@ def test_gradient_without_boundary_term_fails_the_check(gradients):
 def test_boundary_term_is_eqs_14_to_16_with_the_transpose(gradients):
     # Given R_i from the kernel (regrouped integrand) and from the printed M_ij, L_ij
     for _, _, fd, v in gradients[:40]:
-        r_fw = np.array(boundary_term(v.z[0], v.z[1], v.out[C.OUT_CX], v.out[C.OUT_CY], v.cell, v.edge_src,
-                                      v.n, v.nbr_f, v.nbr_t, v.intr, len(v.intr), v.cfg[C.CFG_A],
-                                      v.cfg[C.CFG_SIGMA], v.cfg[C.CFG_BASE]))  # fmt: skip
-        local = v.out[C.OUT_M] * (v.out[C.OUT_CX : C.OUT_CY + 1] - v.z)
+        r_fw = np.array(boundary_term(v.z[0], v.z[1], v.c.cx, v.c.cy, v.cell, v.edge_src,
+                                      v.n, v.nbr_f, v.nbr_t, v.intr, len(v.intr), v.c.amp,
+                                      v.c.sigma, v.c.floor))  # fmt: skip
+        local = v.c.m * (np.array([v.c.cx, v.c.cy], dtype=F32) - v.z)
         # Then they agree when (14) is read with L_ij^T (C_i - C_j) ...
         assert np.allclose(r_fw, paper_R(v), atol=2e-5, rtol=1e-4)
         assert rel(-2 * (local + paper_R(v)), fd) <= REL_TOL
     # ... and the literal reading L_ij (C_i - C_j) fails the finite-difference check
-    bad = [rel(-2 * (v.out[C.OUT_M] * (v.out[C.OUT_CX : C.OUT_CY + 1] - v.z) + paper_R(v, False)), fd)
+    bad = [rel(-2 * (v.c.m * (np.array([v.c.cx, v.c.cy], dtype=F32) - v.z) + paper_R(v, False)), fd)
            for _, _, fd, v in gradients[:40]]  # fmt: skip
     assert np.mean(np.array(bad) > REL_TOL) > 0.8
 

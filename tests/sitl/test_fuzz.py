@@ -38,7 +38,7 @@ def test_the_table_check_fails_on_an_entry_from_a_sender_that_sent_no_valid_posi
 def test_the_setpoint_and_value_checks_fail_on_garbage():
     node = _node()
     node.radio_in(0, _lpn(2, 1.0, 1.0))
-    node.out[C.OUT_UX] = np.nan
+    node.setpoint[0] = np.nan
     node.nbr_f[0, C.NBR_X] = 1e9
     rep = Report("negative-control")
     _check_node(rep, 0, node, {2})

@@ -217,9 +217,9 @@ def test_range_cutoff_isolates_the_far_robot():
     assert sim.net.links[(0, 1)].uses_distance and not sim.net.links[(0, GCS)].uses_distance
     res = sim.run()
     n1, n2, n3 = sim.nodes
-    assert n3.n_nbr == 0 and n3.out[C.OUT_NUSED] == 0  # heard nobody: 5 m away from both
+    assert n3.n_nbr == 0 and n3.ctl["nused"] == 0  # heard nobody: 5 m away from both
     assert set(n1.nbr_id[: n1.n_nbr]) == {2} and set(n2.nbr_id[: n2.n_nbr]) == {1}
-    assert n1.out[C.OUT_NUSED] == 1
+    assert n1.ctl["nused"] == 1
     assert all(res.link[str(s)]["received"] > 0 for s in (1, 2, 3))  # the ground station hears all
     # the same cut-off from the command line (--range), over the scenario without [links]
     sim2 = Simulation(loads(FAR, "far.toml"), RunOptions(duration_s=0.5, links={"range_m": 1.0}))
@@ -305,8 +305,8 @@ groups = [[5], [1, 2, 3, 4]]
 
     def look(t):
         five_ = nodes[4]
-        return (t, int(five_.out[C.OUT_NUSED]), float(five_.out[C.OUT_M]),
-                mass_of_q(t), [int(nd.out[C.OUT_NUSED]) for nd in nodes[:4]],
+        return (t, int(five_.ctl["nused"]), float(five_.ctl["m"]),
+                mass_of_q(t), [int(nd.ctl["nused"]) for nd in nodes[:4]],
                 five_.flags, np.array(five_.setpoint), sim.gcs.E_reported(), sim.net.positions[4].copy())  # fmt: skip
 
     rows = _watch(sim, look)
@@ -337,8 +337,8 @@ def test_a_robot_that_hears_nobody_neither_crashes_nor_stalls():
     sc = loads(five('[[links.override]]\nto = 3\nloss = 1.0\n'), "deaf.toml")
     sim = Simulation(sc, RunOptions(duration_s=3.0))
     deaf = sim.nodes[2]
-    rows = _watch(sim, lambda t: (t, deaf.flags, int(deaf.out[C.OUT_NUSED]), np.array(deaf.setpoint),
-                                  deaf.ticks, float(deaf.out[C.OUT_E])))  # fmt: skip
+    rows = _watch(sim, lambda t: (t, deaf.flags, int(deaf.ctl["nused"]), np.array(deaf.setpoint),
+                                  deaf.ticks, float(deaf.ctl["e"])))  # fmt: skip
     assert deaf.n_nbr == 0
     for t, flags, nused, u, ticks, e in rows[1:]:
         assert flags & C.FLAG_VALID, t

@@ -1,0 +1,176 @@
+"""One robot's state record: configuration, controller state, outputs and buffers, by name.
+
+Every number the control-rate work reads or writes lives in one numpy structured
+record per robot (:func:`robot_dtype`), which numba compiles against as a ``Record``
+(fields at fixed offsets, no Python objects, cacheable). The kernels read named
+fields (``r.ctl.vmax``, ``r.ctl.cx``, ``r.nbr_count[0]``) instead of index
+constants copied between modules. The buffers are subarray fields sized at init
+(neighbour table capacity, cell capacity, detections, domain vertices); the node
+keeps numpy views of them (``node.nbr_f`` is ``record["nbr_f"]``), so the receive
+task and tools see the same memory.
+
+``CTL`` is the fixed-size part the laws take (configuration, outputs, RAFC state):
+its type does not depend on any size, so the laws compile once whatever the table
+capacity. A robot's record holds one ``CTL`` as its field ``ctl``.
+
+Many robots' records can live in one structured array (one row per robot): the
+batched lockstep (sitl/lockstep.py) runs all of them in one compiled call.
+Why a structured record and not a jitclass: docs/performance.md. Field names avoid the
+attributes numpy's record scalars already have (``flags``, ``base``, ``size``, ...).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from .fuzzy import N_RULES
+
+F32 = np.float32
+
+# Status flags (COVERAGE_STATE_FLAGS in protocol/swarmcov.xml).
+FLAG_VALID = 1
+FLAG_SATURATED = 2
+FLAG_NO_POSITION = 4
+FLAG_GAIN_GUARD = 8
+FLAG_GUARD_RESET = 16  # a law's output was non-finite: command zeroed, law state reset
+FLAG_TABLE_FULL = 32  # the neighbour table is at capacity
+
+# Neighbour table columns (nbr_f: float32, nbr_t: int64), shared with the compiled
+# receive task (firmware/comms.py) and the table's kernels (firmware/neighbours.py).
+NBR_X = 0
+NBR_Y = 1
+NBR_CX = 2  # neighbour's reported centroid (SCAT needs it)
+NBR_CY = 3
+# (NBR_X, NBR_Y) is the position the law uses: the heard one, or extrapolated while the
+# neighbour is late (firmware/neighbours.py); the rest is the table's own bookkeeping.
+NBR_HX = 4  # last heard position, plane
+NBR_HY = 5
+NBR_VX = 6  # last heard velocity, plane, m/s
+NBR_VY = 7
+NBR_FD_MEAN = 8  # failure detector: mean inter-arrival gap, s
+NBR_FD_PEAK = 9  # ... decaying peak gap, s
+NBR_FD_N = 10  # ... gaps in the mean (up to 16)
+NBR_FD_BOOT = 11  # ... gaps heard (up to NBR_FD_BOOT)
+NBR_COLS = 12
+NBRT_POS = 0  # time the position was heard, us
+NBRT_CEN = 1  # time the centroid was heard, us
+NBRT_STATE = 2  # firmware.neighbours.NBR_ALIVE / _LATE / _DEAD / _INVALID
+NBRT_COLS = 3
+
+POS_TIMEOUT_US = 250_000  # own position estimate older than this: no valid position
+FD_SIZE = 8  # failure-detector configuration (firmware/neighbours.py names its slots)
+SLOTS = 256  # sysid -> neighbour slot map, one entry per MAVLink system id
+
+_f4 = F32
+# The control configuration, copied from the parameter table on a set event.
+_CONFIG = [
+    ("amp", _f4),  # density amplitude A (eq. (47))
+    ("sigma", _f4),  # density width sigma, m
+    ("floor", _f4),  # density floor (the "+ 1" of eq. (47))
+    ("vmax", _f4),  # speed limit, m/s
+    ("lloyd_k", _f4),  # Lloyd gain
+    ("dt", _f4),  # control period, s
+    ("scat_k", _f4),  # decay rate k of eqs. (17)–(18), 1/s
+    ("rafc_k", _f4),  # decay rate k of eq. (21), 1/s
+    ("gamma1", _f4),  # adaptation rate of theta_F (eq. (34))
+    ("gamma2", _f4),  # adaptation rate of theta_G (eq. (35))
+    ("rho", _f4),  # attenuation level rho (eq. (36))
+    ("r", _f4),  # robust-term weight r (eq. (33))
+    ("alpha", _f4),  # alpha of eq. (36)
+    ("beta", _f4),  # beta, the positive root of eq. (36) (derived, recomputed on a gain change)
+    ("leak", _f4),  # sigma-leakage of the adaptive weights
+    ("gcap", _f4),  # cap of the fuzzy correction of G-hat, fraction of the known part
+    ("eps", _f4),  # guard on |G-hat| -> 0
+    ("d_f", _f4),  # projection radius of theta_F (eq. (28))
+    ("d_g", _f4),  # projection radius of theta_G (eq. (29))
+    ("trk_a", _f4),  # intruder tracker gains (alpha-beta filter)
+    ("trk_b", _f4),
+]
+# What the step computed, in this order (contiguous float32: OUT_FIELDS reads them at once).
+_OUTPUTS = [
+    ("m", _f4),  # M_V (eq. (4))
+    ("lx", _f4),  # L_V (eq. (5))
+    ("ly", _f4),
+    ("cx", _f4),  # C_V (eq. (6)); NaN: no valid cell
+    ("cy", _f4),
+    ("e", _f4),  # E_i (eq. (9))
+    ("u", _f4, (2,)),  # velocity setpoint (x, y), m/s
+    ("ncell", _f4),  # cell vertex count
+    ("nused", _f4),  # neighbours trusted this step
+    ("theta_f_norm", _f4),  # |theta_F| (RAFC)
+    ("theta_g_norm", _f4),  # |theta_G| (RAFC)
+]
+OUT_FIELDS = ("m", "lx", "ly", "cx", "cy", "e", "ux", "uy", "ncell", "nused", "theta_f_norm",
+              "theta_g_norm")  # fmt: skip
+# The laws' persistent state (RAFC's adaptive weights, firmware/rafc.py).
+_LAW_STATE = [
+    ("theta_f", _f4, (N_RULES, 2)),  # Θ_F
+    ("theta_g", _f4, (N_RULES, 2)),  # Θ_G
+    ("zeta", _f4, (N_RULES,)),  # ζ of the current step (scratch)
+    ("rafc_rejected", _f4),  # steps whose result was non-finite (not applied, not integrated)
+]
+LAW_STATE_FIELDS = tuple(f[0] for f in _LAW_STATE)
+CTL = np.dtype(_CONFIG + _OUTPUTS + _LAW_STATE + [("moments", _f4, (3,))], align=True)
+CONFIG_FIELDS = tuple(f[0] for f in _CONFIG)
+OUT_OFFSET = CTL.fields["m"][1]  # byte offset of the outputs within CTL
+assert CTL.fields["theta_g_norm"][1] - OUT_OFFSET == 4 * (len(OUT_FIELDS) - 1)
+
+
+def robot_dtype(capacity: int, vcap: int, max_det: int, n_dom: int, n_counts: int) -> np.dtype:
+    """The record of one robot whose buffers have these sizes (numba compiles once per dtype).
+
+    ``capacity``: neighbour table slots; ``vcap``: cell vertex capacity
+    (geometry.cell_capacity); ``max_det``: intruder detections kept; ``n_dom``:
+    vertices of the domain Q; ``n_counts``: receive counters (firmware.comms.RX_COUNTS).
+    """
+    return np.dtype([
+        ("ctl", CTL),
+        ("z", F32, (2,)),  # own position estimate, plane, m
+        ("z_t_us", np.int64),  # time of the last accepted own position, us
+        ("timeout_us", np.int64),  # NBR_TIMEOUT_MS in us: hard bound on a neighbour's silence
+        ("guard_resets", np.int64),  # filters and laws restarted by a divergence guard
+        ("guard_flag_until", np.int64),  # tick until which COVERAGE_STATE carries FLAG_GUARD_RESET
+        ("sysid", np.int32),
+        ("mode", np.int32),  # CTL_MODE (control.MODE_*)
+        ("base_hz", np.int32),  # CTL_RATE_HZ
+        ("capacity", np.int32),  # NBR_CAPACITY
+        ("n_dom", np.int32),
+        ("n_intr", np.int32),  # detections accepted at the last set_detections
+        ("cov_flags", np.int32),  # COVERAGE_STATE flags of the last control step
+        ("nbr_count", np.int64, (1,)),  # neighbour slots in use
+        ("fd", F32, (FD_SIZE,)),  # failure-detector configuration
+        ("rx_counts", np.int64, (n_counts,)),  # receive counters (firmware.comms.RX_*)
+        ("slot", np.int16, (SLOTS,)),  # sysid -> neighbour slot (-1: none)
+        ("nbr_id", np.int32, (capacity,)),
+        ("nbr_f", F32, (capacity, NBR_COLS)),
+        ("nbr_t", np.int64, (capacity, NBRT_COLS)),
+        ("use", np.uint8, (capacity,)),  # trust neighbour j this step (numba has no bool subarrays)
+        ("domain", F32, (n_dom, 2)),
+        ("intr", F32, (max_det, 2)),  # intruder positions as detected, m
+        ("intr_v", F32, (max_det, 2)),  # their estimated velocities, m/s
+        ("trk_x", F32, (max_det, 2)),  # tracker: filtered position, m (firmware/tracker.py)
+        ("trk_v", F32, (max_det, 2)),  # ... velocity estimate, m/s
+        ("trk_t", np.int64, (max_det,)),  # ... last accepted detection, us
+        ("trk_dt", F32, (max_det,)),  # ... the interval before it, s
+        ("det_raw", F32, (max_det, 2)),  # detections as given, cast to float32 at the edge
+        ("cell", F32, (vcap, 2)),
+        ("edge_src", np.int32, (vcap,)),
+        ("scratch", F32, (vcap, 2)),
+        ("scratch_lab", np.int32, (vcap,)),
+    ], align=True)  # fmt: skip
+
+
+def new_records(dtype: np.dtype, n: int = 1) -> np.ndarray:
+    """``n`` zeroed records of ``dtype``, one per row. Kernels take (records, row): numba types
+    a plain array argument from a cache (~0.3 µs) but a record scalar from its dtype on every
+    call (~8 µs). Without the JIT (NUMBA_DISABLE_JIT=1) the same memory is a np.recarray, whose
+    rows have the attribute access (``r.ctl.vmax``) the kernels use."""
+    a = np.zeros(n, dtype=dtype)
+    return a.view(np.recarray) if numba.config.DISABLE_JIT else a
+
+
+def out_view(records: np.ndarray, i: int) -> np.ndarray:
+    """The outputs of row ``i`` of ``records`` as one float32 array, in OUT_FIELDS order (a view)."""
+    base = i * records.dtype.itemsize + records.dtype.fields["ctl"][1] + OUT_OFFSET
+    return np.asarray(records).view(np.uint8)[base : base + 4 * len(OUT_FIELDS)].view(F32)
