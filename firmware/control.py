@@ -19,7 +19,6 @@ from .neighbours import nbr_assess
 from .params import PARAMS, param_index
 from .rafc import rafc_law, rafc_reset
 from .scat import scat_law
-from .tracker import track_detections
 from .state import (
     FLAG_GAIN_GUARD,
     FLAG_GUARD_RESET,
@@ -46,6 +45,7 @@ from .state import (
     NBRT_STATE,
     POS_TIMEOUT_US,
 )  # the record's layout and the flag bits
+from .tracker import track_detections
 
 F32 = np.float32
 
@@ -62,11 +62,37 @@ def available_controllers() -> list[str]:
 
 
 __all__ = [
-    "FLAG_GAIN_GUARD", "FLAG_GUARD_RESET", "FLAG_NO_POSITION", "FLAG_SATURATED", "FLAG_TABLE_FULL",
-    "FLAG_VALID", "NBR_COLS", "NBR_CX", "NBR_CY", "NBR_FD_BOOT", "NBR_FD_MEAN", "NBR_FD_N",
-    "NBR_FD_PEAK", "NBR_HX", "NBR_HY", "NBR_VX", "NBR_VY", "NBR_X", "NBR_Y", "NBRT_CEN", "NBRT_COLS",
-    "NBRT_POS", "NBRT_STATE", "MODE_LLOYD", "MODE_SCAT", "MODE_RAFC", "MODE_NAMES", "control_step",
-    "control_task", "detections_task", "available_controllers",
+    "FLAG_GAIN_GUARD",
+    "FLAG_GUARD_RESET",
+    "FLAG_NO_POSITION",
+    "FLAG_SATURATED",
+    "FLAG_TABLE_FULL",
+    "FLAG_VALID",
+    "MODE_LLOYD",
+    "MODE_NAMES",
+    "MODE_RAFC",
+    "MODE_SCAT",
+    "NBRT_CEN",
+    "NBRT_COLS",
+    "NBRT_POS",
+    "NBRT_STATE",
+    "NBR_COLS",
+    "NBR_CX",
+    "NBR_CY",
+    "NBR_FD_BOOT",
+    "NBR_FD_MEAN",
+    "NBR_FD_N",
+    "NBR_FD_PEAK",
+    "NBR_HX",
+    "NBR_HY",
+    "NBR_VX",
+    "NBR_VY",
+    "NBR_X",
+    "NBR_Y",
+    "available_controllers",
+    "control_step",
+    "control_task",
+    "detections_task",
 ]  # fmt: skip
 
 _ZERO = F32(0.0)

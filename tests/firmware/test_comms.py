@@ -10,8 +10,8 @@ import pytest
 
 from firmware import comms
 from firmware.control import MODE_NAMES, NBR_CX, NBR_X, NBR_Y, NBRT_POS
-from firmware.state import LAW_STATE_FIELDS
 from firmware.node import FirmwareNode, Mission
+from firmware.state import LAW_STATE_FIELDS
 from protocol import mavlink_swarmcov as mavlink
 from protocol.codec import COVERAGE_COMPID, FrameReader, endpoint, wire_index
 

@@ -13,17 +13,16 @@ import numpy as np
 import pytest
 
 from firmware import control as C
-from firmware import rafc
 from firmware.fuzzy import N_RULES, fuzzy_basis
 from firmware.node import FirmwareNode, Mission
 from firmware.params import ParamError, ParamTable
-from firmware.state import CTL, LAW_STATE_FIELDS
 from firmware.rafc import (
     rafc_beta,
     rafc_beta_printed,
     rafc_law,
     rafc_reset,
 )
+from firmware.state import CTL, LAW_STATE_FIELDS
 
 F32 = np.float32
 SQUARE = np.array([[-2.5, -2.5], [2.5, -2.5], [2.5, 2.5], [-2.5, 2.5]])

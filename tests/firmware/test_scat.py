@@ -23,11 +23,10 @@ import numpy as np
 import pytest
 
 from firmware import control as C
-from firmware import scat
 from firmware.geometry import GL_T, GL_W, cell_capacity, cell_moments, voronoi_cell
 from firmware.node import FirmwareNode, Mission
-from firmware.state import CTL
 from firmware.scat import SCAT_EPS, boundary_term, coverage_gradient, density_rate_term, scat_law
+from firmware.state import CTL
 from firmware.tracker import TRK_LOST_US, track_detections
 from tests.reference import ref_cells, ref_moments
 
