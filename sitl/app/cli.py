@@ -126,9 +126,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulated seconds of 9R3I (25R4I half of it, 100R2I a fifth, 250R4I a tenth)")  # fmt: skip
     b.add_argument("--figure", type=pathlib.Path, metavar="PNG", help="also draw the scaling figure to PNG")
     b.add_argument("--markdown-from", type=pathlib.Path, metavar="JSON",
-                   help="measure nothing: print the scaling table of a saved --json result as Markdown")  # fmt: skip
+                   help="measure nothing: print the scaling and control-step tables of a saved --json result")  # fmt: skip
     b.add_argument("--into", type=pathlib.Path, metavar="MD",
-                   help="with --markdown-from: write the table into MD between its scaling-table markers")  # fmt: skip
+                   help="with --markdown-from: rewrite each table MD holds between its markers")  # fmt: skip
     sub.add_parser("scenarios", help="list the built-in scenarios")
     dl = sub.add_parser("dialect", help="install the swarmcov MAVLink dialect into pymavlink (MAVProxy, mavlogdump)")
     dl.add_argument("action", choices=("install", "uninstall", "path"),
@@ -211,17 +211,18 @@ def _cmd_bench(a: argparse.Namespace) -> int:
     from .bench import bench
 
     if a.markdown_from is not None:
-        from .bench import replace_table, scaling_markdown
+        from .bench import markdown_tables, rewrite_page
 
         try:
-            table = scaling_markdown(json.loads(a.markdown_from.read_text(encoding="utf-8")))
-        except (OSError, ValueError, KeyError, TypeError) as e:
+            res = json.loads(a.markdown_from.read_text(encoding="utf-8"))
+            tables = markdown_tables(res)
+        except (OSError, ValueError, KeyError, TypeError, IndexError) as e:
             raise ScenarioError(f"{a.markdown_from}: not a swarmcov bench --json result ({e})") from None
         if a.into is None:
-            print(table)
+            print("\n\n".join(t for _, _, t in tables))
             return 0
         try:
-            a.into.write_text(replace_table(a.into.read_text(encoding="utf-8"), table), encoding="utf-8")
+            a.into.write_text(rewrite_page(a.into.read_text(encoding="utf-8"), res), encoding="utf-8")
         except (OSError, ValueError) as e:
             raise ScenarioError(f"{a.into}: {e}") from None
         return 0

@@ -68,6 +68,61 @@ def test_the_documented_scaling_table_is_generated_from_the_committed_bench_resu
     assert set(res["sitl_realtime_factor"]) >= {"9r3i", "25r4i", "100r2i", "250r4i"}
 
 
+def _committed() -> tuple[dict, str]:
+    import json
+    import pathlib
+
+    root = pathlib.Path(__file__).resolve().parents[2]
+    return json.loads((root / "docs" / "bench.json").read_text()), (root / "docs" / "performance.md").read_text()
+
+
+def test_the_documented_control_step_table_is_generated_from_the_committed_bench_result():
+    # Given the committed `swarmcov bench --json` result and the page that shows it
+    from sitl.app.bench import STEPS_BEGIN, STEPS_END, control_step_markdown, replace_block, rewrite_page
+
+    res, page = _committed()
+    # Then the control-step table on the page is exactly what the generator makes of it
+    assert STEPS_BEGIN in page and STEPS_END in page
+    assert replace_block(page, control_step_markdown(res), STEPS_BEGIN, STEPS_END) == page
+    # and so is the whole page (both tables)
+    assert rewrite_page(page, res) == page
+
+
+def test_the_control_step_table_shows_the_measured_figures_and_judges_them():
+    # Given the committed result, with Lloyd's step at 12.5 µs and 9R3I at 250x real time
+    import copy
+
+    from sitl.app.bench import control_step_markdown
+
+    res, _ = _committed()
+    res = copy.deepcopy(res)
+    res["control_step_us"]["lloyd"] = 12.5
+    res["sitl_realtime_factor"]["9r3i"] = 250.0
+    rows = {ln.split(" | ")[0]: ln for ln in control_step_markdown(res).splitlines() if ln.startswith("| ")}
+    # Then each row carries its figure and the verdict against its target
+    assert rows["| Lloyd control step (node task, median)"].endswith("| 12.5 µs | ≤ 10 µs (not met) |")
+    assert rows["| 9R3I lockstep with all MAVLink traffic"].endswith("| 250.0× | ≥ 200× (met) |")
+    sweep = next(v for k, v in rows.items() if k.startswith("| sweep throughput"))
+    assert f"| {res['sweep_runs_per_min']:.0f} runs/min |" in sweep
+
+
+def test_markdown_from_into_rewrites_both_tables(tmp_path):
+    # Given a page with stale contents in both generated blocks
+    from sitl.app.bench import STEPS_BEGIN, STEPS_END, TABLE_BEGIN, TABLE_END
+    from sitl.app.cli import main
+
+    res, page = _committed()
+    stale = tmp_path / "p.md"
+    stale.write_text(f"# p\n{TABLE_BEGIN}\nold\n{TABLE_END}\ntext\n{STEPS_BEGIN}\nold\n{STEPS_END}\n")
+    root = __import__("pathlib").Path(__file__).resolve().parents[2]
+    # When the tables are generated into it
+    assert main(["bench", "--markdown-from", str(root / "docs" / "bench.json"), "--into", str(stale)]) == 0
+    # Then neither stale block is left, and each holds its table
+    out = stale.read_text()
+    assert "old" not in out
+    assert "| 9 | 9r3i |" in out and "| Lloyd control step (node task, median) |" in out
+
+
 def test_markdown_from_a_bad_file_is_one_line_and_exit_2(capsys, tmp_path):
     from sitl.app.cli import main
 
