@@ -413,8 +413,8 @@ def _moments(cells, cnt, intr, amp, sigma, base, pos):
     """(mom (N, 3), C (N, 2), E_i (N,)) for cells[:, :cnt] — the numba/numpy pipeline."""
     lam, w, off, hmax = _rule_table()
     const, starts, xs, ys, wt, arg = _gauss_nodes(cells, cnt, intr, sigma, lam, w, off, hmax)
-    # eq. (47), the Gaussians; vectorised: several times faster than numba's scalar exp
-    np.exp(arg, out=arg)
+    # The Gaussians, vectorised: several times faster than numba's scalar exp.
+    np.exp(arg, out=arg)  # eq. (47)
     return _reduce(const, starts, xs, ys, wt, arg, amp, base, pos)
 
 

@@ -171,7 +171,7 @@ def draw_error(
         if k > 0.0 and e0 > floor:
             t_end = min(t_max, t_min + math.log(e0 / floor) / k)
         tb = np.linspace(t_min, t_end, 400)
-        bound = e0 * np.exp(-k * (tb - t_min))
+        bound = e0 * np.exp(-k * (tb - t_min))  # eq. (19)
         bound[bound < floor] = np.nan
         ax.semilogy(tb, bound, "k--", lw=1.0, label=f"{e0:.3g}·exp(−{k:g} t)")
         ax.set_ylim(bottom=floor)

@@ -84,7 +84,7 @@ DOMAIN_RGBA = (0.85, 0.85, 0.85, 1.0)
 _ERROR_SCHEMA = {
     "title": "swarmcov.CoverageError",
     "type": "object",
-    "description": "Coverage error at one ground-station sample (eq. 10).",
+    "description": "Coverage error at one ground-station sample (eq. (10)).",
     "properties": {
         "t_s": {"type": "number", "description": "sample time, s since the run started"},
         "E_true": {"type": ["number", "null"],

@@ -4,7 +4,7 @@ It hears the swarm only through MAVLink frames (in SITL, through its own link
 models) and keeps, per sender, the last reported coverage state and link
 statistics from MAVLink sequence numbers. When the simulator also hands it the
 truth (robot and intruder positions), it computes the true coverage error
-E_true (eq. 10) with its own geometry (:mod:`groundstation.coverage`), never
+E_true (eq. (10)) with its own geometry (:mod:`groundstation.coverage`), never
 the firmware's, so the two check each other.
 
 With a ``signing`` configuration it accepts only frames that pass
@@ -132,7 +132,7 @@ class Sample:
 
 
 def _E_bound(m: Mission, max_intruders: int = 16) -> float:
-    """An upper bound on any robot's E_i (eq. 9) in Q: phi at most base + A per intruder, over
+    """An upper bound on any robot's E_i (eq. (9)) in Q: phi at most base + A per intruder, over
     the whole of Q, times the squared diameter of Q. A report above it is not a cell of Q."""
     q = np.asarray(m.domain, dtype=float)
     x, y = q[:, 0], q[:, 1]
@@ -298,12 +298,12 @@ class GroundStation:
 
     def E_reported(self) -> float:
         """Sum of the robots' last reported E_i (what the swarm believes)."""
-        return float(sum(self.reported_E[k] for k in sorted(self.reported_E)))
+        return float(sum(self.reported_E[k] for k in sorted(self.reported_E)))  # eq. (10)
 
     # ------------------------------------------------------------- truth in
     def sample(self, t_s: float, robots: np.ndarray, intruders: np.ndarray,
                robot_ids: list[int] | None = None) -> Sample:  # fmt: skip
-        """Record one sample: E_true from true positions (eq. 10) next to E_reported.
+        """Record one sample: E_true from true positions (eq. (10)) next to E_reported.
 
         ``robot_ids``: the sysid of each row of ``robots`` (default 1..N)."""
         m = self.mission

@@ -366,7 +366,7 @@ enums["COVERAGE_CONTROLLER"][0] = EnumEntry("COVERAGE_CONTROLLER_LLOYD", """Cort
 COVERAGE_CONTROLLER_SCAT = 1
 enums["COVERAGE_CONTROLLER"][1] = EnumEntry("COVERAGE_CONTROLLER_SCAT", """Pimenta et al. exact law, paper eq. (18).""")
 COVERAGE_CONTROLLER_RAFC = 2
-enums["COVERAGE_CONTROLLER"][2] = EnumEntry("COVERAGE_CONTROLLER_RAFC", """Robust adaptive fuzzy law, paper eqs. (21), (33)-(36).""")
+enums["COVERAGE_CONTROLLER"][2] = EnumEntry("COVERAGE_CONTROLLER_RAFC", """Robust adaptive fuzzy law, paper eq. (21), adapted by eqs. (33)-(36).""")
 COVERAGE_CONTROLLER_ENUM_END = 3
 enums["COVERAGE_CONTROLLER"][3] = EnumEntry("COVERAGE_CONTROLLER_ENUM_END", """""")
 
@@ -17434,10 +17434,10 @@ class MAVLink(object):
         time_boot_ms              : Timestamp (time since robot boot). [ms] (type:uint32_t)
         pos_x                     : Own position estimate used by the control step, x (east). [m] (type:float)
         pos_y                     : Own position estimate used by the control step, y (north). [m] (type:float)
-        centroid_x                : Cell centroid C_V, x (eq. 6). NaN if the cell is invalid. [m] (type:float)
-        centroid_y                : Cell centroid C_V, y (eq. 6). NaN if the cell is invalid. [m] (type:float)
-        mass                      : Cell mass M_V = integral of phi over the cell (eq. 4), m^2. (type:float)
-        error                     : Coverage error E_i = M_V |C_V - z|^2 (eq. 9), m^4. (type:float)
+        centroid_x                : Cell centroid C_V, x (eq. (6)). NaN if the cell is invalid. [m] (type:float)
+        centroid_y                : Cell centroid C_V, y (eq. (6)). NaN if the cell is invalid. [m] (type:float)
+        mass                      : Cell mass M_V = integral of phi over the cell (eq. (4)), m^2. (type:float)
+        error                     : Coverage error E_i = M_V |C_V - z|^2 (eq. (9)), m^4. (type:float)
         cmd_vx                    : Commanded velocity, x (east). [m/s] (type:float)
         cmd_vy                    : Commanded velocity, y (north). [m/s] (type:float)
         theta_f_norm              : Frobenius norm of the adaptive weights of F-hat (0 unless RAFC). (type:float)
@@ -17460,10 +17460,10 @@ class MAVLink(object):
         time_boot_ms              : Timestamp (time since robot boot). [ms] (type:uint32_t)
         pos_x                     : Own position estimate used by the control step, x (east). [m] (type:float)
         pos_y                     : Own position estimate used by the control step, y (north). [m] (type:float)
-        centroid_x                : Cell centroid C_V, x (eq. 6). NaN if the cell is invalid. [m] (type:float)
-        centroid_y                : Cell centroid C_V, y (eq. 6). NaN if the cell is invalid. [m] (type:float)
-        mass                      : Cell mass M_V = integral of phi over the cell (eq. 4), m^2. (type:float)
-        error                     : Coverage error E_i = M_V |C_V - z|^2 (eq. 9), m^4. (type:float)
+        centroid_x                : Cell centroid C_V, x (eq. (6)). NaN if the cell is invalid. [m] (type:float)
+        centroid_y                : Cell centroid C_V, y (eq. (6)). NaN if the cell is invalid. [m] (type:float)
+        mass                      : Cell mass M_V = integral of phi over the cell (eq. (4)), m^2. (type:float)
+        error                     : Coverage error E_i = M_V |C_V - z|^2 (eq. (9)), m^4. (type:float)
         cmd_vx                    : Commanded velocity, x (east). [m/s] (type:float)
         cmd_vy                    : Commanded velocity, y (north). [m/s] (type:float)
         theta_f_norm              : Frobenius norm of the adaptive weights of F-hat (0 unless RAFC). (type:float)

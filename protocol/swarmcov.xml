@@ -21,7 +21,7 @@
         <description>Pimenta et al. exact law, paper eq. (18).</description>
       </entry>
       <entry value="2" name="COVERAGE_CONTROLLER_RAFC">
-        <description>Robust adaptive fuzzy law, paper eqs. (21), (33)-(36).</description>
+        <description>Robust adaptive fuzzy law, paper eq. (21), adapted by eqs. (33)-(36).</description>
       </entry>
     </enum>
     <enum name="COVERAGE_STATE_FLAGS" bitmask="true">
@@ -106,10 +106,10 @@
       <field type="uint32_t" name="time_boot_ms" units="ms">Timestamp (time since robot boot).</field>
       <field type="float" name="pos_x" units="m">Own position estimate used by the control step, x (east).</field>
       <field type="float" name="pos_y" units="m">Own position estimate used by the control step, y (north).</field>
-      <field type="float" name="centroid_x" units="m">Cell centroid C_V, x (eq. 6). NaN if the cell is invalid.</field>
-      <field type="float" name="centroid_y" units="m">Cell centroid C_V, y (eq. 6). NaN if the cell is invalid.</field>
-      <field type="float" name="mass">Cell mass M_V = integral of phi over the cell (eq. 4), m^2.</field>
-      <field type="float" name="error">Coverage error E_i = M_V |C_V - z|^2 (eq. 9), m^4.</field>
+      <field type="float" name="centroid_x" units="m">Cell centroid C_V, x (eq. (6)). NaN if the cell is invalid.</field>
+      <field type="float" name="centroid_y" units="m">Cell centroid C_V, y (eq. (6)). NaN if the cell is invalid.</field>
+      <field type="float" name="mass">Cell mass M_V = integral of phi over the cell (eq. (4)), m^2.</field>
+      <field type="float" name="error">Coverage error E_i = M_V |C_V - z|^2 (eq. (9)), m^4.</field>
       <field type="float" name="cmd_vx" units="m/s">Commanded velocity, x (east).</field>
       <field type="float" name="cmd_vy" units="m/s">Commanded velocity, y (north).</field>
       <field type="float" name="theta_f_norm">Frobenius norm of the adaptive weights of F-hat (0 unless RAFC).</field>

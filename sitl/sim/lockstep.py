@@ -7,7 +7,7 @@ Each base tick (the firmware's control period, 10 ms by default):
 2. hand each robot its sensor readings (noisy own position, noisy intruder
    detections) on the vehicle interface;
 3. run each firmware's task table (control step, broadcasts);
-4. integrate the vehicles (single integrator, eq. 1, speed limit, disturbance)
+4. integrate the vehicles (single integrator, eq. (1), speed limit, disturbance)
    and move the intruders;
 5. at the ground station's sample rate, record truth and E_true.
 
@@ -237,7 +237,7 @@ class Simulation(World):
         over = sp > vmax
         if over.any():
             u[over] *= (vmax / sp[over])[:, None]
-        return z + (u + self.disturbance()) * self.dt
+        return z + (u + self.disturbance()) * self.dt  # eq. (1)
 
     def _finish(self, rec: SampleLog, duration_s: float, wall: float, ph: _Phases) -> RunResult:
         """Close the ground station's files and the recordings; the run's result."""
@@ -257,7 +257,7 @@ class Simulation(World):
                          ) -> np.ndarray:  # fmt: skip
         """One base tick with simulated autopilots (CONTRACT order): the node hears what its
         autopilot sent since the last tick, ticks, the autopilot hears what the node sent and
-        flies. Ideal robots in a mixed swarm move as in :meth:`run` (eq. 1)."""
+        flies. Ideal robots in a mixed swarm move as in :meth:`run` (eq. (1))."""
         nodes, aps, vmax, dt = self.nodes, self.aps, self.vmax, self.dt
         dist = self.disturbance()
         per_robot = dist.ndim == 2
@@ -280,7 +280,7 @@ class Simulation(World):
                 sp = math.hypot(u[0], u[1])
                 if sp > vmax:
                     u *= vmax / sp
-                z[i] = z[i] + (u + (dist[i] if per_robot else dist)) * dt
+                z[i] = z[i] + (u + (dist[i] if per_robot else dist)) * dt  # eq. (1)
                 continue
             vin = self.ap_out[i]
             if local is None:

@@ -1,6 +1,6 @@
 """Real-time SITL: the lockstep world on the wall clock, robots on real UDP sockets.
 
-One thread runs the world: vehicles (eq. 1) and intruders at the firmware's base
+One thread runs the world: vehicles (eq. (1)) and intruders at the firmware's base
 rate, an autopilot-like vehicle link per robot (LOCAL_POSITION_NED and
 COVERAGE_DETECTION out, SET_POSITION_TARGET_LOCAL_NED in), and a radio hub that
 forwards real datagrams between robots and to the ground station through the

@@ -145,5 +145,5 @@ def density_at(q: np.ndarray, intruders: np.ndarray, d: Density) -> np.ndarray:
     out = np.full(q.shape[:-1], d.base)
     for p in np.asarray(intruders, dtype=float).reshape(-1, 2):
         r2 = np.sum((q - p) ** 2, axis=-1)
-        out += d.amp * np.exp(-r2 / (2.0 * d.sigma**2))
+        out += d.amp * np.exp(-r2 / (2.0 * d.sigma**2))  # eq. (47)
     return out
