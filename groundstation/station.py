@@ -254,17 +254,25 @@ class GroundStation:
             for s in self._signers:
                 s.at(t_us)
         frames = self.reader.feed(data, now)
-        t_log = self.tlog_time_us(t_us)
+        if not frames:
+            return frames
+        if tlog is not None:
+            # tlog records: 8-byte big-endian microseconds, then the raw frame; every frame of
+            # one call has the same stamp, so the records are one join and one write.
+            ts = _TLOG_TS.pack(self.tlog_time_us(t_us))
+            tlog.write(ts + ts.join([fr.raw for fr in frames]))
+        stats = self.stats
         for fr in frames:
-            if tlog is not None:
-                # tlog record: 8-byte big-endian microseconds, then the raw frame.
-                tlog.write(_TLOG_TS.pack(t_log))
-                tlog.write(fr.raw)
             key = (fr.sysid, fr.compid)
-            st = self.stats.get(key)
+            st = stats.get(key)
             if st is None:
-                st = self.stats[key] = SenderStats()
-            st.update(fr.seq)
+                st = stats[key] = SenderStats()
+            last = st.last_seq
+            if fr.seq == ((last + 1) & 0xFF) and last >= 0 and not st.missing:
+                st.received += 1  # the next number, nothing missing: SenderStats.update's result
+                st.last_seq = fr.seq
+            else:
+                st.update(fr.seq)
             if fr.msgid == _COV:
                 e = fr.fields[_COV_E]
                 if not 1 <= fr.sysid <= 254:
@@ -279,7 +287,7 @@ class GroundStation:
                 fs = fr.fields[_COV_FLIGHT]
                 if 1 <= fr.sysid <= 254 and fs != self.flight_state.get(fr.sysid, 0):
                     self._flight_change(t_us, fr.sysid, fs)
-        if self.sink is not None and frames:
+        if self.sink is not None:
             self.sink.frames(self.tlog_time_us(t_us), frames)
         return frames
 

@@ -77,8 +77,15 @@ _PARETO_MAX = 32767.0 / 8192.0
 
 # Draws are taken from the generator in blocks: one numpy call per block instead
 # of one per frame keeps transmit() cheap. The sequence is still a pure function
-# of the seed and of the order of calls.
+# of the seed and of the order of calls. A link that draws only uniforms starts with
+# a small block and doubles it up to _BLOCK: Generator.random(a) then random(b) are
+# random(a + b) split (one 64-bit output per double), so its stream is the same for
+# any block sizes, and a short run of a big swarm (62,750 directed links at 250
+# robots) does not draw 4096 numbers per link it uses a few times. A link that also
+# draws normals keeps _BLOCK for both: there the order of block draws interleaves the
+# two kinds on one generator, so the block sizes are part of its stream.
 _BLOCK = 4096
+_FIRST_BLOCK = 64
 
 _SQRT1_2 = math.sqrt(0.5)
 
@@ -491,6 +498,7 @@ class NetemLink:
         "_rho_c",
         "_rng",
         "_u",
+        "_u_block",
         "_ui",
         "_z",
         "config",
@@ -507,6 +515,9 @@ class NetemLink:
         self._rng = rng
         self._u: list[float] = []
         self._ui = 0
+        # the next uniform block's size (module comment at _BLOCK: normals fix it)
+        self._u_block = _BLOCK if (c.jitter_ms and (c.delay_distribution == "normal" or c.delay_correlation)) \
+            else _FIRST_BLOCK  # fmt: skip
         self._n: list[float] = []
         self._ni = 0
         self._perfect = c.is_perfect
@@ -553,7 +564,9 @@ class NetemLink:
         """Next U[0, 1) draw from this link's generator."""
         i = self._ui
         if i >= len(self._u):
-            self._u = self._rng.random(_BLOCK).tolist()
+            b = self._u_block
+            self._u = self._rng.random(b).tolist()
+            self._u_block = min(2 * b, _BLOCK)
             i = 0
         self._ui = i + 1
         return self._u[i]

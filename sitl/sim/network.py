@@ -39,6 +39,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from protocol.link import LinkModel, PerfectLink
 from protocol.netem import NetemConfig, NetemLink, PartitionSchedule
@@ -117,6 +118,32 @@ def _config_kind(c: NetemConfig) -> tuple[int | None, float | None]:
     return None, None
 
 
+@njit(cache=True)
+def _classify(x, y, src, dst, r, off, skin, sure_ok, sure_idx, sure_off, near_idx, near_off):  # pragma: no cover - compiled
+    """Sort the ranged pairs k (sender src[k], receiver dst[k], range r[k]; the pairs of group
+    g are off[g]:off[g + 1]) by their distance at positions (x, y): surely in range (d + skin
+    < r, with ``sure_ok``) into sure_idx, else possibly in range (d - skin <= r) into
+    near_idx, else out; each group's run starts at sure_off[g] / near_off[g]. The margins
+    are far beyond float64 rounding of a distance; a NaN distance is out (heard by nobody)."""
+    lo, hi = 1.0 - 1e-12, 1.0 + 1e-12
+    ns = nn = 0
+    ng = off.shape[0] - 1
+    for g in range(ng):
+        sure_off[g] = ns
+        near_off[g] = nn
+        for k in range(off[g], off[g + 1]):
+            a, b = src[k], dst[k]
+            d = math.hypot(x[a] - x[b], y[a] - y[b])
+            if sure_ok and d + skin < r[k] * lo:
+                sure_idx[ns] = k
+                ns += 1
+            elif d - skin <= r[k] * hi:
+                near_idx[nn] = k
+                nn += 1
+    sure_off[ng] = ns
+    near_off[ng] = nn
+
+
 def _fixed_delay_us(link: LinkModel) -> int | None:
     """The constant delay of a link that delivers every frame once, unchanged, after it
     (perfect: 0), drawing nothing and holding no state; None for any other link."""
@@ -138,8 +165,8 @@ class _Group:
     """One sender's receivers behind one radio serialiser (or none), sorted by how their
     links are served: shared (by fixed delay), personal in-range only, or per-link."""
 
-    __slots__ = ("border", "cand", "others", "radio", "ranged", "ranged_perfect", "rp_dst", "rp_r",
-                 "shared", "sure", "targets")  # fmt: skip
+    __slots__ = ("border", "cand", "members", "members_at", "others", "radio", "ranged",
+                 "ranged_perfect", "shared", "sure", "targets")  # fmt: skip
 
     def __init__(self, radio: RadioSerializer | None) -> None:
         self.radio = radio
@@ -155,8 +182,10 @@ class _Group:
         self.sure: tuple[int, ...] = ()
         self.border: list[tuple[int, float]] = []
         self.cand: list[tuple[int, LinkModel]] = []
-        self.rp_dst = np.zeros(0, dtype=np.int64)  # ranged_perfect as arrays, for the rebuild
-        self.rp_r = np.zeros(0)
+        # The ranged_perfect receivers in range at the positions of version ``members_at``
+        # (sure plus the border ones within range): a sender's frames of one tick share it.
+        self.members: tuple[int, ...] = ()
+        self.members_at = -1
 
 
 class RadioNetwork:
@@ -237,9 +266,6 @@ class RadioNetwork:
                         g.shared.extend((delay, frozenset(), (m,)) for m in members)
                     else:
                         g.shared.append((delay, skip, tuple(members)))
-            for g in groups.values():
-                g.rp_dst = np.array(list(g.ranged_perfect), dtype=np.int64)
-                g.rp_r = np.array(list(g.ranged_perfect.values()), dtype=float)
             self._groups[src] = list(groups.values())
         # Neighbour lists with a skin (Verlet lists): valid while no robot has moved more than
         # half the skin since they were built, so a pair's distance has changed by less than
@@ -248,9 +274,24 @@ class RadioNetwork:
         self._ranged = [(src, g) for src in range(n) for g in self._groups[src]
                         if g.ranged_perfect or g.ranged]  # fmt: skip
         self._skin = min(0.5, min(ranges) / 4.0) if ranges else 0.0
+        # Every ranged pair in flat arrays, grouped by (sender, group) in self._ranged order,
+        # so a rebuild classifies all pairs in one vectorised pass: ranged_perfect pairs
+        # (sender, receiver, range) and ranged links with other stages (the same, plus the link).
+        rp = [(src, dst, r) for src, g in self._ranged for dst, r in g.ranged_perfect.items()]
+        cd = [(src, dst, link) for src, g in self._ranged for dst, link in g.ranged.items()]
+        self._rp_src = np.array([e[0] for e in rp], dtype=np.int64)
+        self._rp_dst = np.array([e[1] for e in rp], dtype=np.int64)
+        self._rp_r = np.array([e[2] for e in rp], dtype=float)
+        self._rp_off = np.cumsum([0] + [len(g.ranged_perfect) for _, g in self._ranged]).astype(np.int64)
+        self._cd_src = np.array([e[0] for e in cd], dtype=np.int64)
+        self._cd_dst = np.array([e[1] for e in cd], dtype=np.int64)
+        self._cd_r = np.array([e[2].config.range_m for e in cd], dtype=float)
+        self._cd_link = [e[2] for e in cd]
+        self._cd_off = np.cumsum([0] + [len(g.ranged) for _, g in self._ranged]).astype(np.int64)
         self._ref: np.ndarray | None = None  # positions the lists were built at (None: rebuild)
         self._xy: list[list[float]] | None = None
         self._positions = np.zeros((n, 2))
+        self._version = 0  # bumped whenever the positions are set
         self.rebuilds = 0  # neighbour-list rebuilds so far
 
     # ------------------------------------------------------------------ positions and neighbours
@@ -264,6 +305,7 @@ class RadioNetwork:
     def positions(self, value: np.ndarray) -> None:
         self._positions = value
         self._xy = None
+        self._version += 1
         ref = self._ref
         if ref is not None:
             d = value - ref
@@ -272,23 +314,35 @@ class RadioNetwork:
                 self._ref = None
 
     def _rebuild(self) -> None:
-        """Classify every ranged pair by its distance now (one vectorised pass per sender)."""
+        """Classify every ranged pair by its distance now (one compiled pass over all pairs)."""
         p = np.array(self._positions, dtype=float)
-        skin = self._skin
-        lo, hi = 1.0 - 1e-12, 1.0 + 1e-12  # margins far beyond float64 rounding of a distance
-        dist = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])  # N x N
-        for src, g in self._ranged:
-            d = dist[src]
-            if g.ranged_perfect:
-                dst, r = g.rp_dst, g.rp_r
-                dd = d[dst]
-                sure = dd + skin < r * lo
-                near = ~sure & (dd - skin <= r * hi)  # False for NaN: heard by nobody
-                g.sure = tuple(dst[sure].tolist())
-                g.border = list(zip(dst[near].tolist(), r[near].tolist(), strict=True))
-            if g.ranged:
-                g.cand = [(j, link) for j, link in g.ranged.items()
-                          if d[j] - skin <= link.config.range_m * hi]  # fmt: skip
+        x, y = np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])
+        groups = [g for _, g in self._ranged]
+        ng = len(groups)
+        if len(self._rp_r):
+            idx = np.empty((2, len(self._rp_r)), dtype=np.int64)
+            offs = np.empty((2, ng + 1), dtype=np.int64)
+            _classify(x, y, self._rp_src, self._rp_dst, self._rp_r, self._rp_off, self._skin, True,
+                      idx[0], offs[0], idx[1], offs[1])  # fmt: skip
+            so, no = offs.tolist()
+            sure_dst = self._rp_dst[idx[0, : so[-1]]].tolist()
+            near = idx[1, : no[-1]]
+            near_dst, near_r = self._rp_dst[near].tolist(), self._rp_r[near].tolist()
+            for k, g in enumerate(groups):
+                if g.ranged_perfect:
+                    g.sure = tuple(sure_dst[so[k] : so[k + 1]])
+                    g.border = list(zip(near_dst[no[k] : no[k + 1]], near_r[no[k] : no[k + 1]], strict=True))
+        if self._cd_link:
+            idx = np.empty((2, len(self._cd_link)), dtype=np.int64)
+            offs = np.empty((2, ng + 1), dtype=np.int64)
+            _classify(x, y, self._cd_src, self._cd_dst, self._cd_r, self._cd_off, self._skin, False,
+                      idx[0], offs[0], idx[1], offs[1])  # fmt: skip
+            co = offs[1].tolist()
+            keep = idx[1, : co[-1]].tolist()
+            dst, links = self._cd_dst.tolist(), self._cd_link
+            for k, g in enumerate(groups):
+                if g.ranged:
+                    g.cand = [(dst[j], links[j]) for j in keep[co[k] : co[k + 1]]]
         self._ref = p
         self.rebuilds += 1
 
@@ -359,16 +413,20 @@ class RadioNetwork:
             xy = self._xy = self._positions.tolist()
         x, y = xy[src]
         heap = self._heap
-        members = g.sure
-        if g.border:
-            hyp = math.hypot
-            extra = []
-            for dst, r in g.border:
-                p = xy[dst]
-                if hyp(x - p[0], y - p[1]) <= r:
-                    extra.append(dst)
-            if extra:
-                members = (*members, *extra)
+        if g.members_at == self._version:  # this sender's earlier frame of this tick decided
+            members = g.members
+        else:
+            members = g.sure
+            if g.border:
+                hyp = math.hypot
+                extra = []
+                for dst, r in g.border:
+                    p = xy[dst]
+                    if hyp(x - p[0], y - p[1]) <= r:
+                        extra.append(dst)
+                if extra:
+                    members = (*members, *extra)
+            g.members, g.members_at = members, self._version
         if members:
             self._count += 1
             data = frame if len(members) == 1 else _Multi(frame, members)

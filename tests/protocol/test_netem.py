@@ -612,3 +612,33 @@ def test_layers_defaults_then_per_link_then_cli() -> None:
         NetemConfig.from_layers(
             ({"delay_ms": 5, "reorder": 0.1}, "scenario"), ({"delay_ms": 0}, "command line")
         )
+
+
+def test_uniform_only_link_consumes_its_generator_in_order_whatever_the_block_sizes() -> None:
+    # Given a loss-only link (one uniform per frame) on seed 7 and a fresh generator on seed 7
+    lnk = link(seed=7, loss=0.3)
+    ref = np.random.default_rng(7).random(10_000)
+    # When 10,000 frames are sent (the link's draw blocks grow 64, 128, ... 4096 meanwhile)
+    lost = np.array([not d for d in stream(lnk, 10_000)])
+    # Then frame k is lost exactly when the generator's k-th uniform is below the loss
+    np.testing.assert_array_equal(lost, ref < 0.3)
+
+
+def test_link_drawing_normals_keeps_its_4096_blocks() -> None:
+    # Given a link with loss and normal jitter: uniforms and normals share one generator, so
+    # the order of its block draws is part of the stream (a 4096-uniform block first, at the
+    # first loss draw, then a 4096-normal block at the first jitter draw)
+    lnk = link(seed=3, loss=0.2, delay_ms=10.0, jitter_ms=2.0, delay_distribution="normal")
+    rng = np.random.default_rng(3)
+    u, z = rng.random(4096), rng.standard_normal(4096)
+    # When 3000 frames are sent
+    out = stream(lnk, 3000)
+    # Then each frame's fate and delay come from those two blocks, in order
+    iz = 0
+    for k, d in enumerate(out):
+        if u[k] < 0.2:
+            assert d == []
+            continue
+        want = 10_000.0 + 2_000.0 * z[iz]
+        iz += 1
+        assert d == [(k * DT_US + (round(want) if want > 0.0 else 0), bytes(40))]
