@@ -55,9 +55,11 @@ from types import MappingProxyType
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 __all__ = [
     "DELAY_DISTRIBUTIONS",
+    "LossBank",
     "NetemConfig",
     "NetemLink",
     "PartitionSchedule",
@@ -470,6 +472,7 @@ class NetemLink:
     """
 
     __slots__ = (
+        "_bank",
         "_busy",
         "_corrupt",
         "_counter",
@@ -497,6 +500,7 @@ class NetemLink:
         "_rho",
         "_rho_c",
         "_rng",
+        "_row",
         "_u",
         "_u_block",
         "_ui",
@@ -513,6 +517,9 @@ class NetemLink:
         # The network computes sender-receiver distances only for links that use them.
         self.uses_distance = c.range_m is not None
         self._rng = rng
+        # A LossBank runs this link's loss stage (and holds its draws) once it joins one.
+        self._bank: LossBank | None = None
+        self._row = -1
         self._u: list[float] = []
         self._ui = 0
         # the next uniform block's size (module comment at _BLOCK: normals fix it)
@@ -703,9 +710,12 @@ class NetemLink:
             (distance_m / self._range) ** self._range_exp
         ):
             return []
-        if self._loss and self._uniform() < self._loss:
+        if self._bank is not None:
+            if self._bank.lost(self._row):
+                return []
+        elif self._loss and self._uniform() < self._loss:
             return []
-        if self._ge is not None and self._ge_lost():
+        elif self._ge is not None and self._ge_lost():
             return []
         if self._fixed is not None:
             return [(t_us + self._fixed, frame)]
@@ -730,6 +740,130 @@ class NetemLink:
                 continue
             out.append((deliver, data))
         return out
+
+
+# --------------------------------------------------------------------------- batches
+
+
+_BANK_BLOCK = 32  # uniforms held per link in a LossBank (refilled from the link's own generator)
+
+
+@njit(cache=True)
+def _loss_stage(rows, u, cur, bad, par, ge, keep, need):  # pragma: no cover - compiled
+    """The loss stage of one frame on the links ``rows`` of a bank: keep[j] is True when link
+    rows[j] passes. Each link draws from its own row of ``u`` at its own cursor, exactly what
+    NetemLink's scalar stage draws: one uniform for ``loss`` (par[0]); for Gilbert-Elliott
+    (par[1:5] = p, r, 1-h, 1-k) a loss draw in the current state and a transition draw,
+    each skipped when its probability is 0 or 1. Returns 0, or (nothing done) the number of
+    links written to ``need`` whose rows hold too few draws for the worst case."""
+    b = u.shape[1]
+    per = 2 if ge else 1
+    m = 0
+    for j in range(rows.shape[0]):
+        k = rows[j]
+        if cur[k] + per > b:
+            need[m] = k
+            m += 1
+    if m:
+        return m
+    for j in range(rows.shape[0]):
+        k = rows[j]
+        c = cur[k]
+        if ge:
+            q = par[3] if bad[k] else par[4]
+            if q <= 0.0:
+                lost = False
+            elif q >= 1.0:
+                lost = True
+            else:
+                lost = u[k, c] < q
+                c += 1
+            q = par[2] if bad[k] else par[1]
+            if q <= 0.0:
+                flip = False
+            elif q >= 1.0:
+                flip = True
+            else:
+                flip = u[k, c] < q
+                c += 1
+            if flip:
+                bad[k] = not bad[k]
+        else:
+            lost = u[k, c] < par[0]
+            c += 1
+        cur[k] = c
+        keep[j] = not lost
+    return 0
+
+
+class LossBank:
+    """The loss stage of many directed links of one configuration, run for a batch of them
+    in one compiled call (a broadcast frame's receivers), each link keeping its own stream.
+
+    A link joins when it has drawn nothing yet and its only random stage is the loss model
+    (``loss`` or ``ge``; besides it at most a fixed ``delay_ms`` and a ``range_m``):
+    :meth:`accepts`. Its uniforms then come from its own generator into its own row, in
+    blocks whose sizes do not matter (the stream of a uniform-only link is the same for any
+    block sizes, see _BLOCK), and its Gilbert-Elliott state lives here too; its own
+    :meth:`NetemLink.transmit` asks :meth:`lost`, so a frame that goes through the link
+    alone (the network's general path, in a partition window) draws from the same stream.
+    A run is the same pure function of its seed as with every link drawing on its own.
+    """
+
+    def __init__(self, config: NetemConfig, links: Sequence[NetemLink]) -> None:
+        if not self.accepts(config):
+            raise ValueError("a LossBank holds links whose only random stage is the loss model")
+        n = len(links)
+        self.config = config
+        self.delay_us = round(config.delay_ms * 1000.0)  # what NetemLink's fixed-delay path adds
+        self._u = np.zeros((n, _BANK_BLOCK))
+        self._cur = np.full(n, _BANK_BLOCK, dtype=np.int64)  # empty rows: filled at first use
+        self._bad = np.zeros(n, dtype=np.bool_)  # Gilbert-Elliott chains, all start good
+        ge = config.ge
+        self._ge = ge is not None
+        self._par = np.array([config.loss, *(ge if ge is not None else (0.0, 0.0, 0.0, 0.0))])
+        self._need = np.zeros(n, dtype=np.int64)
+        self._rngs = []
+        self._one = np.zeros(1, dtype=np.int64)
+        self._one_keep = np.zeros(1, dtype=np.bool_)
+        for row, link in enumerate(links):
+            if link.config != config or link._bank is not None or link._u or link._n:
+                raise ValueError("a LossBank takes fresh links of its own configuration")
+            link._bank, link._row = self, row
+            self._rngs.append(link._rng)
+
+    @staticmethod
+    def accepts(c: NetemConfig) -> bool:
+        """True when a link of config ``c`` draws only in its loss stage (and does draw)."""
+        return (c.loss > 0.0 or c.ge is not None) and not (
+            c.jitter_ms or c.duplicate or c.corrupt or c.reorder or c.rate_bps or c.outages
+            or c.range_loss_exponent is not None
+        )  # fmt: skip
+
+    def keep(self, rows: np.ndarray, out: np.ndarray) -> None:
+        """out[j] = whether the link in row rows[j] passes its loss stage for one frame (rows
+        distinct; ``out`` at least as long)."""
+        while True:
+            m = _loss_stage(rows, self._u, self._cur, self._bad, self._par, self._ge, out, self._need)
+            if not m:
+                return
+            for k in self._need[:m].tolist():
+                self._refill(k)
+
+    def lost(self, row: int) -> bool:
+        """One frame through the loss stage of the link in ``row`` alone."""
+        self._one[0] = row
+        self.keep(self._one, self._one_keep)
+        return not self._one_keep[0]
+
+    def _refill(self, k: int) -> None:
+        """Row k's unused draws to the front, then the next ones from its generator."""
+        u, c = self._u[k], int(self._cur[k])
+        left = _BANK_BLOCK - c
+        if left:
+            u[:left] = u[c:].copy()
+        u[left:] = self._rngs[k].random(c)
+        self._cur[k] = 0
 
 
 # --------------------------------------------------------------------------- partitions

@@ -33,16 +33,17 @@ from __future__ import annotations
 
 import functools
 import heapq
+import itertools
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 from numba import njit
 
 from protocol.link import LinkModel, PerfectLink
-from protocol.netem import NetemConfig, NetemLink, PartitionSchedule
+from protocol.netem import LossBank, NetemConfig, NetemLink, PartitionSchedule
 
 from .links import sysid_of
 from .scenario import Scenario
@@ -165,8 +166,8 @@ class _Group:
     """One sender's receivers behind one radio serialiser (or none), sorted by how their
     links are served: shared (by fixed delay), personal in-range only, or per-link."""
 
-    __slots__ = ("border", "cand", "members", "members_at", "others", "radio", "ranged",
-                 "ranged_perfect", "shared", "sure", "targets")  # fmt: skip
+    __slots__ = ("banked", "border", "cand", "cand_banked", "members", "members_at", "others", "radio",
+                 "ranged", "ranged_perfect", "shared", "sure", "targets")  # fmt: skip
 
     def __init__(self, radio: RadioSerializer | None) -> None:
         self.radio = radio
@@ -176,6 +177,11 @@ class _Group:
         self.ranged_perfect: dict[int, float] = {}  # robot receiver -> range (perfect within)
         self.ranged: dict[int, LinkModel] = {}  # robot receiver -> ranged link with other stages
         self.others: list[tuple[int, LinkModel]] = []  # everything else, called per frame
+        # Links whose loss stage runs in a LossBank, one batch per bank and frame: (bank, its
+        # rows, their receivers, scratch for the outcome), and the ranged ones that may be in
+        # range, per bank: (bank, [(receiver, row, range)]).
+        self.banked: list[tuple[LossBank, np.ndarray, tuple[int, ...], np.ndarray]] = []
+        self.cand_banked: list[tuple[LossBank, list[tuple[int, int, float]]]] = []
         # Neighbour lists (rebuilt when a robot has moved half the skin): ranged_perfect
         # receivers surely in range, those near the edge (checked per frame), and the ranged
         # links that may be in range.
@@ -229,6 +235,16 @@ class RadioNetwork:
         self.expand_max = 512
         self._addrs = (*range(n), GCS)
         self._all = frozenset(self._addrs)
+        # Links that draw only in their loss stage run it in batches: one LossBank per
+        # configuration (each link keeps its own generator and stream).
+        fresh: dict[NetemConfig, list[NetemLink]] = {}
+        seen: set[int] = set()
+        for link in links.values():
+            if type(link) is NetemLink and id(link) not in seen and link._bank is None \
+                    and LossBank.accepts(link.config) and not link._u:  # fmt: skip
+                seen.add(id(link))
+                fresh.setdefault(link.config, []).append(link)
+        self.banks = [LossBank(cfg, group) for cfg, group in fresh.items()]
         ranges: list[float] = []
         self._groups: dict[int, list[_Group]] = {}
         for src in self._addrs:
@@ -244,6 +260,7 @@ class RadioNetwork:
                 g.targets.append((dst, link, sysid_of(dst), type(link) is PerfectLink))
             for g in groups.values():
                 by_delay: dict[int, list[int]] = {}
+                banked: dict[int, tuple[LossBank, list[tuple[int, int]]]] = {}
                 for dst, link, _, _ in g.targets:
                     robots = src != GCS and dst != GCS
                     rng_m = _range_only(link)
@@ -258,8 +275,13 @@ class RadioNetwork:
                     elif type(link) is NetemLink and link.uses_distance and robots:
                         g.ranged[dst] = link
                         ranges.append(link.config.range_m)
+                    elif getattr(link, "_bank", None) is not None:
+                        banked.setdefault(id(link._bank), (link._bank, []))[1].append((link._row, dst))
                     else:
                         g.others.append((dst, link))
+                for bank, entries in banked.values():
+                    g.banked.append((bank, np.array([r for r, _ in entries], dtype=np.int64),
+                                     tuple(d for _, d in entries), np.zeros(len(entries), dtype=np.bool_)))  # fmt: skip
                 for delay, members in by_delay.items():
                     skip = self._all - frozenset(members)
                     if 4 * len(members) < len(skip):  # a few members: cheaper one by one
@@ -342,7 +364,14 @@ class RadioNetwork:
             dst, links = self._cd_dst.tolist(), self._cd_link
             for k, g in enumerate(groups):
                 if g.ranged:
-                    g.cand = [(dst[j], links[j]) for j in keep[co[k] : co[k + 1]]]
+                    cand = [(dst[j], links[j]) for j in keep[co[k] : co[k + 1]]]
+                    g.cand = [(d, link) for d, link in cand if link._bank is None]
+                    by_bank: dict[int, tuple[LossBank, list[tuple[int, int, float]]]] = {}
+                    for d, link in cand:
+                        if link._bank is not None:
+                            by_bank.setdefault(id(link._bank), (link._bank, []))[1].append(
+                                (d, link._row, link.config.range_m))
+                    g.cand_banked = list(by_bank.values())
         self._ref = p
         self.rebuilds += 1
 
@@ -404,6 +433,9 @@ class RadioNetwork:
                 for t_del, data in link.transmit(t_air, frame, dist):
                     self._count += 1
                     heapq.heappush(heap, (t_del, self._count, dst, data))
+            for bank, rows, dsts, keep in g.banked:
+                bank.keep(rows, keep)
+                self._push_kept(t_air + bank.delay_us, frame, dsts, keep)
 
     def _transmit_ranged(self, src: int, frame: bytes, t: int, t_air: int, g: _Group) -> None:
         if self._ref is None:
@@ -440,6 +472,29 @@ class RadioNetwork:
             for t_del, out in link.transmit(t_air, frame, math.hypot(x - p[0], y - p[1])):
                 self._count += 1
                 heapq.heappush(heap, (t_del, self._count, dst, out))
+        for bank, entries in g.cand_banked:
+            rows, dsts = [], []
+            for dst, row, r in entries:
+                p = xy[dst]
+                if not math.hypot(x - p[0], y - p[1]) > r:  # NetemLink's range stage, before any draw
+                    rows.append(row)
+                    dsts.append(dst)
+            if rows:
+                keep = np.empty(len(rows), dtype=np.bool_)
+                bank.keep(np.array(rows, dtype=np.int64), keep)
+                self._push_kept(t_air + bank.delay_us, frame, dsts, keep)
+
+    def _push_kept(self, t_del: int, frame: bytes, dsts: Sequence[int], keep: np.ndarray) -> None:
+        """One queue entry for the receivers ``dsts`` whose loss stage kept ``frame`` (they
+        all get it at ``t_del``; each receiver's arrival order is as with one entry each)."""
+        members = tuple(itertools.compress(dsts, keep.tolist()))
+        if not members:
+            return
+        self._count += 1
+        if len(members) == 1:
+            heapq.heappush(self._heap, (t_del, self._count, members[0], frame))
+        else:
+            heapq.heappush(self._heap, (t_del, self._count, _MULTI, _Multi(frame, members)))
 
     def _transmit_partitioned(
         self, src: int, frame: bytes, t: int, part: PartitionSchedule

@@ -64,6 +64,11 @@ CONFIGS = [
     NetemConfig(loss=0.3, delay_ms=5.0, jitter_ms=4.0),
     NetemConfig(duplicate=0.2, corrupt=0.1, delay_ms=3.0, reorder=0.3),
     NetemConfig(ge=(0.1, 0.3, 1.0, 0.0)),
+    # loss stage only (a LossBank runs it for a batch of receivers): 9..12
+    NetemConfig(loss=0.25, delay_ms=5.0),
+    NetemConfig(ge=(0.05, 0.3, 0.8, 0.1), delay_ms=2.0),
+    NetemConfig(range_m=6.0, ge=(0.1, 0.4, 1.0, 0.0)),
+    NetemConfig(loss=1.0),  # certain loss: still one draw per frame
 ]
 
 
@@ -88,7 +93,8 @@ def _links(n, pick, seed):
 
 
 @pytest.mark.parametrize("expand_max", [0, 512], ids=["sliced", "expanded"])
-@pytest.mark.parametrize("mix", ["perfect", "fixed_delay", "mixed", "ranged", "ranged_walk", "radios_and_partition"])
+@pytest.mark.parametrize("mix", ["perfect", "fixed_delay", "mixed", "ranged", "ranged_walk", "radios_and_partition",
+                                 "lossy", "lossy_ranged_walk", "lossy_radios_and_partition"])
 def test_every_receiver_gets_the_bytes_of_one_link_per_receiver(mix, expand_max):
     # Given 12 robots moving at random and a link mix, in the network and in a reference
     # that pushes every (frame, receiver) pair through its own link
@@ -101,12 +107,15 @@ def test_every_receiver_gets_the_bytes_of_one_link_per_receiver(mix, expand_max)
         "ranged": lambda s, d: 3 + (s * d) % 3 if GCS not in (s, d) else 0,
         "ranged_walk": lambda s, d: 3 + (s * d) % 3 if GCS not in (s, d) else 0,
         "radios_and_partition": lambda s, d: (s + 2 * d) % 3,
+        "lossy": lambda s, d: 9 + (s + d) % 4,
+        "lossy_ranged_walk": lambda s, d: (4, 11)[(s + d) % 2] if GCS not in (s, d) else 9,
+        "lossy_radios_and_partition": lambda s, d: (9, 10, 12)[(s + 2 * d) % 3],
     }
     links_a, links_b = _links(n, table[mix], 9)
     part = None
     radios_a: dict = {}
     radios_b: dict = {}
-    if mix == "radios_and_partition":
+    if mix.endswith("radios_and_partition"):
         part = PartitionSchedule([PartitionWindow(0.05, 0.15, ((1, 2, 3, 4), (5, 6, 7)))])
         for s in range(n):  # robots 0..5 on a shared 30 kbit/s radio each
             if s < 6:
@@ -124,7 +133,7 @@ def test_every_receiver_gets_the_bytes_of_one_link_per_receiver(mix, expand_max)
     pos = rng.uniform(-6.0, 6.0, (n, 2))
     for tick in range(30):
         t = tick * 10_000
-        if mix == "ranged_walk":  # a few cm per tick: the neighbour lists are reused
+        if mix.endswith("ranged_walk"):  # a few cm per tick: the neighbour lists are reused
             pos = pos + rng.normal(0.0, 0.05, (n, 2))
         else:
             pos = rng.uniform(-6.0, 6.0, (n, 2))
@@ -142,8 +151,10 @@ def test_every_receiver_gets_the_bytes_of_one_link_per_receiver(mix, expand_max)
                 ref.transmit(t, src, f)
     # Then every receiver got the same bytes in every tick
     assert got_all == want_all
-    if mix == "ranged_walk":
+    if mix.endswith("ranged_walk"):
         assert 1 <= net.rebuilds < 15
+    if mix.startswith("lossy"):  # the loss stages ran in batches
+        assert net.banks
     assert sum(len(v) for w in want_all for v in w.values()) > 10_000
 
 
@@ -166,11 +177,13 @@ def test_due_lists_join_to_due_joined():
                 net.transmit(s, bytes([s & 0xFF, tick]) * 5)
 
 
-def test_a_ranged_broadcast_costs_its_neighbours_not_the_swarm(monkeypatch):
-    # Given 250 robots in a 100 m square on lossy links with a 5 m range
+@pytest.mark.parametrize("cfg", [NetemConfig(range_m=5.0, duplicate=1e-9), NetemConfig(range_m=5.0, loss=1e-9)],
+                         ids=["per_link", "loss_bank"])
+def test_a_ranged_broadcast_costs_its_neighbours_not_the_swarm(monkeypatch, cfg):
+    # Given 250 robots in a 100 m square on links with a 5 m range and another stage (one
+    # per link; or the loss stage alone, which a LossBank runs for a batch of receivers)
     n = 250
     rng = np.random.default_rng(3)
-    cfg = NetemConfig(range_m=5.0, loss=1e-9)
     links = {}
     for s in [*range(n), GCS]:
         for d in [*range(n), GCS]:
@@ -187,6 +200,14 @@ def test_a_ranged_broadcast_costs_its_neighbours_not_the_swarm(monkeypatch):
         return orig(self, t_us, frame, distance_m)
 
     monkeypatch.setattr(NetemLink, "transmit", counting)
+    batched = []
+    orig_cand = RadioNetwork._transmit_ranged
+
+    def candidates(self, src, frame, t, t_air, g):
+        orig_cand(self, src, frame, t, t_air, g)  # builds the lists on its first call
+        batched.extend(float(np.hypot(*(pos[src] - pos[d]))) for _, entries in g.cand_banked for d, _, _ in entries)
+
+    monkeypatch.setattr(RadioNetwork, "_transmit_ranged", candidates)
     # When every robot broadcasts once
     for src in range(n):
         net.transmit(src, b"\xfd" + bytes([src]))
@@ -199,7 +220,7 @@ def test_a_ranged_broadcast_costs_its_neighbours_not_the_swarm(monkeypatch):
         assert heard == near
     # ... the ground station heard everyone, and the links asked were a few per sender
     assert sorted(got[GCS][1::2]) == list(range(n))
-    robot_calls = [c for c in calls if c > 0.0]
+    robot_calls = [c for c in calls if c > 0.0] + batched  # the links whose range was measured
     assert len(robot_calls) < n * 12  # 9 cells of 5 m at 0.025 robots/m²: ~6 candidates each
     assert max(robot_calls) <= 2 * 5.0 * math.sqrt(2)  # never beyond the 3 x 3 cells
 
