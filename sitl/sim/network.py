@@ -145,6 +145,19 @@ def _classify(x, y, src, dst, r, off, skin, sure_ok, sure_idx, sure_off, near_id
     near_off[ng] = nn
 
 
+def _loss_banks(links: dict[tuple[int, int], LinkModel]) -> list[LossBank]:
+    """Links that draw only in their loss stage run it in batches: one LossBank per
+    configuration (each link keeps its own generator and stream)."""
+    fresh: dict[NetemConfig, list[NetemLink]] = {}
+    seen: set[int] = set()
+    for link in links.values():
+        if type(link) is NetemLink and id(link) not in seen and link._bank is None \
+                and LossBank.accepts(link.config) and not link._u:  # fmt: skip
+            seen.add(id(link))
+            fresh.setdefault(link.config, []).append(link)
+    return [LossBank(cfg, group) for cfg, group in fresh.items()]
+
+
 def _fixed_delay_us(link: LinkModel) -> int | None:
     """The constant delay of a link that delivers every frame once, unchanged, after it
     (perfect: 0), drawing nothing and holding no state; None for any other link."""
@@ -235,16 +248,7 @@ class RadioNetwork:
         self.expand_max = 512
         self._addrs = (*range(n), GCS)
         self._all = frozenset(self._addrs)
-        # Links that draw only in their loss stage run it in batches: one LossBank per
-        # configuration (each link keeps its own generator and stream).
-        fresh: dict[NetemConfig, list[NetemLink]] = {}
-        seen: set[int] = set()
-        for link in links.values():
-            if type(link) is NetemLink and id(link) not in seen and link._bank is None \
-                    and LossBank.accepts(link.config) and not link._u:  # fmt: skip
-                seen.add(id(link))
-                fresh.setdefault(link.config, []).append(link)
-        self.banks = [LossBank(cfg, group) for cfg, group in fresh.items()]
+        self.banks = _loss_banks(links)
         ranges: list[float] = []
         self._groups: dict[int, list[_Group]] = {}
         for src in self._addrs:
@@ -259,35 +263,7 @@ class RadioNetwork:
                 link = links[(src, dst)]
                 g.targets.append((dst, link, sysid_of(dst), type(link) is PerfectLink))
             for g in groups.values():
-                by_delay: dict[int, list[int]] = {}
-                banked: dict[int, tuple[LossBank, list[tuple[int, int]]]] = {}
-                for dst, link, _, _ in g.targets:
-                    robots = src != GCS and dst != GCS
-                    rng_m = _range_only(link)
-                    delay = _fixed_delay_us(link)
-                    if rng_m is not None and not robots:
-                        delay = 0  # the ground station is at distance 0: always in range
-                    if delay is not None:
-                        by_delay.setdefault(delay, []).append(dst)
-                    elif rng_m is not None:
-                        g.ranged_perfect[dst] = rng_m
-                        ranges.append(rng_m)
-                    elif type(link) is NetemLink and link.uses_distance and robots:
-                        g.ranged[dst] = link
-                        ranges.append(link.config.range_m)
-                    elif getattr(link, "_bank", None) is not None:
-                        banked.setdefault(id(link._bank), (link._bank, []))[1].append((link._row, dst))
-                    else:
-                        g.others.append((dst, link))
-                for bank, entries in banked.values():
-                    g.banked.append((bank, np.array([r for r, _ in entries], dtype=np.int64),
-                                     tuple(d for _, d in entries), np.zeros(len(entries), dtype=np.bool_)))  # fmt: skip
-                for delay, members in by_delay.items():
-                    skip = self._all - frozenset(members)
-                    if 4 * len(members) < len(skip):  # a few members: cheaper one by one
-                        g.shared.extend((delay, frozenset(), (m,)) for m in members)
-                    else:
-                        g.shared.append((delay, skip, tuple(members)))
+                self._sort_receivers(src, g, ranges)
             self._groups[src] = list(groups.values())
         # Neighbour lists with a skin (Verlet lists): valid while no robot has moved more than
         # half the skin since they were built, so a pair's distance has changed by less than
@@ -296,9 +272,50 @@ class RadioNetwork:
         self._ranged = [(src, g) for src in range(n) for g in self._groups[src]
                         if g.ranged_perfect or g.ranged]  # fmt: skip
         self._skin = min(0.5, min(ranges) / 4.0) if ranges else 0.0
-        # Every ranged pair in flat arrays, grouped by (sender, group) in self._ranged order,
-        # so a rebuild classifies all pairs in one vectorised pass: ranged_perfect pairs
-        # (sender, receiver, range) and ranged links with other stages (the same, plus the link).
+        self._flatten_ranged()
+        self._ref: np.ndarray | None = None  # positions the lists were built at (None: rebuild)
+        self._xy: list[list[float]] | None = None
+        self._positions = np.zeros((n, 2))
+        self._version = 0  # bumped whenever the positions are set
+        self.rebuilds = 0  # neighbour-list rebuilds so far
+
+    def _sort_receivers(self, src: int, g: _Group, ranges: list[float]) -> None:
+        """Sort the receivers of ``src``'s group ``g`` by how their links are served (shared,
+        ranged, banked or per link); the ranges met go to ``ranges``."""
+        by_delay: dict[int, list[int]] = {}
+        banked: dict[int, tuple[LossBank, list[tuple[int, int]]]] = {}
+        for dst, link, _, _ in g.targets:
+            robots = src != GCS and dst != GCS
+            rng_m = _range_only(link)
+            delay = _fixed_delay_us(link)
+            if rng_m is not None and not robots:
+                delay = 0  # the ground station is at distance 0: always in range
+            if delay is not None:
+                by_delay.setdefault(delay, []).append(dst)
+            elif rng_m is not None:
+                g.ranged_perfect[dst] = rng_m
+                ranges.append(rng_m)
+            elif type(link) is NetemLink and link.uses_distance and robots:
+                g.ranged[dst] = link
+                ranges.append(link.config.range_m)
+            elif getattr(link, "_bank", None) is not None:
+                banked.setdefault(id(link._bank), (link._bank, []))[1].append((link._row, dst))
+            else:
+                g.others.append((dst, link))
+        for bank, entries in banked.values():
+            g.banked.append((bank, np.array([r for r, _ in entries], dtype=np.int64),
+                             tuple(d for _, d in entries), np.zeros(len(entries), dtype=np.bool_)))  # fmt: skip
+        for delay, members in by_delay.items():
+            skip = self._all - frozenset(members)
+            if 4 * len(members) < len(skip):  # a few members: cheaper one by one
+                g.shared.extend((delay, frozenset(), (m,)) for m in members)
+            else:
+                g.shared.append((delay, skip, tuple(members)))
+
+    def _flatten_ranged(self) -> None:
+        """Every ranged pair in flat arrays, grouped by (sender, group) in self._ranged order,
+        so a rebuild classifies all pairs in one compiled pass: ranged_perfect pairs (sender,
+        receiver, range) and ranged links with other stages (the same, plus the link)."""
         rp = [(src, dst, r) for src, g in self._ranged for dst, r in g.ranged_perfect.items()]
         cd = [(src, dst, link) for src, g in self._ranged for dst, link in g.ranged.items()]
         self._rp_src = np.array([e[0] for e in rp], dtype=np.int64)
@@ -310,11 +327,6 @@ class RadioNetwork:
         self._cd_r = np.array([e[2].config.range_m for e in cd], dtype=float)
         self._cd_link = [e[2] for e in cd]
         self._cd_off = np.cumsum([0] + [len(g.ranged) for _, g in self._ranged]).astype(np.int64)
-        self._ref: np.ndarray | None = None  # positions the lists were built at (None: rebuild)
-        self._xy: list[list[float]] | None = None
-        self._positions = np.zeros((n, 2))
-        self._version = 0  # bumped whenever the positions are set
-        self.rebuilds = 0  # neighbour-list rebuilds so far
 
     # ------------------------------------------------------------------ positions and neighbours
 
