@@ -247,7 +247,7 @@ class Companion:
             elif mid == _LPN:
                 self._position(t_us, f)
             elif mid == _DET:
-                node._detections_in(t_us, f)
+                node.detections_in(t_us, f)
             elif mid == _ORIGIN:
                 lat, lon, alt = f[_OR_F[0]] * 1e-7, f[_OR_F[1]] * 1e-7, f[_OR_F[2]] * 1e-3
                 off = geodetic_to_plane(lat, lon, self.origin) if abs(lat) <= 90.0 and abs(lon) <= 180.0 else None
@@ -352,7 +352,7 @@ class Companion:
         text = f"flight {FL.STATE_NAMES[self.state]}: {EVENT_TEXT.get(ev, ev)}"
         if ev == FL.EV_ALIGNED and self.off is not None:
             text += f" EKF origin {self.off[0]:+.1f}E {self.off[1]:+.1f}N"
-        self.node._status(sev, text)
+        self.node.status(sev, text)
 
     def _request_streams(self) -> None:
         """What the firmware needs of the autopilot: positions at LPN_HZ, status, origin, home."""
@@ -382,6 +382,6 @@ class Companion:
             pn, pe, pd = of[FL.OF_PN : FL.OF_PD + 1].tolist()
             args = (pn, pe, pd, 0.0, 0.0, 0.0, SETPOINT_POSITION)
         x, y, z, vx, vy, vz, mask = args
-        self.node._tx_spt.send(boot_ms, x, y, z, vx, vy, vz, 0.0, 0.0, 0.0, 0.0, 0.0, mask, self.sysid,
-                               AUTOPILOT_COMP, mavlink.MAV_FRAME_LOCAL_NED)  # fmt: skip
+        self.node.tx_setpoint.send(boot_ms, x, y, z, vx, vy, vz, 0.0, 0.0, 0.0, 0.0, 0.0, mask, self.sysid,
+                                   AUTOPILOT_COMP, mavlink.MAV_FRAME_LOCAL_NED)  # fmt: skip
 

@@ -429,7 +429,7 @@ def _run_node_target(rep: Report, n_frames: int, rng: np.random.Generator, signe
             m2 = fm.mav(s, 1, KEY)
             m2.local_position_ned_send(1, 0.25, -0.25, 0.0, 0.0, 0.0, 0.0)
             node.radio_in(t_us, fm.take())
-            slot = int(node._slot[s])
+            slot = node.slot_of(s)
             if slot < 0 or node.nbr_t[slot, C.NBRT_POS] != t_us:
                 rep.fail(batch, f"sysid {s}'s legitimate frame after a 1e12 forgery was refused")
             senders.add(s)

@@ -34,8 +34,8 @@ def timing_node(controller: str, scenario: str = "9r3i", robot: int = 3) -> tupl
     node = FirmwareNode(robot + 1, mission, lambda b: None, params)
     for j, (x, y) in enumerate(sc.robots):
         if j != robot:
-            node._heard_position(0, j + 1, float(x), float(y))
-            node._heard_centroid(0, j + 1, float(x), float(y))
+            node.hear_position(0, j + 1, float(x), float(y))
+            node.hear_centroid(0, j + 1, float(x), float(y))
     return node, sc
 
 
@@ -55,12 +55,12 @@ def control_step_us(controller: str, steps: int = 5000, scenario: str = "9r3i", 
         node.set_position(t_us, float(sc.robots[robot, 0]), float(sc.robots[robot, 1]))
         node.set_detections(t_us, np.array([tr.position(t_us * 1e-6) for tr in sc.intruders]))
         for j in range(len(sc.robots)):  # keep the neighbours fresh
-            s = node._slot[j + 1]
+            s = node.slot_of(j + 1)
             if s >= 0:
                 node.nbr_t[s, 0] = t_us
                 node.nbr_t[s, 1] = t_us
         t0 = clock()
-        node._task_control(t_us)
+        node.control_now(t_us)
         t1 = clock()
         if k >= 200:
             times[k - 200] = t1 - t0

@@ -74,12 +74,12 @@ def test_compiled_rx_builds_the_table_the_python_reader_would(damage):
             cen[fr.sysid] = fr.fields[cx]
     assert n.n_nbr == len(pos)  # an entry starts from a position, never from a centroid alone
     for s, (x, y) in pos.items():
-        slot = n._slot[s]
+        slot = n.slot_of(s)
         assert n.nbr_f[slot, NBR_X] == np.float32(x) and n.nbr_f[slot, NBR_Y] == np.float32(y)
         assert n.nbr_t[slot, NBRT_POS] == 1000
     for s, c in cen.items():
         if s in pos:
-            assert n.nbr_f[n._slot[s], NBR_CX] == np.float32(c)
+            assert n.nbr_f[n.slot_of(s), NBR_CX] == np.float32(c)
     if damage:
         assert n.rx_counts[comms.RX_BAD] > 0
     else:
@@ -105,7 +105,7 @@ def test_nan_and_absurd_positions_are_rejected_and_counted():
     n, _ = node()
     n.radio_in(0, _lpn(2, 1.0, 2.0))
     n.radio_in(10, _lpn(2, float("nan"), 2.0) + _lpn(2, 1e9, 0.0) + _lpn(3, float("inf"), 0.0))
-    s = n._slot[2]
+    s = n.slot_of(2)
     assert (n.nbr_f[s, NBR_X], n.nbr_f[s, NBR_Y]) == (2.0, 1.0) and n.nbr_t[s, NBRT_POS] == 0
     assert n.rx_counts[comms.RX_REJECTED] == 3 and n.n_nbr == 1
 
@@ -173,7 +173,7 @@ def test_a_header_claiming_more_than_the_datagram_does_not_hide_the_frame_after_
     n, _ = node()
     n.radio_in(0, bytes.fromhex("fdff00") + _lpn(2, 1.0, 2.0))
     # Then the walk resyncs at the next byte and the position is taken
-    s = n._slot[2]
+    s = n.slot_of(2)
     assert s >= 0 and (n.nbr_f[s, NBR_X], n.nbr_f[s, NBR_Y]) == (2.0, 1.0)
     assert n.rx_counts[comms.RX_BAD] >= 1
 
@@ -184,7 +184,7 @@ def test_an_unwanted_header_is_not_skipped_by_its_unchecked_length():
     n, _ = node()
     n.radio_in(0, bytes.fromhex("fd140000000000000000") + _lpn(2, 1.0, 2.0))
     # Then the CRC fails, the walk resyncs at the next byte and finds the frame
-    assert n._slot[2] >= 0 and n.n_nbr == 1
+    assert n.slot_of(2) >= 0 and n.n_nbr == 1
     assert n.rx_counts[comms.RX_SKIPPED] == 0
 
 
@@ -203,6 +203,6 @@ def test_positions_from_sysid_0_and_255_never_enter_the_table():
     n.radio_in(0, _lpn(0, 1.0, 1.0) + _lpn(255, 1.0, 1.0) + _lpn(3, 0.5, 0.5))
     # Then only the robot is in the table, and the two are counted as rejected
     assert n.n_nbr == 1 and n.nbr_id[0] == 3 and n.rx_counts[comms.RX_REJECTED] == 2
-    n._heard_position(10, 255, 1.0, 1.0)
-    n._heard_position(10, 0, 1.0, 1.0)
+    n.hear_position(10, 255, 1.0, 1.0)
+    n.hear_position(10, 0, 1.0, 1.0)
     assert n.n_nbr == 1

@@ -39,8 +39,8 @@ def _run(node: FirmwareNode, ticks: int, detect_at: set[int], det_xy) -> list[tu
         t = k * node.period_us
         for j, (x, y) in enumerate(R9):
             if j != ROBOT:
-                node._heard_position(t, j + 1, float(x), float(y))
-                node._heard_centroid(t, j + 1, float(x), float(y))
+                node.hear_position(t, j + 1, float(x), float(y))
+                node.hear_centroid(t, j + 1, float(x), float(y))
         node.set_position(t, float(R9[ROBOT, 0]), float(R9[ROBOT, 1]))
         if t in detect_at:
             node.set_detections(t, det_xy(t))
@@ -105,7 +105,7 @@ def test_global_position_of_a_nan_setpoint_does_not_raise():
     node.set_position(0, 1.0, 1.0)
     node.setpoint[0] = np.nan
     # Then GLOBAL_POSITION_INT is still sent, with a zero velocity field
-    node._task_global_position(0)
+    node.run_task("global_position", 0)
     assert sent
 
 
@@ -149,8 +149,8 @@ def test_no_parameters_and_detection_pattern_make_tick_raise_or_emit_garbage(con
         t = k * node.period_us
         for j, (x, y) in enumerate(R9):
             if j != ROBOT:
-                node._heard_position(t, j + 1, float(x), float(y))
-                node._heard_centroid(t, j + 1, float(x), float(y))
+                node.hear_position(t, j + 1, float(x), float(y))
+                node.hear_centroid(t, j + 1, float(x), float(y))
         node.set_position(t, float(R9[ROBOT, 0]), float(R9[ROBOT, 1]))
         if t in times:
             node.set_detections(t, np.array([times[t], I3[1]], dtype=np.float64))

@@ -34,7 +34,7 @@ def test_a_robot_alone_in_q_is_sent_toward_the_middle_at_k_m_c_minus_z():
     node = FirmwareNode(1, Mission(SQUARE), lambda b: None, {"CTL_MODE": MODE_NAMES.index("lloyd")})
     # When it is 4 cm right of and 3 cm below the middle, with the default gain k = 1
     node.set_position(0, 0.04, -0.03)
-    node._task_control(0)
+    node.control_now(0)
     # Then it commands 25 * (-0.04, 0.03) = (-1.0, 0.75) m/s (under the 2 m/s limit)
     assert node.setpoint == pytest.approx([-1.0, 0.75], rel=1e-5)
 
@@ -44,6 +44,6 @@ def test_the_gain_parameter_is_k_of_eq_7():
     node = FirmwareNode(1, Mission(SQUARE), lambda b: None,
                         {"CTL_MODE": MODE_NAMES.index("lloyd"), "CTL_LLOYD_K": 0.2})  # fmt: skip
     node.set_position(0, 0.04, -0.03)
-    node._task_control(0)
+    node.control_now(0)
     # Then the command is 0.2 * 25 * (C - z)
     assert node.setpoint == pytest.approx([-0.2, 0.15], rel=1e-5)

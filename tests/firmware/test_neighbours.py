@@ -34,10 +34,10 @@ def test_at_capacity_a_nearer_newcomer_evicts_the_farthest():
     # When a neighbour at 1 m is heard, then one at 4.5 m
     n.radio_in(10, _lpn(4, 1.0, 0.0) + _lpn(5, 4.5, 0.0))
     # Then the 1 m one took the 4 m one's slot, the 4.5 m one is refused, both counted
-    assert sorted(n.nbr_id[: n.n_nbr].tolist()) == [2, 4] and n._slot[3] == -1
+    assert sorted(n.nbr_id[: n.n_nbr].tolist()) == [2, 4] and n.slot_of(3) == -1
     assert n.rx_counts[comms.RX_EVICTED] == 1 and n.rx_counts[comms.RX_DROPPED] == 1
     # And the control step flags the full table
-    n._task_control(20)
+    n.control_now(20)
     assert n.flags & C.FLAG_TABLE_FULL
 
 
@@ -49,16 +49,16 @@ def test_spoofed_sysids_cannot_lock_real_neighbours_out():
     # When real neighbours nearby are heard
     n.radio_in(10_000, b"".join(_lpn(s, 0.5 * s, 0.0) for s in range(2, 6)))
     # Then they are in the table (the farthest spoofers made room)
-    assert all(n._slot[s] >= 0 for s in range(2, 6))
+    assert all(n.slot_of(s) >= 0 for s in range(2, 6))
     # And spoofers as near as the real ones lose their slots once presumed dead
     m = _node(NBR_CAPACITY=4)
     m.radio_in(0, b"".join(_lpn(s, 0.1, 0.1) for s in range(100, 104)))
     t = 0
     while t < 6_000_000:  # longer than NBR_TIMEOUT_MS: never heard again
         t += 10_000
-        m._task_control(t)
+        m.control_now(t)
     m.radio_in(t, _lpn(2, 1.0, 1.0))
-    assert m._slot[2] >= 0 and m.rx_counts[comms.RX_EVICTED] == 1
+    assert m.slot_of(2) >= 0 and m.rx_counts[comms.RX_EVICTED] == 1
 
 
 def _heard_every(n: FirmwareNode, sysid: int, period_us: int, until_us: int, t0: int = 0) -> int:
@@ -66,7 +66,7 @@ def _heard_every(n: FirmwareNode, sysid: int, period_us: int, until_us: int, t0:
     while t < until_us:
         n.radio_in(t, _lpn(sysid, 1.0, 1.0))
         for k in range(period_us // 10_000):
-            n._task_control(t + k * 10_000)
+            n.control_now(t + k * 10_000)
         t += period_us
     return t
 
@@ -75,11 +75,11 @@ def test_a_neighbour_silent_for_a_few_of_its_own_periods_is_presumed_dead_on_a_c
     # Given a neighbour heard every 50 ms for 3 s
     n = _node()
     t = _heard_every(n, 2, 50_000, 3_000_000)
-    s = n._slot[2]
+    s = n.slot_of(2)
     # When it falls silent
     dead_at = None
     for k in range(200):
-        n._task_control(t + k * 10_000)
+        n.control_now(t + k * 10_000)
         if n.nbr_t[s, C.NBRT_STATE] == NBR_DEAD and dead_at is None:
             dead_at = k * 10_000
     # Then it is presumed dead after NBR_FD_K x 50 ms (300 ms), not the 5 s NBR_TIMEOUT_MS
@@ -87,7 +87,7 @@ def test_a_neighbour_silent_for_a_few_of_its_own_periods_is_presumed_dead_on_a_c
     assert n.rx_counts[comms.RX_PRESUMED_DEAD] == 1 and not n.use[s]
     # And heard again, it is alive at once
     n.radio_in(t + 3_000_000, _lpn(2, 1.0, 1.0))
-    n._task_control(t + 3_000_000)
+    n.control_now(t + 3_000_000)
     assert n.use[s]
 
 
@@ -99,15 +99,15 @@ def test_a_neighbour_with_long_bursts_of_silence_is_given_longer():
     for _ in range(5):
         t = _heard_every(n, 2, 50_000, t + 3_000_000, t0=t)
         for k in range(100):
-            n._task_control(t + k * 10_000)
+            n.control_now(t + k * 10_000)
         t += 1_000_000
-    s = n._slot[2]
+    s = n.slot_of(2)
     # Then only the first silence, before its history held a long gap, made it presumed dead
     assert n.rx_counts[comms.RX_PRESUMED_DEAD] == 1
     # And silent for 2.5 s now, it is late (extrapolated), not presumed dead
     last = int(n.nbr_t[s, C.NBRT_POS])
     for k in range(250):
-        n._task_control(last + k * 10_000)
+        n.control_now(last + k * 10_000)
     assert n.nbr_t[s, C.NBRT_STATE] == NBR_LATE and n.rx_counts[comms.RX_PRESUMED_DEAD] == 1
 
 
@@ -116,17 +116,17 @@ def test_a_late_neighbour_is_extrapolated_from_its_velocity_for_a_bounded_time()
     n = _node(NBR_FD_MIN_MS=3000)
     t = _heard_every(n, 2, 50_000, 1_000_000)
     n.radio_in(t, _lpn(2, 1.0, 1.0, vx=1.0))
-    s = n._slot[2]
+    s = n.slot_of(2)
     # When it is late by 0.15 s, then by 2 s
-    n._task_control(t + 150_000)
+    n.control_now(t + 150_000)
     x_015 = float(n.nbr_f[s, C.NBR_X])
-    n._task_control(t + 2_000_000)
+    n.control_now(t + 2_000_000)
     x_2 = float(n.nbr_f[s, C.NBR_X])
     # Then the law sees it advanced by its velocity, at most NBR_EXTRAP_MS (0.2 s) worth
     assert abs(x_015 - 1.15) < 1e-5 and abs(x_2 - 1.2) < 1e-5
     # And heard again, the heard position is used
     n.radio_in(t + 2_000_000, _lpn(2, 3.0, 1.0))
-    n._task_control(t + 2_000_000)
+    n.control_now(t + 2_000_000)
     assert n.nbr_f[s, C.NBR_X] == 3.0
 
 
@@ -134,17 +134,17 @@ def test_a_neighbour_that_reports_no_position_is_ignored_until_it_sends_one():
     # Given a neighbour in the table
     n = _node()
     n.radio_in(0, _lpn(2, 1.0, 1.0))
-    s = n._slot[2]
+    s = n.slot_of(2)
     # When its COVERAGE_STATE says it has no position
     out: list[bytes] = []
     endpoint(2, COVERAGE_COMPID, out.append).coverage_state_send(1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0,
                                                                   mavlink.COVERAGE_STATE_FLAGS_NO_POSITION)  # fmt: skip
     n.radio_in(10_000, out[0])
-    n._task_control(20_000)
+    n.control_now(20_000)
     # Then the law does not use it; its next position makes it valid again
     assert n.nbr_t[s, C.NBRT_STATE] == NBR_INVALID and not n.use[s]
     n.radio_in(30_000, _lpn(2, 1.0, 1.0))
-    n._task_control(30_000)
+    n.control_now(30_000)
     assert n.use[s]
 
 

@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common
 
-from firmware.node import CAPABILITIES, FirmwareNode, Mission
+from firmware.node import FirmwareNode, Mission
 from firmware.params import INT, PARAMS, decode_value, encode_value, param_index
+from firmware.service import CAPABILITIES
 from protocol.signing import SigningConfig
 
 SQUARE = np.array([[-2.5, -2.5], [2.5, -2.5], [2.5, 2.5], [-2.5, 2.5]])
@@ -77,7 +78,7 @@ def test_list_is_paced_one_value_per_tick_with_count_and_index(gcs):
     assert gcs.parse(sent) == []  # nothing in the receive call: the params task paces it
     per_tick = []
     for k in range(N + 3):
-        n._task_params(k * 10_000)
+        n.run_task("params", k * 10_000)
         per_tick.append(of(gcs.parse(sent), "PARAM_VALUE"))
     assert [len(v) for v in per_tick] == [1] * N + [0, 0, 0]
     vals = [v[0] for v in per_tick[:N]]
@@ -94,11 +95,11 @@ def test_list_request_restarts_a_list_in_progress_and_broadcast_targets_are_answ
     gcs.mav.param_request_list_send(0, 0)  # every system, every component
     n.radio_in(0, gcs.frame())
     for k in range(5):
-        n._task_params(k)
+        n.run_task("params", k)
     gcs.mav.param_request_list_send(3, 1)
     n.radio_in(0, gcs.frame())
     for k in range(N):
-        n._task_params(k)
+        n.run_task("params", k)
     idx = [m.param_index for m in of(gcs.parse(sent), "PARAM_VALUE")]
     assert idx == [0, 1, 2, 3, 4] + list(range(N))
 
@@ -113,7 +114,7 @@ def test_requests_for_another_system_or_component_are_ignored(gcs, target):
     for fr in gcs.out:
         n.radio_in(0, fr)
     for k in range(N):
-        n._task_params(k)
+        n.run_task("params", k)
     assert gcs.parse(sent) == [] and n.params.get("CTL_VMAX") == 2.0
 
 
@@ -230,7 +231,7 @@ def test_set_float_applies_in_the_next_control_step(gcs):
     # Given a robot alone in a corner of Q, far from its centroid: its command is at the limit
     n, sent = make()
     n.set_position(0, -2.0, -2.0)
-    n._task_control(0)
+    n.control_now(0)
     assert np.hypot(*n.setpoint) == pytest.approx(2.0, rel=1e-5)
     # When the speed limit is set between two steps
     gcs.mav.param_set_send(1, 1, b"CTL_VMAX", 0.3, common.MAV_PARAM_TYPE_REAL32)
@@ -240,7 +241,7 @@ def test_set_float_applies_in_the_next_control_step(gcs):
     assert (m.param_id, m.param_value) == ("CTL_VMAX", float(np.float32(0.3)))
     assert n.params.get("CTL_VMAX") == pytest.approx(0.3)
     # And the very next step commands at the new limit
-    n._task_control(10_000)
+    n.control_now(10_000)
     assert np.hypot(*n.setpoint) == pytest.approx(0.3, rel=1e-5)
 
 
@@ -248,14 +249,14 @@ def test_a_new_gain_scales_the_very_next_command(gcs):
     # Given a robot alone, 2 cm from the centroid of Q: Lloyd commands k M (C - z), below the limit
     n, sent = make()
     n.set_position(0, 0.02, 0.0)
-    n._task_control(0)
+    n.control_now(0)
     before = n.setpoint.copy()
     assert 0.1 < np.hypot(*before) < 1.0
     # When the Lloyd gain is doubled between two steps
     gcs.mav.param_set_send(1, 1, b"CTL_LLOYD_K", 2.0, common.MAV_PARAM_TYPE_REAL32)
     n.radio_in(5000, gcs.frame())
     # Then the next step's command is twice the last one
-    n._task_control(10_000)
+    n.control_now(10_000)
     assert n.setpoint == pytest.approx(2.0 * before, rel=1e-5)
 
 

@@ -41,11 +41,11 @@ def drive(node: FirmwareNode, steps: int, t0: int = 0, robot: int = 3) -> None:
         t = t0 + k * node.period_us
         for j, (x, y) in enumerate(R9):
             if j != robot:
-                node._heard_position(t, j + 1, float(x), float(y))
-                node._heard_centroid(t, j + 1, float(x), float(y))
+                node.hear_position(t, j + 1, float(x), float(y))
+                node.hear_centroid(t, j + 1, float(x), float(y))
         node.set_position(t, float(R9[robot, 0]) + 1e-4 * k, float(R9[robot, 1]))
         node.set_detections(t, I3 + 1e-3 * k)
-        node._task_control(t)
+        node.control_now(t)
 
 
 def make_node(controller: str, out=None, robot: int = 3) -> FirmwareNode:

@@ -390,11 +390,14 @@ def run_sitl(name: str, duration_s: float, negate: bool = False):
     if negate:  # fault injected at the node: the command leaves with the wrong sign
         for node in sim.nodes:
 
-            def step(t_us: int, node: FirmwareNode = node, inner=node._task_control) -> None:
-                inner(t_us)
-                node.setpoint[:] = -node.setpoint
+            def negated(inner, node: FirmwareNode = node):
+                def step(t_us: int) -> None:
+                    inner(t_us)
+                    node.setpoint[:] = -node.setpoint
 
-            node._tasks[0].run = step
+                return step
+
+            node.wrap_task("control", negated)
     res = sim.run()
     return res.t_s, res.E_true
 

@@ -274,7 +274,7 @@ def test_a_signed_run_converges_like_the_unsigned_one_and_shrugs_off_injected_fr
     # the signed path is live: a correctly signed fresh frame does move the table
     _lpn(m4, 0, 0.5, -1.5)
     node.radio_in(t, o4[-1])
-    s = node._slot[4]
+    s = node.slot_of(4)
     assert (node.nbr_f[s, C.NBR_X], node.nbr_f[s, C.NBR_Y], node.nbr_t[s, C.NBRT_POS]) == (0.5, -1.5, t)
 
 

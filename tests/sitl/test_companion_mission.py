@@ -285,8 +285,8 @@ def test_a_mavlink1_autopilot_gets_one_clear_statustext_and_never_flies(tmp_path
                               mavlink1=True)  # fmt: skip
     texts: list[str] = []
     node = sim.nodes[0]
-    status = node._status
-    node._status = lambda sev, text: (texts.append(text), status(sev, text))
+    status = node.status
+    node.status = lambda sev, text: (texts.append(text), status(sev, text))
     sim.run()
     # Then the companion is UNSUPPORTED, said so once, and the autopilot never armed or moved
     assert states(node)[-1] == "UNSUPPORTED"

@@ -95,7 +95,7 @@ def test_a_dead_robot_stops_moving_and_talking_and_its_neighbours_presume_it_dea
     for nd in res.nodes:
         if nd.sysid != 2:
             assert nd.rx_counts[comms.RX_PRESUMED_DEAD] == 1, nd.sysid
-            assert not nd.use[nd._slot[2]]
+            assert not nd.use[nd.slot_of(2)]
     assert res.faults == [Fault("death", 2, 2.5)]
 
 
@@ -115,7 +115,7 @@ def test_without_gps_a_robot_stops_and_broadcasts_no_position_and_its_neighbours
     assert np.allclose(res.robot_xy[i[0], 3], res.robot_xy[-1, 3])  # commands zero without a position
     for nd in res.nodes:
         if nd.sysid != 4:
-            assert not nd.use[nd._slot[4]]  # COVERAGE_STATE said: no position
+            assert not nd.use[nd.slot_of(4)]  # COVERAGE_STATE said: no position
 
 
 def test_a_silent_radio_is_not_heard_while_the_robot_still_hears():
