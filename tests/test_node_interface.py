@@ -55,13 +55,27 @@ def _getattr_of(n: ast.AST, private: set[str]) -> bool:
     )
 
 
+def _imported(tree: ast.AST) -> set[str]:
+    """Names an import binds in ``tree``: modules, classes, functions, never a node."""
+    names = set()
+    for n in ast.walk(tree):
+        if isinstance(n, ast.Import):
+            names |= {a.asname or a.name.split(".")[0] for a in n.names}
+        elif isinstance(n, ast.ImportFrom):
+            names |= {a.asname or a.name for a in n.names}
+    return names
+
+
 def private_uses(source: str, private: set[str]) -> list[tuple[int, str]]:
     """(line, text) of every use of a name in ``private`` as an attribute of anything but
-    ``self``: ``x._name`` or ``getattr(x, "_name"[, default])``."""
+    ``self`` or an imported name (a module's own private ``T._f32`` is not the node's):
+    ``x._name`` or ``getattr(x, "_name"[, default])``."""
+    tree = ast.parse(source)
+    skip = {"self"} | _imported(tree)
     hits = []
-    for n in ast.walk(ast.parse(source)):
+    for n in ast.walk(tree):
         if isinstance(n, ast.Attribute) and n.attr in private:
-            if not (isinstance(n.value, ast.Name) and n.value.id == "self"):
+            if not (isinstance(n.value, ast.Name) and n.value.id in skip):
                 hits.append((n.lineno, ast.unparse(n)))
         elif _getattr_of(n, private):
             hits.append((n.lineno, ast.unparse(n)))
@@ -75,8 +89,9 @@ def test_the_scan_finds_private_node_members_reached_from_outside():
     # When code reaches into a node, directly, through an index or by getattr
     src = (
         "s = node._slot[3]\nf = sim.nodes[0]._want\ng = getattr(nd, '_schedule')\nself._slot = 1\n"
+        "import firmware.txframe as T\nk = T._f32\n"
     )
-    # Then each reach is found, and a class's own self._x is not
+    # Then each reach is found, and neither a class's own self._x nor a module's T._x is
     assert [line for line, _ in private_uses(src, private)] == [1, 2, 3]
 
 
