@@ -24,7 +24,6 @@ KERNELS = {
 # Long functions still to be split (docs/development.md, "Function length").
 LONG_TODAY = {
     "firmware/flight.py:flight_step",
-    "firmware/node.py:FirmwareNode.__init__",
     "firmware/rafc.py:rafc_law",
     "groundstation/coverage.py:_gauss_nodes",
     "sitl/app/fuzz.py:_run_node_target",
