@@ -68,7 +68,7 @@ from .rafc import rafc_beta
 from .scheduler import STREAMS, Scheduler, Task
 from .service import SERVICE_IDS, Service
 from .state import LAW_STATE_FIELDS, OUT_FIELDS, POS_TIMEOUT_US, new_records, out_view, robot_dtype
-from .telemetry import Telemetry
+from .telemetry import TX_COVERAGE, TX_OWN, TX_SLOTS, TX_VEHICLE, Telemetry
 
 F32 = np.float32
 _POS_LIMIT_M = POS_LIMIT_M  # inputs farther than this from the origin are rejected as out of domain
@@ -222,9 +222,11 @@ class FirmwareNode:
         autopilot: positions and detections in, velocity setpoints out, from the
         onboard-computer component of this system)."""
         self._radio_out = radio_out
-        self.mav = endpoint(self.sysid, self.compid, radio_out)
-        self.cmav = endpoint(self.sysid, COVERAGE_COMPID, radio_out)  # the dialect's messages: own sequence
-        self.telemetry = Telemetry(self)
+        # Sequence numbers of the three sending identities, shared with the compiled telemetry.
+        seqs = np.zeros(TX_SLOTS, dtype=np.uint8)
+        self.mav = endpoint(self.sysid, self.compid, radio_out, seqs, TX_OWN)
+        self.cmav = endpoint(self.sysid, COVERAGE_COMPID, radio_out, seqs, TX_COVERAGE)  # own seq
+        self.telemetry = Telemetry(self, seqs)
         # The PARAM (and, for a companion, routed) frames the comms task hands back.
         self.reader = FrameReader(wanted=SERVICE_IDS if self.comp is None else _PYTHON_IDS_C, datagram=True)
         self.vehicle_out = vehicle_out
@@ -232,7 +234,8 @@ class FirmwareNode:
         self.vreader = FrameReader(wanted=self._vwanted, datagram=True)  # UDP: each datagram alone
         self.vmav = self.tx_setpoint = None
         if vehicle_out is not None:
-            self.vmav = endpoint(self.sysid, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, vehicle_out)
+            self.vmav = endpoint(self.sysid, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, vehicle_out, seqs,
+                                 TX_VEHICLE)  # fmt: skip
             self.tx_setpoint = Encoder(self.vmav, mavlink.MAVLink_set_position_target_local_ned_message)
         self.slips = 0  # set by a real-time loop: ticks started more than one period late
         self.overruns = 0  # ... and ticks whose tasks took longer than their budget

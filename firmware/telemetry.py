@@ -7,18 +7,31 @@ or once on MAV_CMD_REQUEST_MESSAGE.
 
 The coverage plane is x east, y north (metres). MAVLink's LOCAL_POSITION_NED carries it as
 x = north = plane y, y = east = plane x.
+
+Unsigned, the four hot messages (LOCAL_POSITION_NED, GLOBAL_POSITION_INT, COVERAGE_STATE,
+HEARTBEAT, of both identities for a companion) are written by the compiled encoders of
+:mod:`firmware.txframe` into one preallocated buffer and handed to the link as bytes; their
+sequence numbers are the slots of :attr:`Telemetry.seqs`, which the node's pymavlink
+endpoints share (``mav``: :data:`TX_OWN`, ``cmav``: :data:`TX_COVERAGE`, ``vmav``:
+:data:`TX_VEHICLE`), so every frame of one identity is in one sequence. A signed endpoint
+sends through pymavlink (signing is Python's), with the same bytes but the signature.
 """
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+import numpy as np
+from numba import njit
+
 from protocol import mavlink_swarmcov as mavlink
-from protocol.codec import Encoder
+from protocol.codec import COVERAGE_COMPID, Encoder
 from protocol.frames import plane_to_geodetic
 
 from . import flight as FL
+from . import txframe as T
 from .comms import RX_BAD, RX_OK, RX_REJECTED
+from .state import OUT_FIELDS
 
 if TYPE_CHECKING:
     from .node import FirmwareNode
@@ -34,18 +47,80 @@ def wire_int(v: float, limit: int) -> int:
 
 _I32 = 2**31 - 1
 _I16 = 2**15 - 1
+_ZERO = np.float32(0.0)
+# The control step's outputs COVERAGE_STATE carries, by their place in state.OUT_FIELDS.
+_M, _CX, _CY, _E, _UX, _UY, _NCELL, _NUSED, _TF, _TG = (
+    OUT_FIELDS.index(f) for f in ("m", "cx", "cy", "e", "ux", "uy", "ncell", "nused", "theta_f_norm",
+                                  "theta_g_norm"))  # fmt: skip
+
+# Slots of Telemetry.seqs: the sequence numbers of the node's three sending identities.
+TX_OWN = 0  # the node's own component on the radio (node.mav)
+TX_COVERAGE = 1  # the dialect's component on the radio (node.cmav)
+TX_VEHICLE = 2  # the onboard-computer component on the vehicle link (node.vmav)
+TX_SLOTS = 3
+_VEHICLE_COMP = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # node.vmav's component
+_GUIDED_ARMED = mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+_HB_VEHICLE = (mavlink.MAV_TYPE_GROUND_ROVER, mavlink.MAV_AUTOPILOT_GENERIC, _GUIDED_ARMED)
+_HB_COMPANION = (mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0)
+
+
+@njit(cache=True)
+def tx_position_plane(buf, seqs, slot, sysid, compid, boot_ms, z, u):  # pragma: no cover - compiled
+    """LOCAL_POSITION_NED of plane position ``z`` moving at plane velocity ``u`` (float32[2],
+    x east, y north) at zero altitude; bytes in ``buf[:returned]``."""
+    return T.put_local_position_ned(buf, 0, seqs, slot, sysid, compid, boot_ms, z[1], z[0], _ZERO,
+                                    u[1], u[0], _ZERO)  # fmt: skip
+
+
+@njit(cache=True)
+def tx_position_ned(buf, seqs, slot, sysid, compid, boot_ms, z, dv):  # pragma: no cover - compiled
+    """LOCAL_POSITION_NED of plane position ``z``, ``dv`` = float32 (down m, vn, ve, vd m/s)."""
+    return T.put_local_position_ned(buf, 0, seqs, slot, sysid, compid, boot_ms, z[1], z[0], dv[0],
+                                    dv[1], dv[2], dv[3])  # fmt: skip
+
+
+@njit(cache=True)
+def tx_coverage(buf, seqs, slot, sysid, compid, boot_ms, z, out, rejected, mode, flags,
+                flight_state):  # pragma: no cover - compiled  # fmt: skip
+    """COVERAGE_STATE of own position ``z`` and the control step's ``out`` (state.OUT_FIELDS)."""
+    return T.put_coverage_state(
+        buf, 0, seqs, slot, sysid, compid, boot_ms, z[0], z[1], out[_CX], out[_CY], out[_M], out[_E],
+        out[_UX], out[_UY], out[_TF], out[_TG], rejected, mode, np.int64(out[_NUSED]),
+        np.int64(out[_NCELL]), flags, flight_state,
+    )  # fmt: skip
 
 
 class Telemetry:
     """The stream tasks of ``node``; the encoders send through its endpoints (``node.mav``,
     and ``node.cmav`` for the dialect's messages, each with its own sequence)."""
 
-    def __init__(self, node: FirmwareNode) -> None:
+    def __init__(self, node: FirmwareNode, seqs: np.ndarray) -> None:
         self.node = node
+        self.seqs = seqs  # uint8[TX_SLOTS], shared with node.mav, node.cmav and node.vmav
+        self.buf = np.zeros(T.FRAME_MAX, dtype=np.uint8)  # one frame at a time
+        self._dv = np.zeros(4, dtype=np.float32)  # a companion's down and NED velocity, float32
+        #: False: every message through pymavlink (``Encoder``), as a signed endpoint does;
+        #: the same bytes (tested), kept to measure and check the compiled path against.
+        self.compiled = True
         # Field order of these three is the wire order (checked by the encoder test).
         self.tx_lpn = Encoder(node.mav, mavlink.MAVLink_local_position_ned_message)
         self.tx_gpi = Encoder(node.mav, mavlink.MAVLink_global_position_int_message)
         self.tx_cov = Encoder(node.cmav, mavlink.MAVLink_coverage_state_message)
+        self.warm()
+
+    def warm(self) -> None:
+        """Load the compiled encoders now, not in the first telemetry tick (nothing is sent and
+        no sequence number is used)."""
+        node, b, s = self.node, self.buf, np.zeros(TX_SLOTS, dtype=np.uint8)
+        tx_position_plane(b, s, 0, 1, 1, 0, node.z, node.setpoint)
+        tx_position_ned(b, s, 0, 1, 1, 0, node.z, self._dv)
+        tx_coverage(b, s, 0, 1, 1, 0, node.z, node.out, 0, 0, 0, 0)
+        T.put_global_position_int(b, 0, s, 0, 1, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+        T.put_heartbeat(b, 0, s, 0, 1, 1, 0, 0, 0, 0, 0)
+
+    def _fast(self) -> bool:
+        """The compiled path: radio frames unsigned (signing stays with pymavlink)."""
+        return self.compiled and self.node.signer is None
 
     def tasks(self) -> dict[str, object]:
         """Task name (:attr:`StreamDef.task`) -> the task."""
@@ -59,12 +134,23 @@ class Telemetry:
         comp = node.comp
         if comp is not None:  # mission plane, with altitude and the autopilot's measured velocity
             if comp.fi[FL.FI_ALIGNED] and node.pos_ok(t_us):
-                x, y = node.z.tolist()
                 vn, ve, vd = comp.vel_ned
+                if self._fast():
+                    dv = self._dv
+                    dv[0], dv[1], dv[2], dv[3] = comp.z_down_m, vn, ve, vd  # as struct.pack rounds
+                    ms = node.boot_ms(t_us)
+                    self._radio(tx_position_ned(self.buf, self.seqs, TX_OWN, node.sysid,
+                                                node.compid, ms, node.z, dv))  # fmt: skip
+                    return
+                x, y = node.z.tolist()
                 self.tx_lpn.send(node.boot_ms(t_us), y, x, comp.z_down_m, vn, ve, vd)
             return
         if not node.pos_ok(t_us):
             return  # no position before the first fix or while the estimate is invalid
+        if self._fast():
+            self._radio(tx_position_plane(self.buf, self.seqs, TX_OWN, node.sysid, node.compid,
+                                          node.boot_ms(t_us), node.z, node.setpoint))  # fmt: skip
+            return
         x, y = node.z.tolist()
         vx, vy = node.setpoint.tolist()
         self.tx_lpn.send(node.boot_ms(t_us), y, x, 0.0, vy, vx, 0.0)  # plane -> NED
@@ -80,10 +166,10 @@ class Telemetry:
                 lat, lon, _ = plane_to_geodetic(x, y, origin)
                 alt = origin[2] - comp.z_down_m
                 vn, ve, vd = comp.vel_ned
-                self.tx_gpi.send(
+                self._send_gpi(
                     node.boot_ms(t_us), wire_int(lat * 1e7, _I32), wire_int(lon * 1e7, _I32),
                     wire_int(alt * 1000, _I32), wire_int(comp.alt_m * 1000, _I32),
-                    wire_int(vn * 100, _I16), wire_int(ve * 100, _I16), wire_int(vd * 100, _I16), 65535,
+                    wire_int(vn * 100, _I16), wire_int(ve * 100, _I16), wire_int(vd * 100, _I16),
                 )  # fmt: skip
             return  # a companion reports its vehicle's altitude and measured velocity, once
         if not node.pos_ok(t_us):
@@ -91,18 +177,37 @@ class Telemetry:
         x, y = node.z.tolist()
         vx, vy = node.setpoint.tolist()
         lat, lon, alt = plane_to_geodetic(x, y, origin)
-        self.tx_gpi.send(
+        self._send_gpi(
             node.boot_ms(t_us), wire_int(lat * 1e7, _I32), wire_int(lon * 1e7, _I32),
-            wire_int(alt * 1000, _I32), 0, wire_int(vy * 100, _I16), wire_int(vx * 100, _I16), 0, 65535,
+            wire_int(alt * 1000, _I32), 0, wire_int(vy * 100, _I16), wire_int(vx * 100, _I16), 0,
         )  # fmt: skip
+
+    def _send_gpi(self, *wire: int) -> None:
+        """GLOBAL_POSITION_INT of the wire integers (time_boot_ms ... vz), heading unknown."""
+        node = self.node
+        if self._fast():
+            self._radio(T.put_global_position_int(self.buf, 0, self.seqs, TX_OWN, node.sysid,
+                                                  node.compid, *wire, 65535))  # fmt: skip
+        else:
+            self.tx_gpi.send(*wire, 65535)
+
+    def _radio(self, n: int) -> None:
+        """The frame the compiled encoder left in ``buf[:n]``, onto the radio."""
+        self.node.radio_raw(self.buf[:n].tobytes())
 
     def coverage(self, t_us: int) -> None:
         """COVERAGE_STATE: the law's output (centroid, mass, E, command, RAFC weights), rejected
         inputs, mode, neighbours used, cell vertices, flags and the flight state."""
         node = self.node
-        m, _, _, cx, cy, e, ux, uy, ncell, nused, theta_f, theta_g = node.out.tolist()  # state.OUT_FIELDS
-        x, y = node.z.tolist()
         rejected = (node.rejected_inputs + int(node.rx_counts[RX_REJECTED])) & 0xFFFF
+        if self._fast():
+            fstate = 0 if node.comp is None else node.comp.state
+            self._radio(tx_coverage(self.buf, self.seqs, TX_COVERAGE, node.sysid, COVERAGE_COMPID,
+                                    node.boot_ms(t_us), node.z, node.out, rejected, node.mode,
+                                    node.flags, fstate))  # fmt: skip
+            return
+        m, _, _, cx, cy, e, ux, uy, ncell, nused, theta_f, theta_g = node.out.tolist()  # OUT_FIELDS
+        x, y = node.z.tolist()
         self.tx_cov.send(
             node.boot_ms(t_us), x, y, cx, cy, m, e, ux, uy, theta_f, theta_g,
             rejected, node.mode, int(nused), int(ncell), node.flags,
@@ -121,23 +226,28 @@ class Telemetry:
         doing; the autopilot's own HEARTBEAT reaches the radio forwarded, with its mode."""
         node = self.node
         status = node.comp.system_status()
-        for mav in (node.mav, node.vmav):
-            mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, node.mode,
-                               status)  # fmt: skip
+        self._heartbeat(False, _HB_COMPANION, node.mode, status)
+        self._heartbeat(True, _HB_COMPANION, node.mode, status)
 
     def _vehicle_heartbeat(self) -> None:
         """The ideal vehicle: the firmware is the vehicle (unchanged wire bytes)."""
         node = self.node
-        node.mav.heartbeat_send(
-            mavlink.MAV_TYPE_GROUND_ROVER,
-            mavlink.MAV_AUTOPILOT_GENERIC,
-            mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED,
-            node.mode,
-            mavlink.MAV_STATE_ACTIVE,
-        )
+        self._heartbeat(False, _HB_VEHICLE, node.mode, mavlink.MAV_STATE_ACTIVE)
         if node.vmav is not None:  # the vehicle link's far end sees its companion alive
-            node.vmav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                     mavlink.MAV_STATE_ACTIVE)  # fmt: skip
+            self._heartbeat(True, _HB_COMPANION, 0, mavlink.MAV_STATE_ACTIVE)
+
+    def _heartbeat(self, vehicle: bool, kind: tuple[int, int, int], mode: int, status: int) -> None:
+        """One HEARTBEAT (type, autopilot, base_mode = ``kind``; custom_mode ``mode``) on the radio
+        from the node's own component, or (``vehicle``) on the vehicle link from the
+        onboard-computer component."""
+        node = self.node
+        signed = node.vsigner is not None if vehicle else node.signer is not None
+        if not self.compiled or signed:
+            (node.vmav if vehicle else node.mav).heartbeat_send(*kind, mode, status)
+            return
+        slot, comp = (TX_VEHICLE, _VEHICLE_COMP) if vehicle else (TX_OWN, node.compid)
+        n = T.put_heartbeat(self.buf, 0, self.seqs, slot, node.sysid, comp, *kind, mode, status)
+        (node.vehicle_raw if vehicle else node.radio_raw)(self.buf[:n].tobytes())
 
     def timing(self, t_us: int) -> None:
         """COVERAGE_TIMING: scheduler health and receive counters."""
