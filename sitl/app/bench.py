@@ -5,6 +5,11 @@
   task (Python call plus compiled kernel) timed call by call after warm-up;
   the median over ``steps`` calls, in microseconds; and the compiled step alone,
   in nanoseconds (both measured by ``sitl.app.timing``, which ``swarmcov paper`` uses too).
+* telemetry: each hot message (LOCAL_POSITION_NED, GLOBAL_POSITION_INT,
+  COVERAGE_STATE, HEARTBEAT) sent by one robot's telemetry task, median µs, through
+  pymavlink (``python``, the signed path) and through the compiled encoders
+  (``compiled``, the unsigned path); and the compiled encoder alone, ns per frame
+  inside compiled code.
 * SITL real-time factor: 9R3I end to end with all MAVLink traffic (every robot's
   broadcasts parsed by every other robot and by the ground station, tlog and
   CSV written), simulated seconds per wall-clock second.
@@ -32,7 +37,7 @@ from ..sim.lockstep import Simulation
 from ..sim.world import RunOptions
 from ..sim.scenario import load
 from .sweep import build_spec, run_sweep
-from .timing import compiled_step_ns, control_step_us
+from .timing import compiled_step_ns, control_step_us, encoder_ns, telemetry_task_us
 
 
 def sitl_realtime_factor(scenario: str = "9r3i", duration_s: float = 10.0, controller: str = "lloyd") -> float:
@@ -242,6 +247,8 @@ def sweep_runs_per_min(scenario: str = "9r3i", run_s: float = 5.0, workers: int 
 def bench(steps: int = 5000, duration_s: float = 10.0) -> dict:
     ctl = {c: round(control_step_us(c, steps), 3) for c in available_controllers()}
     compiled = {c: round(compiled_step_ns(c), 1) for c in available_controllers()}
+    telemetry = {m: {k: round(v, 3) for k, v in w.items()} for m, w in telemetry_task_us().items()}
+    encoder = {m: round(v, 1) for m, v in encoder_ns().items()}
     rows = scaling(duration_s)
     rate, runs, workers = sweep_runs_per_min("9r3i", 5.0, seeds=8)
     ratio = {}
@@ -254,6 +261,8 @@ def bench(steps: int = 5000, duration_s: float = 10.0) -> dict:
         "control_step_us": ctl,
         "compiled_step_ns": compiled,
         "ratios": ratio,
+        "telemetry_task_us": telemetry,
+        "encoder_ns": encoder,
         "sitl_realtime_factor": {r["scenario"]: r["realtime_factor"] for r in rows},
         "robot_tick_us": {r["scenario"]: r["robot_tick_us"] for r in rows},
         "scaling": rows,

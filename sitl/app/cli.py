@@ -243,6 +243,9 @@ def _cmd_bench(a: argparse.Namespace) -> int:
             print(f"control step {ctl:6s} {us:8.2f} us (median of {a.steps}; compiled step alone {ns:.0f} ns)")
         for name, q in res["ratios"].items():
             print(f"ratio {name:18s} {q:8.3f}")
+        for msg, w in res["telemetry_task_us"].items():
+            print(f"send {msg:19s} {w['python']:6.2f} us pymavlink, {w['compiled']:6.2f} us compiled "
+                  f"(encoder alone {res['encoder_ns'][msg]:.0f} ns)")  # fmt: skip
         print(f"{'robots':>6s} {'scenario':8s} {'sim s':>6s} {'x real time':>11s} {'us/robot-tick':>13s}"
               "  firmware network  gcs  world")  # fmt: skip
         for r in res["scaling"]:

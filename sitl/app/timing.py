@@ -7,7 +7,10 @@ filled with the others (positions and centroids) and the intruders detected;
 * ``control_step_us``: the node's control task (Python call plus compiled kernel),
   call by call after warm-up, the median in microseconds;
 * ``compiled_step_ns``: the compiled control step alone, in batches run inside
-  compiled code, the median per step in nanoseconds.
+  compiled code, the median per step in nanoseconds;
+* ``telemetry_task_us`` and ``encoder_ns``: what each hot telemetry message costs to send,
+  through pymavlink and through the compiled encoders (firmware/txframe.py), and the
+  compiled encoder alone.
 
 Timings are wall-clock on a shared machine: compare numbers from one run.
 """
@@ -19,6 +22,7 @@ import time
 import numpy as np
 from numba import njit
 
+from firmware import txframe as T
 from firmware.control import MODE_NAMES, control_step
 from firmware.node import FirmwareNode, Mission
 
@@ -96,3 +100,70 @@ def compiled_step_ns(controller: str, scenario: str = "9r3i", robot: int = 3, n:
         _step_loop(n, *args)
         times.append((time.perf_counter_ns() - t0) / n)
     return float(np.median(times))
+
+
+#: The hot telemetry messages and the node's task that sends each.
+TELEMETRY_TASKS = (("LOCAL_POSITION_NED", "position"), ("GLOBAL_POSITION_INT", "global_position"),
+                   ("COVERAGE_STATE", "coverage"), ("HEARTBEAT", "heartbeat"))  # fmt: skip
+
+
+def telemetry_task_us(calls: int = 3000, scenario: str = "9r3i", robot: int = 3) -> dict[str, dict[str, float]]:
+    """Median cost of each hot telemetry task of one robot, µs per message, both ways: ``python``
+    (pymavlink: ``protocol.codec.Encoder`` or ``heartbeat_send``, the path a signed node
+    takes) and ``compiled`` (firmware.txframe's encoder, frame copied out as bytes). Both
+    include the task's Python call and the hand-over to the radio (a sink that drops it);
+    the two alternate call by call, so load affects them alike."""
+    node, sc = timing_node("lloyd", scenario, robot)
+    node.set_position(0, float(sc.robots[robot, 0]), float(sc.robots[robot, 1]))
+    node.control_now(0)
+    tel = node.telemetry
+    clock = time.perf_counter_ns
+    out: dict[str, dict[str, float]] = {}
+    for msg, task in TELEMETRY_TASKS:
+        run = getattr(tel, task)
+        times = np.empty((2, calls), dtype=np.int64)
+        for k in range(calls + 100):
+            for way in (0, 1):
+                tel.compiled = bool(way)
+                t0 = clock()
+                run(0)
+                t1 = clock()
+                if k >= 100:
+                    times[way, k - 100] = t1 - t0
+        tel.compiled = True
+        out[msg] = {"python": float(np.median(times[0])) / 1000.0, "compiled": float(np.median(times[1])) / 1000.0}
+    return out
+
+
+@njit(cache=False)
+def _encode_loop(n, which, buf, seqs, x):  # pragma: no cover - compiled
+    o = 0
+    for k in range(n):
+        if which == 0:
+            o = T.put_local_position_ned(buf, 0, seqs, 0, 4, 1, k, x, x, x, x, x, x)
+        elif which == 1:
+            o = T.put_global_position_int(buf, 0, seqs, 0, 4, 1, k, 473977420 + k, 85455940, 488000, 0, 12, -3, 0,
+                                          65535)  # fmt: skip
+        elif which == 2:
+            o = T.put_coverage_state(buf, 0, seqs, 1, 4, 25, k, x, x, x, x, x, x, x, x, x, x, 0, 0, 8, 7, 1, 0)
+        else:
+            o = T.put_heartbeat(buf, 0, seqs, 0, 4, 1, 10, 8, 136, 0, 4)
+    return o
+
+
+def encoder_ns(n: int = 20000, reps: int = 7) -> dict[str, float]:
+    """The compiled encoders alone, called from compiled code (as a compiled tick would): ns per
+    frame, the median over ``reps`` batches of ``n`` frames."""
+    buf = np.zeros(T.FRAME_MAX, dtype=np.uint8)
+    seqs = np.zeros(2, dtype=np.uint8)
+    x = np.float32(1.2345)
+    out = {}
+    for which, (msg, _) in enumerate(TELEMETRY_TASKS):
+        _encode_loop(1, which, buf, seqs, x)
+        times = []
+        for _ in range(reps):
+            t0 = time.perf_counter_ns()
+            _encode_loop(n, which, buf, seqs, x)
+            times.append((time.perf_counter_ns() - t0) / n)
+        out[msg] = float(np.median(times))
+    return out
