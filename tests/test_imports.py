@@ -155,6 +155,28 @@ def test_layers_import_only_downward():
     assert _upward(_graph()) == []
 
 
+def _documented_layers() -> dict[str, set[str]]:
+    """docs/architecture.md's layer table: each package's layer and the layers of ours it may import."""
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    table = text[text.index("## Layers") :].split("\n\n")[1]
+    out = {}
+    for row in table.splitlines()[2:]:
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        layer = cells[0].strip("`").rstrip("/").replace("/", ".")
+        names = {w.strip().replace("/", ".") for w in cells[-1].replace(";", ",").split(",")}
+        out[layer] = names & set(ALLOWED)
+    return out
+
+
+def test_the_layer_table_of_the_docs_is_the_one_checked_here():
+    # Given the layer table of docs/architecture.md
+    documented = _documented_layers()
+    # Then it has a row per layer, and each row's "may import" is ALLOWED (less the layer itself)
+    assert set(documented) == set(ALLOWED) - {"sitl"}
+    for layer, names in documented.items():
+        assert names == ALLOWED[layer] - {layer, "sitl"}, layer
+
+
 def test_every_module_is_in_a_layer():
     # Given every module of ours
     layers = {_layer(m) for m in _modules()}
