@@ -381,6 +381,10 @@ def _start_flight(t_us, kind, fi, ff, cf, st, oi):  # pragma: no cover - compile
 
 
 # -------------------------------------------------------------------- step
+# One kernel on purpose (224 lines): splitting it into one helper kernel per state group
+# (discover, align, climb, pre-offboard, fly, land) made a step in COVER 1.9x slower inside
+# compiled code (284 -> 536 ns, best of 7; 1.01-1.14x through the Python call the companion
+# makes), measured on the nine companions of a 6 s 9R3I-PX4 run against this body.
 @njit(cache=True)
 def flight_step(t_us, u, fi, ff, ci, cf, st, sf, oi, of):  # pragma: no cover - compiled
     """One control step. ``u``: the law's velocity (float32[2], mission plane, x east,

@@ -20,10 +20,10 @@ LIMIT = 80
 # each def gives the figure and the command).
 KERNELS = {
     "firmware/comms.py:rx_datagram",
+    "firmware/flight.py:flight_step",
 }
 # Long functions still to be split (docs/development.md, "Function length").
 LONG_TODAY = {
-    "firmware/flight.py:flight_step",
     "firmware/rafc.py:rafc_law",
     "groundstation/coverage.py:_gauss_nodes",
     "sitl/app/fuzz.py:_run_node_target",
