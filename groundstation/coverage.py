@@ -258,6 +258,9 @@ def _triangle_rule(ax, ay, bx, by, cx, cy, intr, sigma, hmax):
     return _choose_rule(diam, near, hmax)
 
 
+# One kernel on purpose (108 lines): splitting it (pass 1 and the node emission per sub-triangle
+# as helper kernels) made it 5-11% slower (best of 21) and 4-5% (median), measured on the
+# cells of 9R3I and 100R2I against this body, identical outputs.
 @njit(cache=True)
 def _gauss_nodes(cells, cnt, intr, sigma, lam, w, off, hmax):
     """Quadrature nodes for the Gaussian parts of φ (eq. (47)) over every cell, and the

@@ -21,11 +21,11 @@ LIMIT = 80
 KERNELS = {
     "firmware/comms.py:rx_datagram",
     "firmware/flight.py:flight_step",
+    "groundstation/coverage.py:_gauss_nodes",
 }
 # Long functions still to be split (docs/development.md, "Function length").
 LONG_TODAY = {
     "firmware/rafc.py:rafc_law",
-    "groundstation/coverage.py:_gauss_nodes",
     "sitl/app/fuzz.py:_run_node_target",
     "sitl/sim/autopilot.py:SimAutopilot.__init__",
     "sitl/sim/network.py:RadioNetwork.due_joined",
