@@ -17,13 +17,13 @@ PACKAGES = ("protocol", "firmware", "groundstation", "sitl")
 GENERATED = {"protocol/mavlink_swarmcov.py"}  # mavgen output
 LIMIT = 80
 # Compiled kernels that stay long: splitting them was measured to cost speed (the comment at
-# each def gives the figure and the command).
+# each def gives the figure and what was measured).
 KERNELS = {
     "firmware/comms.py:rx_datagram",
     "firmware/flight.py:flight_step",
     "groundstation/coverage.py:_gauss_nodes",
 }
-# Long functions still to be split (docs/development.md, "Function length").
+# Long functions still to be split (docs/architecture.md, "Layers").
 LONG_TODAY = {
     "firmware/rafc.py:rafc_law",
     "sitl/app/fuzz.py:_run_node_target",
