@@ -10,6 +10,13 @@ Targets (each gets ``--frames`` frames, in datagrams of 1 to 8 frames):
   before a legitimate stream goes on;
 * ``vehicle`` and ``vehicle-signed``: the vehicle link of an ideal vehicle (own position,
   detections; ``COV_VEHICLE`` 0, so the last valid own position is an exact oracle);
+* ``companion``: ``COV_VEHICLE`` 1, the node as component 191 of a PX4-like simulated
+  autopilot (:class:`sitl.autopilot.SimAutopilot`) that it flies to COVER: hostile
+  autopilot frames (heartbeats, positions, origin, home, landed state, acks,
+  detections, status, targeted commands, from its own and other components and
+  systems) on the vehicle link, commands, PARAM_SETs and ground-station heartbeats
+  for the autopilot and the companion on the radio; the flight manager, the frame
+  alignment and the routing between the links run on every frame;
 * ``gcs``: the ground station (COVERAGE_STATE with any E_i, everything else);
 * ``params``: the PARAM and command service (PARAM_SET of every type, range,
   target and name; PARAM_REQUEST_*; COMMAND_LONG / COMMAND_INT with random fields).
@@ -37,10 +44,10 @@ from firmware.params import INT, PARAMS, param_index
 from groundstation.station import GroundStation
 from groundstation.station import Mission as GcsMission
 from protocol import mavlink_swarmcov as mavlink
-from protocol.codec import FrameReader, endpoint, wire_index
+from protocol.codec import COVERAGE_COMPID, FrameReader, endpoint, wire_index
 from protocol.signing import SigningConfig
 
-TARGETS = ("radio", "radio-signed", "vehicle", "vehicle-signed", "gcs", "params")
+TARGETS = ("radio", "radio-signed", "vehicle", "vehicle-signed", "gcs", "params", "companion")
 BATCH = 1000  # frames between invariant checks
 OWN = 1  # the fuzzed robot's sysid
 REAL = range(2, 12)  # sysids of the real neighbours
@@ -98,6 +105,7 @@ class Report:
     rss_start_mib: float = math.nan
     rss_end_mib: float = math.nan
     wall_s: float = 0.0
+    extra: dict[str, Any] = field(default_factory=dict)  # target-specific counts
 
     def fail(self, batch: int, what: str) -> None:
         self.violations += 1
@@ -126,6 +134,11 @@ class Report:
 
     def as_dict(self) -> dict[str, Any]:
         return {k: (round(v, 3) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
+
+    def mark_rss(self, batch: int) -> None:
+        """RSS after the first batch (kernels, caches and pools warm): the start of "memory flat"."""
+        if batch == 1:
+            self.rss_start_mib = _rss_mib()
 
 
 class _Frames:
@@ -233,6 +246,49 @@ class _Frames:
         self.mav(sysid, 1, key).coverage_detection_send(1, xs, ys, n)
         return self.take()
 
+    def autopilot(self, sysid: int, comp: int) -> bytes:
+        """What an autopilot says on its vehicle link, with hostile fields: HEARTBEAT, positions,
+        EKF origin, home, landed state, acks, status, and targeted frames for the radio."""
+        r = self.rng
+        m = self.mav(sysid, comp)
+        k = int(r.integers(0, 10))
+        i32 = lambda: int(r.choice([-(2**31), 2**31 - 1, 0, 473_977_420, 85_455_940, 488_000,  # noqa: E731
+                                     int(r.integers(-(2**31), 2**31))]))  # fmt: skip
+        if k == 0:  # mostly what a PX4 flying OFFBOARD says (so the flight goes on); else anything
+            if r.random() < 0.9:
+                m.heartbeat_send(2, 12, 0x81 | 0x08, 6 << 16, int(r.choice([4, 4, 3, 5])))
+            else:
+                m.heartbeat_send(int(r.integers(0, 256)), int(r.choice([12, 3, 0, 8, int(r.integers(0, 256))])),
+                                 int(r.integers(0, 256)), int(r.integers(0, 2**32)), int(r.integers(0, 256)))  # fmt: skip
+        elif k <= 2:
+            m.local_position_ned_send(int(r.integers(0, 2**32)), self.num(), self.num(), self.num(), self.num(),
+                                      self.num(), self.num())  # fmt: skip
+        elif k == 3:
+            m.gps_global_origin_send(i32(), i32(), i32())
+        elif k == 4:
+            m.home_position_send(i32(), i32(), i32(), self.num(), self.num(), self.num(),
+                                 [self.num(), 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)  # fmt: skip
+        elif k == 5:
+            m.extended_sys_state_send(int(r.integers(0, 256)), 2 if r.random() < 0.9 else int(r.integers(0, 256)))
+        elif k == 6:
+            m.command_ack_send(self.command(), int(r.integers(0, 256)), int(r.integers(0, 256)), i32(),
+                               int(r.choice([0, sysid, 255])), int(r.choice([0, 191, 190, 1])))  # fmt: skip
+        elif k == 7:
+            return self.detection(sysid)
+        elif k == 8:  # untargeted status (forwarded to the radio) or not
+            if r.random() < 0.5:
+                m.statustext_send(int(r.integers(0, 256)), bytes(r.integers(0, 256, 50).tolist()))
+            else:
+                u16 = lambda: int(r.integers(0, 65536))  # noqa: E731
+                m.sys_status_send(int(r.integers(0, 2**32)), int(r.integers(0, 2**32)), int(r.integers(0, 2**32)),
+                                  u16(), u16(), int(r.integers(-(2**15), 2**15)), int(r.integers(-128, 128)),
+                                  u16(), u16(), u16(), u16(), u16(), u16())  # fmt: skip
+        else:  # targeted: at the ground station, the companion, everyone, another system
+            m.param_value_send(b"MPC_XY_VEL_MAX", self.num(), 9, 900, 1) if r.random() < 0.3 else (
+                m.command_long_send(int(r.choice([255, sysid, 0, 9])), int(r.choice([190, 191, 0, 1])),
+                                    self.command(), 0, *[self.cmd_param() for _ in range(7)]))  # fmt: skip
+        return self.take()
+
 
 def mutate(rng: np.random.Generator, frame: bytes, pool: list[bytes]) -> bytes:
     """One damaged version of ``frame`` (or garbage)."""
@@ -295,15 +351,16 @@ def _check_node(rep: Report, batch: int, node: FirmwareNode, senders: set[int]) 
             rep.fail(batch, f"{p.name} = {v} outside [{p.lo}, {p.hi}]")
 
 
-def _addressed_sets(frames) -> set[str]:
-    """Names of CRC-valid PARAM_SETs to this robot whose param_type it accepts for the name."""
+def _addressed_sets(frames, comps: tuple[int, ...] = (0, 1)) -> set[str]:
+    """Names of CRC-valid PARAM_SETs to this robot (component in ``comps``) whose param_type
+    it accepts for the name."""
     names = set()
     for fr in frames:
         if fr.msgid != _PSET or fr.fields is None:
             continue
         f = fr.fields
         name = f[_PS_ID].split(b"\0", 1)[0].decode("ascii", "replace")
-        if f[_PS_SYS] != OWN or f[_PS_COMP] not in (0, 1):
+        if f[_PS_SYS] != OWN or f[_PS_COMP] not in comps:
             continue
         try:
             p = PARAMS[param_index(name)]
@@ -479,6 +536,253 @@ def _run_gcs_target(rep: Report, n_frames: int, rng: np.random.Generator) -> Non
     rep.rss_end_mib = _rss_mib()
 
 
+_GCS_HB = mavlink.MAV_TYPE_GCS
+_COMPANION = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+# Untargeted autopilot messages the routing rules let through to the radio (docs/companion.md):
+# status, never the vehicle-local positions.
+_STATUS_TO_RADIO = frozenset(("HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "STATUSTEXT", "PARAM_VALUE",
+                              "AUTOPILOT_VERSION"))  # fmt: skip
+_TARGET_FIELDS = {mid: (cls.ordered_fieldnames.index("target_system"),
+                        cls.ordered_fieldnames.index("target_component")
+                        if "target_component" in cls.ordered_fieldnames else -1)
+                  for mid, cls in mavlink.mavlink_map.items() if "target_system" in cls.ordered_fieldnames}  # fmt: skip
+_HB_TYPE = wire_index(mavlink.MAVLink_heartbeat_message, "type")
+_RESTART_BATCHES = 50  # a fresh robot and autopilot this often: every flight phase gets fuzzed
+
+
+def _target(fr) -> tuple[int, int] | None:
+    """(target_system, target_component) of a decoded frame, from pymavlink's field lists."""
+    t = _TARGET_FIELDS.get(fr.msgid)
+    if t is None:
+        return None
+    return fr.fields[t[0]], (fr.fields[t[1]] if t[1] >= 0 else 0)
+
+
+def _may_reach_radio(fr) -> bool:
+    """The routing rules from the vehicle link to the radio: a frame of this system's other
+    components, targeted anywhere but this companion, or untargeted status."""
+    if fr.sysid != OWN or fr.compid == _COMPANION:
+        return False
+    tgt = _target(fr)
+    if tgt is None:
+        return mavlink.mavlink_map[fr.msgid].msgname in _STATUS_TO_RADIO
+    return tgt != (OWN, _COMPANION)
+
+
+def _may_reach_vehicle(fr) -> bool:
+    """... and from the radio to the vehicle link: another system's frame for this system (or
+    every system) and a component other than this companion, or a ground station's HEARTBEAT."""
+    if fr.sysid == OWN:
+        return False
+    tgt = _target(fr)
+    if tgt is None:
+        return fr.msgid == mavlink.MAVLINK_MSG_ID_HEARTBEAT and fr.fields[_HB_TYPE] == _GCS_HB
+    return tgt[0] in (0, OWN) and tgt[1] != _COMPANION
+
+
+class _CompanionRig:
+    """A companion node (COV_VEHICLE 1) and its PX4-like simulated autopilot, flown by the tick."""
+
+    def __init__(self, seed: int) -> None:
+        from .autopilot import SimAutopilot
+
+        self.to_radio: list[bytes] = []
+        self.to_vehicle: list[bytes] = []
+        self.from_ap: list[bytes] = []
+        params = {"CTL_MODE": C.MODE_SCAT, "COV_VEHICLE": 1, "COV_AUTO_START": 1, "COV_COVER_S": 0.0}
+        self.node = FirmwareNode(OWN, Mission(SQUARE), self.to_radio.append, params,
+                                 vehicle_out=self.to_vehicle.append)  # fmt: skip
+        self.vmax = self.node.params.get("CTL_VMAX")
+        self.ap = SimAutopilot(OWN, "px4", self.from_ap.append, xy_m=(0.5, 0.5), mission_origin=Mission.origin,
+                               vmax_mps=self.vmax, rng=np.random.default_rng(seed))  # fmt: skip
+        self.wind = np.zeros(2)
+
+    def autopilot_bytes(self) -> bytes:
+        b = b"".join(self.from_ap)
+        self.from_ap.clear()
+        return b
+
+    def fly(self, t_us: int) -> None:
+        """The node ticks; the autopilot hears what it sent on the vehicle link and flies."""
+        node = self.node
+        node.tick(t_us)
+        out = b"".join(self.to_vehicle[self._seen_v :])
+        self._seen_v = len(self.to_vehicle)
+        if out:
+            self.ap.receive(t_us, out)
+        self.ap.step(t_us, node.period_us * 1e-6, self.wind)
+
+    _seen_v = 0
+
+    def take_outputs(self) -> tuple[bytes, bytes]:
+        r, v = b"".join(self.to_radio), b"".join(self.to_vehicle)
+        self.to_radio.clear()
+        self.to_vehicle.clear()
+        self._seen_v = 0
+        return r, v
+
+
+def _check_companion_out(rep: Report, batch: int, data: bytes, allowed: set[bytes], vmax: float,
+                         link: str) -> None:  # fmt: skip
+    """What the companion sent on one link in a batch: every frame whole and CRC-valid; a frame
+    that is not its own is a byte-for-byte copy of one the routing rules let through; its own
+    have finite values and velocity setpoints within CTL_VMAX."""
+    rd = FrameReader(wanted=tuple(mavlink.mavlink_map), datagram=True)
+    frames = rd.feed(data)
+    if rd.frames_bad or rd.unknown:
+        rep.fail(batch, f"{link}: the companion sent {rd.frames_bad + rd.unknown} damaged frame(s)")
+    dec = mavlink.MAVLink(None)
+    for fr in frames:
+        if fr.raw in allowed:
+            continue
+        if fr.sysid != OWN or fr.compid not in (_COMPANION, COVERAGE_COMPID):
+            rep.fail(batch, f"{link}: forwarded {mavlink.mavlink_map[fr.msgid].msgname} from "
+                            f"{fr.sysid}/{fr.compid}, which the routing rules do not let through")  # fmt: skip
+            continue
+        d = dec.decode(bytearray(fr.raw)).to_dict()
+        name = d["mavpackettype"]
+        nan_ok = ()
+        if name == "COMMAND_LONG" and d["command"] == mavlink.MAV_CMD_NAV_TAKEOFF:
+            nan_ok = ("param4", "param5", "param6")  # NaN: "current" (MAV_CMD_NAV_TAKEOFF)
+        for k, v in d.items():
+            for x in v if isinstance(v, list) else (v,):
+                if isinstance(x, float) and k not in nan_ok and not math.isfinite(x):
+                    rep.fail(batch, f"{link}: {name}.{k} = {x}")
+        if name == "SET_POSITION_TARGET_LOCAL_NED" and not d["type_mask"] & mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE:
+            if not math.hypot(d["vx"], d["vy"]) <= vmax * (1 + 1e-5):
+                rep.fail(batch, f"vehicle: velocity setpoint {d['vx']}, {d['vy']} above CTL_VMAX {vmax}")
+
+
+def _run_companion_target(rep: Report, n_frames: int, rng: np.random.Generator) -> None:
+    """COV_VEHICLE 1 through the flight manager and the routing (see the module docstring)."""
+    from firmware.companion import POS_LIMIT_M
+    from firmware import flight as FL
+
+    fm = _Frames(rng)
+    oracle = FrameReader(wanted=tuple(mavlink.mavlink_map), datagram=True)  # an independent parse
+    rig: _CompanionRig | None = None
+    rig_batch = 0
+    t_us = 0
+    batch = in_batch = 0
+    to_radio: set[bytes] = set()  # frames the routing rules let through, this batch
+    to_vehicle: set[bytes] = set()
+    frames_in: list = []
+    before = None
+    visited: set[int] = set()
+    transitions = forwarded_r = forwarded_v = 0
+
+    def make() -> tuple[bytes, bool]:
+        r = rng.random()
+        if make.vehicle:  # the vehicle link: mostly the autopilot's own system and component
+            sysid = OWN if r < 0.85 else int(rng.choice([2, 0, 255]))
+            comp = int(rng.choice([1, 1, 1, 1, 0, 190, 191, 250]))
+            return fm.autopilot(sysid, comp), True
+        sysid = int(rng.choice([255, 255, *REAL])) if r < 0.8 else int(rng.choice(HOSTILE))
+        k = rng.random()
+        if k < 0.15:  # a ground station's (or an impostor's) heartbeat: routed to the autopilot
+            fm.mav(sysid, 190).heartbeat_send(int(rng.choice([_GCS_HB, _GCS_HB, 2, 18])), 8, 0, 0, 4)
+            return fm.take(), True
+        if k < 0.45:
+            return fm.param_set(sysid), True
+        if k < 0.6:
+            return (fm.lpn(sysid) if rng.random() < 0.5 else fm.cov(sysid)), True
+        return fm.other(sysid), True
+
+    make.vehicle = True
+    gen = _datagrams(rng, make, n_frames)
+    while True:
+        if rig is None or batch - rig_batch >= _RESTART_BATCHES:
+            if rig is not None:
+                visited.update(b for _, _, b in rig.node.comp.transitions)
+                transitions += len(rig.node.comp.transitions)
+                forwarded_r += rig.node.comp.forwarded_to_radio
+                forwarded_v += rig.node.comp.forwarded_to_vehicle
+            rig, rig_batch = _CompanionRig(int(rng.integers(0, 2**31))), batch
+            t_us = 0
+            for _ in range(3000):  # the valid handshake: discover ... arm, take off, COVER
+                rig.node.vehicle_in(t_us, rig.autopilot_bytes())
+                rig.fly(t_us)
+                t_us += rig.node.period_us
+                if rig.node.comp.state == FL.FS_COVER:
+                    break
+            rig.take_outputs()
+            before = rig.node.params.values.copy()
+            vmax_hi = rig.node.params.get("CTL_VMAX")
+        node = rig.node
+        ap = rig.autopilot_bytes()  # the autopilot's stream this tick, then one fuzzed datagram
+        for fr in oracle.feed(ap):
+            if _may_reach_radio(fr):
+                to_radio.add(fr.raw)
+        rep.feed(batch, node.vehicle_in, t_us, ap, 0)
+        rep.datagrams -= 1  # the valid stream is not counted as fuzz
+        make.vehicle = rng.random() < 0.6
+        try:
+            data, k = next(gen)
+        except StopIteration:
+            break
+        frames = oracle.feed(data)
+        for fr in frames:
+            if make.vehicle and _may_reach_radio(fr):
+                to_radio.add(fr.raw)
+            elif not make.vehicle and _may_reach_vehicle(fr):
+                to_vehicle.add(fr.raw)
+        if not make.vehicle:
+            frames_in += frames
+        rep.feed(batch, node.vehicle_in if make.vehicle else node.radio_in, t_us, data, k)
+        try:
+            rig.fly(t_us)
+        except Exception:
+            rep.exceptions += 1
+            if len(rep.first) < 5:
+                rep.first.append(f"batch {batch} tick: {traceback.format_exc(limit=3)}")
+        ux, uy = node.setpoint.tolist()
+        vmax = node.params.get("CTL_VMAX")  # a legitimate PARAM_SET may change it
+        vmax_hi = max(vmax_hi, vmax)
+        if not (math.isfinite(ux) and math.isfinite(uy) and math.hypot(ux, uy) <= vmax * (1 + 1e-5)):
+            rep.fail(batch, f"setpoint {ux}, {uy} (CTL_VMAX {vmax})")
+        t_us += node.period_us
+        in_batch += k
+        if in_batch < BATCH:
+            continue
+        # --- end of a batch: what the companion sent, its state, its parameters
+        in_batch = 0
+        radio_out, vehicle_out = rig.take_outputs()
+        _check_companion_out(rep, batch, radio_out, to_radio, vmax_hi, "radio")
+        _check_companion_out(rep, batch, vehicle_out, to_vehicle, vmax_hi, "vehicle")
+        vmax_hi = node.params.get("CTL_VMAX")
+        to_radio.clear()
+        to_vehicle.clear()
+        z = node.z.tolist()
+        if not all(math.isfinite(v) and abs(v) < POS_LIMIT_M for v in z):
+            rep.fail(batch, f"own position {z}")
+        ff = node.comp.ff
+        if not (np.all(np.isfinite(ff)) and np.all(np.abs(ff) < _LIMIT)):
+            rep.fail(batch, "a flight-manager input is non-finite or absurd")
+        if not np.all(np.isfinite(node.intr[: node.n_intr])):
+            rep.fail(batch, "a non-finite detection was kept")
+        _check_node(rep, batch, node, {fr.sysid for fr in frames_in if fr.msgid == _LPN} - {0, 255, OWN})
+        allowed = _addressed_sets(frames_in, (0, _COMPANION))
+        now_vals = node.params.values
+        for i in np.flatnonzero(now_vals != before).tolist():
+            if PARAMS[i].name not in allowed:
+                rep.fail(batch, f"{PARAMS[i].name} changed without a well-formed PARAM_SET for it")
+        before = now_vals.copy()
+        frames_in = []
+        rep.mark_rss(batch)
+        batch += 1
+    if rig is not None:
+        visited.update(b for _, _, b in rig.node.comp.transitions)
+        transitions += len(rig.node.comp.transitions)
+        forwarded_r += rig.node.comp.forwarded_to_radio
+        forwarded_v += rig.node.comp.forwarded_to_vehicle
+    rep.extra = {"forwarded_to_radio": forwarded_r, "forwarded_to_vehicle": forwarded_v,
+                 "flight_transitions": transitions, "flight_states": sorted(FL.STATE_NAMES[v] for v in visited),
+                 "robots": 1 + max(0, batch - 1) // _RESTART_BATCHES}  # fmt: skip
+    if math.isnan(rep.rss_start_mib):
+        rep.rss_start_mib = _rss_mib()
+    rep.rss_end_mib = _rss_mib()
+
+
 def run_fuzz(frames: int, seed: int, targets: tuple[str, ...] = TARGETS,
              progress: Callable[[Report], None] | None = None) -> list[Report]:  # fmt: skip
     """Fuzz each target with ``frames`` frames; the reports, one per target."""
@@ -490,6 +794,8 @@ def run_fuzz(frames: int, seed: int, targets: tuple[str, ...] = TARGETS,
         t0 = time.perf_counter()
         if name == "gcs":
             _run_gcs_target(rep, frames, rng)
+        elif name == "companion":
+            _run_companion_target(rep, frames, rng)
         else:
             _run_node_target(rep, frames, rng, signed=name.endswith("signed"), vehicle=name.startswith("vehicle"),
                              params_only=name == "params")  # fmt: skip
@@ -505,4 +811,5 @@ def format_report(r: Report) -> str:
     line = (f"{r.target:15s} {r.frames:>9d} frames {r.datagrams:>8d} datagrams  exceptions {r.exceptions}  "
             f"violations {r.violations}  slowest datagram {r.slowest_us:.0f} us wall, {r.slowest_cpu_us:.0f} us CPU  "
             f"RSS {r.rss_start_mib:.0f} -> {r.rss_end_mib:.0f} MiB ({grow:+.1f})  {r.wall_s:.0f} s")  # fmt: skip
-    return "\n".join([line, *("    " + f for f in r.first)])
+    extra = [f"    {k}: {', '.join(v) if isinstance(v, list) else v}" for k, v in r.extra.items()]
+    return "\n".join([line, *extra, *("    " + f for f in r.first)])
