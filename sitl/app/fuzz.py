@@ -584,7 +584,7 @@ class _CompanionRig:
     """A companion node (COV_VEHICLE 1) and its PX4-like simulated autopilot, flown by the tick."""
 
     def __init__(self, seed: int) -> None:
-        from .autopilot import SimAutopilot
+        from ..sim.autopilot import SimAutopilot
 
         self.to_radio: list[bytes] = []
         self.to_vehicle: list[bytes] = []

@@ -75,3 +75,49 @@ def test_message_interval_commands_with_non_finite_parameters_are_refused_not_ra
     for k, f in enumerate(out):
         node.radio_in(k * 10_000, f)
         node.tick(k * 10_000)
+
+
+def _frames_from(sysid: int, comp: int, send) -> bytes:
+    from protocol.codec import endpoint
+
+    out: list[bytes] = []
+    send(endpoint(sysid, comp, out.append))
+    return b"".join(out)
+
+
+def test_the_companion_output_check_fails_on_a_frame_the_routing_rules_do_not_let_through():
+    # Given the autopilot's vehicle-local LOCAL_POSITION_NED (never for the radio) and its HEARTBEAT (status)
+    from protocol.codec import FrameReader
+    from sitl.app.fuzz import _check_companion_out, _may_reach_radio
+
+    lpn = _frames_from(1, 1, lambda m: m.local_position_ned_send(0, 1.0, 2.0, -3.0, 0.0, 0.0, 0.0))
+    hb = _frames_from(1, 1, lambda m: m.heartbeat_send(2, 12, 0x89, 6 << 16, 4))
+    rd = FrameReader(wanted=(32, 0), datagram=True)
+    (f_lpn,), (f_hb,) = rd.feed(lpn), rd.feed(hb)
+    # Then the independent rules let the heartbeat through and not the position
+    assert _may_reach_radio(f_hb) and not _may_reach_radio(f_lpn)
+    # When the companion's radio output holds the position anyway, the check reports it
+    rep = Report("negative-control")
+    _check_companion_out(rep, 0, hb + lpn, {hb}, 2.0, "radio")
+    assert rep.violations == 1 and "LOCAL_POSITION_NED" in rep.first[0]
+    ok = Report("control")
+    _check_companion_out(ok, 0, hb, {hb}, 2.0, "radio")
+    assert ok.violations == 0
+
+
+def test_the_companion_output_check_fails_on_its_own_garbage_and_a_fast_setpoint():
+    # Given frames of the companion itself (component 191): a NaN and a setpoint above CTL_VMAX
+    from sitl.app.fuzz import _check_companion_out
+
+    nan = _frames_from(1, 191, lambda m: m.local_position_ned_send(0, float("nan"), 0.0, 0.0, 0.0, 0.0, 0.0))
+    fast = _frames_from(1, 191, lambda m: m.set_position_target_local_ned_send(
+        0, 1, 1, 1, 0b110111000111, 0.0, 0.0, 0.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    slow = _frames_from(1, 191, lambda m: m.set_position_target_local_ned_send(
+        0, 1, 1, 1, 0b110111000111, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    rep = Report("negative-control")
+    _check_companion_out(rep, 0, nan + fast + slow[:-3], set(), 2.0, "vehicle")
+    # Then the NaN, the speed and the damaged frame are each reported; the slow setpoint passes
+    assert rep.violations == 3, rep.first
+    ok = Report("control")
+    _check_companion_out(ok, 0, slow, set(), 2.0, "vehicle")
+    assert ok.violations == 0
