@@ -262,11 +262,15 @@ class Simulation(World):
         dist = self.disturbance()
         per_robot = dist.ndim == 2
         z = z.copy()
+        fp = self.faults
         for i, node in enumerate(nodes):
             ap = aps[i]
+            touched = fp is not None and fp.touches_robot(i)
             if ap is None:
                 x, y = zm[i]
-                if local is None:
+                if touched:
+                    u = self._faulted_tick(i, node, t_us, x, y, det[i], local).astype(float)
+                elif local is None:
                     node.set_position(t_us, x, y)
                     node.set_detections(t_us, det[i])
                     node.tick(t_us)
@@ -276,18 +280,29 @@ class Simulation(World):
                         node.set_position(t_loc, x, y)
                         node.set_detections(t_loc, det[i])
                         node.tick(t_loc)
-                u = node.setpoint.astype(float)
+                if not touched:
+                    u = node.setpoint.astype(float)
                 sp = math.hypot(u[0], u[1])
                 if sp > vmax:
                     u *= vmax / sp
                 z[i] = z[i] + (u + (dist[i] if per_robot else dist)) * dt  # eq. (1)
                 continue
             vin = self.ap_out[i]
+            d_i = det[i]
+            if touched:
+                if not fp.alive(i, t_us):  # dead or not booted yet: the node, its autopilot and
+                    vin.clear()  # the airframe stand still and silent (the radio is gated too)
+                    self.veh_out[i].clear()
+                    if local is not None:  # its clock runs on: it boots at the tick due now
+                        node.ticks = (local(i, t_us) - self.clock_offset_us[i]) // self.period_us + 1
+                    continue
+                if not fp.detect_ok(i, t_us):
+                    d_i = d_i[:0]  # the camera sees nothing: no detection reaches the companion
             if local is None:
                 if vin:
                     node.vehicle_in(t_us, b"".join(vin))
                     vin.clear()
-                node.set_detections(t_us, det[i])
+                node.set_detections(t_us, d_i)
                 node.tick(t_us)
             else:
                 while node.ticks * self.period_us <= local(i, t_us) - self.clock_offset_us[i]:
@@ -295,7 +310,7 @@ class Simulation(World):
                     if vin:
                         node.vehicle_in(t_loc, b"".join(vin))
                         vin.clear()
-                    node.set_detections(t_loc, det[i])
+                    node.set_detections(t_loc, d_i)
                     node.tick(t_loc)
             vout = self.veh_out[i]
             if vout:

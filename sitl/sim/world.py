@@ -263,8 +263,6 @@ class World:
         for f in faults:
             if f.kind == "autopilot" and (f.sysid is None or self.autopilots[f.sysid - 1] == "ideal"):
                 raise ScenarioError(f"fault {f.spec()}: robot {f.sysid} has no simulated autopilot ([vehicle] autopilot)")
-            if f.kind in ("death", "join", "detect") and self.autopilots[f.sysid - 1] != "ideal":
-                raise ScenarioError(f"fault {f.spec()}: not supported for a robot with a simulated autopilot yet")
         return plan
 
     def signing_for(self, link_id: int) -> SigningConfig | None:

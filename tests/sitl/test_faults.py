@@ -173,3 +173,27 @@ def test_an_autopilot_fault_silences_the_simulated_autopilot_for_its_duration():
     # And an autopilot fault on an ideal vehicle is refused
     with pytest.raises(ScenarioError):
         Simulation(load("5r1i"), RunOptions(duration_s=1.0, faults=[parse_spec("autopilot:1@0.5+0.1")]))
+
+
+def test_death_join_and_detect_apply_to_robots_with_a_simulated_autopilot():
+    # Given 9R3I on PX4/ArduPilot autopilots: robot 2 dies at 6 s (after taking off and
+    # covering), robot 3 boots at 2 s, robot 4's camera sees nothing for the whole run
+    faults = [parse_spec(s) for s in ("death:2@6", "join:3@2", "detect:4@0+100")]
+    sim = Simulation(load("9r3i-px4"), RunOptions(duration_s=7.0, faults=faults))
+    ap3_start = list(sim.aps[2].pos)
+    res = sim.run()
+    t = res.t_s
+    # Then the dead robot and its autopilot stop at 6 s: no more ticks, no motion, nothing sent
+    i6 = int(np.flatnonzero(t >= 6.0)[0])
+    assert np.array_equal(res.robot_xy[i6 + 1, 1], res.robot_xy[-1, 1])
+    assert not np.array_equal(res.robot_xy[0, 1], res.robot_xy[i6, 1])  # it had been flying
+    assert res.nodes[1].ticks == pytest.approx(600, abs=1)
+    assert sim.aps[1]._t_us < 6_000_000 and not sim.ap_out[1]
+    # And the late robot and its autopilot boot together at 2 s, then arm and take off
+    assert res.nodes[2].ticks == pytest.approx(500, abs=1)
+    i2 = int(np.flatnonzero(t >= 2.0)[0])
+    assert np.array_equal(res.robot_xy[i2 - 1, 2], ap3_start)
+    assert sim.aps[2].armed and sim.aps[2].alt_m > 0.5
+    # And no detection reached robot 4's companion, while the others track the intruders
+    assert res.nodes[3].n_intr == 0
+    assert all(nd.n_intr > 0 for k, nd in enumerate(res.nodes) if k not in (1, 3))
