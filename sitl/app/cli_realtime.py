@@ -139,6 +139,12 @@ def add_parsers(sub, add_run_args: Callable, finite_float: Callable, param_arg: 
     fw.add_argument("--duration", type=finite_float, metavar="SECONDS", help="stop after this long")
     fw.add_argument("--record", type=pathlib.Path, metavar="FILE", help="record inputs and outputs for replay")
     fw.add_argument("--stats", action="store_true", help="print the loop statistics as JSON at exit")
+    fw.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                    help="this robot's own life (repeatable): join:SYSID@T boots it at T s, death:SYSID@T "
+                         "stops it for good at T s (the simulator applies the other kinds on its links)")  # fmt: skip
+    fw.add_argument("--fault-clock", choices=("start", "signal"), default="start",
+                    help="what --fault times count from: this process's start, or the first SIGUSR1 "
+                         "(the simulator's time zero)")  # fmt: skip
     _add_signing_args(fw, "on both links (radio link id = sysid)")
 
     st = sub.add_parser("sitl", help="run a scenario on the wall clock over real UDP sockets")
@@ -213,11 +219,43 @@ def _load_params(path: pathlib.Path | None) -> dict[str, float]:
     return {str(k).upper(): float(v) for k, v in d.items()}
 
 
+def _own_faults(a: argparse.Namespace) -> tuple[int | None, int | None]:
+    """``swarmcov firmware --fault``: (boot, death) in µs after the fault clock's zero."""
+    from ..sim.faults import parse_spec
+
+    boot = death = None
+    for text in a.fault:
+        f = parse_spec(text)
+        if f.kind not in ("death", "join"):
+            raise ScenarioError(f"--fault {text}: a firmware takes death and join only "
+                                f"(the simulator applies {f.kind} faults on its links)")  # fmt: skip
+        if f.sysid != a.sysid:
+            raise ScenarioError(f"--fault {text}: robot {f.sysid} is not this one (--sysid {a.sysid})")
+        us = round(f.t_s * 1e6)
+        if f.kind == "join":
+            boot = us if boot is None else max(boot, us)
+        else:
+            death = us if death is None else min(death, us)
+    return boot, death
+
+
 def cmd_firmware(a: argparse.Namespace) -> int:
-    from firmware.runtime import FirmwareRuntime
+    from firmware.runtime import FirmwareRuntime, monotonic_us
     from protocol.transport import open_link
 
     t0 = time.monotonic()
+    boot_us, death_us = _own_faults(a)
+    # The fault clock: from now, or from the first SIGUSR1 (a simulator sends it at its time 0
+    # and starts this process with SIGUSR1 blocked, so an early one waits for this handler).
+    zero = [monotonic_us() if a.fault_clock == "start" else None]
+    if a.fault_clock == "signal":
+
+        def _zero(signum, frame) -> None:
+            if zero[0] is None:
+                zero[0] = monotonic_us()
+
+        signal.signal(signal.SIGUSR1, _zero)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGUSR1})
     mission = _load_mission(a.mission)
     params = _load_params(a.params)
     params.update(dict(a.param))
@@ -250,8 +288,28 @@ def cmd_firmware(a: argparse.Namespace) -> int:
         raise
     startup_s = time.monotonic() - t0  # the kernel cache makes this short after the first start
     print(f"swarmcov firmware: sysid {a.sysid} ready in {startup_s:.2f} s", file=sys.stderr, flush=True)
+    end_us = None if a.duration is None else round((t0 + a.duration) * 1e6)  # monotonic, as t0
+    life: dict[str, float | None] = {}
+
+    def at(us: int | None) -> bool:  # the fault clock has reached us
+        return us is not None and zero[0] is not None and monotonic_us() >= zero[0] + us
+
+    def over() -> bool:
+        return stopping[0] or (end_us is not None and monotonic_us() >= end_us)
+
+    stats = rt.stats
     try:
-        stats = rt.run(a.duration, stop=lambda: stopping[0])
+        while boot_us is not None and not over() and not at(boot_us):  # not booted yet: silent
+            time.sleep(0.002)
+        if not over():
+            if zero[0] is not None and a.fault:
+                life["booted_s"] = round((monotonic_us() - zero[0]) * 1e-6, 3)
+            left = None if end_us is None else (end_us - monotonic_us()) * 1e-6
+            stats = rt.run(left, stop=lambda: stopping[0] or at(death_us))
+        if at(death_us) and not stopping[0]:  # dead: no ticks, nothing sent, until stopped
+            life["died_s"] = round((monotonic_us() - zero[0]) * 1e-6, 3)
+            while not over():
+                time.sleep(0.02)
     except KeyboardInterrupt:
         stats = rt.stats
     finally:
@@ -259,6 +317,8 @@ def cmd_firmware(a: argparse.Namespace) -> int:
     if a.stats:
         counters = rt.signing_counters()
         extra = {} if counters is None else {"signing": counters}
+        if a.fault:
+            extra["life"] = life
         print(json.dumps({"sysid": a.sysid, "startup_s": round(startup_s, 3), **stats.as_dict(), **extra}),
               flush=True)  # fmt: skip
     return 0
@@ -286,9 +346,6 @@ def cmd_sitl(a: argparse.Namespace) -> int:
 
     out = a.out or pathlib.Path("out") / f"{sc.name}-{a.controller or sc.controller}-realtime"
     opt = options_from_args(a, out)
-    if opt.faults or sc.faults:
-        raise ScenarioError("faults in real time are not supported yet: use lockstep (swarmcov run --fault), "
-                            "or kill and restart `swarmcov gcs --resume` (docs/survival.md)")  # fmt: skip
     opt.record_dir = None  # the real-time robots record themselves
     rt = RealtimeOptions(processes=a.processes, port_offset=a.port_offset, record_dir=a.record)
     out.mkdir(parents=True, exist_ok=True)

@@ -173,6 +173,8 @@ def run_realtime(sc: Scenario, out: pathlib.Path, opt: RunOptions, rt: RealtimeO
     out.mkdir(parents=True, exist_ok=True)
     swarm = RealtimeSwarm(sc, opt, rt)
     swarm.world.gcs.sink = sink
+    if sink is not None and swarm.faults is not None:  # faults the world applies, as in lockstep
+        sink.schedule_faults(fault_schedule(swarm.faults))
     res = swarm.run(opt.duration_s)
     summary = summary_of(sc, swarm.world, res)
     summary["realtime"] = swarm.realtime_summary()

@@ -158,6 +158,18 @@ class FaultPlan:
     def touches_robot(self, i: int) -> bool:
         return any(f.sysid == i + 1 for f in self.faults)
 
+    def of_robot(self, i: int, kinds: tuple[str, ...] = KINDS) -> list[Fault]:
+        """Robot i's faults of these kinds, in time order."""
+        return sorted((f for f in self.faults if f.sysid == i + 1 and f.kind in kinds), key=lambda f: f.t_s)
+
+    def boot_us(self, i: int) -> int:
+        """When robot i boots (µs): its latest join, else 0."""
+        return max((round(f.t_s * 1e6) for f in self.of_robot(i, ("join",))), default=0)
+
+    def death_us(self, i: int) -> int | None:
+        """When robot i dies for good (µs), None if it never does."""
+        return min((round(f.t_s * 1e6) for f in self.of_robot(i, ("death",))), default=None)
+
     def summary(self, t_s: np.ndarray, E_true: np.ndarray) -> list[dict[str, Any]]:
         """summary.json ``faults``: each fault with its ``recover_s``."""
         return [{"kind": f.kind, "sysid": f.sysid, "t_s": f.t_s, "duration_s": f.duration_s,

@@ -27,6 +27,17 @@ simulated autopilot (``AUTOPILOT_LINK_ID``) and the ground station inside the wo
 (``GCS_LINK_ID``). The hub is the radio medium: it forwards bytes and neither signs
 nor checks, so what a client sends to 14550 or an API port reaches the robots as it
 was sent, and the robots reject what is not signed with the swarm's key.
+
+Faults (sitl/sim/faults.py) are applied on the wall clock as lockstep applies them: the
+hub is the radio medium (a dead, not yet booted or radio-silent robot's datagrams are
+dropped; nothing reaches a dead robot), the vehicle end withholds the own position
+(``gps``; a simulated autopilot's own GPS fault) and the camera's detections
+(``detect``), a simulated autopilot goes silent (``autopilot``), the ground station's
+link is down (``gcs``: neither the world's station nor port 14550 hears the swarm, and
+E(t) is not sampled). A dead or not yet booted robot's vehicle neither moves nor talks;
+its firmware does not tick: in-process its runtime is not stepped (a late one starts
+at its join time), and a ``swarmcov firmware`` process gets its ``death`` and ``join``
+as ``--fault`` specs whose clock starts at the SIGUSR1 this world sends at time zero.
 """
 
 from __future__ import annotations
@@ -58,6 +69,7 @@ from protocol.signing import AUTOPILOT_LINK_ID, GCS_LINK_ID, SigningConfig
 from protocol.transport import open_link
 
 from .autopilot import SimAutopilot
+from .faults import FaultPlan
 from .network import GCS
 from .scenario import Scenario
 from .trajectories import ScenarioError
@@ -151,6 +163,7 @@ class _Vehicle:
         self.t_setpoint_us = -(2**62)
         self.setpoints = 0
         self.refused = 0  # setpoints that were not velocity-only in MAV_FRAME_LOCAL_NED
+        self.powered = True  # False: dead or not yet booted (faults): deaf, mute and still
 
     def sign(self, signing: SigningConfig | None) -> None:
         """Sign and verify with ``signing`` from now on (its epoch: the world's time 0)."""
@@ -175,6 +188,8 @@ class _Vehicle:
         for data, addr in _drain(self.sock):
             self.addr = addr
             self.datagrams += 1
+            if not self.powered:
+                continue
             if self.sim is not None:
                 self.sim.receive(t_us, data)
                 continue
@@ -201,18 +216,24 @@ class _Vehicle:
     def command(self, t_us: int) -> np.ndarray:
         return self.u if t_us - self.t_setpoint_us <= SETPOINT_TIMEOUT_US else np.zeros(2)
 
-    def send_sensors(self, t_us: int, z: np.ndarray, u: np.ndarray, det: np.ndarray) -> None:
+    def send_sensors(self, t_us: int, z: np.ndarray, u: np.ndarray, det: np.ndarray, gps: bool = True,
+                     camera: bool = True) -> None:  # fmt: skip
+        """The own position (an ideal vehicle; not while ``gps`` is lost) and the camera's
+        detections (not while ``camera`` is down) to the firmware."""
         ms = (t_us // 1000) & 0xFFFFFFFF
         for s in self._signers:
             s.at(t_us)
-        if self.sim is None:
+        if self.sim is None and gps:
             self.ap.local_position_ned_send(ms, float(z[1]), float(z[0]), 0.0, float(u[1]), float(u[0]), 0.0)
-        m = min(len(det), DET_SLOTS)
-        xs = [0.0] * DET_SLOTS
-        ys = [0.0] * DET_SLOTS
-        for i in range(m):
-            xs[i], ys[i] = float(det[i, 0]), float(det[i, 1])
-        self.cam.coverage_detection_send(t_us, xs, ys, m)
+        if camera:
+            m = min(len(det), DET_SLOTS)
+            xs = [0.0] * DET_SLOTS
+            ys = [0.0] * DET_SLOTS
+            for i in range(m):
+                xs[i], ys[i] = float(det[i, 0]), float(det[i, 1])
+            self.cam.coverage_detection_send(t_us, xs, ys, m)
+        if not self._out:
+            return
         _send(self.sock, b"".join(self._out), self.addr)
         self._out.clear()
 
@@ -228,6 +249,9 @@ class RealtimeSwarm:
         self.world = World(sc, self.opt, wall_clock=True)
         self.sc = sc
         n = self.n = self.world.n
+        # The scenario's and the run's faults, checked as lockstep checks them (None: no fault).
+        self.faults: FaultPlan | None = self.world._fault_plan(self.opt)
+        self.world.faults = self.faults
         self.params = {k: float(v) for k, v in self.world.params.items()}
         self.mission: FirmwareMission = self.world.mission
         self.signing = self.world.signing
@@ -238,6 +262,7 @@ class RealtimeSwarm:
         self.api_addrs = [(LOCALHOST, api_port(i, off)) for i in range(n)]
         self.runtimes: list[FirmwareRuntime] = []
         self.procs: list[subprocess.Popen] = []
+        self._zero_procs: list[subprocess.Popen] = []  # firmware processes with faults: SIGUSR1 at t = 0
         self.loop_stats: dict[int, dict] = {}
         self.world_stats = LoopStats()
         self._socks: list[socket.socket] = []
@@ -303,14 +328,29 @@ class RealtimeSwarm:
             rec = self._record_path(i)
             if rec is not None:
                 argv += ["--record", str(rec)]
-            self.procs.append(subprocess.Popen(argv, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL,
-                                               start_new_session=True))  # fmt: skip
+            own = [] if self.faults is None else self.faults.of_robot(i, ("death", "join"))
+            for f in own:  # its own life: it boots and dies on the clock this world starts (SIGUSR1)
+                argv += ["--fault", f.spec()]
+            if own:
+                argv += ["--fault-clock", "signal"]
+                # SIGUSR1 stays blocked (pending) in the child until its handler is installed.
+                old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGUSR1})
+            try:
+                self.procs.append(subprocess.Popen(argv, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL,
+                                                   start_new_session=True))  # fmt: skip
+            finally:
+                if own:
+                    signal.pthread_sigmask(signal.SIG_SETMASK, old)
+            if own:
+                self._zero_procs.append(self.procs[-1])
         # Wait until every firmware streams setpoints (to a simulated autopilot: sends anything):
         # its loop is running.
         t_end = time.monotonic() + self.rt.startup_timeout_s
 
-        def started(v: _Vehicle) -> bool:
-            return v.setpoints > 0 if v.sim is None else v.datagrams > 0
+        late = set() if self.faults is None else {i for i in range(self.n) if self.faults.boot_us(i) > 0}
+
+        def started(v: _Vehicle) -> bool:  # a robot that joins later is silent until then
+            return v.sysid - 1 in late or (v.setpoints > 0 if v.sim is None else v.datagrams > 0)
 
         while not all(started(v) for v in self.vehicles):
             self._check_procs()
@@ -398,31 +438,52 @@ class RealtimeSwarm:
             self._close()
 
     def _hub(self, kind: str, i: int, t_us: int) -> None:
-        net = self.world.net
+        net, fp = self.world.net, self.faults
         net.now_us = t_us
         if kind == "vehicle":
             self.vehicles[i].receive(t_us)
         elif kind == "radio":
+            on = fp is None or (fp.alive(i, t_us) and fp.radio_ok(i, t_us))  # its transmitter
             for data, addr in _drain(self.radio[i]):
                 self.radio_addr[i] = addr
-                _send(self.api[i], data, self.api_addrs[i])  # API port: a direct, perfect link
-                net.transmit(i, data)
+                if on:
+                    _send(self.api[i], data, self.api_addrs[i])  # API port: a direct, perfect link
+                    net.transmit(i, data)
         elif kind == "api":
+            on = fp is None or fp.alive(i, t_us)  # its receiver
             for data, _ in _drain(self.api[i]):
-                _send(self.radio[i], data, self.radio_addr[i])
+                if on:
+                    _send(self.radio[i], data, self.radio_addr[i])
         else:
+            on = fp is None or fp.gcs_ok(t_us)
             for data, _ in _drain(self.gcs_sock):
-                net.transmit(GCS, data)
+                if on:
+                    net.transmit(GCS, data)
 
     def _deliver(self, t_us: int) -> None:
+        fp = self.faults
         for dst, datagrams in self.world.net.due(t_us).items():
             if dst == GCS:
+                if fp is not None and not fp.gcs_ok(t_us):
+                    continue  # the ground station's link is down
                 for d in datagrams:
                     self.world.gcs.receive(t_us, d)
                     _send(self.gcs_sock, d, self.gcs_addr)
-            else:
+            elif fp is None or fp.alive(dst, t_us):
                 for d in datagrams:
                     _send(self.radio[dst], d, self.radio_addr[dst])
+
+    def _apply_faults(self, t_us: int) -> None:
+        """Each robot's vehicle end at world time ``t_us``: powered (alive), its simulated
+        autopilot's own faults (silent, no GPS)."""
+        fp = self.faults
+        for i, v in enumerate(self.vehicles):
+            if not fp.touches_robot(i):
+                continue
+            v.powered = fp.alive(i, t_us)
+            if v.sim is not None:
+                v.sim.set_fault("silent", not fp.autopilot_ok(i, t_us))
+                v.sim.set_fault("gps", not fp.gps_ok(i, t_us))
 
     def _loop(self, duration_s: float) -> RunResult:
         """Serve the sockets and the firmware deadlines between world ticks; tick the world on
@@ -448,8 +509,12 @@ class RealtimeSwarm:
             t_us = k * period
             t_s = t_us * 1e-6
             intr = world.intruders_at(t_s)
-            if k % world.sample_div == 0:
-                rec.add(t_s, world.gcs.sample(t_s, z, intr), z, intr)
+            fp = self.faults
+            if fp is not None:
+                self._apply_faults(t_us)
+            if k % world.sample_div == 0 and (fp is None or fp.gcs_ok(t_us)):
+                live = z if fp is None else z[fp.alive_mask(t_us)]  # E over the live robots
+                rec.add(t_s, world.gcs.sample(t_s, live, intr), z, intr)
             if k == n_ticks:
                 break
             z = self._world_tick(t_us, z, intr)
@@ -464,7 +529,7 @@ class RealtimeSwarm:
             scenario=world.sc.name, controller=world.controller, seed=world.seed, duration_s=n_ticks * world.dt,
             **rec.series(), wall_s=wall, link=world.gcs.link_summary(),
             nodes=[r.node for r in self.runtimes], signing=world.gcs.signing_summary(),
-            flight=world.gcs.flight_summary(),
+            flight=world.gcs.flight_summary(), faults=[] if self.faults is None else self.faults.faults,
         )  # fmt: skip
 
     def _begin(self) -> int:
@@ -478,8 +543,17 @@ class RealtimeSwarm:
             world.gcs.signing = world.signing_for(GCS_LINK_ID)
             for v in self.vehicles:
                 v.sign_all(world.signing_for(AUTOPILOT_LINK_ID))
+        fp = self.faults
+        # In-process firmware: a late robot's runtime starts at its join time, a dead one's
+        # stops at its death (both in µs of world time).
+        self._dies = [2**62 if fp is None or fp.death_us(i) is None else fp.death_us(i) for i in range(self.n)]
         for r in self.runtimes:
-            r.start(t0)
+            r.start(t0 + (0 if fp is None else fp.boot_us(r.sysid - 1)))
+        for p in self._zero_procs:  # the firmware processes' fault clock starts now
+            try:
+                os.kill(p.pid, signal.SIGUSR1)
+            except ProcessLookupError:
+                pass
         self._sims = [i for i, v in enumerate(self.vehicles) if v.sim is not None]
         return t0
 
@@ -492,8 +566,10 @@ class RealtimeSwarm:
         t_net = net.next_due_us()
         if t_net is not None:
             nxt = min(nxt, t_net)
+        dies = self._dies
         for r in self.runtimes:
-            nxt = min(nxt, r.deadline_us - t0)
+            if r.deadline_us - t0 < dies[r.sysid - 1]:
+                nxt = min(nxt, r.deadline_us - t0)
         wait = nxt - now
         for key, _ in self.sel.select(max(wait, 0) * 1e-6 if wait > 0 else 0):
             kind, i = key.data
@@ -501,7 +577,7 @@ class RealtimeSwarm:
         now = monotonic_us() - t0
         self._deliver(now)
         for r in self.runtimes:
-            if r.deadline_us - t0 <= now:
+            if r.deadline_us - t0 <= now and r.deadline_us - t0 < dies[r.sysid - 1]:
                 r.step()
         return now
 
@@ -515,9 +591,15 @@ class RealtimeSwarm:
         else:
             det = (intr,) * n
         u = np.empty((n, 2))
+        fp = self.faults
         for i, v in enumerate(self.vehicles):
-            u[i] = v.command(t_us) if v.sim is None else 0.0
-            v.send_sensors(t_us, zm[i], u[i], det[i])
+            u[i] = v.command(t_us) if v.sim is None and v.powered else 0.0
+            if not v.powered:  # dead or not booted: its vehicle says nothing
+                continue
+            if fp is None:
+                v.send_sensors(t_us, zm[i], u[i], det[i])
+            else:
+                v.send_sensors(t_us, zm[i], u[i], det[i], fp.gps_ok(i, t_us), fp.detect_ok(i, t_us))
         sp = np.hypot(u[:, 0], u[:, 1])
         over = sp > world.vmax
         if over.any():
@@ -528,6 +610,9 @@ class RealtimeSwarm:
             per_robot = dist.ndim == 2
             for i in self._sims:
                 v = self.vehicles[i]
+                if not v.powered:  # dead or not booted: the autopilot and airframe stand still
+                    v._out.clear()
+                    continue
                 v.sim.step(t_us, world.dt, dist[i] if per_robot else dist)
                 z[i] = v.sim.xy
                 v.flush()
