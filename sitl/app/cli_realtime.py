@@ -288,7 +288,8 @@ def cmd_firmware(a: argparse.Namespace) -> int:
         raise
     startup_s = time.monotonic() - t0  # the kernel cache makes this short after the first start
     print(f"swarmcov firmware: sysid {a.sysid} ready in {startup_s:.2f} s", file=sys.stderr, flush=True)
-    end_us = None if a.duration is None else round((t0 + a.duration) * 1e6)  # monotonic, as t0
+    # --duration counts from now (ready), a late robot's wait for its join time included
+    end_us = None if a.duration is None else monotonic_us() + round(a.duration * 1e6)
     life: dict[str, float | None] = {}
 
     def at(us: int | None) -> bool:  # the fault clock has reached us

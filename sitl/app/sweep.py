@@ -41,6 +41,9 @@ SWEEP_VERSION = 1
 #: Metric columns, after the key columns (controller, axes, seed).
 METRICS = ("E0", "E_final", "E_mean_last_half", "E_gap_mean_last_half", "t_5pct_s", "loss_measured",
            "frames_received", "crc_bad", "wall_s")  # fmt: skip
+#: With a fault axis, also: each fault's recover_s (docs/survival.md), ';' between the faults
+#: of one run in the order of its ``fault`` column, empty where it never settles (or no fault).
+FAULT_METRICS = ("recover_s",)
 _FIELD_OF = {lf.column: lf.field for lf in LINK_FLAGS}
 _ALWAYS = ("loss", "latency_ms")  # columns present even when not swept (empty: the scenario's)
 
@@ -107,7 +110,8 @@ class SweepSpec:
 
     @property
     def columns(self) -> list[str]:
-        return [*self.key_columns, *METRICS]
+        extra = FAULT_METRICS if FAULT_AXIS in self.axes else ()
+        return [*self.key_columns, *METRICS, *extra]
 
     def parameters(self) -> dict[str, Any]:
         """Everything that decides a row's numbers (stored in sweep.json, compared on resume)."""
@@ -194,7 +198,8 @@ def run_one(task: dict[str, Any]) -> dict[str, str]:
         from ..sim.faults import parse_spec
 
         opt.faults = [parse_spec(s) for s in task["faults"].split(";")]
-    res = Simulation(sc, opt).run()
+    sim = Simulation(sc, opt)
+    res = sim.run()
     m = metrics_of(res)
     m["frames_received"] = int(res.link["all"]["received"])
     m["crc_bad"] = int(res.link["all"]["crc_bad"])
@@ -204,6 +209,9 @@ def run_one(task: dict[str, Any]) -> dict[str, str]:
         row[c] = fmt_value(point.get(c))
     for c in METRICS:
         row[c] = _fmt_metric(m[c])
+    if "recover_s" in task["columns"]:
+        faults = [] if sim.faults is None else sim.faults.summary(res.t_s, res.E_true)
+        row["recover_s"] = ";".join(_fmt_metric(f["recover_s"]) for f in faults)
     return {c: row[c] for c in task["columns"]}
 
 

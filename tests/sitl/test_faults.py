@@ -155,6 +155,29 @@ def test_faults_are_a_sweep_axis(tmp_path):
         build_spec("5r1i", ["lloyd"], {"fault": ["death:9@1"]}, 1, duration_s=1.0)
 
 
+def test_a_sweep_with_faults_has_each_runs_recover_s_and_one_without_has_no_such_column(tmp_path):
+    # Given a sweep over no fault, one death, and a run with two faults
+    from sitl.app.sweep import build_spec, run_sweep
+
+    values = ["none", "death:2@0.5", "radio:3@0.2+0.3;gps:4@0.2+0.3"]
+    spec = build_spec("5r1i", ["lloyd"], {"fault": values}, 1, duration_s=2.0)
+    res = run_sweep(spec, tmp_path, workers=1, progress=False, figures=False)
+    rows = {r["fault"]: r["recover_s"] for r in res.rows}
+    # Then recover_s is empty without a fault, and each fault's recover_s of the same run
+    # (summary.json's), in the order of the fault column, ';' between them
+    assert rows["none"] == ""
+    for v in values[1:]:
+        sim = Simulation(load("5r1i"), RunOptions(controller="lloyd", duration_s=2.0, seed=spec.seeds[0],
+                                                  faults=[parse_spec(x) for x in v.split(";")]))  # fmt: skip
+        r = sim.run()
+        want = ["" if f["recover_s"] is None else f"{f['recover_s']:.9g}" for f in sim.faults.summary(r.t_s, r.E_true)]
+        assert rows[v].split(";") == want and any(want), (v, rows[v])
+    header = (tmp_path / "sweep.csv").read_text().splitlines()[0].split(",")
+    assert header[-1] == "recover_s"
+    plain = build_spec("5r1i", ["lloyd"], {"loss": [0.0]}, 1, duration_s=1.0)
+    assert "recover_s" not in plain.columns
+
+
 def test_an_autopilot_fault_silences_the_simulated_autopilot_for_its_duration():
     # Given 9R3I on PX4 autopilots with robot 2's autopilot silent from 1 s for 0.5 s
     sim = Simulation(load("9r3i-px4"), RunOptions(duration_s=2.0, faults=[parse_spec("autopilot:2@1+0.5")]))
