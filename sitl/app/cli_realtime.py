@@ -239,23 +239,63 @@ def _own_faults(a: argparse.Namespace) -> tuple[int | None, int | None]:
     return boot, death
 
 
+class _Life:
+    """A firmware process's own faults on its fault clock: it boots at its join time (silent
+    before), stops ticking and sending at its death and idles until stopped. The clock starts
+    at this process's start, or (``signal``) at the first SIGUSR1: a simulator sends it at its
+    time 0 and starts the process with SIGUSR1 blocked, so an early one waits for the handler."""
+
+    def __init__(self, a: argparse.Namespace) -> None:
+        from firmware.runtime import monotonic_us
+
+        self.now = monotonic_us
+        self.boot_us, self.death_us = _own_faults(a)
+        self.zero = monotonic_us() if a.fault_clock == "start" else None
+        self.record: dict[str, float] = {}  # booted_s, died_s on the fault clock
+        if a.fault_clock == "signal":
+            signal.signal(signal.SIGUSR1, self._zero)
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGUSR1})
+
+    def _zero(self, signum, frame) -> None:
+        if self.zero is None:
+            self.zero = self.now()
+
+    def at(self, us: int | None) -> bool:
+        """The fault clock has reached ``us``."""
+        return us is not None and self.zero is not None and self.now() >= self.zero + us
+
+    def _mark(self, key: str) -> None:
+        if self.zero is not None:
+            self.record[key] = round((self.now() - self.zero) * 1e-6, 3)
+
+    def run(self, rt, duration_s: float | None, stopping: list[bool], faults: bool):
+        """``rt.run`` within its life; ``duration_s`` counts from now, a join's wait included."""
+        end = None if duration_s is None else self.now() + round(duration_s * 1e6)
+
+        def over() -> bool:
+            return stopping[0] or (end is not None and self.now() >= end)
+
+        stats = rt.stats
+        while self.boot_us is not None and not over() and not self.at(self.boot_us):  # not booted yet
+            time.sleep(0.002)
+        if not over():
+            if faults:
+                self._mark("booted_s")
+            left = None if end is None else (end - self.now()) * 1e-6
+            stats = rt.run(left, stop=lambda: stopping[0] or self.at(self.death_us))
+        if self.at(self.death_us) and not stopping[0]:  # dead: no ticks, nothing sent, until stopped
+            self._mark("died_s")
+            while not over():
+                time.sleep(0.02)
+        return stats
+
+
 def cmd_firmware(a: argparse.Namespace) -> int:
-    from firmware.runtime import FirmwareRuntime, monotonic_us
+    from firmware.runtime import FirmwareRuntime
     from protocol.transport import open_link
 
     t0 = time.monotonic()
-    boot_us, death_us = _own_faults(a)
-    # The fault clock: from now, or from the first SIGUSR1 (a simulator sends it at its time 0
-    # and starts this process with SIGUSR1 blocked, so an early one waits for this handler).
-    zero = [monotonic_us() if a.fault_clock == "start" else None]
-    if a.fault_clock == "signal":
-
-        def _zero(signum, frame) -> None:
-            if zero[0] is None:
-                zero[0] = monotonic_us()
-
-        signal.signal(signal.SIGUSR1, _zero)
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGUSR1})
+    life = _Life(a)
     mission = _load_mission(a.mission)
     params = _load_params(a.params)
     params.update(dict(a.param))
@@ -288,29 +328,8 @@ def cmd_firmware(a: argparse.Namespace) -> int:
         raise
     startup_s = time.monotonic() - t0  # the kernel cache makes this short after the first start
     print(f"swarmcov firmware: sysid {a.sysid} ready in {startup_s:.2f} s", file=sys.stderr, flush=True)
-    # --duration counts from now (ready), a late robot's wait for its join time included
-    end_us = None if a.duration is None else monotonic_us() + round(a.duration * 1e6)
-    life: dict[str, float | None] = {}
-
-    def at(us: int | None) -> bool:  # the fault clock has reached us
-        return us is not None and zero[0] is not None and monotonic_us() >= zero[0] + us
-
-    def over() -> bool:
-        return stopping[0] or (end_us is not None and monotonic_us() >= end_us)
-
-    stats = rt.stats
     try:
-        while boot_us is not None and not over() and not at(boot_us):  # not booted yet: silent
-            time.sleep(0.002)
-        if not over():
-            if zero[0] is not None and a.fault:
-                life["booted_s"] = round((monotonic_us() - zero[0]) * 1e-6, 3)
-            left = None if end_us is None else (end_us - monotonic_us()) * 1e-6
-            stats = rt.run(left, stop=lambda: stopping[0] or at(death_us))
-        if at(death_us) and not stopping[0]:  # dead: no ticks, nothing sent, until stopped
-            life["died_s"] = round((monotonic_us() - zero[0]) * 1e-6, 3)
-            while not over():
-                time.sleep(0.02)
+        stats = life.run(rt, a.duration, stopping, bool(a.fault))
     except KeyboardInterrupt:
         stats = rt.stats
     finally:
@@ -319,7 +338,7 @@ def cmd_firmware(a: argparse.Namespace) -> int:
         counters = rt.signing_counters()
         extra = {} if counters is None else {"signing": counters}
         if a.fault:
-            extra["life"] = life
+            extra["life"] = life.record
         print(json.dumps({"sysid": a.sysid, "startup_s": round(startup_s, 3), **stats.as_dict(), **extra}),
               flush=True)  # fmt: skip
     return 0

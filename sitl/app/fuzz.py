@@ -653,27 +653,27 @@ def _check_companion_out(rep: Report, batch: int, data: bytes, allowed: set[byte
                 rep.fail(batch, f"vehicle: velocity setpoint {d['vx']}, {d['vy']} above CTL_VMAX {vmax}")
 
 
-def _run_companion_target(rep: Report, n_frames: int, rng: np.random.Generator) -> None:
-    """COV_VEHICLE 1 through the flight manager and the routing (see the module docstring)."""
-    from firmware.companion import POS_LIMIT_M
-    from firmware import flight as FL
+class _CompanionFuzz:
+    """The ``companion`` target's run: a robot flown to COVER, a fuzzed datagram per tick on
+    one of its links, the checks of every batch; a fresh robot every ``_RESTART_BATCHES``."""
 
-    fm = _Frames(rng)
-    oracle = FrameReader(wanted=tuple(mavlink.mavlink_map), datagram=True)  # an independent parse
-    rig: _CompanionRig | None = None
-    rig_batch = 0
-    t_us = 0
-    batch = in_batch = 0
-    to_radio: set[bytes] = set()  # frames the routing rules let through, this batch
-    to_vehicle: set[bytes] = set()
-    frames_in: list = []
-    before = None
-    visited: set[int] = set()
-    transitions = forwarded_r = forwarded_v = 0
+    def __init__(self, rep: Report, rng: np.random.Generator) -> None:
+        self.rep, self.rng = rep, rng
+        self.fm = _Frames(rng)
+        self.oracle = FrameReader(wanted=tuple(mavlink.mavlink_map), datagram=True)  # an independent parse
+        self.rig: _CompanionRig | None = None
+        self.rig_batch = self.batch = self.t_us = 0
+        self.to_radio: set[bytes] = set()  # frames the routing rules let through, this batch
+        self.to_vehicle: set[bytes] = set()
+        self.frames_in: list = []  # what the radio delivered, this batch
+        self.vehicle = True  # the link of the datagram being made
+        self.tally = {"forwarded_to_radio": 0, "forwarded_to_vehicle": 0, "flight_transitions": 0}
+        self.visited: set[int] = set()
 
-    def make() -> tuple[bytes, bool]:
+    def make(self) -> tuple[bytes, bool]:
+        rng, fm = self.rng, self.fm
         r = rng.random()
-        if make.vehicle:  # the vehicle link: mostly the autopilot's own system and component
+        if self.vehicle:  # the vehicle link: mostly the autopilot's own system and component
             sysid = OWN if r < 0.85 else int(rng.choice([2, 0, 255]))
             comp = int(rng.choice([1, 1, 1, 1, 0, 190, 191, 250]))
             return fm.autopilot(sysid, comp), True
@@ -688,47 +688,46 @@ def _run_companion_target(rep: Report, n_frames: int, rng: np.random.Generator) 
             return (fm.lpn(sysid) if rng.random() < 0.5 else fm.cov(sysid)), True
         return fm.other(sysid), True
 
-    make.vehicle = True
-    gen = _datagrams(rng, make, n_frames)
-    while True:
-        if rig is None or batch - rig_batch >= _RESTART_BATCHES:
-            if rig is not None:
-                visited.update(b for _, _, b in rig.node.comp.transitions)
-                transitions += len(rig.node.comp.transitions)
-                forwarded_r += rig.node.comp.forwarded_to_radio
-                forwarded_v += rig.node.comp.forwarded_to_vehicle
-            rig, rig_batch = _CompanionRig(int(rng.integers(0, 2**31))), batch
-            t_us = 0
-            for _ in range(3000):  # the valid handshake: discover ... arm, take off, COVER
-                rig.node.vehicle_in(t_us, rig.autopilot_bytes())
-                rig.fly(t_us)
-                t_us += rig.node.period_us
-                if rig.node.comp.state == FL.FS_COVER:
-                    break
-            rig.take_outputs()
-            before = rig.node.params.values.copy()
-            vmax_hi = rig.node.params.get("CTL_VMAX")
+    def _retire(self) -> None:
+        comp = self.rig.node.comp
+        self.visited.update(b for _, _, b in comp.transitions)
+        self.tally["flight_transitions"] += len(comp.transitions)
+        self.tally["forwarded_to_radio"] += comp.forwarded_to_radio
+        self.tally["forwarded_to_vehicle"] += comp.forwarded_to_vehicle
+
+    def new_robot(self) -> None:
+        """A fresh robot and autopilot, through the valid handshake (discover ... take off, COVER)."""
+        from firmware import flight as FL
+
+        if self.rig is not None:
+            self._retire()
+        rig = self.rig = _CompanionRig(int(self.rng.integers(0, 2**31)))
+        self.rig_batch, self.t_us = self.batch, 0
+        for _ in range(3000):
+            rig.node.vehicle_in(self.t_us, rig.autopilot_bytes())
+            rig.fly(self.t_us)
+            self.t_us += rig.node.period_us
+            if rig.node.comp.state == FL.FS_COVER:
+                break
+        rig.take_outputs()
+        self.before = rig.node.params.values.copy()
+        self.vmax_hi = rig.node.params.get("CTL_VMAX")
+
+    def tick(self, data: bytes, k: int) -> None:
+        """The autopilot's stream of this tick, the fuzzed datagram, the node's tick."""
+        rep, rig, batch, t_us = self.rep, self.rig, self.batch, self.t_us
         node = rig.node
-        ap = rig.autopilot_bytes()  # the autopilot's stream this tick, then one fuzzed datagram
-        for fr in oracle.feed(ap):
-            if _may_reach_radio(fr):
-                to_radio.add(fr.raw)
+        ap = rig.autopilot_bytes()
+        self.to_radio.update(fr.raw for fr in self.oracle.feed(ap) if _may_reach_radio(fr))
         rep.feed(batch, node.vehicle_in, t_us, ap, 0)
         rep.datagrams -= 1  # the valid stream is not counted as fuzz
-        make.vehicle = rng.random() < 0.6
-        try:
-            data, k = next(gen)
-        except StopIteration:
-            break
-        frames = oracle.feed(data)
-        for fr in frames:
-            if make.vehicle and _may_reach_radio(fr):
-                to_radio.add(fr.raw)
-            elif not make.vehicle and _may_reach_vehicle(fr):
-                to_vehicle.add(fr.raw)
-        if not make.vehicle:
-            frames_in += frames
-        rep.feed(batch, node.vehicle_in if make.vehicle else node.radio_in, t_us, data, k)
+        frames = self.oracle.feed(data)
+        if self.vehicle:
+            self.to_radio.update(fr.raw for fr in frames if _may_reach_radio(fr))
+        else:
+            self.to_vehicle.update(fr.raw for fr in frames if _may_reach_vehicle(fr))
+            self.frames_in += frames
+        rep.feed(batch, node.vehicle_in if self.vehicle else node.radio_in, t_us, data, k)
         try:
             rig.fly(t_us)
         except Exception:
@@ -737,21 +736,22 @@ def _run_companion_target(rep: Report, n_frames: int, rng: np.random.Generator) 
                 rep.first.append(f"batch {batch} tick: {traceback.format_exc(limit=3)}")
         ux, uy = node.setpoint.tolist()
         vmax = node.params.get("CTL_VMAX")  # a legitimate PARAM_SET may change it
-        vmax_hi = max(vmax_hi, vmax)
+        self.vmax_hi = max(self.vmax_hi, vmax)
         if not (math.isfinite(ux) and math.isfinite(uy) and math.hypot(ux, uy) <= vmax * (1 + 1e-5)):
             rep.fail(batch, f"setpoint {ux}, {uy} (CTL_VMAX {vmax})")
-        t_us += node.period_us
-        in_batch += k
-        if in_batch < BATCH:
-            continue
-        # --- end of a batch: what the companion sent, its state, its parameters
-        in_batch = 0
-        radio_out, vehicle_out = rig.take_outputs()
-        _check_companion_out(rep, batch, radio_out, to_radio, vmax_hi, "radio")
-        _check_companion_out(rep, batch, vehicle_out, to_vehicle, vmax_hi, "vehicle")
-        vmax_hi = node.params.get("CTL_VMAX")
-        to_radio.clear()
-        to_vehicle.clear()
+        self.t_us += node.period_us
+
+    def end_batch(self) -> None:
+        """What the companion sent, its own position, flight inputs, table and parameters."""
+        from firmware.companion import POS_LIMIT_M
+
+        rep, batch, node = self.rep, self.batch, self.rig.node
+        radio_out, vehicle_out = self.rig.take_outputs()
+        _check_companion_out(rep, batch, radio_out, self.to_radio, self.vmax_hi, "radio")
+        _check_companion_out(rep, batch, vehicle_out, self.to_vehicle, self.vmax_hi, "vehicle")
+        self.vmax_hi = node.params.get("CTL_VMAX")
+        self.to_radio.clear()
+        self.to_vehicle.clear()
         z = node.z.tolist()
         if not all(math.isfinite(v) and abs(v) < POS_LIMIT_M for v in z):
             rep.fail(batch, f"own position {z}")
@@ -760,27 +760,49 @@ def _run_companion_target(rep: Report, n_frames: int, rng: np.random.Generator) 
             rep.fail(batch, "a flight-manager input is non-finite or absurd")
         if not np.all(np.isfinite(node.intr[: node.n_intr])):
             rep.fail(batch, "a non-finite detection was kept")
-        _check_node(rep, batch, node, {fr.sysid for fr in frames_in if fr.msgid == _LPN} - {0, 255, OWN})
-        allowed = _addressed_sets(frames_in, (0, _COMPANION))
+        _check_node(rep, batch, node, {fr.sysid for fr in self.frames_in if fr.msgid == _LPN} - {0, 255, OWN})
+        allowed = _addressed_sets(self.frames_in, (0, _COMPANION))
         now_vals = node.params.values
-        for i in np.flatnonzero(now_vals != before).tolist():
+        for i in np.flatnonzero(now_vals != self.before).tolist():
             if PARAMS[i].name not in allowed:
                 rep.fail(batch, f"{PARAMS[i].name} changed without a well-formed PARAM_SET for it")
-        before = now_vals.copy()
-        frames_in = []
+        self.before = now_vals.copy()
+        self.frames_in = []
         rep.mark_rss(batch)
-        batch += 1
-    if rig is not None:
-        visited.update(b for _, _, b in rig.node.comp.transitions)
-        transitions += len(rig.node.comp.transitions)
-        forwarded_r += rig.node.comp.forwarded_to_radio
-        forwarded_v += rig.node.comp.forwarded_to_vehicle
-    rep.extra = {"forwarded_to_radio": forwarded_r, "forwarded_to_vehicle": forwarded_v,
-                 "flight_transitions": transitions, "flight_states": sorted(FL.STATE_NAMES[v] for v in visited),
-                 "robots": 1 + max(0, batch - 1) // _RESTART_BATCHES}  # fmt: skip
-    if math.isnan(rep.rss_start_mib):
-        rep.rss_start_mib = _rss_mib()
-    rep.rss_end_mib = _rss_mib()
+        self.batch += 1
+
+    def finish(self) -> None:
+        from firmware import flight as FL
+
+        if self.rig is not None:
+            self._retire()
+        rep = self.rep
+        rep.extra = {**self.tally, "flight_states": sorted(FL.STATE_NAMES[v] for v in self.visited),
+                     "robots": 1 + max(0, self.batch - 1) // _RESTART_BATCHES}  # fmt: skip
+        if math.isnan(rep.rss_start_mib):
+            rep.rss_start_mib = _rss_mib()
+        rep.rss_end_mib = _rss_mib()
+
+
+def _run_companion_target(rep: Report, n_frames: int, rng: np.random.Generator) -> None:
+    """COV_VEHICLE 1 through the flight manager and the routing (see the module docstring)."""
+    run = _CompanionFuzz(rep, rng)
+    gen = _datagrams(rng, run.make, n_frames)
+    in_batch = 0
+    while True:
+        if run.rig is None or run.batch - run.rig_batch >= _RESTART_BATCHES:
+            run.new_robot()
+        run.vehicle = rng.random() < 0.6
+        try:
+            data, k = next(gen)
+        except StopIteration:
+            break
+        run.tick(data, k)
+        in_batch += k
+        if in_batch >= BATCH:
+            in_batch = 0
+            run.end_batch()
+    run.finish()
 
 
 def run_fuzz(frames: int, seed: int, targets: tuple[str, ...] = TARGETS,
