@@ -119,7 +119,7 @@ def death(duration: float, laws: tuple[str, ...] = LAWS) -> None:
         table: list[tuple[float, int]] = []  # (t, live robots that still use robot 5)
 
         def spy(t_s, z, intr, orig=orig, sim=sim):
-            table.append((t_s, sum(int(nd._slot[5] >= 0 and nd.use[nd._slot[5]]) for nd in sim.nodes if nd.sysid != 5)))
+            table.append((t_s, sum(int(nd.slot_of(5) >= 0 and nd.use[nd.slot_of(5)]) for nd in sim.nodes if nd.sysid != 5)))
             return orig(t_s, z, intr)
 
         sim.gcs.sample = spy
