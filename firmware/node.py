@@ -49,6 +49,7 @@ from protocol.scan import SHIFT as _SHIFT
 from protocol.signing import COMPANION_LINK_ID, SigningConfig
 
 from . import control as C
+from . import neighbours as NB
 from .comms import (
     RX_BAD,
     RX_COUNTS,
@@ -62,8 +63,7 @@ from .comms import (
 from .companion import OWN_COMP, POS_LIMIT_M, TARGETED_IDS, VEHICLE_IDS, Companion
 from .geometry import cell_capacity
 from .nbrservice import NeighbourTable
-from .neighbours import FD_BOOT, FD_EXTRAP_S, FD_K, FD_MAX_S, FD_MEM_S, FD_MIN_S
-from .params import ParamError, ParamTable
+from .params import ParamError, ParamTable, param_feeds
 from .rafc import rafc_beta
 from .scheduler import STREAMS, Scheduler, Task
 from .service import SERVICE_IDS, Service
@@ -298,6 +298,7 @@ class FirmwareNode:
                      "scratch_lab"):  # fmt: skip
             setattr(self, name, r[name])
         self.nbr = NeighbourTable(r)  # the table's updates, on the record's fields
+        self._feeds = self._feed_plan()  # refresh's copy, onto this record
         self._slot = self.nbr.slot
         self._det_raw = r["det_raw"]
         self.setpoint = self.ctl["u"]  # view: velocity command, m/s
@@ -348,21 +349,31 @@ class FirmwareNode:
             self.ctl[f] = 0.0
 
     # ------------------------------------------------------- configuration
+    def _feed_plan(self) -> tuple[tuple[object, object, int], ...]:
+        """The copy :meth:`refresh` makes, built from the parameter table's ``feeds``
+        (firmware/params.py): (target, key, parameter index) per fed field. ``ctl.<field>``
+        is the record's control configuration by name, ``fd.<field>`` the failure detector's
+        slot ``neighbours.FD_<FIELD>``. Built whenever the record is bound, never in a step."""
+        at = {"ctl": lambda f: (self.ctl, f), "fd": lambda f: (self.fd, getattr(NB, "FD_" + f.upper()))}
+        return tuple((*at[g](f), i) for i, g, f in param_feeds())
+
     def refresh(self) -> None:
-        """Copy parameters into the control configuration (on a set event, never in the step)."""
-        p, m, c = self.params, self.mission, self.ctl
-        # RAFC gains (eqs. (21), (33)–(36)); beta is the root of (36), solved here, not in the step.
-        k, rho, r, alpha = p.get("RAFC_K"), p.get("RAFC_RHO"), p.get("RAFC_R"), p.get("RAFC_ALPHA")
-        for name, v in (
-            ("amp", m.amp), ("sigma", m.sigma), ("floor", m.base), ("vmax", p.get("CTL_VMAX")),
-            ("lloyd_k", p.get("CTL_LLOYD_K")), ("dt", 1.0 / self.base_hz), ("scat_k", p.get("SCAT_K")),
-            ("trk_a", p.get("TRK_ALPHA")), ("trk_b", p.get("TRK_BETA")), ("rafc_k", k),
-            ("gamma1", p.get("RAFC_GAMMA1")), ("gamma2", p.get("RAFC_GAMMA2")), ("rho", rho), ("r", r),
-            ("alpha", alpha), ("beta", rafc_beta(k, rho, r, alpha)),  # eq. (36)
-            ("leak", p.get("RAFC_LEAK")), ("gcap", p.get("RAFC_GCAP")), ("eps", p.get("RAFC_EPS")),
-            ("d_f", p.get("RAFC_D_F")), ("d_g", p.get("RAFC_D_G")),
-        ):  # fmt: skip
-            c[name] = v
+        """Copy parameters into the configuration (on a set event, never in the step): every
+        parameter's ``feeds`` field by the plan built from the table, then what is derived."""
+        p, m, c, fd = self.params, self.mission, self.ctl, self.fd
+        values = p.values
+        for target, key, i in self._feeds:
+            target[key] = values[i]
+        c["amp"], c["sigma"], c["floor"] = m.amp, m.sigma, m.base  # the mission's density (eq. (47))
+        c["dt"] = 1.0 / self.base_hz
+        # RAFC's beta is the root of eq. (36) for its gains, solved here, not in the step.
+        k, rho, r, alpha = (p.get(n) for n in ("RAFC_K", "RAFC_RHO", "RAFC_R", "RAFC_ALPHA"))
+        c["beta"] = rafc_beta(k, rho, r, alpha)  # eq. (36)
+        # The failure detector works in seconds, the neighbour timeout in µs; the parameters in ms.
+        fd[NB.FD_MIN_S] = p.get("NBR_FD_MIN_MS") * 1e-3
+        fd[NB.FD_MAX_S] = p.get("NBR_TIMEOUT_MS") * 1e-3
+        fd[NB.FD_EXTRAP_S] = p.get("NBR_EXTRAP_MS") * 1e-3
+        self._timeout[0] = p.get("NBR_TIMEOUT_MS") * 1000
         mode = p.get("CTL_MODE")
         if self._params_seen >= 0 and mode != self.mode:
             self._reset_law()  # a new law starts from its initial state (RAFC: theta = 0)
@@ -374,14 +385,6 @@ class FirmwareNode:
             self.comp.refresh(p)
         if self.verifier is not None:
             self.reader.set_wanted(self._signed_ids())
-        self._timeout[0] = p.get("NBR_TIMEOUT_MS") * 1000
-        fd = self.fd
-        fd[FD_K] = p.get("NBR_FD_K")
-        fd[FD_MIN_S] = p.get("NBR_FD_MIN_MS") * 1e-3
-        fd[FD_MAX_S] = p.get("NBR_TIMEOUT_MS") * 1e-3
-        fd[FD_MEM_S] = p.get("NBR_FD_MEM_S")
-        fd[FD_EXTRAP_S] = p.get("NBR_EXTRAP_MS") * 1e-3
-        fd[FD_BOOT] = p.get("NBR_FD_BOOT")
         self._params_seen = p.version
 
     def refresh_if_changed(self) -> None:

@@ -2,8 +2,9 @@
 
 Every tunable has a name of at most 16 characters with a module prefix (the
 MAVLink ``param_id`` limit), a type, a default, a range, a unit and a
-description. Values live in one float32 array; the node copies them into its
-control configuration on a set event, never by name inside the step.
+description, and says which configuration field it feeds (``feeds``). Values live in one
+float32 array; the node copies them into its configuration on a set event, by a copy
+built once from ``feeds`` (:func:`param_feeds`), never by name inside the step.
 """
 
 from __future__ import annotations
@@ -30,29 +31,49 @@ class ParamDef:
     unit: str
     description: str
     reboot: bool = False  # True: read at init only (it sizes buffers or the schedule)
+    # The configuration field the value is copied into on a set event, as "group.field":
+    # "ctl.<field>" the control step's configuration, "fd.<field>" the neighbour table's
+    # failure detector. "" if no field takes the value as it is (FirmwareNode.refresh
+    # derives those explicitly: RAFC beta, ms -> s, or the node reads it itself).
+    feeds: str = ""
 
 
 PARAMS: tuple[ParamDef, ...] = (
     ParamDef("CTL_MODE", INT, 0, 0, 2, "", "Control law: 0 lloyd (eq. (7)), 1 scat (eq. (18)), 2 rafc (eq. (21))"),
     ParamDef("CTL_RATE_HZ", INT, 100, 10, 1000, "Hz", "Base rate: control step and scheduler tick", True),
-    ParamDef("CTL_VMAX", REAL, 2.0, 0.01, 20.0, "m/s", "Speed limit of the velocity setpoint"),
-    ParamDef("CTL_LLOYD_K", REAL, 1.0, 0.01, 100.0, "1/s", "Gain of the Lloyd law u = k M (C - z)"),
+    ParamDef("CTL_VMAX", REAL, 2.0, 0.01, 20.0, "m/s", "Speed limit of the velocity setpoint",
+             feeds="ctl.vmax"),
+    ParamDef("CTL_LLOYD_K", REAL, 1.0, 0.01, 100.0, "1/s", "Gain of the Lloyd law u = k M (C - z)",
+             feeds="ctl.lloyd_k"),
     # SCAT, the exact law (eq. (18)), and the intruder tracker that feeds its F_i (eq. (12)).
-    ParamDef("SCAT_K", REAL, 20.0, 0.1, 1000.0, "1/s", "SCAT decay rate k: dE/dt = -k E (eqs. (17)–(19))"),
-    ParamDef("TRK_ALPHA", REAL, 0.05, 0.001, 1.0, "", "Intruder tracker position gain (alpha-beta filter)"),
-    ParamDef("TRK_BETA", REAL, 0.005, 0.0001, 1.0, "", "Intruder tracker velocity gain (alpha-beta filter)"),
+    ParamDef("SCAT_K", REAL, 20.0, 0.1, 1000.0, "1/s", "SCAT decay rate k: dE/dt = -k E (eqs. (17)–(19))",
+             feeds="ctl.scat_k"),
+    ParamDef("TRK_ALPHA", REAL, 0.05, 0.001, 1.0, "", "Intruder tracker position gain (alpha-beta filter)",
+             feeds="ctl.trk_a"),
+    ParamDef("TRK_BETA", REAL, 0.005, 0.0001, 1.0, "", "Intruder tracker velocity gain (alpha-beta filter)",
+             feeds="ctl.trk_b"),
     # RAFC, the robust adaptive fuzzy law (eqs. (21), (33)–(36)); paper values as defaults.
-    ParamDef("RAFC_K", REAL, 20.0, 0.1, 1000.0, "1/s", "Decay rate k of E_i (eqs. (17), (21))"),
-    ParamDef("RAFC_GAMMA1", REAL, 15.0, 0.0, 1000.0, "", "Adaptation rate gamma1 of theta_F (eq. (34))"),
-    ParamDef("RAFC_GAMMA2", REAL, 15.0, 0.0, 1000.0, "", "Adaptation rate gamma2 of theta_G (eq. (35))"),
-    ParamDef("RAFC_RHO", REAL, 0.1, 0.001, 100.0, "", "Attenuation level rho (eqs. (36)–(37))"),
-    ParamDef("RAFC_R", REAL, 0.015, 1e-4, 100.0, "", "Robust-term weight r (eq. (33)); needs r <= 2 rho^2"),
-    ParamDef("RAFC_ALPHA", REAL, 100.0, 0.001, 1.0e4, "", "alpha of eq. (36)"),
-    ParamDef("RAFC_LEAK", REAL, 1.0, 0.0, 10.0, "1/s", "Sigma-leakage of theta_F and theta_G"),
-    ParamDef("RAFC_GCAP", REAL, 0.5, 0.0, 0.95, "", "Cap of the fuzzy correction of G-hat, x |2 M (C - z)|"),
-    ParamDef("RAFC_EPS", REAL, 1e-3, 1e-6, 1.0, "m^3", "Guard: |G-hat| below this is held at it"),
-    ParamDef("RAFC_D_F", REAL, 10.0, 0.01, 1.0e4, "", "Projection radius of theta_F (eq. (28))"),
-    ParamDef("RAFC_D_G", REAL, 10.0, 0.01, 1.0e4, "", "Projection radius of theta_G (eq. (29))"),
+    ParamDef("RAFC_K", REAL, 20.0, 0.1, 1000.0, "1/s", "Decay rate k of E_i (eqs. (17), (21))",
+             feeds="ctl.rafc_k"),
+    ParamDef("RAFC_GAMMA1", REAL, 15.0, 0.0, 1000.0, "", "Adaptation rate gamma1 of theta_F (eq. (34))",
+             feeds="ctl.gamma1"),
+    ParamDef("RAFC_GAMMA2", REAL, 15.0, 0.0, 1000.0, "", "Adaptation rate gamma2 of theta_G (eq. (35))",
+             feeds="ctl.gamma2"),
+    ParamDef("RAFC_RHO", REAL, 0.1, 0.001, 100.0, "", "Attenuation level rho (eqs. (36)–(37))",
+             feeds="ctl.rho"),
+    ParamDef("RAFC_R", REAL, 0.015, 1e-4, 100.0, "", "Robust-term weight r (eq. (33)); needs r <= 2 rho^2",
+             feeds="ctl.r"),
+    ParamDef("RAFC_ALPHA", REAL, 100.0, 0.001, 1.0e4, "", "alpha of eq. (36)", feeds="ctl.alpha"),
+    ParamDef("RAFC_LEAK", REAL, 1.0, 0.0, 10.0, "1/s", "Sigma-leakage of theta_F and theta_G",
+             feeds="ctl.leak"),
+    ParamDef("RAFC_GCAP", REAL, 0.5, 0.0, 0.95, "", "Cap of the fuzzy correction of G-hat, x |2 M (C - z)|",
+             feeds="ctl.gcap"),
+    ParamDef("RAFC_EPS", REAL, 1e-3, 1e-6, 1.0, "m^3", "Guard: |G-hat| below this is held at it",
+             feeds="ctl.eps"),
+    ParamDef("RAFC_D_F", REAL, 10.0, 0.01, 1.0e4, "", "Projection radius of theta_F (eq. (28))",
+             feeds="ctl.d_f"),
+    ParamDef("RAFC_D_G", REAL, 10.0, 0.01, 1.0e4, "", "Projection radius of theta_G (eq. (29))",
+             feeds="ctl.d_g"),
     ParamDef("NBR_CAPACITY", INT, 64, 1, 250, "", "Neighbour table capacity", True),
     ParamDef("NBR_TIMEOUT_MS", INT, 5000, 10, 60000, "ms",
              "Longest silence before a neighbour is presumed dead (failure detector's upper bound)"),
@@ -64,10 +85,13 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("COM_PARAM_ENC", INT, 0, 0, 2, "",
              "Integer parameter encoding: 0 auto (from the autopilot's heartbeat), 1 bytewise, 2 C-cast", True),
     # Failure detector of the neighbour table (firmware/neighbours.py, docs/survival.md).
-    ParamDef("NBR_FD_K", REAL, 6.0, 1.0, 100.0, "", "Dead after K x max(peak, mean) inter-arrival gap of silence"),
+    ParamDef("NBR_FD_K", REAL, 6.0, 1.0, 100.0, "", "Dead after K x max(peak, mean) inter-arrival gap of silence",
+             feeds="fd.k"),
     ParamDef("NBR_FD_MIN_MS", INT, 250, 10, 60000, "ms", "Lower bound of the failure detector's silence bound"),
-    ParamDef("NBR_FD_MEM_S", REAL, 30.0, 0.1, 3600.0, "s", "Time constant over which the peak gap is forgotten"),
-    ParamDef("NBR_FD_BOOT", INT, 40, 1, 1000, "", "Gaps heard before a neighbour's history is trusted"),
+    ParamDef("NBR_FD_MEM_S", REAL, 30.0, 0.1, 3600.0, "s", "Time constant over which the peak gap is forgotten",
+             feeds="fd.mem_s"),
+    ParamDef("NBR_FD_BOOT", INT, 40, 1, 1000, "", "Gaps heard before a neighbour's history is trusted",
+             feeds="fd.boot"),
     ParamDef("NBR_EXTRAP_MS", INT, 200, 0, 10000, "ms", "Longest extrapolation of a late neighbour from its velocity"),
     # Flight manager (firmware/flight.py): the companion of a PX4 / ArduPilot autopilot.
     ParamDef("COV_VEHICLE", INT, 1, 0, 1, "",
@@ -135,6 +159,20 @@ assert all(len(p.name) <= 16 for p in PARAMS), "MAVLink param_id holds 16 charac
 assert len(_BY_NAME) == len(PARAMS), "parameter names are unique"
 # Every integer in range is a finite float bit pattern (no NaN, which a float may not carry intact).
 assert all(p.kind != INT or 0 <= p.lo <= p.hi < 0x7F800000 for p in PARAMS), "INT32 ranges fit bytewise"
+
+
+FEED_GROUPS = ("ctl", "fd")  # the configuration targets a parameter may feed
+
+
+def param_feeds() -> tuple[tuple[int, str, str], ...]:
+    """(parameter index, group, field) of every parameter that feeds a configuration field,
+    in table order: what the node's generated copy is built from."""
+    return tuple((i, *p.feeds.split(".")) for i, p in enumerate(PARAMS) if p.feeds)
+
+
+_FED = [p.feeds for p in PARAMS if p.feeds]
+assert all(f.count(".") == 1 and f.split(".")[0] in FEED_GROUPS for f in _FED), "feeds is group.field"
+assert len(set(_FED)) == len(_FED), "no two parameters feed one field"
 
 
 class ParamError(ValueError):
@@ -238,14 +276,14 @@ def _fmt(p: ParamDef, v: float) -> str:
 def markdown_table() -> str:
     """The parameter table of :data:`PARAMS` as Markdown (docs/parameters.md)."""
     rows = [
-        "| name | type | default | min | max | unit | description |",
-        "|---|---|---|---|---|---|---|",
+        "| name | type | default | min | max | unit | feeds | description |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for p in PARAMS:
         desc = p.description.replace("|", "\\|") + (" (read at boot only)" if p.reboot else "")
         rows.append(
             f"| `{p.name}` | {p.kind} | {_fmt(p, p.default)} | {_fmt(p, p.lo)} | {_fmt(p, p.hi)}"
-            f" | {p.unit} | {desc} |"
+            f" | {p.unit} | {f'`{p.feeds}`' if p.feeds else ''} | {desc} |"
         )
     return "\n".join(rows) + "\n"
 
