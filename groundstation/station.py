@@ -262,31 +262,31 @@ class GroundStation:
             ts = _TLOG_TS.pack(self.tlog_time_us(t_us))
             tlog.write(ts + ts.join([fr.raw for fr in frames]))
         stats = self.stats
-        for fr in frames:
-            key = (fr.sysid, fr.compid)
+        for msgid, sysid, compid, seq, fields, _ in frames:
+            key = (sysid, compid)
             st = stats.get(key)
             if st is None:
                 st = stats[key] = SenderStats()
             last = st.last_seq
-            if fr.seq == ((last + 1) & 0xFF) and last >= 0 and not st.missing:
+            if seq == ((last + 1) & 0xFF) and last >= 0 and not st.missing:
                 st.received += 1  # the next number, nothing missing: SenderStats.update's result
-                st.last_seq = fr.seq
+                st.last_seq = seq
             else:
-                st.update(fr.seq)
-            if fr.msgid == _COV:
-                e = fr.fields[_COV_E]
-                if not 1 <= fr.sysid <= 254:
+                st.update(seq)
+            if msgid == _COV:
+                e = fields[_COV_E]
+                if not 1 <= sysid <= 254:
                     self.rejected_reports += 1  # the broadcast id or a ground station's: no robot
-                elif not fr.fields[_COV_FLAGS] & mavlink.COVERAGE_STATE_FLAGS_VALID:
-                    self.reported_E.pop(fr.sysid, None)
+                elif not fields[_COV_FLAGS] & mavlink.COVERAGE_STATE_FLAGS_VALID:
+                    self.reported_E.pop(sysid, None)
                 elif 0.0 <= e <= self._E_max:  # False for NaN
-                    self.reported_E[fr.sysid] = e
+                    self.reported_E[sysid] = e
                 else:  # negative, non-finite or more than any cell of Q can hold: not summed
                     self.rejected_reports += 1
-                    self.reported_E.pop(fr.sysid, None)
-                fs = fr.fields[_COV_FLIGHT]
-                if 1 <= fr.sysid <= 254 and fs != self.flight_state.get(fr.sysid, 0):
-                    self._flight_change(t_us, fr.sysid, fs)
+                    self.reported_E.pop(sysid, None)
+                fs = fields[_COV_FLIGHT]
+                if 1 <= sysid <= 254 and fs != self.flight_state.get(sysid, 0):
+                    self._flight_change(t_us, sysid, fs)
         if self.sink is not None:
             self.sink.frames(self.tlog_time_us(t_us), frames)
         return frames

@@ -45,6 +45,7 @@ _crc16 = mavlink.mcrf4xx  # fastcrc when installed (a declared dependency)
 
 _EXTRA = [bytes([b]) for b in range(256)]
 _EXTRA_TABLE = crc_extra_table()
+_CRC_EXTRA = {mid: cls.crc_extra for mid, cls in mavlink.mavlink_map.items()}  # read-only, shared by readers
 
 
 def _crc(data: bytes | bytearray | memoryview, extra: int) -> int:
@@ -68,6 +69,7 @@ class Frame(NamedTuple):
 
 
 _SKIPPED = Frame(-1, 0, 0, 0, None, b"")
+_new_frame = tuple.__new__
 
 
 class Sink:
@@ -194,7 +196,7 @@ class FrameReader:
         self._rows = np.zeros((64, 3), dtype=np.int64)
         self._counts = np.zeros(SCAN_COUNTS, dtype=np.int64)
         self._pre = np.zeros(1024, dtype=np.int64)
-        self._crc_extra = {mid: cls.crc_extra for mid, cls in mavlink.mavlink_map.items()}
+        self._crc_extra = _CRC_EXTRA
         self._unpack = {}
         self.set_wanted(wanted)
         self.frames_ok = 0
@@ -276,7 +278,7 @@ class FrameReader:
             else:  # MAVLink 2 trims trailing zero bytes of the payload
                 fields = unpack_from(raw[HEADER_LEN : HEADER_LEN + plen] + bytes(size - plen))
         self.frames_ok += 1
-        return Frame(msgid, raw[5], raw[6], raw[4], fields, raw)
+        return _new_frame(Frame, (msgid, raw[5], raw[6], raw[4], fields, raw))  # Frame(...), without its Python __new__
 
     def _single(self, data: bytes) -> Frame | None:
         """Fast path: ``data`` is exactly one valid frame (one datagram, one frame)."""
