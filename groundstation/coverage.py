@@ -33,7 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-from scipy.special import roots_jacobi, roots_legendre
+
+from .gauss_roots import roots
 
 #: Distance below which two robots count as coincident (m); must match the firmware.
 COINCIDENT_TOL = 1e-6
@@ -98,8 +99,7 @@ def _rule_table() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """
     lams, ws, offsets = [], [], [0]
     for n in range(_MIN_ORDER, _MAX_ORDER + 1):
-        xj, wj = roots_jacobi(n, 1.0, 0.0)
-        xl, wl = roots_legendre(n)
+        xj, wj, xl, wl = (np.array(v) for v in roots(n))  # scipy's roots_jacobi(n, 1, 0), roots_legendre(n)
         u, wu = 0.5 * (xj + 1.0), 0.25 * wj
         v, wv = 0.5 * (xl + 1.0), 0.5 * wl
         uu, vv = np.meshgrid(u, v, indexing="ij")

@@ -253,3 +253,17 @@ def test_intruders_outside_q_still_count_through_their_tails() -> None:
     assert e_far == pytest.approx(e_none, rel=1e-14)
     assert e_near > e_none * 1.05
     assert e_near == pytest.approx(ref_coverage_error(pos, near, SQUARE), rel=1e-8)
+
+
+def test_stored_gauss_roots_are_scipys_bit_for_bit() -> None:
+    # Given the quadrature roots the ground station stores (so it need not import scipy.special)
+    from scipy.special import roots_jacobi, roots_legendre
+
+    from groundstation.gauss_roots import roots
+
+    for n in range(3, 15):
+        # When they are read for order n
+        xj, wj, xl, wl = (np.array(v) for v in roots(n))
+        # Then they are exactly what scipy computes, sign of zero included
+        for got, want in zip((xj, wj, xl, wl), (*roots_jacobi(n, 1.0, 0.0), *roots_legendre(n)), strict=True):
+            assert got.tobytes() == np.asarray(want, dtype=float).tobytes()
