@@ -194,7 +194,6 @@ class FirmwareNode:
         rec["sysid"], rec["n_dom"], rec["capacity"], rec["base_hz"] = self.sysid, self.n_dom, cap, self.base_hz
         self._bind(records, 0)
         self._det_in = np.zeros((DET_SLOTS, 2), dtype=F32)  # a COVERAGE_DETECTION's entries
-        self.rejected_inputs = 0
         self._params_seen = -1
         # The compiled comms task's scratch.
         self._pending = np.zeros((8, 2), dtype=np.int64)
@@ -263,7 +262,7 @@ class FirmwareNode:
         self.ticks = 0
         self.service = Service(self)
         self.scheduler = sched = Scheduler(self.sysid, self.base_hz)
-        sched.add("control", 1, self.control_now)
+        self._control_task = sched.add("control", 1, self.control_now)
         if self.vehicle_out is not None:
             sched.add("setpoint", 1, self._task_setpoint)  # right after the step it carries
         run = self.telemetry.tasks()
@@ -304,9 +303,9 @@ class FirmwareNode:
         self.setpoint = self.ctl["u"]  # view: velocity command, m/s
         self.out = out_view(records, i)  # the step's outputs, float32, in state.OUT_FIELDS order
         # One-element views of the scalars Python reads and writes on its own paths.
-        self._flags, self._mode, self._n_intr, self._z_t, self._guards, self._guard_until, self._timeout = (
+        self._flags, self._mode, self._n_intr, self._z_t, self._guards, self._timeout, self._rejected = (
             records[f][i : i + 1] for f in ("cov_flags", "mode", "n_intr", "z_t_us", "guard_resets",
-                                            "guard_flag_until", "timeout_us"))  # fmt: skip
+                                            "timeout_us", "rejected_inputs"))  # fmt: skip
 
     def adopt_record(self, records: np.ndarray, i: int) -> None:
         """Move this robot's state into row ``i`` of ``records`` (same dtype: :attr:`rec`'s),
@@ -332,6 +331,15 @@ class FirmwareNode:
     def n_intr(self) -> int:
         """Intruder detections accepted at the last :meth:`set_detections`."""
         return int(self._n_intr[0])
+
+    @property
+    def rejected_inputs(self) -> int:
+        """Own positions and detections rejected at the edge (non-finite, absurd, beyond DET_MAX)."""
+        return int(self._rejected[0])
+
+    @rejected_inputs.setter
+    def rejected_inputs(self, v: int) -> None:
+        self._rejected[0] = v
 
     @property
     def guard_resets(self) -> int:
@@ -567,6 +575,25 @@ class FirmwareNode:
         for task in sched[k % len(sched)]:
             task.run(t_us)
         self.ticks = k + 1
+
+    def tick_after_control(self, t_us: int) -> None:
+        """:meth:`tick` without its control task, which the caller ran already for this tick
+        (control.control_batch, with this robot's position and detections)."""
+        k = self.ticks
+        control = self._control_task
+        sched = self._schedule
+        for task in sched[k % len(sched)]:
+            if task is not control:
+                task.run(t_us)
+        self.ticks = k + 1
+
+    @property
+    def batchable(self) -> bool:
+        """Whether control.control_batch plus :meth:`tick_after_control` is all this robot's
+        base tick needs: no signing, no vehicle link (an ideal vehicle moved by its setpoint),
+        hence no companion, and the control task as built (not wrapped)."""
+        return (self.signer is None and self.vehicle_out is None and self.comp is None
+                and self._control_task.run == self.control_now)  # fmt: skip
 
     def run_task(self, name: str, t_us: int) -> None:
         """Run task ``name`` of the table once, now, out of schedule (tools and tests):

@@ -131,6 +131,7 @@ def robot_dtype(capacity: int, vcap: int, max_det: int, n_dom: int, n_counts: in
         ("timeout_us", np.int64),  # NBR_TIMEOUT_MS in us: hard bound on a neighbour's silence
         ("guard_resets", np.int64),  # filters and laws restarted by a divergence guard
         ("guard_flag_until", np.int64),  # tick until which COVERAGE_STATE carries FLAG_GUARD_RESET
+        ("rejected_inputs", np.int64),  # own positions and detections rejected at the edge
         ("sysid", np.int32),
         ("mode", np.int32),  # CTL_MODE (control.MODE_*)
         ("base_hz", np.int32),  # CTL_RATE_HZ

@@ -13,6 +13,15 @@ Each base tick (the firmware's control period, 10 ms by default):
 
 Every random stream is a child of one seed (numpy SeedSequence), so a run is a
 pure function of (scenario, controller, seed, options).
+
+Batched (``RunOptions.batch``, the default): the robots whose base tick needs nothing of
+Python beyond telemetry (ideal vehicle, no signing, not recorded, no fault, one clock)
+keep their state records in one array per record layout, and step 3's position,
+detections and control task of all of them is one compiled call
+(firmware.control.control_batch); each then runs the rest of its task table on its own.
+A control task reads and writes only its own robot's record, and no frame is delivered
+within a tick, so the bytes sent are those of the per-robot loop
+(tests/sitl/test_batch.py).
 """
 
 from __future__ import annotations
@@ -23,14 +32,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from firmware.companion import POS_LIMIT_M
+from firmware.control import control_batch
 from firmware.node import FirmwareNode
 from firmware.record import RecordingNode
+from firmware.state import new_records
 
 from .network import GCS
 from .scenario import Scenario
 from .world import RunOptions, RunResult, SampleLog, World
 
 __all__ = ["Simulation"]
+
+
+_LIMIT = float(POS_LIMIT_M)  # what set_position and set_detections accept (firmware/companion.py)
+_LIMIT32 = np.float32(POS_LIMIT_M)
 
 
 def _discard(data: bytes) -> None:
@@ -87,6 +103,33 @@ class Simulation(World):
                                        vehicle_out=None if self.aps[i] is None else vouts[i])
                           for i in range(n)]  # fmt: skip
         assert self.nodes[0].period_us == self.period_us
+        self._batch_on = opt.batch
+        self.batches: list[tuple[np.ndarray, np.ndarray]] = []  # set when the run starts (_batch)
+        self.batched = np.zeros(n, dtype=bool)
+
+    def _batch(self) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray]:
+        """Move the state records of the robots the batched step can take into one array per
+        record layout: [(records, robot index of each row)], and which robots those are. Done
+        when the run starts, so a control task wrapped before (FirmwareNode.wrap_task) is seen.
+        A swarm with simulated autopilots runs robot by robot (their byte exchange orders the tick)."""
+        batched = np.zeros(self.n, dtype=bool)
+        if (not self._batch_on or any(self.clock_offset_us) or any(self.clock_drift_ppm)
+                or any(ap is not None for ap in self.aps)):  # fmt: skip
+            return [], batched
+        fp = self.faults
+        groups: dict[np.dtype, list[int]] = {}
+        for i, node in enumerate(self.nodes):
+            if (type(node) is FirmwareNode and node.batchable and self.aps[i] is None and node.ticks == 0
+                    and (fp is None or not fp.touches_robot(i))):  # fmt: skip
+                groups.setdefault(node.records.dtype, []).append(i)
+        batches = []
+        for dtype, robots in groups.items():
+            records = new_records(dtype, len(robots))
+            for j, i in enumerate(robots):
+                self.nodes[i].adopt_record(records, j)
+            batches.append((records, np.array(robots, dtype=np.int64)))
+            batched[robots] = True
+        return batches, batched
 
     def _sender(self, i: int) -> Callable[[bytes], None]:
         """Robot i's radio transmitter; with faults, silent while it is dead or its radio is."""
@@ -149,6 +192,8 @@ class Simulation(World):
         local = self._local if clocks else None
         aps_any = any(ap is not None for ap in self.aps)
         z = self.z
+        self.batches, self.batched = self._batch()
+        self._batched = self.batched.tolist()
         wall0 = time.perf_counter()
         for k in range(n_ticks + 1):
             t_us = k * self.period_us
@@ -197,22 +242,37 @@ class Simulation(World):
                 nodes[dst].radio_in(t_us if local is None else local(dst, t_us), data)
         ph.fw += clock() - c1
 
-    def _sense(self, z: np.ndarray, intr: np.ndarray) -> tuple[list, np.ndarray | tuple]:
-        """Step 2: each robot's noisy own position (a list of (x, y)) and its detections
-        (float32, one array per robot, or one shared array without detection noise)."""
+    def _sense(self, z: np.ndarray, intr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Step 2: each robot's noisy own position ((N, 2) float64) and its detections
+        (float32, (N, m, 2), or (1, m, 2) shared by all without detection noise)."""
         n = self.n
-        zm = (z + self.rng_pos.normal(0.0, self.noise_m, z.shape) if self.noise_m > 0 else z).tolist()
+        zm = z + self.rng_pos.normal(0.0, self.noise_m, z.shape) if self.noise_m > 0 else z
         if self.detect_noise_m > 0:  # every robot's detector has its own noise
             det = (intr + self.rng_det.normal(0.0, self.detect_noise_m, (n, *intr.shape))).astype(np.float32)
         else:
-            det = (intr.astype(np.float32),) * n  # the sensors' float32, converted once
+            det = intr.astype(np.float32)[None]  # the sensors' float32, converted once
         return zm, det
 
-    def _tick_robots(self, t_us: int, zm: list, det, local: Callable[[int, int], int] | None) -> np.ndarray:
-        """Step 3 with ideal vehicles: every firmware's task table; returns the velocity commands."""
-        fp = self.faults
+    def _per_robot(self, zm: np.ndarray, det: np.ndarray) -> tuple[list, np.ndarray | tuple]:
+        """The sensor readings as the per-robot path hands them over: a list of (x, y), one
+        detection array per robot."""
+        return zm.tolist(), det if len(det) == self.n else (det[0],) * self.n
+
+    def _tick_robots(self, t_us: int, zm: np.ndarray, det: np.ndarray,
+                     local: Callable[[int, int], int] | None) -> np.ndarray:  # fmt: skip
+        """Step 3 with ideal vehicles: every firmware's task table; returns the velocity commands.
+        The batched robots' position, detections and control task first, in one call each batch."""
+        fp, batched = self.faults, self._batched
+        tick = t_us // self.period_us
+        for records, robots in self.batches:
+            control_batch(records, robots, t_us, tick, zm, det, det.shape[1], _LIMIT, _LIMIT32)
+        zm, det = self._per_robot(zm, det)
         u = np.empty((self.n, 2))
         for i, node in enumerate(self.nodes):
+            if batched[i]:
+                node.tick_after_control(t_us)
+                u[i] = node.setpoint
+                continue
             x, y = zm[i]
             if fp is not None and fp.touches_robot(i):
                 u[i] = self._faulted_tick(i, node, t_us, x, y, det[i], local)
@@ -253,12 +313,13 @@ class Simulation(World):
             flight=gcs.flight_summary(), faults=[] if fp is None else fp.faults,
         )  # fmt: skip
 
-    def _step_autopilots(self, t_us: int, z: np.ndarray, zm: list, det, local: Callable[[int, int], int] | None
-                         ) -> np.ndarray:  # fmt: skip
+    def _step_autopilots(self, t_us: int, z: np.ndarray, zm: np.ndarray, det: np.ndarray,
+                         local: Callable[[int, int], int] | None) -> np.ndarray:  # fmt: skip
         """One base tick with simulated autopilots (CONTRACT order): the node hears what its
         autopilot sent since the last tick, ticks, the autopilot hears what the node sent and
         flies. Ideal robots in a mixed swarm move as in :meth:`run` (eq. (1))."""
         nodes, aps, vmax, dt = self.nodes, self.aps, self.vmax, self.dt
+        zm, det = self._per_robot(zm, det)
         dist = self.disturbance()
         per_robot = dist.ndim == 2
         z = z.copy()

@@ -66,6 +66,10 @@ class RunOptions:
     tlog_zero_time: bool = False
     # Faults (sitl/sim/faults.py), over the scenario's [[faults]] (the CLI's --fault).
     faults: list[Fault] = field(default_factory=list)
+    # Lockstep: the control-rate work of every robot that can take it (ideal vehicle, no
+    # signing, no recording, no fault, one clock) in one compiled call per base tick
+    # (firmware.control.control_batch); False: every robot on its own. Same bytes either way.
+    batch: bool = True
 
 
 @dataclass

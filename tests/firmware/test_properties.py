@@ -160,7 +160,7 @@ _ALLOC_SCRIPT = textwrap.dedent(
     from numba import njit
     from numba.core.runtime import rtsys
     sys.path.insert(0, {root!r})
-    from firmware.control import control_task
+    from firmware.control import control_batch, control_task
     from tests.firmware.test_properties import drive, make_node
 
     @njit(cache=False)
@@ -182,6 +182,12 @@ _ALLOC_SCRIPT = textwrap.dedent(
         for _ in range(n):
             f = control_task(records, i, t_us, tick)
         return f
+
+    @njit(cache=False)
+    def batch_loop(n, records, robots, t_us, tick, z, det, lim, lim32):
+        for _ in range(n):
+            control_batch(records, robots, t_us, tick, z, det, det.shape[1], lim, lim32)
+        return records[0].cov_flags
 
     def allocs(fn, *args):
         s0 = rtsys.get_allocation_stats()
@@ -205,6 +211,13 @@ _ALLOC_SCRIPT = textwrap.dedent(
         step_loop(1, *args)
         kernel = allocs(step_loop, 1000, *args) - allocs(step_loop, 1, *args)
         valid = int(step_loop(1, *args))
+        # the batched lockstep's call: position, detections and control task of one robot
+        bargs = (node.records, np.zeros(1, dtype=np.int64), t, node.ticks,
+                 np.array([[float(node.z[0]), float(node.z[1])]]), node.intr[:3][None].copy(), 1e5,
+                 np.float32(1e5))
+        batch_loop(1, *bargs)
+        batch = allocs(batch_loop, 1000, *bargs) - allocs(batch_loop, 1, *bargs)
+        batch_valid = int(batch_loop(1, *bargs))
         drive(node, 1000, t0=2 * 10**6)
         tracemalloc.start()
         drive(node, 1000, t0=3 * 10**6)
@@ -212,7 +225,8 @@ _ALLOC_SCRIPT = textwrap.dedent(
         drive(node, 1000, t0=4 * 10**6)
         m2 = tracemalloc.get_traced_memory()[0]
         tracemalloc.stop()
-        results[c] = {{"kernel_allocs": kernel, "flags": valid, "py_growth": m2 - m1}}
+        results[c] = {{"kernel_allocs": kernel, "flags": valid, "py_growth": m2 - m1,
+                       "batch_allocs": batch, "batch_flags": batch_valid}}
     print(json.dumps(results))
     """
 )
@@ -235,6 +249,7 @@ def test_control_step_allocates_nothing_after_warm_up():
     for c in controllers():
         assert res[c]["flags"] & control.FLAG_VALID, (c, res[c])
         assert res[c]["kernel_allocs"] == 0, (c, res[c])
+        assert res[c]["batch_flags"] & control.FLAG_VALID and res[c]["batch_allocs"] == 0, (c, res[c])
         assert res[c]["py_growth"] <= 0, (c, res[c])
 
 

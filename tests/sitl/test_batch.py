@@ -1,0 +1,54 @@
+"""The batched lockstep: one compiled call per base tick for the control-rate work of every
+robot that can take it, and the same bytes as running each robot on its own."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from sitl.sim.faults import Fault
+from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.scenario import load
+
+FILES = ("telemetry.tlog", "coverage.csv", "truth.csv")
+JIT_OFF = os.environ.get("NUMBA_DISABLE_JIT") == "1"
+
+
+def _run(tmp_path, name: str, batch: bool, **kw) -> tuple[Simulation, dict[str, bytes]]:
+    out = tmp_path / f"{name}-{'batched' if batch else 'per-robot'}"
+    sim = Simulation(load("9r3i"), RunOptions(duration_s=2.0, seed=7, noise_m=0.01, detect_noise_m=0.02,
+                                              out_dir=out, batch=batch, **kw))  # fmt: skip
+    sim.run()
+    return sim, {f: (out / f).read_bytes() for f in FILES}
+
+
+@pytest.mark.skipif(JIT_OFF, reason="2-s runs of nine robots need the compiled kernels")
+@pytest.mark.parametrize("controller", ["lloyd", "scat", "rafc"])
+def test_batched_and_per_robot_lockstep_write_identical_bytes(tmp_path, controller):
+    # Given 9R3I with position and detection noise, run once batched and once robot by robot
+    sim_b, batched = _run(tmp_path, controller, True, controller=controller)
+    sim_p, per_robot = _run(tmp_path, controller, False, controller=controller)
+    # Then the batched run did take all nine robots in one array, the other none
+    assert sim_b.batched.all() and len(sim_b.batches) == 1 and len(sim_b.batches[0][0]) == 9
+    assert not sim_p.batched.any() and sim_p.batches == []
+    # And the tlog and both CSVs are byte for byte the same
+    for name in FILES:
+        assert len(batched[name]) > 500, name
+        assert batched[name] == per_robot[name], f"{controller}: {name} differs"
+    # And the nodes' records agree after the run (controller state and counters included)
+    for a, b in zip(sim_b.nodes, sim_p.nodes, strict=True):
+        assert a.rec.tobytes() == b.rec.tobytes()
+
+
+@pytest.mark.skipif(JIT_OFF, reason="2-s runs of nine robots need the compiled kernels")
+def test_a_robot_a_fault_touches_stays_on_its_own_path_with_the_same_bytes(tmp_path):
+    # Given 9R3I in which robot 3 loses GPS for half a second and robot 5 dies
+    faults = [Fault("gps", 3, 0.5, 0.5), Fault("death", 5, 1.0)]
+    sim_b, batched = _run(tmp_path, "faults", True, faults=faults)
+    _, per_robot = _run(tmp_path, "faults", False, faults=faults)
+    # Then those two run robot by robot, the other seven batched
+    assert sim_b.batched.tolist() == [True, True, False, True, False, True, True, True, True]
+    # And the bytes are those of the run without batching
+    for name in FILES:
+        assert batched[name] == per_robot[name], name
