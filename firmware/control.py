@@ -232,28 +232,28 @@ def detections_task(records, i, t_us, det, n_det, tick, limit):  # pragma: no co
 
 
 @njit(cache=True)
-def control_batch(records, robots, t_us, tick, z, det, n_det, limit, limit32):  # pragma: no cover
+def control_batch(records, robots, t_us, tick, z, z_ok, det, n_det, limit):  # pragma: no cover
     """The control-rate work of every robot in ``records`` (one row each) at base time ``t_us``
     and base tick ``tick`` (the same for all: one clock), in one call. Row j is robot
-    ``robots[j]`` (its index in ``z`` and ``det``); for it, in this order, what its node does
-    one robot at a time: the own position ``z[robots[j]]`` (float64, plane, m; rejected and
-    counted when not inside ``(-limit, limit)``, as FirmwareNode.set_position), the
-    detections ``det[robots[j]]`` (or ``det[0]`` for every robot when ``det`` has one row;
-    float32, ``n_det`` rows; FirmwareNode.set_detections), then :func:`control_task`."""
+    ``robots[j]`` (its index in ``z``, ``z_ok`` and ``det``); for it, in this order, what its
+    node does one robot at a time: the own position ``z[robots[j]]`` (float32, plane, m) if
+    ``z_ok[robots[j]]`` (the caller's range check of the float64 reading, as
+    FirmwareNode.set_position makes it; else rejected and counted), the detections
+    ``det[robots[j]]`` (or ``det[0]`` for every robot when ``det`` has one row; float32,
+    ``n_det`` rows, checked against ``limit``: FirmwareNode.set_detections), then
+    :func:`control_task`."""
     shared = det.shape[0] == 1
     for j in range(records.shape[0]):
         i = robots[j]
         r = records[j]
-        x = z[i, 0]
-        y = z[i, 1]
-        if -limit < x < limit and -limit < y < limit:  # False for NaN
-            r.z[0] = x
-            r.z[1] = y
+        if z_ok[i]:
+            r.z[0] = z[i, 0]
+            r.z[1] = z[i, 1]
             r.z_t_us = t_us
         else:
             r.rejected_inputs += 1
         d = det[0] if shared else det[i]
         m = min(n_det, r.intr.shape[0])
-        _, bad = detections_task(records, j, t_us, d, m, tick, limit32)
+        _, bad = detections_task(records, j, t_us, d, m, tick, limit)
         r.rejected_inputs += bad + n_det - m
         control_task(records, j, t_us, tick)

@@ -264,8 +264,11 @@ class Simulation(World):
         The batched robots' position, detections and control task first, in one call each batch."""
         fp, batched = self.faults, self._batched
         tick = t_us // self.period_us
+        if self.batches:  # the position's range check in float64, as set_position makes it
+            z_ok = ((-_LIMIT < zm) & (zm < _LIMIT)).all(axis=1)
+            z32 = zm.astype(np.float32)
         for records, robots in self.batches:
-            control_batch(records, robots, t_us, tick, zm, det, det.shape[1], _LIMIT, _LIMIT32)
+            control_batch(records, robots, t_us, tick, z32, z_ok, det, det.shape[1], _LIMIT32)
         zm, det = self._per_robot(zm, det)
         u = np.empty((self.n, 2))
         for i, node in enumerate(self.nodes):

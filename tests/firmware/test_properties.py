@@ -184,9 +184,9 @@ _ALLOC_SCRIPT = textwrap.dedent(
         return f
 
     @njit(cache=False)
-    def batch_loop(n, records, robots, t_us, tick, z, det, lim, lim32):
+    def batch_loop(n, records, robots, t_us, tick, z, z_ok, det, lim):
         for _ in range(n):
-            control_batch(records, robots, t_us, tick, z, det, det.shape[1], lim, lim32)
+            control_batch(records, robots, t_us, tick, z, z_ok, det, det.shape[1], lim)
         return records[0].cov_flags
 
     def allocs(fn, *args):
@@ -213,7 +213,7 @@ _ALLOC_SCRIPT = textwrap.dedent(
         valid = int(step_loop(1, *args))
         # the batched lockstep's call: position, detections and control task of one robot
         bargs = (node.records, np.zeros(1, dtype=np.int64), t, node.ticks,
-                 np.array([[float(node.z[0]), float(node.z[1])]]), node.intr[:3][None].copy(), 1e5,
+                 node.z[None].copy(), np.ones(1, dtype=np.bool_), node.intr[:3][None].copy(),
                  np.float32(1e5))
         batch_loop(1, *bargs)
         batch = allocs(batch_loop, 1000, *bargs) - allocs(batch_loop, 1, *bargs)

@@ -52,3 +52,22 @@ def test_a_robot_a_fault_touches_stays_on_its_own_path_with_the_same_bytes(tmp_p
     # And the bytes are those of the run without batching
     for name in FILES:
         assert batched[name] == per_robot[name], name
+
+
+def test_a_wrapped_control_task_runs_on_the_per_robot_path():
+    # Given 5R1I in which robot 2's control task is wrapped (a fault injected after the step)
+    sim = Simulation(load("5r1i"), RunOptions(duration_s=0.2))
+    calls: list[int] = []
+
+    def wrap(body):
+        def run(t_us: int) -> None:
+            calls.append(t_us)
+            body(t_us)
+
+        return run
+
+    sim.nodes[1].wrap_task("control", wrap)
+    sim.run()
+    # Then robot 2 runs robot by robot, its wrapped task on every one of the 20 ticks, the others batched
+    assert sim.batched.tolist() == [True, False, True, True, True]
+    assert calls == [k * 10_000 for k in range(20)]
