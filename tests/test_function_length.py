@@ -27,7 +27,6 @@ KERNELS = {
 LONG_TODAY = {
     "firmware/rafc.py:rafc_law",
     "sitl/app/fuzz.py:_run_node_target",
-    "sitl/sim/autopilot.py:SimAutopilot.__init__",
     "sitl/sim/network.py:RadioNetwork.due_joined",
 }
 

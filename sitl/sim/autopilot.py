@@ -223,7 +223,14 @@ class SimAutopilot:
         self.reader = FrameReader(wanted=_WANTED)
         self.sign(signing)
 
-        # State machine.
+        # State machine, setpoint stream, streams; an airborne start flies already.
+        self._reset_state()
+        if start == "airborne":
+            self._start_airborne(alt_m)
+
+    def _reset_state(self) -> None:
+        """The state machine at boot: disarmed on the ground, no setpoints heard, the
+        profile's streams at their default rates, origin and home still to be sent."""
         self.armed = False
         self.mode = "AUTO.LOITER" if self.px4 else "STABILIZE"
         self.landed = True
@@ -259,19 +266,21 @@ class SimAutopilot:
         self._next_due = 0  # earliest next_due_us of the streams
         self._pending: list[str] = ["GPS_GLOBAL_ORIGIN", "HOME_POSITION"]  # origin and home set at boot
 
-        if start == "airborne":
-            self.alt_m = float(alt_m)
-            self.landed = False
-            self.armed = True
-            self._t_armed_us = 0
-            self.mode = "OFFBOARD" if self.px4 else "GUIDED"
-            self._sub = "" if self.px4 else "velocity"
-            self._offboard_intent = self.px4
-            self._sp_first_us = -10_000_000  # it has seen a pre-offboard stream
-            self._sp_last_us = 0
-            self._sp_vel_us = 0
-            self._hold = list(self.pos)
-            self._hold_alt = self.alt_m
+    def _start_airborne(self, alt_m: float) -> None:
+        """Boot already flying at ``alt_m`` in the mode the companion flies in (OFFBOARD or
+        GUIDED): the scenario's `start = "airborne"`."""
+        self.alt_m = float(alt_m)
+        self.landed = False
+        self.armed = True
+        self._t_armed_us = 0
+        self.mode = "OFFBOARD" if self.px4 else "GUIDED"
+        self._sub = "" if self.px4 else "velocity"
+        self._offboard_intent = self.px4
+        self._sp_first_us = -10_000_000  # it has seen a pre-offboard stream
+        self._sp_last_us = 0
+        self._sp_vel_us = 0
+        self._hold = list(self.pos)
+        self._hold_alt = self.alt_m
 
     # ------------------------------------------------------------ interface
     def sign(self, signing: SigningConfig | None) -> None:
