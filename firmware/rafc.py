@@ -91,6 +91,62 @@ def rafc_reset(c):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def _approximators(zeta, theta_f, theta_g, ex, ey):  # pragma: no cover - compiled
+    """(F̂, dx, dy): F̂ = eᵀ Θ_Fᵀ ζ and the correction d = Θ_Gᵀ ζ of Ĝ (eq. (24) per output)."""
+    f_hat = _ZERO
+    dx = _ZERO
+    dy = _ZERO
+    for k in range(N_RULES):
+        z_k = zeta[k]
+        f_hat += z_k * (theta_f[k, 0] * ex + theta_f[k, 1] * ey)  # eq. (24)
+        dx += z_k * theta_g[k, 0]  # eq. (24)
+        dy += z_k * theta_g[k, 1]
+    return f_hat, dx, dy
+
+
+@njit(cache=True)
+def _adapt(c, zeta, ex, ey, ux, uy, e_i, beta):  # pragma: no cover - compiled
+    """One explicit-Euler step of Θ_F, Θ_G with the applied input (ux, uy), projected onto
+    Ω_F, Ω_G; writes the Frobenius norms to ``c.theta_f_norm``, ``c.theta_g_norm``."""
+    theta_f = c.theta_f
+    theta_g = c.theta_g
+    # Adaptation (eqs. (34)–(35), consistent signs), sigma-leakage, explicit Euler.
+    dt = c.dt
+    keep = _ONE - c.leak * dt
+    a_f = c.gamma1 * beta * e_i * dt
+    a_g = c.gamma2 * beta * e_i * dt
+    nf2 = _ZERO
+    ng2 = _ZERO
+    for k in range(N_RULES):
+        z_k = zeta[k]
+        theta_f[k, 0] = keep * theta_f[k, 0] + a_f * z_k * ex  # eq. (34), sign corrected
+        theta_f[k, 1] = keep * theta_f[k, 1] + a_f * z_k * ey
+        nf2 += theta_f[k, 0] * theta_f[k, 0] + theta_f[k, 1] * theta_f[k, 1]
+        theta_g[k, 0] = keep * theta_g[k, 0] + a_g * z_k * ux  # eq. (35), sign corrected
+        theta_g[k, 1] = keep * theta_g[k, 1] + a_g * z_k * uy
+        ng2 += theta_g[k, 0] * theta_g[k, 0] + theta_g[k, 1] * theta_g[k, 1]
+    # Projection onto Ω_F, Ω_G (eqs. (28)–(29)): radial scaling back onto the ball.
+    nf = np.sqrt(nf2)
+    ng = np.sqrt(ng2)
+    d_f = c.d_f
+    d_g = c.d_g
+    if nf > d_f:  # eq. (28)
+        s = d_f / nf
+        for k in range(N_RULES):
+            theta_f[k, 0] *= s
+            theta_f[k, 1] *= s
+        nf = d_f
+    if ng > d_g:  # eq. (29)
+        s = d_g / ng
+        for k in range(N_RULES):
+            theta_g[k, 0] *= s
+            theta_g[k, 1] *= s
+        ng = d_g
+    c.theta_f_norm = nf
+    c.theta_g_norm = ng
+
+
+@njit(cache=True)
 def rafc_law(zx, zy, c, u):  # pragma: no cover - compiled
     """Write the eq. (21) velocity (m/s) into ``u[0:2]``, adapt Θ; return extra status flags.
 
@@ -112,16 +168,7 @@ def rafc_law(zx, zy, c, u):  # pragma: no cover - compiled
     theta_g = c.theta_g
     fuzzy_basis(zx, zy, mass, ln, zeta)  # eq. (25)
 
-    # Approximators: F̂ = eᵀ Θ_Fᵀ ζ, correction d = Θ_Gᵀ ζ (eq. (24) per output).
-    f_hat = _ZERO
-    dx = _ZERO
-    dy = _ZERO
-    for k in range(N_RULES):
-        z_k = zeta[k]
-        # eq. (24): F̂ = eᵀ Θ_Fᵀ ζ and d = Θ_Gᵀ ζ
-        f_hat += z_k * (theta_f[k, 0] * ex + theta_f[k, 1] * ey)
-        dx += z_k * theta_g[k, 0]  # eq. (24)
-        dy += z_k * theta_g[k, 1]
+    f_hat, dx, dy = _approximators(zeta, theta_f, theta_g, ex, ey)  # eq. (24)
     g0x = -_TWO * mass * ex  # known local part of G_i (eq. (13) without R_i)
     g0y = -_TWO * mass * ey
     cap = c.gcap * np.sqrt(g0x * g0x + g0y * g0y)
@@ -166,38 +213,5 @@ def rafc_law(zx, zy, c, u):  # pragma: no cover - compiled
     u[0] = ux
     u[1] = uy
 
-    # Adaptation (eqs. (34)–(35), consistent signs), sigma-leakage, explicit Euler.
-    dt = c.dt
-    keep = _ONE - c.leak * dt
-    a_f = c.gamma1 * beta * e_i * dt
-    a_g = c.gamma2 * beta * e_i * dt
-    nf2 = _ZERO
-    ng2 = _ZERO
-    for k in range(N_RULES):
-        z_k = zeta[k]
-        theta_f[k, 0] = keep * theta_f[k, 0] + a_f * z_k * ex  # eq. (34), sign corrected
-        theta_f[k, 1] = keep * theta_f[k, 1] + a_f * z_k * ey
-        nf2 += theta_f[k, 0] * theta_f[k, 0] + theta_f[k, 1] * theta_f[k, 1]
-        theta_g[k, 0] = keep * theta_g[k, 0] + a_g * z_k * ux  # eq. (35), sign corrected
-        theta_g[k, 1] = keep * theta_g[k, 1] + a_g * z_k * uy
-        ng2 += theta_g[k, 0] * theta_g[k, 0] + theta_g[k, 1] * theta_g[k, 1]
-    # Projection onto Ω_F, Ω_G (eqs. (28)–(29)): radial scaling back onto the ball.
-    nf = np.sqrt(nf2)
-    ng = np.sqrt(ng2)
-    d_f = c.d_f
-    d_g = c.d_g
-    if nf > d_f:  # eq. (28)
-        s = d_f / nf
-        for k in range(N_RULES):
-            theta_f[k, 0] *= s
-            theta_f[k, 1] *= s
-        nf = d_f
-    if ng > d_g:  # eq. (29)
-        s = d_g / ng
-        for k in range(N_RULES):
-            theta_g[k, 0] *= s
-            theta_g[k, 1] *= s
-        ng = d_g
-    c.theta_f_norm = nf
-    c.theta_g_norm = ng
+    _adapt(c, zeta, ex, ey, ux, uy, e_i, beta)  # eqs. (34)-(35), (28)-(29)
     return flags
