@@ -26,7 +26,6 @@ KERNELS = {
 # Long functions still to be split (docs/architecture.md, "Layers").
 LONG_TODAY = {
     "sitl/app/fuzz.py:_run_node_target",
-    "sitl/sim/network.py:RadioNetwork.due_joined",
 }
 
 

@@ -632,27 +632,9 @@ class RadioNetwork:
         # receiver) is cheaper than slicing: each receiver's frames, in order, joined.
         if n_shared * len(self._addrs) <= self.expand_max:
             return self._joined_lists(events)
-        frames: list[bytes] = []
-        skips: list[frozenset[int]] = []
-        personal: dict[int, list[tuple[int, bytes]]] = {}
-        for dst, data in events:
-            if dst == _SHARED:
-                frames.append(data.frame)  # type: ignore[attr-defined]
-                skips.append(data.skip)  # type: ignore[attr-defined]
-            elif dst == _MULTI:
-                entry = (len(frames), data.frame)  # type: ignore[attr-defined]
-                for a in data.members:  # type: ignore[attr-defined]
-                    got = personal.get(a)
-                    if got is None:
-                        personal[a] = [entry]
-                    else:
-                        got.append(entry)
-            else:
-                got = personal.get(dst)
-                if got is None:
-                    personal[dst] = [(len(frames), data)]  # type: ignore[list-item]
-                else:
-                    got.append((len(frames), data))  # type: ignore[arg-type]
+        # Otherwise the shared frames are joined once, and each receiver gets that buffer, or
+        # slices of it around the frames it skips and its own deliveries.
+        frames, skips, personal = _sort_events(events)
         whole = b"".join(frames)
         offs = [0]
         acc = 0
@@ -660,14 +642,7 @@ class RadioNetwork:
             acc += len(f)
             offs.append(acc)
         n_sh = len(frames)
-        excluded: dict[int, list[int]] = {}
-        for k, skip in enumerate(skips):
-            for a in skip:
-                got = excluded.get(a)
-                if got is None:
-                    excluded[a] = [k]
-                else:
-                    got.append(k)
+        excluded = _excluded_by(skips)
         out: list[tuple[int, bytes]] = []
         for a in self._addrs:
             ex = excluded.get(a)
@@ -678,41 +653,102 @@ class RadioNetwork:
             if ex is not None and len(ex) == n_sh and pers is None:
                 continue  # hears none of the shared frames and nothing of its own
             if pers is None:  # skipped shared frames only (typically its own: one run)
-                parts = []
-                cur = 0
-                for k in ex:  # type: ignore[union-attr]
-                    if k > cur:
-                        parts.append(whole[offs[cur] : offs[k]])
-                    cur = k + 1
-                if cur < n_sh:
-                    parts.append(whole[offs[cur] :])
-                if parts:
-                    out.append((a, parts[0] if len(parts) == 1 else b"".join(parts)))
-                continue
-            # cut points: personal deliveries (before the shared frame at their index) and
-            # skipped shared frames, in arrival order
-            cuts: list[tuple[int, int, int, bytes | None]] = []
-            if pers is not None:
-                cuts.extend((p, 0, j, d) for j, (p, d) in enumerate(pers))
-            if ex is not None:
-                cuts.extend((k, 1, 0, None) for k in ex)
-                cuts.sort()
-            pieces: list[bytes] = []
-            cur = 0
-            for k, kind, _, d in cuts:
-                if k > cur:
-                    pieces.append(whole[offs[cur] : offs[k]])
-                    cur = k
-                if kind == 0:
-                    pieces.append(d)  # type: ignore[arg-type]
-                else:
-                    cur = k + 1
-            if cur < n_sh:
-                pieces.append(whole[offs[cur] :] if cur else whole)
-            if pieces:
-                out.append((a, pieces[0] if len(pieces) == 1 else b"".join(pieces)))
+                got = _without(whole, offs, n_sh, ex)  # type: ignore[arg-type]
+            else:
+                got = _interleaved(whole, offs, n_sh, ex, pers)
+            if got is not None:
+                out.append((a, got))
         return out
 
+
+_Personal = dict[int, list[tuple[int, bytes]]]
+
+
+def _sort_events(
+    events: list[tuple[int, object]],
+) -> tuple[list[bytes], list[frozenset[int]], _Personal]:
+    """due_joined's step 1: the shared frames in order, the receivers each one skips, and each
+    receiver's own deliveries as (index of the shared frame they precede, bytes)."""
+    frames: list[bytes] = []
+    skips: list[frozenset[int]] = []
+    personal: _Personal = {}
+    for dst, data in events:
+        if dst == _SHARED:
+            frames.append(data.frame)  # type: ignore[attr-defined]
+            skips.append(data.skip)  # type: ignore[attr-defined]
+        elif dst == _MULTI:
+            entry = (len(frames), data.frame)  # type: ignore[attr-defined]
+            for a in data.members:  # type: ignore[attr-defined]
+                got = personal.get(a)
+                if got is None:
+                    personal[a] = [entry]
+                else:
+                    got.append(entry)
+        else:
+            got = personal.get(dst)
+            if got is None:
+                personal[dst] = [(len(frames), data)]  # type: ignore[list-item]
+            else:
+                got.append((len(frames), data))  # type: ignore[arg-type]
+    return frames, skips, personal
+
+
+def _excluded_by(skips: list[frozenset[int]]) -> dict[int, list[int]]:
+    """due_joined's step 2: receiver -> the indices of the shared frames it skips, ascending."""
+    excluded: dict[int, list[int]] = {}
+    for k, skip in enumerate(skips):
+        for a in skip:
+            got = excluded.get(a)
+            if got is None:
+                excluded[a] = [k]
+            else:
+                got.append(k)
+    return excluded
+
+
+def _without(whole: bytes, offs: list[int], n_sh: int, ex: list[int]) -> bytes | None:
+    """The shared frames ``whole`` (frame k at ``offs[k]:offs[k + 1]``) less those at indices
+    ``ex``, ascending; None when nothing is left."""
+    parts = []
+    cur = 0
+    for k in ex:
+        if k > cur:
+            parts.append(whole[offs[cur] : offs[k]])
+        cur = k + 1
+    if cur < n_sh:
+        parts.append(whole[offs[cur] :])
+    if not parts:
+        return None
+    return parts[0] if len(parts) == 1 else b"".join(parts)
+
+
+def _interleaved(
+    whole: bytes, offs: list[int], n_sh: int, ex: list[int] | None, pers: list[tuple[int, bytes]]
+) -> bytes | None:
+    """The shared frames less those at indices ``ex``, with the receiver's own deliveries
+    ``pers`` (index of the shared frame each precedes, bytes) cut in, in arrival order."""
+    # cut points: personal deliveries (before the shared frame at their index) and
+    # skipped shared frames, in arrival order
+    cuts: list[tuple[int, int, int, bytes | None]] = []
+    cuts.extend((p, 0, j, d) for j, (p, d) in enumerate(pers))
+    if ex is not None:
+        cuts.extend((k, 1, 0, None) for k in ex)
+        cuts.sort()
+    pieces: list[bytes] = []
+    cur = 0
+    for k, kind, _, d in cuts:
+        if k > cur:
+            pieces.append(whole[offs[cur] : offs[k]])
+            cur = k
+        if kind == 0:
+            pieces.append(d)  # type: ignore[arg-type]
+        else:
+            cur = k + 1
+    if cur < n_sh:
+        pieces.append(whole[offs[cur] :] if cur else whole)
+    if not pieces:
+        return None
+    return pieces[0] if len(pieces) == 1 else b"".join(pieces)
 
 def build_network(
     sc: Scenario, opt: Any, n: int, link_seed: np.random.SeedSequence
