@@ -24,9 +24,7 @@ KERNELS = {
     "groundstation/coverage.py:_gauss_nodes",
 }
 # Long functions still to be split (docs/architecture.md, "Layers").
-LONG_TODAY = {
-    "sitl/app/fuzz.py:_run_node_target",
-}
+LONG_TODAY: set[str] = set()
 
 
 def long_functions(source: str, path: str, limit: int = LIMIT) -> dict[str, int]:

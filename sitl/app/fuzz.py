@@ -371,20 +371,10 @@ def _addressed_sets(frames, comps: tuple[int, ...] = (0, 1)) -> set[str]:
     return names
 
 
-def _run_node_target(rep: Report, n_frames: int, rng: np.random.Generator, signed: bool, vehicle: bool,
-                     params_only: bool) -> None:  # fmt: skip
-    sig = SigningConfig(KEY, link_id=OWN) if signed else None
-    # COV_VEHICLE 0: the vehicle link carries the vehicle's own plane-frame position (the
-    # ideal vehicle), so the own position has an exact oracle; a companion's goes through
-    # its flight manager's frame alignment first.
-    node = FirmwareNode(OWN, Mission(SQUARE), _discard, {"CTL_MODE": C.MODE_SCAT, "COV_VEHICLE": 0}, signing=sig,
-                        vehicle_out=(lambda b: None) if vehicle else None)  # fmt: skip
-    fm = _Frames(rng, sig)
-    ref = FrameReader(wanted=(_LPN, _PSET, _COV), datagram=True)
-    senders: set[int] = set()
-    t_us = 0
-    node.set_position(0, 0.5, 0.5)
-    own = (0.5, 0.5)
+def _node_maker(rng: np.random.Generator, fm: _Frames, signed: bool, vehicle: bool,
+                params_only: bool) -> Callable[[], tuple[bytes, bool]]:  # fmt: skip
+    """The next frame of a node target: own-sysid and hostile positions and detections on
+    the vehicle link; on the radio, real and hostile senders, some unsigned or forged."""
     good_key = KEY if signed else None
 
     def make() -> tuple[bytes, bool]:
@@ -407,10 +397,105 @@ def _run_node_target(rep: Report, n_frames: int, rng: np.random.Generator, signe
             return fm.param_set(sysid, key), True
         return fm.other(sysid, key), True
 
+    return make
+
+
+def _oracle(
+    frames: list, vehicle: bool, own: tuple[float, float], senders: set[int]
+) -> tuple[float, float]:
+    """From the reference parse of a datagram: the own position a correct vehicle link keeps
+    (returned) and the senders whose valid position a correct radio keeps (added)."""
+    for fr in frames:
+        if vehicle and fr.msgid == _LPN and fr.fields is not None and fr.sysid == OWN:
+            x, y = fr.fields[_LPN_Y], fr.fields[_LPN_X]
+            if -_LIMIT < x < _LIMIT and -_LIMIT < y < _LIMIT:
+                own = (float(np.float32(x)), float(np.float32(y)))
+        if fr.msgid == _LPN and fr.fields is not None and fr.sysid not in (0, 255, OWN):
+            x, y = fr.fields[_LPN_Y], fr.fields[_LPN_X]
+            if -_LIMIT < x < _LIMIT and -_LIMIT < y < _LIMIT:
+                senders.add(fr.sysid)
+    return own
+
+
+def _tick_batch(rep: Report, batch: int, node: FirmwareNode, t_us: int, vehicle: bool) -> int:
+    """Five node ticks at the end of a batch (an exception is counted, not raised); returns
+    the time after them."""
+    try:
+        for _ in range(5):
+            if not vehicle:
+                node.set_position(t_us, 0.5, 0.5)
+            node.tick(t_us)
+            t_us += node.period_us
+    except Exception:
+        rep.exceptions += 1
+        if len(rep.first) < 5:
+            rep.first.append(f"batch {batch} tick: {traceback.format_exc(limit=3)}")
+    return t_us
+
+
+def _check_params(rep: Report, batch: int, node: FirmwareNode, batch_frames: list,
+                  before: np.ndarray) -> np.ndarray:  # fmt: skip
+    """Each parameter changed since ``before`` had a well-formed PARAM_SET in the batch; the
+    values now, for the next batch."""
+    allowed = _addressed_sets(batch_frames)
+    now_vals = node.params.values
+    for i in np.flatnonzero(now_vals != before).tolist():
+        if PARAMS[i].name not in allowed:
+            rep.fail(batch, f"{PARAMS[i].name} changed without a well-formed PARAM_SET for it")
+    return now_vals.copy()
+
+
+def _check_replays(rep: Report, batch: int, node: FirmwareNode, t_us: int, replay: list[bytes],
+                   vehicle: bool) -> None:  # fmt: skip
+    """Replays of legitimate signed datagrams change neither the table nor the parameters."""
+    snap = (node.nbr_f.copy(), node.nbr_t.copy(), node.params.values.copy(), node.n_nbr)
+    for d in replay:
+        node.radio_in(t_us, d) if not vehicle else node.vehicle_in(t_us, d)
+    after = (node.nbr_f, node.nbr_t, node.params.values, node.n_nbr)
+    if not (np.array_equal(snap[0], after[0]) and np.array_equal(snap[1], after[1])
+            and np.array_equal(snap[2], after[2]) and snap[3] == after[3]):  # fmt: skip
+        rep.fail(batch, "a replayed datagram changed the table or the parameters")
+    replay.clear()
+
+
+def _check_forged_timestamp(rep: Report, batch: int, node: FirmwareNode, fm: _Frames,
+                            rng: np.random.Generator, t_us: int, senders: set[int]) -> int:  # fmt: skip
+    """A forged frame with timestamp 1e12 on a real stream, then that stream goes on: its next
+    legitimate frame is still accepted. Returns the time after."""
+    s = int(rng.choice(REAL))
+    m = fm.mav(s, 1, WRONG_KEY)
+    m.signing.timestamp = 10**12
+    m.local_position_ned_send(1, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0)
+    node.radio_in(t_us, fm.take())
+    t_us += 1000
+    fm.t_us = t_us
+    m2 = fm.mav(s, 1, KEY)
+    m2.local_position_ned_send(1, 0.25, -0.25, 0.0, 0.0, 0.0, 0.0)
+    node.radio_in(t_us, fm.take())
+    slot = node.slot_of(s)
+    if slot < 0 or node.nbr_t[slot, C.NBRT_POS] != t_us:
+        rep.fail(batch, f"sysid {s}'s legitimate frame after a 1e12 forgery was refused")
+    senders.add(s)
+    return t_us
+
+
+def _run_node_target(rep: Report, n_frames: int, rng: np.random.Generator, signed: bool, vehicle: bool,
+                     params_only: bool) -> None:  # fmt: skip
+    sig = SigningConfig(KEY, link_id=OWN) if signed else None
+    # COV_VEHICLE 0: the vehicle link carries the vehicle's own plane-frame position (the
+    # ideal vehicle), so the own position has an exact oracle; a companion's goes through
+    # its flight manager's frame alignment first.
+    node = FirmwareNode(OWN, Mission(SQUARE), _discard, {"CTL_MODE": C.MODE_SCAT, "COV_VEHICLE": 0}, signing=sig,
+                        vehicle_out=(lambda b: None) if vehicle else None)  # fmt: skip
+    fm = _Frames(rng, sig)
+    senders: set[int] = set()
+    t_us = 0
+    node.set_position(0, 0.5, 0.5)
+    own = (0.5, 0.5)
+    make = _node_maker(rng, fm, signed, vehicle, params_only)
     feed = node.vehicle_in if vehicle else node.radio_in
     verifier = sig.verifier() if signed else None
-    if signed:
-        ref = FrameReader(wanted=(_LPN, _PSET, _COV), datagram=True, verifier=verifier)
+    ref = FrameReader(wanted=(_LPN, _PSET, _COV), datagram=True, verifier=verifier)
     batch = 0
     in_batch = 0
     batch_frames: list = []
@@ -421,18 +506,9 @@ def _run_node_target(rep: Report, n_frames: int, rng: np.random.Generator, signe
         t_us += 2_000
         fm.t_us = t_us
         # the reference parse first: what a correct receiver accepts from these bytes
-        now = sig.timestamp(t_us) if signed else None
-        frames = ref.feed(data, now)
+        frames = ref.feed(data, sig.timestamp(t_us) if signed else None)
         batch_frames += frames
-        for fr in frames:
-            if vehicle and fr.msgid == _LPN and fr.fields is not None and fr.sysid == OWN:
-                x, y = fr.fields[_LPN_Y], fr.fields[_LPN_X]
-                if -_LIMIT < x < _LIMIT and -_LIMIT < y < _LIMIT:
-                    own = (float(np.float32(x)), float(np.float32(y)))
-            if fr.msgid == _LPN and fr.fields is not None and fr.sysid not in (0, 255, OWN):
-                x, y = fr.fields[_LPN_Y], fr.fields[_LPN_X]
-                if -_LIMIT < x < _LIMIT and -_LIMIT < y < _LIMIT:
-                    senders.add(fr.sysid)
+        own = _oracle(frames, vehicle, own, senders)
         if signed and len(replay) < 64 and rng.random() < 0.05:
             replay.append(data)
         rep.feed(batch, feed, t_us, data, k)
@@ -441,16 +517,7 @@ def _run_node_target(rep: Report, n_frames: int, rng: np.random.Generator, signe
             continue
         # --- end of a batch: tick, then check
         in_batch = 0
-        try:
-            for _ in range(5):
-                if not vehicle:
-                    node.set_position(t_us, 0.5, 0.5)
-                node.tick(t_us)
-                t_us += node.period_us
-        except Exception:
-            rep.exceptions += 1
-            if len(rep.first) < 5:
-                rep.first.append(f"batch {batch} tick: {traceback.format_exc(limit=3)}")
+        t_us = _tick_batch(rep, batch, node, t_us, vehicle)
         if vehicle:
             z = tuple(node.z.tolist())
             if z != own:  # the last valid own-sysid position, nothing else
@@ -458,38 +525,12 @@ def _run_node_target(rep: Report, n_frames: int, rng: np.random.Generator, signe
             if not np.all(np.isfinite(node.intr[: node.n_intr])):
                 rep.fail(batch, "a non-finite detection was kept")
         _check_node(rep, batch, node, senders if not vehicle else set())
-        allowed = _addressed_sets(batch_frames)
-        now_vals = node.params.values
-        for i in np.flatnonzero(now_vals != before).tolist():
-            if PARAMS[i].name not in allowed:
-                rep.fail(batch, f"{PARAMS[i].name} changed without a well-formed PARAM_SET for it")
-        before = now_vals.copy()
+        before = _check_params(rep, batch, node, batch_frames, before)
         batch_frames = []
         if signed and replay:  # replays of legitimate datagrams: no effect at all
-            snap = (node.nbr_f.copy(), node.nbr_t.copy(), node.params.values.copy(), node.n_nbr)
-            for d in replay:
-                node.radio_in(t_us, d) if not vehicle else node.vehicle_in(t_us, d)
-            after = (node.nbr_f, node.nbr_t, node.params.values, node.n_nbr)
-            if not (np.array_equal(snap[0], after[0]) and np.array_equal(snap[1], after[1])
-                    and np.array_equal(snap[2], after[2]) and snap[3] == after[3]):  # fmt: skip
-                rep.fail(batch, "a replayed datagram changed the table or the parameters")
-            replay.clear()
+            _check_replays(rep, batch, node, t_us, replay, vehicle)
         if signed and not vehicle and batch % 10 == 0:
-            # a forged frame with timestamp 1e12 on a real stream, then that stream goes on
-            s = int(rng.choice(REAL))
-            m = fm.mav(s, 1, WRONG_KEY)
-            m.signing.timestamp = 10**12
-            m.local_position_ned_send(1, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0)
-            node.radio_in(t_us, fm.take())
-            t_us += 1000
-            fm.t_us = t_us
-            m2 = fm.mav(s, 1, KEY)
-            m2.local_position_ned_send(1, 0.25, -0.25, 0.0, 0.0, 0.0, 0.0)
-            node.radio_in(t_us, fm.take())
-            slot = node.slot_of(s)
-            if slot < 0 or node.nbr_t[slot, C.NBRT_POS] != t_us:
-                rep.fail(batch, f"sysid {s}'s legitimate frame after a 1e12 forgery was refused")
-            senders.add(s)
+            t_us = _check_forged_timestamp(rep, batch, node, fm, rng, t_us, senders)
         if batch == 1:
             rss_mark = _rss_mib()
         batch += 1
