@@ -11,7 +11,7 @@ Targets (each gets ``--frames`` frames, in datagrams of 1 to 8 frames):
 * ``vehicle`` and ``vehicle-signed``: the vehicle link of an ideal vehicle (own position,
   detections; ``COV_VEHICLE`` 0, so the last valid own position is an exact oracle);
 * ``companion``: ``COV_VEHICLE`` 1, the node as component 191 of a PX4-like simulated
-  autopilot (:class:`sitl.autopilot.SimAutopilot`) that it flies to COVER: hostile
+  autopilot (:class:`sitl.sim.autopilot.SimAutopilot`) that it flies to COVER: hostile
   autopilot frames (heartbeats, positions, origin, home, landed state, acks,
   detections, status, targeted commands, from its own and other components and
   systems) on the vehicle link, commands, PARAM_SETs and ground-station heartbeats
