@@ -15,8 +15,9 @@ capacity. A robot's record holds one ``CTL`` as its field ``ctl``.
 
 Many robots' records can live in one structured array (one row per robot): the
 batched lockstep (sitl/sim/lockstep.py) runs all of them in one compiled call.
-Why a structured record and not a jitclass: docs/architecture.md, "The state record". Field names avoid the
-attributes numpy's record scalars already have (``flags``, ``base``, ``size``, ...).
+Why a structured record and not a jitclass: docs/architecture.md, "The state record".
+Field names avoid the attributes numpy's record scalars already have (``flags``,
+``base``, ``size``, ...).
 """
 
 from __future__ import annotations
