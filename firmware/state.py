@@ -22,6 +22,8 @@ Field names avoid the attributes numpy's record scalars already have (``flags``,
 
 from __future__ import annotations
 
+import functools
+
 import numba
 import numpy as np
 
@@ -118,12 +120,16 @@ OUT_OFFSET = CTL.fields["m"][1]  # byte offset of the outputs within CTL
 assert CTL.fields["theta_g_norm"][1] - OUT_OFFSET == 4 * (len(OUT_FIELDS) - 1)
 
 
+@functools.cache
 def robot_dtype(capacity: int, vcap: int, max_det: int, n_dom: int, n_counts: int) -> np.dtype:
     """The record of one robot whose buffers have these sizes (numba compiles once per dtype).
 
     ``capacity``: neighbour table slots; ``vcap``: cell vertex capacity
     (geometry.cell_capacity); ``max_det``: intruder detections kept; ``n_dom``:
     vertices of the domain Q; ``n_counts``: receive counters (firmware.comms.RX_COUNTS).
+    One dtype object per layout: numba's dispatcher recognises an array argument quickly
+    only by its dtype object, so robots built apart must share it (an equal but distinct
+    structured dtype costs a few microseconds of typing on every compiled call).
     """
     return np.dtype([
         ("ctl", CTL),
