@@ -23,7 +23,6 @@ from protocol import mavlink_swarmcov as mavlink
 from protocol.codec import COVERAGE_COMPID
 from protocol.scan import prefix_crc, slice_crc
 
-from . import control as C
 from .neighbours import NBR_INVALID, NC_EVICTED, NC_PRESUMED_DEAD, nbr_heard_position, nbr_slot
 
 # Counter slots of the ``counts`` array.
@@ -130,20 +129,26 @@ def _f32_at(buf, off, u32, f32):  # pragma: no cover - compiled
 # kernels) made it 1.2-1.7x slower per datagram, measured on robot 1's datagrams of a 25R4I run
 # against this body (the same frames, 20 passes, 7 repeats, best of each).
 @njit(cache=True)
-def rx_datagram(buf, own_sysid, t_us, extra, want, slot, nbr_id, nbr_f, nbr_t, nbr_count,
-                counts, pending, pay, u32, f32, z, fd, pos_comp, pre, shift):  # pragma: no cover - compiled  # fmt: skip
-    """Process every frame in ``buf`` (one datagram). Returns the number of frames put
-    in ``pending`` (rows: start offset, length) for the node to handle in Python.
+def rx_frames(r, buf, t_us, extra, want, pending, pay, u32, f32, pre, shift):  # pragma: no cover
+    """Process every frame in ``buf`` (one datagram) for the robot whose state record is ``r``
+    (firmware/state.py: its neighbour table, failure detector configuration ``r.fd``, own
+    position ``r.z``, receive counters). Returns the number of frames put in ``pending`` (rows:
+    start offset in ``buf``, length) for the node to handle in Python.
 
-    ``z``: own position (the table keeps the nearest neighbours); ``fd``: the failure
-    detector's configuration (firmware.neighbours.FD_*). Positions and centroids count only
-    from component ``pos_comp``: the robots' own component, whose frames are in the mission
-    plane (191 for companions, 1 for ideal vehicles); centroids from the robots' coverage
-    component (protocol.codec.COVERAGE_COMPID), which sends the dialect's messages. An autopilot's LOCAL_POSITION_NED is in
-    its own EKF frame and never enters the table, whoever forwards it. ``pre`` (scratch, one more
-    slot than the longest datagram it serves) and ``shift`` (protocol.scan.SHIFT) make
-    each candidate frame's CRC O(1), whatever length its header claims; a longer
-    datagram is checked byte by byte."""
+    ``extra``: CRC_EXTRA per message id (:func:`crc_extra_table`); ``want``: what the node does
+    with each id (:func:`want_table`). The table keeps the nearest neighbours. Positions
+    and centroids count only from component ``r.compid``: the robots' own component, whose
+    frames are in the mission plane (191 for companions, 1 for ideal vehicles); centroids from
+    the robots' coverage component (protocol.codec.COVERAGE_COMPID), which sends the dialect's
+    messages. An autopilot's LOCAL_POSITION_NED is in its own EKF frame and never enters the
+    table, whoever forwards it. ``pay``, ``u32``, ``f32`` (a view of ``u32``) are scratch;
+    ``pre`` (scratch, one more slot than the longest datagram it serves) and ``shift``
+    (protocol.scan.SHIFT) make each candidate frame's CRC O(1), whatever length its header
+    claims; a longer datagram is checked byte by byte."""
+    own_sysid = r.sysid
+    pos_comp = r.compid
+    counts = r.rx_counts
+    slot = r.slot
     fast = len(buf) < pre.shape[0]
     if fast:
         prefix_crc(buf, pre)
@@ -225,16 +230,16 @@ def rx_datagram(buf, own_sysid, t_us, extra, want, slot, nbr_id, nbr_f, nbr_t, n
             if s < 0:
                 continue  # a table entry starts from a position, never from a centroid alone
             if pay[COV_FLAGS] & _FLAG_NO_POSITION:
-                nbr_t[s, C.NBRT_STATE] = NBR_INVALID  # it says it has no position: ignore it
+                r.nbr_state[s] = NBR_INVALID  # it says it has no position: ignore it
                 continue
             if act == WANT_FLAGS:
                 continue
             a = _f32_at(pay, COV_CX, u32, f32)
             b = _f32_at(pay, COV_CY, u32, f32)
             if -_LIMIT < a < _LIMIT and -_LIMIT < b < _LIMIT:  # a NaN centroid: no valid cell, keep the last
-                nbr_f[s, C.NBR_CX] = a
-                nbr_f[s, C.NBR_CY] = b
-                nbr_t[s, C.NBRT_CEN] = t_us
+                r.nbr_cen[s, 0] = a
+                r.nbr_cen[s, 1] = b
+                r.nbr_t_cen[s] = t_us
             continue
         a = _f32_at(pay, LPN_Y, u32, f32)  # plane x = east
         b = _f32_at(pay, LPN_X, u32, f32)  # plane y = north
@@ -246,9 +251,18 @@ def rx_datagram(buf, own_sysid, t_us, extra, want, slot, nbr_id, nbr_f, nbr_t, n
         if not (-_VLIMIT < va < _VLIMIT and -_VLIMIT < vb < _VLIMIT):
             va = _ZERO  # no usable velocity: a late neighbour is held where it was heard
             vb = _ZERO
-        s = nbr_slot(sysid, a, b, z[0], z[1], slot, nbr_id, nbr_f, nbr_t, nbr_count, counts)
+        s = nbr_slot(r, sysid, a, b)
         if s < 0:
             counts[RX_DROPPED] += 1
             continue
-        nbr_heard_position(s, t_us, a, b, va, vb, nbr_f, nbr_t, fd)
+        nbr_heard_position(r, s, t_us, a, b, va, vb)
     return n_pend
+
+
+@njit(cache=True)
+def rx_datagram(records, i, buf, t_us, extra, wants, pending, pay, u32, f32, pre, shift):  # pragma: no cover
+    """:func:`rx_frames` for the robot whose record is ``records[i]``, with its want table
+    ``wants[records[i].rx_want]`` (one row per table the nodes use). Takes the array and a
+    row: numba types an array argument from a cache, a record scalar on every call."""
+    r = records[i]
+    return rx_frames(r, buf, t_us, extra, wants[r.rx_want], pending, pay, u32, f32, pre, shift)

@@ -26,23 +26,6 @@ from .state import (
     FLAG_SATURATED,
     FLAG_TABLE_FULL,
     FLAG_VALID,
-    NBR_COLS,
-    NBR_CX,
-    NBR_CY,
-    NBR_FD_BOOT,
-    NBR_FD_MEAN,
-    NBR_FD_N,
-    NBR_FD_PEAK,
-    NBR_HX,
-    NBR_HY,
-    NBR_VX,
-    NBR_VY,
-    NBR_X,
-    NBR_Y,
-    NBRT_CEN,
-    NBRT_COLS,
-    NBRT_POS,
-    NBRT_STATE,
     POS_TIMEOUT_US,
 )  # the record's layout and the flag bits
 from .tracker import track_detections
@@ -72,23 +55,6 @@ __all__ = [
     "MODE_NAMES",
     "MODE_RAFC",
     "MODE_SCAT",
-    "NBRT_CEN",
-    "NBRT_COLS",
-    "NBRT_POS",
-    "NBRT_STATE",
-    "NBR_COLS",
-    "NBR_CX",
-    "NBR_CY",
-    "NBR_FD_BOOT",
-    "NBR_FD_MEAN",
-    "NBR_FD_N",
-    "NBR_FD_PEAK",
-    "NBR_HX",
-    "NBR_HY",
-    "NBR_VX",
-    "NBR_VY",
-    "NBR_X",
-    "NBR_Y",
     "available_controllers",
     "control_step",
     "control_task",
@@ -134,15 +100,15 @@ def control_step(r, pos_ok, t_us):  # pragma: no cover - compiled
     clear_outputs(c)
     if not pos_ok:
         return FLAG_NO_POSITION
-    nbr_f = r.nbr_f[:]
-    nbr_t = r.nbr_t[:]
+    nbr_xy = r.nbr_xy[:]
+    t_pos = r.nbr_t_pos[:]
     use = r.use[:]
     timeout_us = r.timeout_us
     n_used = 0
     for j in range(n_nbr):
         # ``use`` comes from the failure detector (firmware.neighbours.nbr_assess);
         # timeout_us is the hard bound on silence (NBR_TIMEOUT_MS) whatever it says.
-        fresh = use[j] != 0 and t_us - nbr_t[j, NBRT_POS] <= timeout_us
+        fresh = use[j] != 0 and t_us - t_pos[j] <= timeout_us
         use[j] = fresh
         if fresh:
             n_used += 1
@@ -151,8 +117,8 @@ def control_step(r, pos_ok, t_us):  # pragma: no cover - compiled
     edge_src = r.edge_src[:]
     intr = r.intr[:]
     n_intr = r.n_intr
-    n = voronoi_cell(zx, zy, r.sysid, nbr_f, r.nbr_id[:], use, n_nbr, r.domain[:], r.n_dom, cell, edge_src,
-                     r.scratch[:], r.scratch_lab[:])  # fmt: skip
+    n = voronoi_cell(zx, zy, r.sysid, nbr_xy, r.nbr_id[:], use, n_nbr, r.domain[:], r.n_dom, cell,
+                     edge_src, r.scratch[:], r.scratch_lab[:])  # fmt: skip
     c.ncell = F32(n)
     # eq. (4) and eq. (5) over the cell, density of eq. (47)
     mom = c.moments
@@ -175,7 +141,8 @@ def control_step(r, pos_ok, t_us):  # pragma: no cover - compiled
     if mode == MODE_LLOYD:
         lloyd_law(mass, cx, cy, zx, zy, c.lloyd_k, u)  # eq. (7)
     elif mode == MODE_SCAT:  # eq. (18)
-        flags |= scat_law(zx, zy, cell, edge_src, n, nbr_f, nbr_t, use, intr, r.intr_v[:], n_intr, c, u)
+        flags |= scat_law(zx, zy, cell, edge_src, n, nbr_xy, r.nbr_cen[:], t_pos, r.nbr_t_cen[:],
+                          use, intr, r.intr_v[:], n_intr, c, u)  # fmt: skip
     elif mode == MODE_RAFC:  # eq. (21)
         flags |= rafc_law(zx, zy, c, u)
     vmax = c.vmax
@@ -202,7 +169,7 @@ def control_task(records, i, t_us, tick):  # pragma: no cover - compiled
     argument from a cache, a record scalar from its dtype on every call, ~30 times slower.)"""
     r = records[i]
     pos_ok = t_us - r.z_t_us <= POS_TIMEOUT_US  # one fix at least, none older than the timeout
-    nbr_assess(t_us, r.nbr_f[:], r.nbr_t[:], r.nbr_count[:], r.fd[:], r.use[:], r.rx_counts[:])
+    nbr_assess(r, t_us)
     flags = control_step(r, pos_ok, t_us)
     if flags & FLAG_GUARD_RESET:
         r.guard_resets += 1

@@ -12,30 +12,32 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import control as C
 from .comms import RX_DROPPED, RX_REJECTED
 from .companion import POS_LIMIT_M
-from .neighbours import NBR_INVALID, nbr_heard_position, nbr_slot
+from .neighbours import NBR_INVALID, nbr_hear
+from .state import FLAG_NO_POSITION
 
 F32 = np.float32
 _LIM = POS_LIMIT_M  # positions farther than this from the origin are rejected as out of domain
 
 
 class NeighbourTable:
-    """The neighbour table of one robot, on the fields of its state record ``rec``
-    (firmware/state.py: ``slot``, ``nbr_id``, ``nbr_f``, ``nbr_t``, ``nbr_count``, ``fd``),
-    shared, not copied. ``z`` (the robot's own position: the slot allocator evicts the
-    farthest when full) and ``rx_counts`` (where rejected and dropped updates are counted)
-    are the record's too."""
+    """The neighbour table of the robot whose state record is row ``i`` of ``records``
+    (firmware/state.py: ``slot``, ``nbr_id``, the ``nbr_*`` fields, ``nbr_count``, ``fd``), shared,
+    not copied. The slot allocator evicts the farthest from the record's own position ``z``
+    when full; rejected and dropped updates are counted in its ``rx_counts``."""
 
-    def __init__(self, rec: np.void) -> None:
+    def __init__(self, records: np.ndarray, i: int) -> None:
+        rec = records[i]
+        self.records, self.index = records, i
         self.slot = rec["slot"]  # sysid -> slot, -1 none
         self.id = rec["nbr_id"]  # sysid per slot, -1 free
-        self.f = rec["nbr_f"]  # positions, velocities, centroids (control.NBR_*)
-        self.t = rec["nbr_t"]  # times heard, state (control.NBRT_*)
+        self.xy = rec["nbr_xy"]  # the position the law uses, plane, m
+        self.cen = rec["nbr_cen"]  # reported centroids, plane, m
+        self.t_cen = rec["nbr_t_cen"]  # when they were heard, us
+        self.state = rec["nbr_state"]  # neighbours.NBR_ALIVE / _LATE / _DEAD / _INVALID
         self.count = rec["nbr_count"]  # slots in use
-        self.fd = rec["fd"]  # failure detector configuration (firmware/neighbours.py)
-        self.z = rec["z"]
+        self.fd = rec["fd"]  # failure detector configuration (state.FD)
         self.rx_counts = rec["rx_counts"]
         self.capacity = len(self.id)
 
@@ -60,12 +62,8 @@ class NeighbourTable:
             return
         if not (-1e3 < vx < 1e3 and -1e3 < vy < 1e3):
             vx = vy = 0.0
-        s = nbr_slot(sysid, F32(x), F32(y), self.z[0], self.z[1], self.slot, self.id, self.f, self.t,
-                     self.count, self.rx_counts)  # fmt: skip
-        if s < 0:
+        if nbr_hear(self.records, self.index, t_us, sysid, F32(x), F32(y), F32(vx), F32(vy)) < 0:
             self.rx_counts[RX_DROPPED] += 1
-            return
-        nbr_heard_position(s, t_us, F32(x), F32(y), F32(vx), F32(vy), self.f, self.t, self.fd)
 
     def hear_centroid(self, t_us: int, sysid: int, x: float, y: float, flags: int = 0) -> None:
         """A neighbour's centroid (plane frame, m) and COVERAGE_STATE flags heard at ``t_us``.
@@ -76,11 +74,10 @@ class NeighbourTable:
         s = int(self.slot[sysid])
         if s < 0:
             return
-        if flags & C.FLAG_NO_POSITION:
-            self.t[s, C.NBRT_STATE] = NBR_INVALID
+        if flags & FLAG_NO_POSITION:
+            self.state[s] = NBR_INVALID
             return
         if not (-_LIM < x < _LIM and -_LIM < y < _LIM):
             return  # NaN centroid: the neighbour has no valid cell; keep the last one
-        self.f[s, C.NBR_CX] = x
-        self.f[s, C.NBR_CY] = y
-        self.t[s, C.NBRT_CEN] = t_us
+        self.cen[s] = x, y
+        self.t_cen[s] = t_us

@@ -1,9 +1,9 @@
 """The neighbour table: nearest first at capacity, and who is presumed alive.
 
 Compiled, allocation-free kernels over the node's preallocated table
-(``nbr_id``, ``nbr_f``, ``nbr_t``, ``nbr_count`` and the sysid -> slot map),
+(the ``nbr_*`` fields of the robot's state record, firmware/state.py, and its sysid -> slot map),
 called by the compiled receive task (firmware/comms.py), by the signed Python
-receive path, and once per control step (:func:`nbr_assess`).
+receive path (:func:`nbr_hear`), and once per control step (:func:`nbr_assess`).
 
 **Capacity.** A cell is shaped by the nearest neighbours, so when the table is
 full a newcomer takes the slot of one presumed dead (or reported without a
@@ -40,24 +40,13 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from . import state as C  # C.NBR_*, C.NBRT_*: the table's columns
-
 F32 = np.float32
 
-# nbr_t[:, NBRT_STATE] values
+# nbr_state values
 NBR_ALIVE = 0
 NBR_LATE = 1  # silent for more than twice its mean gap: position extrapolated
 NBR_DEAD = 2  # presumed dead by the failure detector
 NBR_INVALID = 3  # it reported no valid position of its own (COVERAGE_STATE flags)
-
-# fd[] configuration, copied from the parameter table by the node
-FD_K = 0  # bound = K * max(peak gap, mean gap)
-FD_MIN_S = 1  # lower clamp of the bound, s
-FD_MAX_S = 2  # upper clamp (NBR_TIMEOUT_MS), s; also the bound before FD_BOOT gaps
-FD_MEM_S = 3  # decay time constant of the peak gap, s
-FD_EXTRAP_S = 4  # longest extrapolation of a late neighbour, s
-FD_BOOT = 5  # gaps heard before the history is trusted
-FD_SIZE = C.FD_SIZE
 
 # Counter slots of the node's rx_counts array that these kernels write (firmware.comms
 # names them RX_EVICTED and RX_PRESUMED_DEAD; RX_DROPPED counts refused newcomers).
@@ -73,119 +62,153 @@ _NEVER = -(2**62)
 
 
 @njit(cache=True)
-def _reset_slot(s, sysid, nbr_id, nbr_f, nbr_t):  # pragma: no cover - compiled
-    nbr_id[s] = sysid
-    for c in range(nbr_f.shape[1]):
-        nbr_f[s, c] = _ZERO
-    for c in range(nbr_t.shape[1]):
-        nbr_t[s, c] = _NEVER
-    nbr_t[s, C.NBRT_STATE] = NBR_ALIVE
+def _reset_slot(r, s, sysid):  # pragma: no cover - compiled
+    r.nbr_id[s] = sysid
+    for c in range(2):
+        r.nbr_xy[s, c] = _ZERO
+        r.nbr_cen[s, c] = _ZERO
+        r.nbr_heard[s, c] = _ZERO
+        r.nbr_vel[s, c] = _ZERO
+    r.nbr_gap_mean[s] = _ZERO
+    r.nbr_gap_peak[s] = _ZERO
+    r.nbr_gap_n[s] = _ZERO
+    r.nbr_gaps[s] = _ZERO
+    r.nbr_t_pos[s] = _NEVER
+    r.nbr_t_cen[s] = _NEVER
+    r.nbr_state[s] = NBR_ALIVE
 
 
 @njit(cache=True)
-def nbr_slot(sysid, x, y, zx, zy, slot, nbr_id, nbr_f, nbr_t, nbr_count, nbr_cnt):  # pragma: no cover
-    """The slot of ``sysid`` heard at (x, y); a new one if there is room or a worse
-    occupant (dead or invalid first, the one heard longest ago; else the farthest from
-    the own position (zx, zy), if it is farther than the newcomer); -1 if refused."""
+def nbr_slot(r, sysid, x, y):  # pragma: no cover - compiled
+    """The slot of ``sysid`` heard at (x, y) in the table of record ``r``; a new one if there
+    is room or a worse occupant (dead or invalid first, the one heard longest ago; else the
+    farthest from the own position ``r.z``, if it is farther than the newcomer); -1 if refused."""
+    slot = r.slot
     s = slot[sysid]
     if s >= 0:
         return s
-    cap = nbr_id.shape[0]
-    n = nbr_count[0]
+    cap = r.nbr_id.shape[0]
+    n = r.nbr_count[0]
     if n < cap:
-        nbr_count[0] = n + 1
+        r.nbr_count[0] = n + 1
         slot[sysid] = n
-        _reset_slot(n, sysid, nbr_id, nbr_f, nbr_t)
+        _reset_slot(r, n, sysid)
         return n
     victim = -1
     oldest = np.int64(2**62)
+    state = r.nbr_state
+    t_pos = r.nbr_t_pos
     for j in range(n):
-        st = nbr_t[j, C.NBRT_STATE]
-        if (st == NBR_DEAD or st == NBR_INVALID) and nbr_t[j, C.NBRT_POS] < oldest:
-            oldest = nbr_t[j, C.NBRT_POS]
+        st = state[j]
+        if (st == NBR_DEAD or st == NBR_INVALID) and t_pos[j] < oldest:
+            oldest = t_pos[j]
             victim = j
     if victim < 0:
+        zx = r.z[0]
+        zy = r.z[1]
+        heard = r.nbr_heard
         dx = x - zx
         dy = y - zy
         far = dx * dx + dy * dy
         for j in range(n):
-            ex = nbr_f[j, C.NBR_HX] - zx
-            ey = nbr_f[j, C.NBR_HY] - zy
+            ex = heard[j, 0] - zx
+            ey = heard[j, 1] - zy
             d = ex * ex + ey * ey
             if d > far:  # strictly farther than the newcomer (False for NaN)
                 far = d
                 victim = j
     if victim < 0:
         return -1  # the caller counts it (RX_DROPPED)
-    slot[nbr_id[victim]] = -1
+    slot[r.nbr_id[victim]] = -1
     slot[sysid] = victim
-    _reset_slot(victim, sysid, nbr_id, nbr_f, nbr_t)
-    nbr_cnt[NC_EVICTED] += 1
+    _reset_slot(r, victim, sysid)
+    r.rx_counts[NC_EVICTED] += 1
     return victim
 
 
 @njit(cache=True)
-def nbr_heard_position(s, t_us, x, y, vx, vy, nbr_f, nbr_t, fd):  # pragma: no cover - compiled
+def nbr_heard_position(r, s, t_us, x, y, vx, vy):  # pragma: no cover - compiled
     """A position (and velocity) of slot ``s`` heard at ``t_us``: store it, learn the gap."""
-    last = nbr_t[s, C.NBRT_POS]
+    last = r.nbr_t_pos[s]
     if last > _NEVER and t_us > last:
+        fd = r.fd
         gap = F32(t_us - last) * _US
-        n = nbr_f[s, C.NBR_FD_N]
-        mean = nbr_f[s, C.NBR_FD_MEAN]
+        n = r.nbr_gap_n[s]
+        mean = r.nbr_gap_mean[s]
         if n < _MEAN_N:
             n += _ONE
-            nbr_f[s, C.NBR_FD_N] = n
-        nbr_f[s, C.NBR_FD_MEAN] = mean + (gap - mean) / n
-        peak = nbr_f[s, C.NBR_FD_PEAK] * np.exp(-gap / fd[FD_MEM_S])
-        nbr_f[s, C.NBR_FD_PEAK] = peak if peak > gap else gap
-        if nbr_f[s, C.NBR_FD_BOOT] < fd[FD_BOOT]:
-            nbr_f[s, C.NBR_FD_BOOT] += _ONE
-    nbr_f[s, C.NBR_HX] = x
-    nbr_f[s, C.NBR_HY] = y
-    nbr_f[s, C.NBR_VX] = vx
-    nbr_f[s, C.NBR_VY] = vy
-    nbr_f[s, C.NBR_X] = x
-    nbr_f[s, C.NBR_Y] = y
-    nbr_t[s, C.NBRT_POS] = t_us
-    nbr_t[s, C.NBRT_STATE] = NBR_ALIVE
+            r.nbr_gap_n[s] = n
+        r.nbr_gap_mean[s] = mean + (gap - mean) / n
+        peak = r.nbr_gap_peak[s] * np.exp(-gap / fd.mem_s)
+        r.nbr_gap_peak[s] = peak if peak > gap else gap
+        if r.nbr_gaps[s] < fd.boot:
+            r.nbr_gaps[s] += _ONE
+    r.nbr_heard[s, 0] = x
+    r.nbr_heard[s, 1] = y
+    r.nbr_vel[s, 0] = vx
+    r.nbr_vel[s, 1] = vy
+    r.nbr_xy[s, 0] = x
+    r.nbr_xy[s, 1] = y
+    r.nbr_t_pos[s] = t_us
+    r.nbr_state[s] = NBR_ALIVE
 
 
 @njit(cache=True)
-def nbr_assess(t_us, nbr_f, nbr_t, nbr_count, fd, use, nbr_cnt):  # pragma: no cover - compiled
-    """Before each control step: who is alive, late (extrapolated) or presumed dead.
+def nbr_hear(records, i, t_us, sysid, x, y, vx, vy):  # pragma: no cover - compiled
+    """A position (float32, plane, m) and velocity of ``sysid`` heard at ``t_us`` into the table
+    of ``records[i]``, as the receive task stores a LOCAL_POSITION_NED it accepted: the
+    slot (:func:`nbr_slot`) and the update (:func:`nbr_heard_position`). Returns the slot,
+    -1 if the newcomer was refused (the caller counts it)."""
+    r = records[i]
+    s = nbr_slot(r, sysid, x, y)
+    if s >= 0:
+        nbr_heard_position(r, s, t_us, x, y, vx, vy)
+    return s
 
-    Writes ``use[j]`` (trust neighbour j this step) and the position the law uses
-    (NBR_X, NBR_Y); returns the number trusted."""
+
+@njit(cache=True)
+def nbr_assess(r, t_us):  # pragma: no cover - compiled
+    """Before each control step of the robot whose record is ``r``: who is alive, late
+    (extrapolated) or presumed dead.
+
+    Writes ``r.use[j]`` (trust neighbour j this step) and the position the law uses
+    (``r.nbr_xy``); returns the number trusted."""
+    fd = r.fd
+    use = r.use
+    state = r.nbr_state
+    xy = r.nbr_xy
+    heard = r.nbr_heard
+    vel = r.nbr_vel
     n_used = 0
-    for j in range(nbr_count[0]):
-        st = nbr_t[j, C.NBRT_STATE]
+    for j in range(r.nbr_count[0]):
+        st = state[j]
         if st == NBR_INVALID:
             use[j] = False
             continue
-        age = F32(t_us - nbr_t[j, C.NBRT_POS]) * _US
-        if nbr_f[j, C.NBR_FD_BOOT] < fd[FD_BOOT]:
-            bound = fd[FD_MAX_S]
+        age = F32(t_us - r.nbr_t_pos[j]) * _US
+        if r.nbr_gaps[j] < fd.boot:
+            bound = fd.max_s
         else:
-            mean = nbr_f[j, C.NBR_FD_MEAN]
-            peak = nbr_f[j, C.NBR_FD_PEAK] * np.exp(-age / fd[FD_MEM_S])
-            bound = fd[FD_K] * (peak if peak > mean else mean)
-            bound = min(max(bound, fd[FD_MIN_S]), fd[FD_MAX_S])
+            mean = r.nbr_gap_mean[j]
+            peak = r.nbr_gap_peak[j] * np.exp(-age / fd.mem_s)
+            bound = fd.k * (peak if peak > mean else mean)
+            bound = min(max(bound, fd.min_s), fd.max_s)
         if not (age <= bound):
             if st != NBR_DEAD:
-                nbr_t[j, C.NBRT_STATE] = NBR_DEAD
-                nbr_cnt[NC_PRESUMED_DEAD] += 1
+                state[j] = NBR_DEAD
+                r.rx_counts[NC_PRESUMED_DEAD] += 1
             use[j] = False
             continue
         use[j] = True
         n_used += 1
-        mean = nbr_f[j, C.NBR_FD_MEAN]
-        if nbr_f[j, C.NBR_FD_N] > _ZERO and age > _TWO * mean:
-            h = min(age, fd[FD_EXTRAP_S])  # bounded: a late neighbour does not fly off
-            nbr_f[j, C.NBR_X] = nbr_f[j, C.NBR_HX] + nbr_f[j, C.NBR_VX] * h
-            nbr_f[j, C.NBR_Y] = nbr_f[j, C.NBR_HY] + nbr_f[j, C.NBR_VY] * h
-            nbr_t[j, C.NBRT_STATE] = NBR_LATE
+        mean = r.nbr_gap_mean[j]
+        if r.nbr_gap_n[j] > _ZERO and age > _TWO * mean:
+            h = min(age, fd.extrap_s)  # bounded: a late neighbour does not fly off
+            xy[j, 0] = heard[j, 0] + vel[j, 0] * h
+            xy[j, 1] = heard[j, 1] + vel[j, 1] * h
+            state[j] = NBR_LATE
         else:
-            nbr_f[j, C.NBR_X] = nbr_f[j, C.NBR_HX]
-            nbr_f[j, C.NBR_Y] = nbr_f[j, C.NBR_HY]
-            nbr_t[j, C.NBRT_STATE] = NBR_ALIVE
+            xy[j, 0] = heard[j, 0]
+            xy[j, 1] = heard[j, 1]
+            state[j] = NBR_ALIVE
     return n_used

@@ -49,7 +49,6 @@ from protocol.scan import SHIFT as _SHIFT
 from protocol.signing import COMPANION_LINK_ID, SigningConfig
 
 from . import control as C
-from . import neighbours as NB
 from .comms import (
     RX_BAD,
     RX_COUNTS,
@@ -104,13 +103,15 @@ _COV_FLAGS = wire_index(mavlink.MAVLink_coverage_state_message, "flags")
 
 _CRC_EXTRA = crc_extra_table()
 _UDP_MAX = 65_507  # the largest UDP payload: the longest datagram with O(1) CRC per candidate
-_WANT_POSITIONS = want_table(False, SERVICE_IDS)
-_WANT_CENTROIDS = want_table(True, SERVICE_IDS)
 # A companion also routes: every targeted message, and heartbeats (a ground station's goes on
 # to the autopilot), come back to Python.
 _PYTHON_IDS_C = tuple(sorted({*SERVICE_IDS, *TARGETED_IDS, mavlink.MAVLINK_MSG_ID_HEARTBEAT}))
-_WANT_POSITIONS_C = want_table(False, _PYTHON_IDS_C)
-_WANT_CENTROIDS_C = want_table(True, _PYTHON_IDS_C)
+# The receive task's want tables, one row each; a robot's record says which it uses (rx_want):
+# its own position and centroid needs (SCAT needs C_j), and whether it is a companion.
+RX_WANTS = np.stack(
+    [want_table(cen, ids) for ids in (SERVICE_IDS, _PYTHON_IDS_C) for cen in (False, True)]
+)
+_WANT_CENTROIDS, _WANT_COMPANION = 1, 2  # rx_want = centroids + companion
 
 
 @dataclass(frozen=True)
@@ -185,7 +186,7 @@ class FirmwareNode:
         records = new_records(robot_dtype(cap, vcap, self.max_det, self.n_dom, RX_COUNTS))
         rec = records[0]
         rec["nbr_id"][:] = -1  # neighbour table: fixed capacity, O(1) sysid -> slot
-        rec["nbr_t"][:] = -(2**62)
+        rec["nbr_t_pos"][:] = rec["nbr_t_cen"][:] = -(2**62)
         rec["slot"][:] = -1
         rec["z_t_us"] = -(2**62)
         rec["trk_t"][:] = -(2**62)  # tracker: never detected
@@ -210,6 +211,7 @@ class FirmwareNode:
         if vehicle_out is not None and self.params.get("COV_VEHICLE") == 1:
             self.comp = Companion(self, _POS_TIMEOUT_US)
         self.compid = OWN_COMP if self.comp is not None else mavlink.MAV_COMP_ID_AUTOPILOT1
+        self.rec["compid"] = self.compid  # the receive task takes neighbours' positions from it
         self.verifier = None  # set with signing (_setup_signing)
         # What this system's autopilot heartbeat says (MAV_AUTOPILOT); the vehicle side sets it
         # from the autopilot it talks to. Ground stations choose their integer-parameter decoding
@@ -292,11 +294,12 @@ class FirmwareNode:
         r = records[i]
         self.records, self.index, self.rec = records, i, r
         self.ctl = r["ctl"]  # configuration, outputs, law state (firmware/state.CTL), by name
-        for name in ("z", "nbr_id", "nbr_f", "nbr_t", "nbr_count", "fd", "rx_counts", "use", "domain", "intr",
-                     "intr_v", "trk_x", "trk_v", "trk_t", "trk_dt", "cell", "edge_src", "scratch",
+        for name in ("z", "nbr_id", "nbr_xy", "nbr_cen", "nbr_t_pos", "nbr_t_cen", "nbr_state",
+                     "nbr_count", "fd", "rx_counts", "use", "domain", "intr", "intr_v", "trk_x",
+                     "trk_v", "trk_t", "trk_dt", "cell", "edge_src", "scratch",
                      "scratch_lab"):  # fmt: skip
             setattr(self, name, r[name])
-        self.nbr = NeighbourTable(r)  # the table's updates, on the record's fields
+        self.nbr = NeighbourTable(records, i)  # the table's updates, on the record's fields
         self._feeds = self._feed_plan()  # refresh's copy, onto this record
         self._slot = self.nbr.slot
         self._det_raw = r["det_raw"]
@@ -361,9 +364,9 @@ class FirmwareNode:
         """The copy :meth:`refresh` makes, built from the parameter table's ``feeds``
         (firmware/params.py): (target, key, parameter index) per fed field. ``ctl.<field>``
         is the record's control configuration by name, ``fd.<field>`` the failure detector's
-        slot ``neighbours.FD_<FIELD>``. Built whenever the record is bound, never in a step."""
-        at = {"ctl": lambda f: (self.ctl, f), "fd": lambda f: (self.fd, getattr(NB, "FD_" + f.upper()))}
-        return tuple((*at[g](f), i) for i, g, f in param_feeds())
+        (state.FD). Built whenever the record is bound, never in a step."""
+        at = {"ctl": self.ctl, "fd": self.fd}
+        return tuple((at[g], f, i) for i, g, f in param_feeds())
 
     def refresh(self) -> None:
         """Copy parameters into the configuration (on a set event, never in the step): every
@@ -378,18 +381,18 @@ class FirmwareNode:
         k, rho, r, alpha = (p.get(n) for n in ("RAFC_K", "RAFC_RHO", "RAFC_R", "RAFC_ALPHA"))
         c["beta"] = rafc_beta(k, rho, r, alpha)  # eq. (36)
         # The failure detector works in seconds, the neighbour timeout in µs; the parameters in ms.
-        fd[NB.FD_MIN_S] = p.get("NBR_FD_MIN_MS") * 1e-3
-        fd[NB.FD_MAX_S] = p.get("NBR_TIMEOUT_MS") * 1e-3
-        fd[NB.FD_EXTRAP_S] = p.get("NBR_EXTRAP_MS") * 1e-3
+        fd["min_s"] = p.get("NBR_FD_MIN_MS") * 1e-3
+        fd["max_s"] = p.get("NBR_TIMEOUT_MS") * 1e-3
+        fd["extrap_s"] = p.get("NBR_EXTRAP_MS") * 1e-3
         self._timeout[0] = p.get("NBR_TIMEOUT_MS") * 1000
         mode = p.get("CTL_MODE")
         if self._params_seen >= 0 and mode != self.mode:
             self._reset_law()  # a new law starts from its initial state (RAFC: theta = 0)
         self._mode[0] = mode
-        if self.comp is None:
-            self._want = _WANT_CENTROIDS if self.mode == C.MODE_SCAT else _WANT_POSITIONS  # SCAT needs C_j
-        else:
-            self._want = _WANT_CENTROIDS_C if self.mode == C.MODE_SCAT else _WANT_POSITIONS_C
+        # the receive task's want table (RX_WANTS): SCAT needs C_j; a companion also routes
+        want = _WANT_CENTROIDS if mode == C.MODE_SCAT else 0
+        self.rec["rx_want"] = want + (_WANT_COMPANION if self.comp is not None else 0)
+        if self.comp is not None:
             self.comp.refresh(p)
         if self.verifier is not None:
             self.reader.set_wanted(self._signed_ids())
@@ -500,13 +503,18 @@ class FirmwareNode:
         if self.verifier is not None:
             self._radio_in_signed(t_us, data)
             return
-        n_pend = rx_datagram(
-            data, self.sysid, t_us, _CRC_EXTRA, self._want, self._slot, self.nbr_id, self.nbr_f,
-            self.nbr_t, self.nbr_count, self.rx_counts, self._pending, self._pay, self._u32, self._f32,
-            self.z, self.fd, self.compid, self._pre, _SHIFT,
-        )  # fmt: skip
-        for k in range(n_pend):
-            start, length = self._pending[k]
+        n_pend = rx_datagram(self.records, self.index, data, t_us, _CRC_EXTRA, RX_WANTS,
+                             self._pending, self._pay, self._u32, self._f32, self._pre,
+                             _SHIFT)  # fmt: skip
+        if n_pend:
+            self.radio_pending(t_us, data, self._pending, n_pend)
+
+    def radio_pending(self, t_us: int, data: bytes, pending: np.ndarray, n: int) -> None:
+        """The frames the compiled receive task handed back from datagram ``data`` (rows of
+        ``pending[:n]``: start, length), in order: the PARAM protocol and commands (a
+        companion also routes them)."""
+        for k in range(n):
+            start, length = pending[k, 0], pending[k, 1]
             for fr in self.reader.feed(data[start : start + length]):
                 if fr.fields is not None and (self.comp is None or self.comp.route_from_radio(t_us, fr)):
                     self.service.handle(fr.msgid, fr.fields, fr.sysid, fr.compid, t_us)

@@ -81,7 +81,7 @@ from numba import njit
 
 from .geometry import COINCIDENT_M as _COINCIDENT_M
 from .geometry import GL_N, GL_T, GL_W, edge_gauss
-from .state import FLAG_GAIN_GUARD, NBR_CX, NBR_CY, NBR_X, NBR_Y, NBRT_CEN, NBRT_POS
+from .state import FLAG_GAIN_GUARD
 
 F32 = np.float32
 
@@ -96,12 +96,13 @@ _GUARD_SQ = F32(100.0) * SCAT_EPS * SCAT_EPS
 
 @njit(cache=True)
 def boundary_term(
-    zx, zy, cx, cy, cell, edge_src, n, nbr_f, nbr_t, intr, n_intr, amp, sigma, base
+    zx, zy, cx, cy, cell, edge_src, n, nbr_xy, nbr_cen, t_pos, t_cen, intr, n_intr, amp, sigma, base
 ):  # pragma: no cover
     """R_i of eqs. (14)–(16) over the shared edges of ``cell[:n]``; returns (R_x, R_y).
 
     ``edge_src[k] = j >= 0`` marks the edge from vertex k to k+1 as l_ij with
-    neighbour slot j (z_j = nbr_f[j, NBR_X:NBR_Y+1], C_j = nbr_f[j, NBR_CX:NBR_CY+1]).
+    neighbour slot j of the table (firmware/state.py: z_j = nbr_xy[j], C_j = nbr_cen[j], heard at
+    t_pos[j] and t_cen[j], us).
     Gauss-Legendre on segments no longer than sigma.
     """
     rx = _ZERO
@@ -111,19 +112,19 @@ def boundary_term(
         j = edge_src[k]
         if j < 0:
             continue  # an edge of Q does not move with z_i
-        zjx = nbr_f[j, NBR_X]
-        zjy = nbr_f[j, NBR_Y]
+        zjx = nbr_xy[j, 0]
+        zjy = nbr_xy[j, 1]
         dx = zjx - zx
         dy = zjy - zy
         d = np.sqrt(dx * dx + dy * dy)
         if d < _COINCIDENT_M:
             continue  # split line of coincident robots: no gradient
-        if nbr_t[j, NBRT_POS] - nbr_t[j, NBRT_CEN] > CEN_STALE_US:
+        if t_pos[j] - t_cen[j] > CEN_STALE_US:
             cjx = zjx  # centroid never heard (or stale): assume the neighbour sits on it
             cjy = zjy
         else:
-            cjx = nbr_f[j, NBR_CX]
-            cjy = nbr_f[j, NBR_CY]
+            cjx = nbr_cen[j, 0]
+            cjy = nbr_cen[j, 1]
         # Everything relative to z_i: r = q - z_i.
         dcx = cx - cjx  # C_i - C_j
         dcy = cy - cjy
@@ -164,7 +165,7 @@ def boundary_term(
 
 @njit(cache=True)
 def coverage_gradient(
-    zx, zy, cell, edge_src, n, nbr_f, nbr_t, intr, n_intr, c
+    zx, zy, cell, edge_src, n, nbr_xy, nbr_cen, t_pos, t_cen, intr, n_intr, c
 ):  # pragma: no cover
     """G_i = ∂E/∂z_i = -2 (L_i + R_i - M_i z_i) (eq. (13)); returns (G_x, G_y).
 
@@ -173,7 +174,8 @@ def coverage_gradient(
     mass = c.m
     cx = c.cx
     cy = c.cy
-    rx, ry = boundary_term(zx, zy, cx, cy, cell, edge_src, n, nbr_f, nbr_t, intr, n_intr, c.amp, c.sigma, c.floor)
+    rx, ry = boundary_term(zx, zy, cx, cy, cell, edge_src, n, nbr_xy, nbr_cen, t_pos, t_cen, intr,
+                           n_intr, c.amp, c.sigma, c.floor)  # fmt: skip
     # L_i - M_i z_i = M_i (C_i - z_i), computed from the difference for float32.
     gx = -_TWO * (mass * (cx - zx) + rx)  # eq. (13)
     gy = -_TWO * (mass * (cy - zy) + ry)
@@ -231,7 +233,7 @@ def density_rate_term(
 
 @njit(cache=True)
 def scat_law(
-    zx, zy, cell, edge_src, n, nbr_f, nbr_t, use, intr, intr_v, n_intr, c, u
+    zx, zy, cell, edge_src, n, nbr_xy, nbr_cen, t_pos, t_cen, use, intr, intr_v, n_intr, c, u
 ):  # pragma: no cover
     """Write u_i = -G_i (k E_i + F_i) / (|G_i|^2 + SCAT_EPS^2) (eq. (18)) into ``u``; return flags.
 
@@ -239,7 +241,8 @@ def scat_law(
     and E_i (e) of the control record ``c`` (firmware/state.CTL); ``use`` is already
     reflected in ``edge_src`` (only trusted neighbours clip the cell).
     """
-    gx, gy = coverage_gradient(zx, zy, cell, edge_src, n, nbr_f, nbr_t, intr, n_intr, c)
+    gx, gy = coverage_gradient(zx, zy, cell, edge_src, n, nbr_xy, nbr_cen, t_pos, t_cen, intr,
+                               n_intr, c)  # fmt: skip
     f = density_rate_term(zx, zy, c.cx, c.cy, cell, n, intr, intr_v, n_intr, c.amp, c.sigma)
     g2 = gx * gx + gy * gy
     s = -(c.scat_k * c.e + f) / (g2 + SCAT_EPS * SCAT_EPS)  # eq. (18)

@@ -6,7 +6,7 @@ record per robot (:func:`robot_dtype`), which numba compiles against as a ``Reco
 fields (``r.ctl.vmax``, ``r.ctl.cx``, ``r.nbr_count[0]``) instead of index
 constants copied between modules. The buffers are subarray fields sized at init
 (neighbour table capacity, cell capacity, detections, domain vertices); the node
-keeps numpy views of them (``node.nbr_f`` is ``record["nbr_f"]``), so the receive
+keeps numpy views of them (``node.nbr_xy`` is ``record["nbr_xy"]``), so the receive
 task and tools see the same memory.
 
 ``CTL`` is the fixed-size part the laws take (configuration, outputs, RAFC state):
@@ -39,30 +39,7 @@ FLAG_GAIN_GUARD = 8
 FLAG_GUARD_RESET = 16  # a law's output was non-finite: command zeroed, law state reset
 FLAG_TABLE_FULL = 32  # the neighbour table is at capacity
 
-# Neighbour table columns (nbr_f: float32, nbr_t: int64), shared with the compiled
-# receive task (firmware/comms.py) and the table's kernels (firmware/neighbours.py).
-NBR_X = 0
-NBR_Y = 1
-NBR_CX = 2  # neighbour's reported centroid (SCAT needs it)
-NBR_CY = 3
-# (NBR_X, NBR_Y) is the position the law uses: the heard one, or extrapolated while the
-# neighbour is late (firmware/neighbours.py); the rest is the table's own bookkeeping.
-NBR_HX = 4  # last heard position, plane
-NBR_HY = 5
-NBR_VX = 6  # last heard velocity, plane, m/s
-NBR_VY = 7
-NBR_FD_MEAN = 8  # failure detector: mean inter-arrival gap, s
-NBR_FD_PEAK = 9  # ... decaying peak gap, s
-NBR_FD_N = 10  # ... gaps in the mean (up to 16)
-NBR_FD_BOOT = 11  # ... gaps heard (up to NBR_FD_BOOT)
-NBR_COLS = 12
-NBRT_POS = 0  # time the position was heard, us
-NBRT_CEN = 1  # time the centroid was heard, us
-NBRT_STATE = 2  # firmware.neighbours.NBR_ALIVE / _LATE / _DEAD / _INVALID
-NBRT_COLS = 3
-
 POS_TIMEOUT_US = 250_000  # own position estimate older than this: no valid position
-FD_SIZE = 8  # failure-detector configuration (firmware/neighbours.py names its slots)
 SLOTS = 256  # sysid -> neighbour slot map, one entry per MAVLink system id
 
 _f4 = F32
@@ -119,6 +96,53 @@ CONFIG_FIELDS = tuple(f[0] for f in _CONFIG)
 OUT_OFFSET = CTL.fields["m"][1]  # byte offset of the outputs within CTL
 assert CTL.fields["theta_g_norm"][1] - OUT_OFFSET == 4 * (len(OUT_FIELDS) - 1)
 
+# ---- The neighbour table and the failure detector (receive side: firmware/comms.py,
+# firmware/neighbours.py, firmware/nbrservice.py) ----
+# The failure detector's configuration (firmware/neighbours.py), copied from the parameter
+# table on a set event: the record's field ``fd``, read by name (``r.fd.mem_s``).
+FD = np.dtype([
+    ("k", _f4),  # bound = k * max(peak gap, mean gap) (NBR_FD_K)
+    ("min_s", _f4),  # lower clamp of the bound, s (NBR_FD_MIN_MS)
+    ("max_s", _f4),  # upper clamp, s (NBR_TIMEOUT_MS); also the bound before ``boot`` gaps
+    ("mem_s", _f4),  # decay time constant of the peak gap, s (NBR_FD_MEM_S)
+    ("extrap_s", _f4),  # longest extrapolation of a late neighbour, s (NBR_EXTRAP_MS)
+    ("boot", _f4),  # gaps heard before a neighbour's history is trusted (NBR_FD_BOOT)
+], align=True)  # fmt: skip
+FD_FIELDS = FD.names
+
+
+def _receive_fields(capacity: int) -> list[tuple]:
+    """The receive side's fields. The neighbour table: one entry per slot in every ``nbr_``
+    field, slot j holding neighbour ``nbr_id[j]``; ``nbr_xy`` is the position the law uses
+    (the heard one, or extrapolated while the neighbour is late: firmware/neighbours.py),
+    the rest is the table's own bookkeeping. Then the failure detector's configuration and
+    what the receive task reads of its node."""
+    c = (capacity,)
+    return [
+        ("nbr_count", np.int64, (1,)),  # neighbour slots in use
+        ("slot", np.int16, (SLOTS,)),  # sysid -> neighbour slot (-1: none)
+        ("nbr_id", np.int32, c),  # sysid per slot (-1: free)
+        ("nbr_xy", F32, (capacity, 2)),  # position the law uses (x, y), plane, m
+        ("nbr_cen", F32, (capacity, 2)),  # reported centroid (x, y), plane, m (SCAT needs it)
+        ("nbr_heard", F32, (capacity, 2)),  # last heard position (x, y), plane, m
+        ("nbr_vel", F32, (capacity, 2)),  # last heard velocity (x, y), plane, m/s
+        ("nbr_gap_mean", F32, c),  # failure detector: mean inter-arrival gap, s
+        ("nbr_gap_peak", F32, c),  # ... decaying peak gap, s
+        ("nbr_gap_n", F32, c),  # ... gaps in the mean (up to 16)
+        ("nbr_gaps", F32, c),  # ... gaps heard (up to fd.boot)
+        ("nbr_t_pos", np.int64, c),  # time the position was heard, us
+        ("nbr_t_cen", np.int64, c),  # time the centroid was heard, us
+        ("nbr_state", np.int64, c),  # firmware.neighbours.NBR_ALIVE / _LATE / _DEAD / _INVALID
+        ("use", np.uint8, c),  # trust neighbour j this step (numba has no bool subarrays)
+        ("fd", FD),  # the failure detector's configuration
+        ("compid", np.int32),  # own MAVLink component: neighbours' positions count from it
+        ("rx_want", np.int32),  # the receive task's want table (firmware.comms.WANT_TABLE_*)
+    ]  # fmt: skip
+
+
+# The neighbour table's fields (what a receive writes), for tools and tests that compare tables.
+NBR_TABLE_FIELDS = tuple(f[0] for f in _receive_fields(1) if f[0][:4] == "nbr_" or f[0] == "slot")
+
 
 @functools.cache
 def robot_dtype(capacity: int, vcap: int, max_det: int, n_dom: int, n_counts: int) -> np.dtype:
@@ -146,14 +170,8 @@ def robot_dtype(capacity: int, vcap: int, max_det: int, n_dom: int, n_counts: in
         ("n_dom", np.int32),
         ("n_intr", np.int32),  # detections accepted at the last set_detections
         ("cov_flags", np.int32),  # COVERAGE_STATE flags of the last control step
-        ("nbr_count", np.int64, (1,)),  # neighbour slots in use
-        ("fd", F32, (FD_SIZE,)),  # failure-detector configuration
         ("rx_counts", np.int64, (n_counts,)),  # receive counters (firmware.comms.RX_*)
-        ("slot", np.int16, (SLOTS,)),  # sysid -> neighbour slot (-1: none)
-        ("nbr_id", np.int32, (capacity,)),
-        ("nbr_f", F32, (capacity, NBR_COLS)),
-        ("nbr_t", np.int64, (capacity, NBRT_COLS)),
-        ("use", np.uint8, (capacity,)),  # trust neighbour j this step (numba has no bool subarrays)
+        *_receive_fields(capacity),
         ("domain", F32, (n_dom, 2)),
         ("intr", F32, (max_det, 2)),  # intruder positions as detected, m
         ("intr_v", F32, (max_det, 2)),  # their estimated velocities, m/s

@@ -19,7 +19,7 @@ LIMIT = 80
 # Compiled kernels that stay long: splitting them was measured to cost speed (the comment at
 # each def gives the figure and what was measured).
 KERNELS = {
-    "firmware/comms.py:rx_datagram",
+    "firmware/comms.py:rx_frames",
     "firmware/flight.py:flight_step",
     "groundstation/coverage.py:_gauss_nodes",
 }

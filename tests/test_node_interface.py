@@ -85,10 +85,10 @@ def private_uses(source: str, private: set[str]) -> list[tuple[int, str]]:
 def test_the_scan_finds_private_node_members_reached_from_outside():
     # Given the private names of a live node
     private = _private_names()
-    assert {"_slot", "_want", "_schedule"} <= private
+    assert {"_slot", "_pending", "_schedule"} <= private
     # When code reaches into a node, directly, through an index or by getattr
     src = (
-        "s = node._slot[3]\nf = sim.nodes[0]._want\ng = getattr(nd, '_schedule')\nself._slot = 1\n"
+        "s = node._slot[3]\nf = sim.nodes[0]._pending\ng = getattr(nd, '_schedule')\nself._slot = 1\n"
         "import firmware.txframe as T\nk = T._f32\n"
     )
     # Then each reach is found, and neither a class's own self._x nor a module's T._x is

@@ -41,6 +41,7 @@ import numpy as np
 from firmware import control as C
 from firmware.node import FirmwareNode, Mission
 from firmware.params import INT, PARAMS, param_index
+from firmware.state import NBR_TABLE_FIELDS
 from groundstation.station import GroundStation
 from groundstation.station import Mission as GcsMission
 from protocol import mavlink_swarmcov as mavlink
@@ -339,11 +340,10 @@ def _check_node(rep: Report, batch: int, node: FirmwareNode, senders: set[int]) 
     for s in node.nbr_id[:n].tolist():
         if s not in senders:
             rep.fail(batch, f"table entry from sysid {s}, which sent no valid position")
-    f = node.nbr_f[:n]
-    xy = f[:, [C.NBR_X, C.NBR_Y, C.NBR_HX, C.NBR_HY]]
+    xy = np.concatenate((node.nbr_xy[:n], node.rec["nbr_heard"][:n]))  # the law's and the heard
     if not (np.all(np.isfinite(xy)) and np.all(np.abs(xy) < _LIMIT)):
         rep.fail(batch, "a table position is non-finite or absurd")
-    cen = f[:, [C.NBR_CX, C.NBR_CY]]
+    cen = node.nbr_cen[:n]
     if not np.all(np.abs(cen) < _LIMIT):
         rep.fail(batch, "a table centroid is non-finite or absurd")
     for p, v in zip(PARAMS, node.params.values.tolist(), strict=True):
@@ -448,12 +448,11 @@ def _check_params(rep: Report, batch: int, node: FirmwareNode, batch_frames: lis
 def _check_replays(rep: Report, batch: int, node: FirmwareNode, t_us: int, replay: list[bytes],
                    vehicle: bool) -> None:  # fmt: skip
     """Replays of legitimate signed datagrams change neither the table nor the parameters."""
-    snap = (node.nbr_f.copy(), node.nbr_t.copy(), node.params.values.copy(), node.n_nbr)
+    snap = [node.rec[f].copy() for f in NBR_TABLE_FIELDS] + [node.params.values.copy()]
     for d in replay:
         node.radio_in(t_us, d) if not vehicle else node.vehicle_in(t_us, d)
-    after = (node.nbr_f, node.nbr_t, node.params.values, node.n_nbr)
-    if not (np.array_equal(snap[0], after[0]) and np.array_equal(snap[1], after[1])
-            and np.array_equal(snap[2], after[2]) and snap[3] == after[3]):  # fmt: skip
+    after = [node.rec[f] for f in NBR_TABLE_FIELDS] + [node.params.values]
+    if not all(np.array_equal(a, b) for a, b in zip(snap, after, strict=True)):
         rep.fail(batch, "a replayed datagram changed the table or the parameters")
     replay.clear()
 
@@ -473,7 +472,7 @@ def _check_forged_timestamp(rep: Report, batch: int, node: FirmwareNode, fm: _Fr
     m2.local_position_ned_send(1, 0.25, -0.25, 0.0, 0.0, 0.0, 0.0)
     node.radio_in(t_us, fm.take())
     slot = node.slot_of(s)
-    if slot < 0 or node.nbr_t[slot, C.NBRT_POS] != t_us:
+    if slot < 0 or node.nbr_t_pos[slot] != t_us:
         rep.fail(batch, f"sysid {s}'s legitimate frame after a 1e12 forgery was refused")
     senders.add(s)
     return t_us

@@ -61,8 +61,8 @@ def control_step_us(controller: str, steps: int = 5000, scenario: str = "9r3i", 
         for j in range(len(sc.robots)):  # keep the neighbours fresh
             s = node.slot_of(j + 1)
             if s >= 0:
-                node.nbr_t[s, 0] = t_us
-                node.nbr_t[s, 1] = t_us
+                node.nbr_t_pos[s] = t_us
+                node.nbr_t_cen[s] = t_us
         t0 = clock()
         node.control_now(t_us)
         t1 = clock()

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from firmware import comms
-from firmware.control import MODE_NAMES, NBR_CX, NBR_X, NBR_Y, NBRT_POS
+from firmware.control import MODE_NAMES
 from firmware.node import FirmwareNode, Mission
 from firmware.state import LAW_STATE_FIELDS
 from protocol import mavlink_swarmcov as mavlink
@@ -75,11 +75,11 @@ def test_compiled_rx_builds_the_table_the_python_reader_would(damage):
     assert n.n_nbr == len(pos)  # an entry starts from a position, never from a centroid alone
     for s, (x, y) in pos.items():
         slot = n.slot_of(s)
-        assert n.nbr_f[slot, NBR_X] == np.float32(x) and n.nbr_f[slot, NBR_Y] == np.float32(y)
-        assert n.nbr_t[slot, NBRT_POS] == 1000
+        assert n.nbr_xy[slot, 0] == np.float32(x) and n.nbr_xy[slot, 1] == np.float32(y)
+        assert n.nbr_t_pos[slot] == 1000
     for s, c in cen.items():
         if s in pos:
-            assert n.nbr_f[n.slot_of(s), NBR_CX] == np.float32(c)
+            assert n.nbr_cen[n.slot_of(s), 0] == np.float32(c)
     if damage:
         assert n.rx_counts[comms.RX_BAD] > 0
     else:
@@ -92,7 +92,7 @@ def test_lloyd_and_rafc_skip_centroids_scat_takes_them():
     a, _ = node("lloyd")
     a.radio_in(0, data)
     assert a.rx_counts[comms.RX_SKIPPED] > 0
-    assert np.all(a.nbr_f[: a.n_nbr, NBR_CX] == 0.0)
+    assert np.all(a.nbr_cen[: a.n_nbr, 0] == 0.0)
 
 
 def _lpn(sysid, x_n, y_e) -> bytes:
@@ -106,7 +106,7 @@ def test_nan_and_absurd_positions_are_rejected_and_counted():
     n.radio_in(0, _lpn(2, 1.0, 2.0))
     n.radio_in(10, _lpn(2, float("nan"), 2.0) + _lpn(2, 1e9, 0.0) + _lpn(3, float("inf"), 0.0))
     s = n.slot_of(2)
-    assert (n.nbr_f[s, NBR_X], n.nbr_f[s, NBR_Y]) == (2.0, 1.0) and n.nbr_t[s, NBRT_POS] == 0
+    assert tuple(n.nbr_xy[s]) == (2.0, 1.0) and n.nbr_t_pos[s] == 0
     assert n.rx_counts[comms.RX_REJECTED] == 3 and n.n_nbr == 1
 
 
@@ -161,7 +161,7 @@ def test_hostile_datagrams_never_crash_the_compiled_task_or_corrupt_the_table():
     # Then the table holds only real senders (sysids 2..11) at finite, plausible positions
     ids = n.nbr_id[: n.n_nbr]
     assert n.n_nbr <= 8 and all(2 <= s <= 11 for s in ids)
-    xy = n.nbr_f[: n.n_nbr, :2]
+    xy = n.nbr_xy[: n.n_nbr]
     assert np.all(np.isfinite(xy)) and np.all(np.abs(xy) < 1e5)
     assert n.rx_counts[comms.RX_BAD] > 1000 and n.rx_counts[comms.RX_OK] > 1000
 
@@ -174,7 +174,7 @@ def test_a_header_claiming_more_than_the_datagram_does_not_hide_the_frame_after_
     n.radio_in(0, bytes.fromhex("fdff00") + _lpn(2, 1.0, 2.0))
     # Then the walk resyncs at the next byte and the position is taken
     s = n.slot_of(2)
-    assert s >= 0 and (n.nbr_f[s, NBR_X], n.nbr_f[s, NBR_Y]) == (2.0, 1.0)
+    assert s >= 0 and tuple(n.nbr_xy[s]) == (2.0, 1.0)
     assert n.rx_counts[comms.RX_BAD] >= 1
 
 

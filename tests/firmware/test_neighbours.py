@@ -80,7 +80,7 @@ def test_a_neighbour_silent_for_a_few_of_its_own_periods_is_presumed_dead_on_a_c
     dead_at = None
     for k in range(200):
         n.control_now(t + k * 10_000)
-        if n.nbr_t[s, C.NBRT_STATE] == NBR_DEAD and dead_at is None:
+        if n.nbr_state[s] == NBR_DEAD and dead_at is None:
             dead_at = k * 10_000
     # Then it is presumed dead after NBR_FD_K x 50 ms (300 ms), not the 5 s NBR_TIMEOUT_MS
     assert dead_at is not None and 250_000 <= dead_at <= 350_000
@@ -105,10 +105,10 @@ def test_a_neighbour_with_long_bursts_of_silence_is_given_longer():
     # Then only the first silence, before its history held a long gap, made it presumed dead
     assert n.rx_counts[comms.RX_PRESUMED_DEAD] == 1
     # And silent for 2.5 s now, it is late (extrapolated), not presumed dead
-    last = int(n.nbr_t[s, C.NBRT_POS])
+    last = int(n.nbr_t_pos[s])
     for k in range(250):
         n.control_now(last + k * 10_000)
-    assert n.nbr_t[s, C.NBRT_STATE] == NBR_LATE and n.rx_counts[comms.RX_PRESUMED_DEAD] == 1
+    assert n.nbr_state[s] == NBR_LATE and n.rx_counts[comms.RX_PRESUMED_DEAD] == 1
 
 
 def test_a_late_neighbour_is_extrapolated_from_its_velocity_for_a_bounded_time():
@@ -119,15 +119,15 @@ def test_a_late_neighbour_is_extrapolated_from_its_velocity_for_a_bounded_time()
     s = n.slot_of(2)
     # When it is late by 0.15 s, then by 2 s
     n.control_now(t + 150_000)
-    x_015 = float(n.nbr_f[s, C.NBR_X])
+    x_015 = float(n.nbr_xy[s, 0])
     n.control_now(t + 2_000_000)
-    x_2 = float(n.nbr_f[s, C.NBR_X])
+    x_2 = float(n.nbr_xy[s, 0])
     # Then the law sees it advanced by its velocity, at most NBR_EXTRAP_MS (0.2 s) worth
     assert abs(x_015 - 1.15) < 1e-5 and abs(x_2 - 1.2) < 1e-5
     # And heard again, the heard position is used
     n.radio_in(t + 2_000_000, _lpn(2, 3.0, 1.0))
     n.control_now(t + 2_000_000)
-    assert n.nbr_f[s, C.NBR_X] == 3.0
+    assert n.nbr_xy[s, 0] == 3.0
 
 
 def test_a_neighbour_that_reports_no_position_is_ignored_until_it_sends_one():
@@ -142,7 +142,7 @@ def test_a_neighbour_that_reports_no_position_is_ignored_until_it_sends_one():
     n.radio_in(10_000, out[0])
     n.control_now(20_000)
     # Then the law does not use it; its next position makes it valid again
-    assert n.nbr_t[s, C.NBRT_STATE] == NBR_INVALID and not n.use[s]
+    assert n.nbr_state[s] == NBR_INVALID and not n.use[s]
     n.radio_in(30_000, _lpn(2, 1.0, 1.0))
     n.control_now(30_000)
     assert n.use[s]

@@ -6,10 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from firmware import neighbours as NB
 from firmware.node import FirmwareNode, Mission
 from firmware.params import INT, PARAMS, ParamError, ParamTable, param_feeds
-from firmware.state import CONFIG_FIELDS, new_records
+from firmware.state import CONFIG_FIELDS, FD_FIELDS, new_records
 
 SQUARE = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0], [0.0, 4.0]])
 FED = [(PARAMS[i].name, g, f) for i, g, f in param_feeds()]
@@ -17,10 +16,8 @@ FED = [(PARAMS[i].name, g, f) for i, g, f in param_feeds()]
 
 def _field(node: FirmwareNode, group: str, field: str) -> float:
     """The configuration field ``group.field`` where the control step and the failure detector
-    read it: the state record's ``ctl`` field by name, the detector's slot by its constant."""
-    if group == "ctl":
-        return float(node.rec["ctl"][field])
-    return float(node.rec["fd"][getattr(NB, "FD_" + field.upper())])
+    read it: the state record's ``ctl`` and ``fd`` fields by name."""
+    return float(node.rec[group][field])
 
 
 def _new_value(name: str) -> float:
@@ -42,26 +39,26 @@ def _new_value(name: str) -> float:
 def test_every_feeds_names_a_field_of_the_control_or_detector_configuration():
     # Given the parameter table's feeds
     # Then each is in a known group and names a configuration field of the record (state.CTL)
-    # or a slot of the failure detector
+    # or of the failure detector's (state.FD)
     assert len(FED) >= 19
     for _name, group, field in FED:
         assert group in ("ctl", "fd")
         if group == "ctl":
             assert field in CONFIG_FIELDS
         else:
-            assert 0 <= getattr(NB, "FD_" + field.upper()) < NB.FD_SIZE
+            assert field in FD_FIELDS
 
 
 def test_every_configuration_field_is_fed_or_derived():
-    # Given the record's control configuration and the failure detector's slots
+    # Given the record's control configuration and the failure detector's
     fed = {(g, f) for _, g, f in FED}
     derived_ctl = {"amp", "sigma", "floor", "dt", "beta"}  # mission, CTL_RATE_HZ, eq. (36)
     derived_fd = {"min_s", "max_s", "extrap_s"}  # ms -> s
     # Then each field is either fed by exactly one parameter or derived in refresh, not both
     assert {f for g, f in fed if g == "ctl"} | derived_ctl == set(CONFIG_FIELDS)
     assert not {f for g, f in fed if g == "ctl"} & derived_ctl
-    fd_slots = {n[3:].lower() for n in dir(NB) if n.startswith("FD_") and n != "FD_SIZE"}
-    assert {f for g, f in fed if g == "fd"} | derived_fd == fd_slots
+    assert {f for g, f in fed if g == "fd"} | derived_fd == set(FD_FIELDS)
+    assert not {f for g, f in fed if g == "fd"} & derived_fd
 
 
 @pytest.mark.parametrize("name,group,field", FED, ids=[n for n, _, _ in FED])
@@ -83,9 +80,9 @@ def test_derived_fields_follow_their_parameters():
                         {"NBR_FD_MIN_MS": 400, "NBR_TIMEOUT_MS": 3000, "NBR_EXTRAP_MS": 150,
                          "CTL_RATE_HZ": 200})  # fmt: skip
     # Then the detector's seconds, the control period and RAFC's beta are derived from them
-    assert node.fd[NB.FD_MIN_S] == np.float32(0.4)
-    assert node.fd[NB.FD_MAX_S] == np.float32(3.0)
-    assert node.fd[NB.FD_EXTRAP_S] == np.float32(0.15)
+    assert node.fd["min_s"] == np.float32(0.4)
+    assert node.fd["max_s"] == np.float32(3.0)
+    assert node.fd["extrap_s"] == np.float32(0.15)
     assert node.timeout_us == 3_000_000
     assert node.ctl["dt"] == np.float32(0.005)
     beta0 = float(node.ctl["beta"])
@@ -103,4 +100,4 @@ def test_a_node_that_adopts_a_shared_record_feeds_its_new_row():
     assert node.set_param("CTL_VMAX", 3.5) and node.set_param("NBR_FD_K", 8.0)
     # Then the values land in the shared row the batched step reads, not in the old record
     assert shared[1]["ctl"]["vmax"] == np.float32(3.5)
-    assert shared[1]["fd"][NB.FD_K] == np.float32(8.0)
+    assert shared[1]["fd"]["k"] == np.float32(8.0)

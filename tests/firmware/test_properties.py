@@ -147,7 +147,7 @@ def test_control_buffers_are_float32():
     # buffers) is float32, and the node's arrays are views of the record
     n = make_node("lloyd")
     assert float_fields_not_float32(n.records.dtype) == []
-    for name in ("z", "intr", "intr_v", "nbr_f", "cell", "scratch", "setpoint", "out"):
+    for name in ("z", "intr", "intr_v", "nbr_xy", "nbr_cen", "cell", "scratch", "setpoint", "out"):
         assert getattr(n, name).dtype == np.float32, name
         assert np.shares_memory(getattr(n, name), n.records), name
 
@@ -206,7 +206,7 @@ _ALLOC_SCRIPT = textwrap.dedent(
         t = 10**6
         node.set_position(t, float(node.z[0]), float(node.z[1]))
         node.rec["timeout_us"] += t  # the neighbours heard during warm-up stay trusted
-        node.rec["fd"][2] += 1e-6 * t  # (FD_MAX_S: the failure detector's bound too)
+        node.rec["fd"]["max_s"] += 1e-6 * t  # (the failure detector's bound too)
         args = (node.records, node.index, t, node.ticks)
         step_loop(1, *args)
         kernel = allocs(step_loop, 1000, *args) - allocs(step_loop, 1, *args)

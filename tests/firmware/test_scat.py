@@ -76,8 +76,10 @@ class View:
     cell: np.ndarray
     edge_src: np.ndarray
     n: int
-    nbr_f: np.ndarray
-    nbr_t: np.ndarray
+    nbr_xy: np.ndarray  # the table's fields (firmware/state.py): positions, centroids, when heard
+    nbr_cen: np.ndarray
+    t_pos: np.ndarray
+    t_cen: np.ndarray
     use: np.ndarray
     intr: np.ndarray
     c: np.record  # the control record (firmware/state.CTL): configuration and moments
@@ -87,19 +89,23 @@ def robot_view(i: int, pos: np.ndarray, intr: np.ndarray, cen: np.ndarray, k: fl
     """Given robot i with every other robot's position and centroid ``cen`` heard."""
     others = [j for j in range(len(pos)) if j != i]
     cap = max(len(others), 1)
-    nbr_f = np.zeros((cap, C.NBR_COLS), dtype=F32)
-    nbr_t = np.zeros((cap, C.NBRT_COLS), dtype=np.int64)
+    nbr_xy = np.zeros((cap, 2), dtype=F32)
+    nbr_cen = np.zeros((cap, 2), dtype=F32)
+    t_pos = np.zeros(cap, dtype=np.int64)
+    t_cen = np.zeros(cap, dtype=np.int64)
     nbr_id = np.zeros(cap, dtype=np.int32)
     for s, j in enumerate(others):
-        nbr_f[s, :4] = (pos[j, 0], pos[j, 1], cen[j, 0], cen[j, 1])
+        nbr_xy[s] = pos[j]
+        nbr_cen[s] = cen[j]
         nbr_id[s] = j + 1
     use = np.ones(cap, dtype=np.bool_)
     vcap = cell_capacity(len(SQUARE), cap)
     cell = np.zeros((vcap, 2), dtype=F32)
     edge_src = np.zeros(vcap, dtype=np.int32)
     z = pos[i].astype(F32)
-    n = voronoi_cell(z[0], z[1], i + 1, nbr_f, nbr_id, use, len(others), SQUARE.astype(F32), len(SQUARE),
-                     cell, edge_src, np.zeros_like(cell), np.zeros_like(edge_src))  # fmt: skip
+    n = voronoi_cell(z[0], z[1], i + 1, nbr_xy, nbr_id, use, len(others), SQUARE.astype(F32),
+                     len(SQUARE), cell, edge_src, np.zeros_like(cell),
+                     np.zeros_like(edge_src))  # fmt: skip
     c = np.zeros(1, CTL).view(np.recarray)[0]  # attribute access (c.cx), as the kernels read
     c.amp, c.sigma, c.floor, c.scat_k = A, SIGMA, BASE, k
     it = np.ascontiguousarray(intr, dtype=F32).reshape(-1, 2)
@@ -110,12 +116,12 @@ def robot_view(i: int, pos: np.ndarray, intr: np.ndarray, cen: np.ndarray, k: fl
     c.cy = c.ly / c.m
     ex, ey = c.cx - z[0], c.cy - z[1]
     c.e = c.m * (ex * ex + ey * ey)
-    return View(z, cell, edge_src, n, nbr_f, nbr_t, use, it, c)
+    return View(z, cell, edge_src, n, nbr_xy, nbr_cen, t_pos, t_cen, use, it, c)
 
 
 def fw_gradient(v: View) -> np.ndarray:
-    g = coverage_gradient(v.z[0], v.z[1], v.cell, v.edge_src, v.n, v.nbr_f, v.nbr_t, v.intr, len(v.intr),
-                          v.c)  # fmt: skip
+    g = coverage_gradient(v.z[0], v.z[1], v.cell, v.edge_src, v.n, v.nbr_xy, v.nbr_cen, v.t_pos,
+                          v.t_cen, v.intr, len(v.intr), v.c)  # fmt: skip
     return np.array(g, dtype=float)
 
 
@@ -126,8 +132,9 @@ def fw_rate(v: View, vel: np.ndarray) -> float:
 
 def fw_law(v: View, vel: np.ndarray) -> tuple[np.ndarray, int]:
     u = np.zeros(2, dtype=F32)
-    flags = scat_law(v.z[0], v.z[1], v.cell, v.edge_src, v.n, v.nbr_f, v.nbr_t, v.use, v.intr,
-                     np.ascontiguousarray(vel, dtype=F32), len(v.intr), v.c, u)  # fmt: skip
+    flags = scat_law(v.z[0], v.z[1], v.cell, v.edge_src, v.n, v.nbr_xy, v.nbr_cen, v.t_pos, v.t_cen,
+                     v.use, v.intr, np.ascontiguousarray(vel, dtype=F32), len(v.intr), v.c,
+                     u)  # fmt: skip
     return u.astype(float), flags
 
 
@@ -146,8 +153,8 @@ def paper_R(v: View, transpose: bool = True) -> np.ndarray:
         j = int(v.edge_src[k])
         if j < 0:
             continue
-        zj = v.nbr_f[j, :2].astype(float)
-        cj = v.nbr_f[j, 2:4].astype(float)
+        zj = v.nbr_xy[j].astype(float)
+        cj = v.nbr_cen[j].astype(float)
         a, b = v.cell[k].astype(float), v.cell[(k + 1) % v.n].astype(float)
         q = a + t[:, None] * (b - a)
         phi = BASE + A * np.exp(-((q[:, None, :] - p[None]) ** 2).sum(-1) / (2 * SIGMA**2)).sum(1)
@@ -229,8 +236,8 @@ def test_boundary_term_is_eqs_14_to_16_with_the_transpose(gradients):
     # Given R_i from the kernel (regrouped integrand) and from the printed M_ij, L_ij
     for _, _, fd, v in gradients[:40]:
         r_fw = np.array(boundary_term(v.z[0], v.z[1], v.c.cx, v.c.cy, v.cell, v.edge_src,
-                                      v.n, v.nbr_f, v.nbr_t, v.intr, len(v.intr), v.c.amp,
-                                      v.c.sigma, v.c.floor))  # fmt: skip
+                                      v.n, v.nbr_xy, v.nbr_cen, v.t_pos, v.t_cen, v.intr,
+                                      len(v.intr), v.c.amp, v.c.sigma, v.c.floor))  # fmt: skip
         local = v.c.m * (np.array([v.c.cx, v.c.cy], dtype=F32) - v.z)
         # Then they agree when (14) is read with L_ij^T (C_i - C_j) ...
         assert np.allclose(r_fw, paper_R(v), atol=2e-5, rtol=1e-4)
@@ -246,7 +253,7 @@ def test_unheard_neighbour_centroid_falls_back_to_its_position():
     _, cen, _ = ref_state(R9, I3)
     heard = robot_view(3, R9, I3, R9)  # centroids reported equal to the positions
     unheard = robot_view(3, R9, I3, cen)
-    unheard.nbr_t[:, C.NBRT_CEN] = -(2**62)
+    unheard.t_cen[:] = -(2**62)
     # Then G_i uses C_j = z_j (the fixed point of every coverage law), not stale values
     assert np.allclose(fw_gradient(unheard), fw_gradient(heard), rtol=0, atol=1e-6)
     assert rel(fw_gradient(unheard), fw_gradient(robot_view(3, R9, I3, cen))) > 1e-2
@@ -294,7 +301,8 @@ def test_the_law_makes_the_swarm_error_decay_at_rate_k():
 def test_the_law_is_finite_and_flags_the_guard_when_the_gradient_vanishes():
     # Given a lone robot at the centre of a symmetric Q with no intruder: G_i = 0, E_i = 0
     v = robot_view(0, np.array([[0.0, 0.0]]), np.zeros((0, 2)), np.zeros((1, 2)))
-    v.nbr_f[:] = 0.0
+    v.nbr_xy[:] = 0.0
+    v.nbr_cen[:] = 0.0
     u, flags = fw_law(v, np.zeros((0, 2)))
     # Then the command is zero (no 0/0) and the guard flag is raised
     assert np.all(np.isfinite(u)) and np.allclose(u, 0.0)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as pm
 
-from firmware import control as C
+from firmware.state import NBR_TABLE_FIELDS
 from protocol import mavlink_swarmcov as mavlink
 from protocol.codec import FrameReader, endpoint
 from protocol.signing import (
@@ -245,7 +245,7 @@ def test_a_signed_run_converges_like_the_unsigned_one_and_shrugs_off_injected_fr
 
     node = res.nodes[0]
     assert node.n_nbr == 4 and node.verifier.rejected == 0
-    before = (node.nbr_id.copy(), node.nbr_f.copy(), node.nbr_t.copy())
+    before = [node.rec[f].copy() for f in NBR_TABLE_FIELDS]
     t = int(res.duration_s * 1e6) + 10_000
     cfg = sim.signing
     # unsigned, from robot 2's sysid
@@ -267,15 +267,16 @@ def test_a_signed_run_converges_like_the_unsigned_one_and_shrugs_off_injected_fr
     for f in out:
         node.radio_in(t, f)
     node.radio_in(t, b"".join(out))
-    after = (node.nbr_id, node.nbr_f, node.nbr_t)
-    assert all(np.array_equal(a, b) for a, b in zip(before, after))
+    after = [node.rec[f] for f in NBR_TABLE_FIELDS]
+    assert len(before) > 10
+    assert all(np.array_equal(a, b) for a, b in zip(before, after, strict=True))
     assert node.verifier.counters() | {"accepted": 0} == {
         "accepted": 0, "unsigned": 2, "bad_signature": 4, "replayed": 2, "allowed_unsigned": 0}  # fmt: skip
     # the signed path is live: a correctly signed fresh frame does move the table
     _lpn(m4, 0, 0.5, -1.5)
     node.radio_in(t, o4[-1])
     s = node.slot_of(4)
-    assert (node.nbr_f[s, C.NBR_X], node.nbr_f[s, C.NBR_Y], node.nbr_t[s, C.NBRT_POS]) == (0.5, -1.5, t)
+    assert (*node.nbr_xy[s], node.nbr_t_pos[s]) == (0.5, -1.5, t)
 
 
 def test_two_signed_runs_with_one_seed_give_byte_identical_tlogs(tmp_path):
@@ -360,5 +361,5 @@ def test_a_signed_scat_run_fills_centroids_through_the_verified_path():
 
     res = Simulation(load("5r1i"), RunOptions(controller="scat", duration_s=1.0, signing="swarm key")).run()
     node = res.nodes[0]
-    assert node.n_nbr == 4 and (node.nbr_t[:4, C.NBRT_CEN] > 0).all()
-    assert np.isfinite(node.nbr_f[:4, C.NBR_CX]).all() and node.verifier.rejected == 0
+    assert node.n_nbr == 4 and (node.nbr_t_cen[:4] > 0).all()
+    assert np.isfinite(node.nbr_cen[:4, 0]).all() and node.verifier.rejected == 0

@@ -7,7 +7,6 @@ import sys
 
 import numpy as np
 
-from firmware import control as C
 from sitl.app.fuzz import TARGETS, Report, _check_node, run_fuzz
 from tests.firmware.test_neighbours import _lpn, _node
 
@@ -39,7 +38,7 @@ def test_the_setpoint_and_value_checks_fail_on_garbage():
     node = _node()
     node.radio_in(0, _lpn(2, 1.0, 1.0))
     node.setpoint[0] = np.nan
-    node.nbr_f[0, C.NBR_X] = 1e9
+    node.nbr_xy[0, 0] = 1e9
     rep = Report("negative-control")
     _check_node(rep, 0, node, {2})
     assert rep.violations == 2

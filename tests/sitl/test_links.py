@@ -369,6 +369,6 @@ def test_corrupt_frames_are_counted_and_never_acted_on():
         assert ids == [s for s in range(1, 6) if s != nd.sysid]
         for slot in range(nd.n_nbr):
             j = int(nd.nbr_id[slot]) - 1
-            xy = nd.nbr_f[slot, [C.NBR_X, C.NBR_Y]]
+            xy = nd.nbr_xy[slot]
             assert np.hypot(*(xy - z[j])) < 0.05
     assert res.E_true[-1] < 0.05 * res.E0  # and coverage converges as on a clean link
