@@ -12,13 +12,12 @@ import json
 import pathlib
 from typing import Any
 
-import numpy as np
-
 from ..sim.lockstep import Simulation
 from ..sim.realtime import RealtimeOptions, RealtimeSwarm
 from ..sim.scenario import Scenario
 from ..sim.world import RunOptions, RunResult
 from .link_flags import cli_overrides
+from .metrics import metrics_of
 from .viz_cli import fault_schedule, open_viz
 
 SNAPSHOT_TIMES = (0.0, 0.2, 1.0, 3.0, 6.0, 10.0)
@@ -32,30 +31,6 @@ def options_from_args(a: argparse.Namespace, out_dir: pathlib.Path | None) -> Ru
         record_dir=getattr(a, "record", None), tlog_zero_time=getattr(a, "tlog_zero_time", False),
         faults=list(getattr(a, "fault", None) or []),
     )  # fmt: skip
-
-
-def time_to_fraction(t_s: np.ndarray, E: np.ndarray, fraction: float) -> float | None:
-    """First sample time at which E falls to ``fraction`` of E(0), or None if it never does."""
-    hit = np.flatnonzero(E <= fraction * E[0])
-    return float(t_s[hit[0]]) if len(hit) else None
-
-
-def metrics_of(res: RunResult) -> dict[str, Any]:
-    """The numbers a run is judged by (summary.json and sweep.csv share them)."""
-    half = len(res.E_true) // 2
-    gap = np.abs(res.E_reported - res.E_true)
-    return {
-        "E0": res.E0,
-        "E_final": float(res.E_true[-1]),
-        "E_reported_final": float(res.E_reported[-1]),
-        "E_mean_last_half": float(np.mean(res.E_true[half:])),
-        # What the swarm believes against the truth: robots that compute their cells
-        # from stale or missing neighbours report an E_i that is not the real one.
-        "E_gap_mean_last_half": float(np.mean(gap[half:])),
-        "E_gap_final": float(gap[-1]),
-        "t_5pct_s": time_to_fraction(res.t_s, res.E_true, 0.05),
-        "loss_measured": float(res.link["all"]["loss"]),
-    }
 
 
 def summary_of(sc: Scenario, sim: Simulation, res: RunResult) -> dict[str, Any]:
