@@ -2,7 +2,7 @@
 
 The grid is controllers x every combination of the swept link values x seeds.
 Each run is one lockstep simulation of the scenario (no tlog, no CSVs: only the
-numbers of :func:`sitl.app.runner.metrics_of`). Runs go to local worker processes
+numbers of :func:`sitl.app.metrics.metrics_of`). Runs go to local worker processes
 (:class:`concurrent.futures.ProcessPoolExecutor`) or, with ``--dask ADDRESS``,
 to a Dask distributed scheduler.
 
@@ -19,11 +19,13 @@ axis, one line per controller, mean ± standard deviation over seeds.
 from __future__ import annotations
 
 import csv
+import gc
 import hashlib
 import io
 import itertools
 import json
 import math
+import multiprocessing
 import os
 import pathlib
 import signal
@@ -182,7 +184,7 @@ def run_one(task: dict[str, Any]) -> dict[str, str]:
     """Run one grid point (in a worker process or on a Dask worker): its sweep.csv row."""
     from ..sim.lockstep import Simulation
     from ..sim.world import RunOptions
-    from .runner import metrics_of
+    from .metrics import metrics_of
     from ..sim.scenario import loads
 
     text = task["scenario_text"]
@@ -215,10 +217,32 @@ def run_one(task: dict[str, Any]) -> dict[str, str]:
     return {c: row[c] for c in task["columns"]}
 
 
-def _worker_init() -> None:
+#: Simulated seconds of a warm-up run: enough ticks for every hot path (the first frames
+#: delivered, a sample of the ground station) to load its compiled kernels.
+WARM_S = 0.05
+
+
+def warm_up(tasks: Sequence[dict[str, Any]]) -> None:
+    """Get this process ready to run ``tasks``: import what :func:`run_one` needs, parse the
+    scenario, and load the compiled kernels with one short run per controller (nothing of a
+    warm-up run is kept: every run is a pure function of its task, tests/sitl/test_sweep.py)."""
+    for t in _one_per_controller(tasks):
+        run_one({**t, "duration_s": WARM_S})
+
+
+def _one_per_controller(tasks: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    first: dict[str, dict[str, Any]] = {}
+    for t in tasks:
+        first.setdefault(t["point"]["controller"], t)
+    return list(first.values())
+
+
+def _worker_init(warm: Sequence[dict[str, Any]] | None = None) -> None:
     # Ctrl-C goes to the whole process group: the parent handles it (keeps the rows,
     # stops the pool); a worker dying mid-task would only add a traceback.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if warm:  # a worker not forked from a warm parent (spawn, forkserver) warms itself
+        warm_up(warm)
 
 
 # --------------------------------------------------------------------------- progress
@@ -349,7 +373,15 @@ class SweepResult:
 
 
 def _local(tasks: Sequence[dict], workers: int) -> Iterable[dict[str, str]]:
-    ex = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init)
+    """Rows as the worker processes finish them. Forked workers start warm: this process warms
+    up once (:func:`warm_up`) and freezes its heap (``gc.freeze``), so no worker loads the
+    kernels again or has its collector walk, and so copy, the pages it inherited."""
+    forked = multiprocessing.get_start_method() == "fork"
+    if forked:
+        warm_up(tasks)
+        gc.freeze()
+    warm = None if forked else _one_per_controller(tasks)
+    ex = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init, initargs=(warm,))
     pending = {ex.submit(run_one, t) for t in tasks}
     try:
         while pending:
@@ -365,6 +397,8 @@ def _local(tasks: Sequence[dict], workers: int) -> Iterable[dict[str, str]]:
             ex.shutdown(wait=False)
         else:
             ex.shutdown(wait=True)
+        if forked:
+            gc.unfreeze()
 
 
 def _dask(tasks: Sequence[dict], address: str, timeout_s: float | None = None,

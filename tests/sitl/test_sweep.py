@@ -207,3 +207,56 @@ def test_progress_bar_is_plain_text():
     lines = buf.getvalue().splitlines()
     assert lines[0].startswith("sweep [") and "1/4 runs" in lines[0]
     assert "4/4 runs" in lines[-1] and "runs/min" in lines[-1]
+
+
+# One worker process runs many grid points in turn (warm-up first); whatever it keeps from
+# run to run (parsed scenario, loaded kernels, reused construction) must not reach a run's
+# numbers or bytes. The script runs the given tasks in one process and prints the last one's
+# sweep row and, for the same point written as ``swarmcov run`` writes it, its files' digests.
+_WORKER_SCRIPT = r"""
+import hashlib, json, pathlib, sys
+from sitl.app import sweep
+from sitl.sim.lockstep import Simulation
+from sitl.sim.scenario import load
+from sitl.sim.world import RunOptions
+tasks, out = json.loads(sys.argv[1]), pathlib.Path(sys.argv[2])
+if len(tasks) > 1:
+    sweep.warm_up(tasks)
+for t in tasks[:-1]:
+    sweep.run_one(t)
+row = sweep.run_one(tasks[-1])
+p = tasks[-1]["point"]
+opt = RunOptions(controller=p["controller"], duration_s=tasks[-1]["duration_s"], seed=p["seed"],
+                 links=dict(tasks[-1]["links"]), out_dir=out, tlog_zero_time=True)
+Simulation(load("9r3i"), opt).run()
+files = {f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in sorted(out.iterdir())}
+print(json.dumps({"row": {k: v for k, v in row.items() if k != "wall_s"}, "files": files}))
+"""
+
+
+def _in_one_worker(tasks: list[dict], out) -> dict:
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-c", _WORKER_SCRIPT, json.dumps(tasks), str(out)],
+                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert res.returncode == 0, res.stderr[-2000:]
+    return json.loads(res.stdout.splitlines()[-1])
+
+
+def test_a_run_after_other_runs_in_one_worker_matches_the_run_alone(tmp_path):
+    # Given grid points of other controllers, link settings, seeds and a fault, and one point X
+    axes = {"loss": [0.0, 0.1], "fault": ["none", "death:2@0.3"]}
+    spec = build_spec("9r3i", ["scat", "rafc", "lloyd"], axes, seeds=2, duration_s=0.6)
+    grid = [spec.task(p) for p in spec.grid()]
+    x = next(t for t in grid if t["point"] == {"controller": "lloyd", "loss": 0.1, "fault": "none",
+                                               "seed": spec.seeds[1]})  # fmt: skip
+    others = [t for t in grid if t is not x]
+    # When X runs in a fresh process, and in a worker that warmed up and ran the others first
+    alone = _in_one_worker([x], tmp_path / "alone")
+    after = _in_one_worker([*others, x], tmp_path / "after")
+    # Then its sweep row (all but the wall time) and the files of the same run are identical
+    assert alone["row"] == after["row"]
+    assert float(alone["row"]["frames_received"]) > 0
+    assert set(alone["files"]) >= {"telemetry.tlog", "coverage.csv", "truth.csv"}
+    assert alone["files"] == after["files"]
