@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import functools
 import heapq
-import itertools
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -85,23 +84,26 @@ class RadioSerializer:
 
 
 class _Shared:
-    """One frame for every address but ``skip`` (which always holds the sender)."""
+    """One frame for every address but ``skip`` (which always holds the sender); ``idx``:
+    the receivers it reaches as receiver indices (robot i is i, the ground station N)."""
 
-    __slots__ = ("frame", "skip")
+    __slots__ = ("frame", "idx", "skip")
 
-    def __init__(self, frame: bytes, skip: frozenset[int]) -> None:
+    def __init__(self, frame: bytes, skip: frozenset[int], idx: np.ndarray) -> None:
         self.frame = frame
         self.skip = skip
+        self.idx = idx
 
 
 class _Multi:
-    """One frame for the receivers in ``members`` (robots in range of the sender)."""
+    """One frame for the receivers ``idx`` (receiver indices: robot i is i, the ground
+    station N; e.g. the robots in range of the sender), an int64 array nobody writes to."""
 
-    __slots__ = ("frame", "members")
+    __slots__ = ("frame", "idx")
 
-    def __init__(self, frame: bytes, members: tuple[int, ...]) -> None:
+    def __init__(self, frame: bytes, idx: np.ndarray) -> None:
         self.frame = frame
-        self.members = members
+        self.idx = idx
 
 
 @functools.lru_cache(maxsize=1024)
@@ -304,13 +306,19 @@ class RadioNetwork:
                 g.others.append((dst, link))
         for bank, entries in banked.values():
             g.banked.append((bank, np.array([r for r, _ in entries], dtype=np.int64),
-                             tuple(d for _, d in entries), np.zeros(len(entries), dtype=np.bool_)))  # fmt: skip
+                             self._index_of([d for _, d in entries]),
+                             np.zeros(len(entries), dtype=np.bool_)))  # fmt: skip
         for delay, members in by_delay.items():
             skip = self._all - frozenset(members)
             if 4 * len(members) < len(skip):  # a few members: cheaper one by one
-                g.shared.extend((delay, frozenset(), (m,)) for m in members)
+                g.shared.extend((delay, frozenset(), (m,), None) for m in members)
             else:
-                g.shared.append((delay, skip, tuple(members)))
+                g.shared.append((delay, skip, tuple(members), self._index_of(members)))
+
+    def _index_of(self, addrs: Sequence[int]) -> np.ndarray:
+        """Receiver indices (robot i is i, the ground station N) of the addresses ``addrs``."""
+        n = self.n
+        return np.array([n if a == GCS else a for a in addrs], dtype=np.int64)
 
     def _flatten_ranged(self) -> None:
         """Every ranged pair in flat arrays, grouped by (sender, group) in self._ranged order,
@@ -427,13 +435,13 @@ class RadioNetwork:
                 t_air = g.radio.send(t, frame)
                 if t_air is None:
                     continue
-            for delay, skip, members in g.shared:
+            for delay, skip, members, idx in g.shared:
                 if len(members) == 1:
                     self._count += 1
                     ev = (t_air + delay, self._count, members[0], frame)
                 else:
                     self._count += 1
-                    ev = (t_air + delay, self._count, _SHARED, _Shared(frame, skip))
+                    ev = (t_air + delay, self._count, _SHARED, _Shared(frame, skip, idx))
                 if delay == 0 and t_air == t:
                     instant.append(ev)
                 else:
@@ -470,11 +478,12 @@ class RadioNetwork:
                         extra.append(dst)
                 if extra:
                     members = (*members, *extra)
+            members = np.array(members, dtype=np.int64)
             g.members, g.members_at = members, self._version
-        if members:
+        if len(members):
             self._count += 1
             data = frame if len(members) == 1 else _Multi(frame, members)
-            ev = (t_air, self._count, members[0] if len(members) == 1 else _MULTI, data)
+            ev = (t_air, self._count, int(members[0]) if len(members) == 1 else _MULTI, data)
             if t_air == t:
                 self._instant.append(ev)
             else:
@@ -494,17 +503,19 @@ class RadioNetwork:
             if rows:
                 keep = np.empty(len(rows), dtype=np.bool_)
                 bank.keep(np.array(rows, dtype=np.int64), keep)
-                self._push_kept(t_air + bank.delay_us, frame, dsts, keep)
+                self._push_kept(t_air + bank.delay_us, frame, np.array(dsts, dtype=np.int64), keep)
 
-    def _push_kept(self, t_del: int, frame: bytes, dsts: Sequence[int], keep: np.ndarray) -> None:
-        """One queue entry for the receivers ``dsts`` whose loss stage kept ``frame`` (they
-        all get it at ``t_del``; each receiver's arrival order is as with one entry each)."""
-        members = tuple(itertools.compress(dsts, keep.tolist()))
-        if not members:
+    def _push_kept(self, t_del: int, frame: bytes, dsts: np.ndarray, keep: np.ndarray) -> None:
+        """One queue entry for the receivers ``dsts`` (receiver indices) whose loss stage kept
+        ``frame`` (they all get it at ``t_del``; each receiver's arrival order is as with one
+        entry each)."""
+        members = dsts[keep[: len(dsts)]]
+        if not len(members):
             return
         self._count += 1
         if len(members) == 1:
-            heapq.heappush(self._heap, (t_del, self._count, members[0], frame))
+            m = int(members[0])
+            heapq.heappush(self._heap, (t_del, self._count, GCS if m == self.n else m, frame))
         else:
             heapq.heappush(self._heap, (t_del, self._count, _MULTI, _Multi(frame, members)))
 
@@ -593,7 +604,7 @@ class RadioNetwork:
                             got.append(frame)
             elif dst == _MULTI:
                 frame = data.frame  # type: ignore[attr-defined]
-                for a in data.members:  # type: ignore[attr-defined]
+                for a in data.idx.tolist():  # type: ignore[attr-defined]  # index N is recv[-1]
                     got = recv[a]
                     if got is None:
                         recv[a] = [frame]
@@ -624,131 +635,98 @@ class RadioNetwork:
         events = self._pop_due(t_us)
         if not events:
             return []
-        n_shared = 0
-        for dst, _ in events:
-            if dst == _SHARED:
-                n_shared += 1
-        # Nothing shared by exclusion, or few enough frames that one list entry per (frame,
-        # receiver) is cheaper than slicing: each receiver's frames, in order, joined.
-        if n_shared * len(self._addrs) <= self.expand_max:
+        # Few (frame, receiver) pairs: one list entry each is cheaper than the compiled call.
+        pairs = 0
+        n = self.n
+        for dst, data in events:
+            pairs += len(data.idx) if dst < GCS else 1  # type: ignore[attr-defined]
+        if pairs <= self.expand_max:
             return self._joined_lists(events)
-        # Otherwise the shared frames are joined once, and each receiver gets that buffer, or
-        # slices of it around the frames it skips and its own deliveries.
-        frames, skips, personal = _sort_events(events)
-        whole = b"".join(frames)
-        offs = [0]
-        acc = 0
-        for f in frames:
-            acc += len(f)
-            offs.append(acc)
-        n_sh = len(frames)
-        excluded = _excluded_by(skips)
-        out: list[tuple[int, bytes]] = []
-        for a in self._addrs:
-            ex = excluded.get(a)
-            pers = personal.get(a)
-            if ex is None and pers is None:
-                out.append((a, whole))
-                continue
-            if ex is not None and len(ex) == n_sh and pers is None:
-                continue  # hears none of the shared frames and nothing of its own
-            if pers is None:  # skipped shared frames only (typically its own: one run)
-                got = _without(whole, offs, n_sh, ex)  # type: ignore[arg-type]
-            else:
-                got = _interleaved(whole, offs, n_sh, ex, pers)
-            if got is not None:
-                out.append((a, got))
+        buf, starts = self._fan_out(events)
+        out = []
+        addrs = self._addrs
+        st = starts.tolist()
+        for k in range(n + 1):
+            a, b = st[k], st[k + 1]
+            if b > a:
+                out.append((addrs[k], buf[a:b]))
         return out
 
-
-_Personal = dict[int, list[tuple[int, bytes]]]
-
-
-def _sort_events(
-    events: list[tuple[int, object]],
-) -> tuple[list[bytes], list[frozenset[int]], _Personal]:
-    """due_joined's step 1: the shared frames in order, the receivers each one skips, and each
-    receiver's own deliveries as (index of the shared frame they precede, bytes)."""
-    frames: list[bytes] = []
-    skips: list[frozenset[int]] = []
-    personal: _Personal = {}
-    for dst, data in events:
-        if dst == _SHARED:
-            frames.append(data.frame)  # type: ignore[attr-defined]
-            skips.append(data.skip)  # type: ignore[attr-defined]
-        elif dst == _MULTI:
-            entry = (len(frames), data.frame)  # type: ignore[attr-defined]
-            for a in data.members:  # type: ignore[attr-defined]
-                got = personal.get(a)
-                if got is None:
-                    personal[a] = [entry]
-                else:
-                    got.append(entry)
-        else:
-            got = personal.get(dst)
-            if got is None:
-                personal[dst] = [(len(frames), data)]  # type: ignore[list-item]
+    def _fan_out(self, events: list[tuple[int, object]]) -> tuple[bytes, np.ndarray]:
+        """Every receiver's frames of ``events`` copied in arrival order into one buffer,
+        receiver k's at ``starts[k]:starts[k + 1]`` (k: robot index, N the ground station): one
+        compiled pass over the (frame, receiver) pairs."""
+        n = self.n
+        frames: list[bytes] = []
+        codes: list[int] = []
+        parts: list[np.ndarray] = []
+        for dst, data in events:
+            if dst < GCS:  # _SHARED or _MULTI: its receivers' indices
+                frames.append(data.frame)  # type: ignore[attr-defined]
+                parts.append(data.idx)  # type: ignore[attr-defined]
+                codes.append(-1)
             else:
-                got.append((len(frames), data))  # type: ignore[arg-type]
-    return frames, skips, personal
+                frames.append(data)  # type: ignore[arg-type]
+                codes.append(n if dst == GCS else dst)
+        whole = b"".join(frames)
+        lens = np.fromiter(map(len, frames), dtype=np.int64, count=len(frames))
+        mem = np.concatenate(parts) if parts else _NO_IDX
+        mlen = np.fromiter(map(len, parts), dtype=np.int64, count=len(parts))
+        starts = np.empty(n + 2, dtype=np.int64)
+        out = _fan_out(np.array(codes, dtype=np.int64), lens, np.frombuffer(whole, dtype=np.uint8),
+                       mem, mlen, starts)  # fmt: skip
+        return out.tobytes(), starts
 
 
-def _excluded_by(skips: list[frozenset[int]]) -> dict[int, list[int]]:
-    """due_joined's step 2: receiver -> the indices of the shared frames it skips, ascending."""
-    excluded: dict[int, list[int]] = {}
-    for k, skip in enumerate(skips):
-        for a in skip:
-            got = excluded.get(a)
-            if got is None:
-                excluded[a] = [k]
-            else:
-                got.append(k)
-    return excluded
+_NO_IDX = np.zeros(0, dtype=np.int64)
 
 
-def _without(whole: bytes, offs: list[int], n_sh: int, ex: list[int]) -> bytes | None:
-    """The shared frames ``whole`` (frame k at ``offs[k]:offs[k + 1]``) less those at indices
-    ``ex``, ascending; None when nothing is left."""
-    parts = []
-    cur = 0
-    for k in ex:
-        if k > cur:
-            parts.append(whole[offs[cur] : offs[k]])
-        cur = k + 1
-    if cur < n_sh:
-        parts.append(whole[offs[cur] :])
-    if not parts:
-        return None
-    return parts[0] if len(parts) == 1 else b"".join(parts)
-
-
-def _interleaved(
-    whole: bytes, offs: list[int], n_sh: int, ex: list[int] | None, pers: list[tuple[int, bytes]]
-) -> bytes | None:
-    """The shared frames less those at indices ``ex``, with the receiver's own deliveries
-    ``pers`` (index of the shared frame each precedes, bytes) cut in, in arrival order."""
-    # cut points: personal deliveries (before the shared frame at their index) and
-    # skipped shared frames, in arrival order
-    cuts: list[tuple[int, int, int, bytes | None]] = []
-    cuts.extend((p, 0, j, d) for j, (p, d) in enumerate(pers))
-    if ex is not None:
-        cuts.extend((k, 1, 0, None) for k in ex)
-        cuts.sort()
-    pieces: list[bytes] = []
-    cur = 0
-    for k, kind, _, d in cuts:
-        if k > cur:
-            pieces.append(whole[offs[cur] : offs[k]])
-            cur = k
-        if kind == 0:
-            pieces.append(d)  # type: ignore[arg-type]
+@njit(cache=True)
+def _fan_out(codes, lens, whole, mem, mlen, starts):  # pragma: no cover - compiled
+    """Frame e (``whole``'s bytes, ``lens[e]`` long, in order) goes to receiver ``codes[e]``,
+    or (code -1) to the next ``mlen[j]`` receivers of ``mem``. Returns each receiver's frames
+    in order, receiver k's at ``starts[k]:starts[k + 1]`` (``starts``: receivers + 1 long)."""
+    nr = starts.shape[0] - 1
+    size = np.zeros(nr, dtype=np.int64)
+    m = 0
+    j = 0
+    for e in range(codes.shape[0]):
+        c = codes[e]
+        if c >= 0:
+            size[c] += lens[e]
         else:
-            cur = k + 1
-    if cur < n_sh:
-        pieces.append(whole[offs[cur] :] if cur else whole)
-    if not pieces:
-        return None
-    return pieces[0] if len(pieces) == 1 else b"".join(pieces)
+            for q in range(m, m + mlen[j]):
+                size[mem[q]] += lens[e]
+            m += mlen[j]
+            j += 1
+    acc = 0
+    for k in range(nr):
+        starts[k] = acc
+        acc += size[k]
+    starts[nr] = acc
+    out = np.empty(acc, dtype=np.uint8)
+    pos = starts[:nr].copy()
+    m = 0
+    j = 0
+    off = 0
+    for e in range(codes.shape[0]):
+        c = codes[e]
+        ln = lens[e]
+        if c >= 0:
+            p = pos[c]
+            out[p : p + ln] = whole[off : off + ln]
+            pos[c] = p + ln
+        else:
+            for q in range(m, m + mlen[j]):
+                k = mem[q]
+                p = pos[k]
+                out[p : p + ln] = whole[off : off + ln]
+                pos[k] = p + ln
+            m += mlen[j]
+            j += 1
+        off += ln
+    return out
+
 
 def build_network(
     sc: Scenario, opt: Any, n: int, link_seed: np.random.SeedSequence
