@@ -7,16 +7,18 @@ things keep that cheap without changing a single delivered byte:
 * **Shared deliveries.** Receivers whose links cannot tell frames apart (perfect
   links, or links with one and the same fixed delay; none of them draws a random
   number or holds state) share one queue entry per frame: the frame is enqueued once
-  with the set of addresses it skips, and fanned out when it is due. In lockstep the
-  fan-out is by slicing: the frames due in a tick are joined once, and each receiver
-  gets that buffer minus the frames it must not hear (its own, those of senders out of
-  its reach) with its personal deliveries spliced in at their place.
-* **Neighbour lists.** Links with a range (``range_m``) deliver only within it, so each
-  sender keeps the list of robots that may be in range (Verlet lists: range plus a skin
-  of min(0.5 m, range / 4)), built in one vectorised pass and kept while no robot has
-  moved half the skin. Robots nearer than range − skin are in range for certain and
-  share one queue entry per frame; only those within the skin of the edge are measured
-  per frame, with the same float64 distance as ever. Robots outside the list are out of
+  with the array of its receivers, and fanned out when it is due. In lockstep the
+  fan-out of a tick with many (frame, receiver) pairs is one compiled pass that copies
+  each receiver's frames, in arrival order, into one buffer (:func:`_fan_out`).
+* **A grid and neighbour lists.** Links with a range (``range_m``) deliver only within
+  it, so each sender keeps the list of robots that may be in range (Verlet lists: range
+  plus a skin of min(0.5 m, range / 4)), kept while no robot has moved half the skin and
+  rebuilt from a spatial grid (cells at least range + skin wide: a sender's candidates
+  are the robots in its cell and the 8 around it, so a rebuild costs the neighbours, not
+  N²). Robots nearer than range − skin are in range for certain; those within the skin
+  of the edge are measured once per tick (one compiled pass for every sender, a distance
+  within 1e-12 of the range decided by the same float64 ``math.hypot`` as ever), and the
+  robots in range share one queue entry per frame. Robots outside the list are out of
   range for certain, and their links would have dropped the frame before any random
   draw, so skipping them changes nothing. A broadcast then costs its neighbours, not N.
 * **Per-link state stays per link.** Every other link model is called per receiver,
@@ -51,6 +53,7 @@ GCS = -1  # network address of the ground station
 _clock = time.perf_counter_ns
 _SHARED = -2  # queue entries whose data is a _Shared delivery
 _MULTI = -3  # queue entries whose data is a _Multi delivery
+_NO_IDX = np.zeros(0, dtype=np.int64)  # no receivers
 
 
 class RadioSerializer:
@@ -121,30 +124,131 @@ def _config_kind(c: NetemConfig) -> tuple[int | None, float | None]:
     return None, None
 
 
+_LO, _HI = 1.0 - 1e-12, 1.0 + 1e-12  # margins far beyond float64 rounding of a distance
+
+
 @njit(cache=True)
-def _classify(x, y, src, dst, r, off, skin, sure_ok, sure_idx, sure_off, near_idx, near_off):  # pragma: no cover - compiled
-    """Sort the ranged pairs k (sender src[k], receiver dst[k], range r[k]; the pairs of group
-    g are off[g]:off[g + 1]) by their distance at positions (x, y): surely in range (d + skin
-    < r, with ``sure_ok``) into sure_idx, else possibly in range (d - skin <= r) into
-    near_idx, else out; each group's run starts at sure_off[g] / near_off[g]. The margins
-    are far beyond float64 rounding of a distance; a NaN distance is out (heard by nobody)."""
-    lo, hi = 1.0 - 1e-12, 1.0 + 1e-12
-    ns = nn = 0
-    ng = off.shape[0] - 1
+def _grid_cells(x, y, side):  # pragma: no cover - compiled
+    """Bin the robots at finite positions (x, y) into square cells of at least ``side`` (at
+    most about 4 N cells: the side grows with the spread of the swarm). Returns (cell of each
+    robot, -1 for a non-finite position; cells per column; CSR start of each cell; robots
+    by cell, ascending within a cell)."""
+    n = x.shape[0]
+    x0 = y0 = np.inf
+    x1 = y1 = -np.inf
+    nf = 0
+    for i in range(n):
+        if math.isfinite(x[i]) and math.isfinite(y[i]):
+            nf += 1
+            x0, x1 = min(x0, x[i]), max(x1, x[i])
+            y0, y1 = min(y0, y[i]), max(y1, y[i])
+    g = max(1, int(2.0 * math.sqrt(nf)))
+    span = max(x1 - x0, y1 - y0) if nf else 0.0
+    if span / g > side:
+        side = span / g * (1.0 + 1e-9)
+    nx = ny = 1
+    if math.isfinite(side) and nf:  # else (an infinite side or span) one cell holds all
+        nx = min(g, int((x1 - x0) / side)) + 1
+        ny = min(g, int((y1 - y0) / side)) + 1
+    cell = np.full(n, -1, dtype=np.int64)
+    start = np.zeros(nx * ny + 1, dtype=np.int64)
+    for i in range(n):
+        if math.isfinite(x[i]) and math.isfinite(y[i]):
+            cx = cy = 0
+            if nx > 1:
+                cx = min(nx - 1, int((x[i] - x0) / side))
+            if ny > 1:
+                cy = min(ny - 1, int((y[i] - y0) / side))
+            cell[i] = cx * ny + cy
+            start[cell[i] + 1] += 1
+    for c in range(nx * ny):
+        start[c + 1] += start[c]
+    items = np.empty(nf, dtype=np.int64)
+    fill = start[:-1].copy()
+    for i in range(n):  # ascending robot order within each cell
+        c = cell[i]
+        if c >= 0:
+            items[fill[c]] = i
+            fill[c] += 1
+    return cell, ny, start, items
+
+
+@njit(cache=True)
+def _classify(x, y, gsrc, r, reach, skin, sure_ok, sure_dst, sure_off, near_dst, near_off):  # pragma: no cover
+    """Sort the ranged pairs of each group g (sender gsrc[g], receivers b with a finite r[g, b],
+    their range) by distance at positions (x, y): surely in range (d + skin < r, with
+    ``sure_ok``) into sure_dst, else possibly in range (d - skin <= r) into near_dst, else out;
+    group g's run starts at sure_off[g] / near_off[g], receivers ascending. Candidates come
+    from a grid of cells of side ``reach`` (at least every range plus the skin), the sender's
+    cell and the 8 around it, so a group costs its neighbours, not N. A NaN or infinite
+    distance is out (heard by nobody), as a non-finite position is in no cell. Returns the
+    number of candidate pairs measured."""
+    n = x.shape[0]
+    ng = gsrc.shape[0]
+    cell, ny, start, items = _grid_cells(x, y, reach * (1.0 + 1e-9))
+    nc = start.shape[0] - 1
+    nx = nc // ny
+    cand = np.empty(n, dtype=np.int64)
+    ns = nn = measured = 0
     for g in range(ng):
         sure_off[g] = ns
         near_off[g] = nn
-        for k in range(off[g], off[g + 1]):
-            a, b = src[k], dst[k]
+        a = gsrc[g]
+        c = cell[a]
+        if c < 0:
+            continue
+        cx, cy = c // ny, c % ny
+        m = 0
+        for gx in range(max(0, cx - 1), min(nx, cx + 2)):
+            for gy in range(max(0, cy - 1), min(ny, cy + 2)):
+                k = gx * ny + gy
+                for t in range(start[k], start[k + 1]):
+                    b = items[t]
+                    if b != a and not math.isnan(r[g, b]):
+                        cand[m] = b
+                        m += 1
+        cand[:m].sort()
+        measured += m
+        for t in range(m):
+            b = cand[t]
+            rb = r[g, b]
             d = math.hypot(x[a] - x[b], y[a] - y[b])
-            if sure_ok and d + skin < r[k] * lo:
-                sure_idx[ns] = k
+            if sure_ok and d + skin < rb * _LO:
+                sure_dst[ns] = b
                 ns += 1
-            elif d - skin <= r[k] * hi:
-                near_idx[nn] = k
+            elif d - skin <= rb * _HI:
+                near_dst[nn] = b
                 nn += 1
     sure_off[ng] = ns
     near_off[ng] = nn
+    return measured
+
+
+@njit(cache=True)
+def _in_range(x, y, gsrc, sure_dst, sure_off, near_dst, near_r, near_off, mem, mem_off):  # pragma: no cover
+    """Each group's receivers in range at positions (x, y): its sure ones, then those near the
+    edge within their range, into mem (group g's at mem_off[g]:mem_off[g + 1]). Returns the
+    number of distances within 1e-12 of their range (the caller decides those pairs with the
+    simulator's own float64 distance), 0 when every decision here is certain."""
+    m = 0
+    unsure = 0
+    for g in range(gsrc.shape[0]):
+        mem_off[g] = m
+        for t in range(sure_off[g], sure_off[g + 1]):
+            mem[m] = sure_dst[t]
+            m += 1
+        a = gsrc[g]
+        for t in range(near_off[g], near_off[g + 1]):
+            b = near_dst[t]
+            r = near_r[t]
+            d = math.hypot(x[a] - x[b], y[a] - y[b])
+            if d * _HI < r:
+                mem[m] = b
+                m += 1
+            elif d * _LO <= r:
+                unsure += 1
+    mem_off[gsrc.shape[0]] = m
+    return unsure
 
 
 def _loss_banks(links: dict[tuple[int, int], LinkModel]) -> list[LossBank]:
@@ -181,31 +285,29 @@ class _Group:
     """One sender's receivers behind one radio serialiser (or none), sorted by how their
     links are served: shared (by fixed delay), personal in-range only, or per-link."""
 
-    __slots__ = ("banked", "border", "cand", "cand_banked", "members", "members_at", "others", "radio",
-                 "ranged", "ranged_perfect", "shared", "sure", "targets")  # fmt: skip
+    __slots__ = ("banked", "cand", "cand_banked", "k", "members", "members_at", "others", "radio",
+                 "ranged", "ranged_perfect", "shared", "targets")  # fmt: skip
 
     def __init__(self, radio: RadioSerializer | None) -> None:
         self.radio = radio
         self.targets: list[tuple[int, LinkModel, int, bool]] = []  # every receiver, in order
-        # (delay, skip, members) of each shared delivery
-        self.shared: list[tuple[int, frozenset[int], tuple[int, ...]]] = []
+        # (delay, skip, members, their receiver indices or None for one) of each shared delivery
+        self.shared: list[tuple[int, frozenset[int], tuple[int, ...], np.ndarray | None]] = []
         self.ranged_perfect: dict[int, float] = {}  # robot receiver -> range (perfect within)
         self.ranged: dict[int, LinkModel] = {}  # robot receiver -> ranged link with other stages
         self.others: list[tuple[int, LinkModel]] = []  # everything else, called per frame
         # Links whose loss stage runs in a LossBank, one batch per bank and frame: (bank, its
         # rows, their receivers, scratch for the outcome), and the ranged ones that may be in
         # range, per bank: (bank, [(receiver, row, range)]).
-        self.banked: list[tuple[LossBank, np.ndarray, tuple[int, ...], np.ndarray]] = []
+        self.banked: list[tuple[LossBank, np.ndarray, np.ndarray, np.ndarray]] = []
         self.cand_banked: list[tuple[LossBank, list[tuple[int, int, float]]]] = []
-        # Neighbour lists (rebuilt when a robot has moved half the skin): ranged_perfect
-        # receivers surely in range, those near the edge (checked per frame), and the ranged
-        # links that may be in range.
-        self.sure: tuple[int, ...] = ()
-        self.border: list[tuple[int, float]] = []
+        # Neighbour lists (rebuilt when a robot has moved half the skin): the ranged links that
+        # may be in range (the ranged_perfect receivers' lists are the network's, row k).
+        self.k = -1  # this group's row among the network's ranged groups
         self.cand: list[tuple[int, LinkModel]] = []
         # The ranged_perfect receivers in range at the positions of version ``members_at``
-        # (sure plus the border ones within range): a sender's frames of one tick share it.
-        self.members: tuple[int, ...] = ()
+        # (robot indices): a sender's frames of one tick share it.
+        self.members: np.ndarray = _NO_IDX
         self.members_at = -1
 
 
@@ -245,9 +347,10 @@ class RadioNetwork:
         self.radios = radios or {}
         self.blocked = 0  # (frame, receiver) pairs stopped by a partition
         self.transmit_ns = 0  # wall time spent in transmit (the simulator's phase timers)
-        # due_joined expands shared frames into per-receiver lists up to this many (frame,
-        # receiver) pairs per call, and slices one joined buffer above it (same bytes).
-        self.expand_max = 512
+        # due_joined expands the due frames into per-receiver lists up to this many (frame,
+        # receiver) pairs per call, and copies them in one compiled pass above it (same bytes;
+        # measured: the two cost the same near 220 pairs).
+        self.expand_max = 256
         self._addrs = (*range(n), GCS)
         self._all = frozenset(self._addrs)
         self.banks = _loss_banks(links)
@@ -270,7 +373,7 @@ class RadioNetwork:
         # Neighbour lists with a skin (Verlet lists): valid while no robot has moved more than
         # half the skin since they were built, so a pair's distance has changed by less than
         # the skin. Pairs farther than range + skin are out, nearer than range - skin surely
-        # in; only the pairs between are measured per frame.
+        # in; only the pairs between are measured, once per tick (when the robots have moved).
         self._ranged = [(src, g) for src in range(n) for g in self._groups[src]
                         if g.ranged_perfect or g.ranged]  # fmt: skip
         self._skin = min(0.5, min(ranges) / 4.0) if ranges else 0.0
@@ -280,6 +383,7 @@ class RadioNetwork:
         self._positions = np.zeros((n, 2))
         self._version = 0  # bumped whenever the positions are set
         self.rebuilds = 0  # neighbour-list rebuilds so far
+        self.pairs_measured = 0  # (sender, receiver) distances the rebuilds measured (the grid's)
 
     def _sort_receivers(self, src: int, g: _Group, ranges: list[float]) -> None:
         """Sort the receivers of ``src``'s group ``g`` by how their links are served (shared,
@@ -321,20 +425,34 @@ class RadioNetwork:
         return np.array([n if a == GCS else a for a in addrs], dtype=np.int64)
 
     def _flatten_ranged(self) -> None:
-        """Every ranged pair in flat arrays, grouped by (sender, group) in self._ranged order,
-        so a rebuild classifies all pairs in one compiled pass: ranged_perfect pairs (sender,
-        receiver, range) and ranged links with other stages (the same, plus the link)."""
-        rp = [(src, dst, r) for src, g in self._ranged for dst, r in g.ranged_perfect.items()]
-        cd = [(src, dst, link) for src, g in self._ranged for dst, link in g.ranged.items()]
-        self._rp_src = np.array([e[0] for e in rp], dtype=np.int64)
-        self._rp_dst = np.array([e[1] for e in rp], dtype=np.int64)
-        self._rp_r = np.array([e[2] for e in rp], dtype=float)
-        self._rp_off = np.cumsum([0] + [len(g.ranged_perfect) for _, g in self._ranged]).astype(np.int64)
-        self._cd_src = np.array([e[0] for e in cd], dtype=np.int64)
-        self._cd_dst = np.array([e[1] for e in cd], dtype=np.int64)
-        self._cd_r = np.array([e[2].config.range_m for e in cd], dtype=float)
-        self._cd_link = [e[2] for e in cd]
-        self._cd_off = np.cumsum([0] + [len(g.ranged) for _, g in self._ranged]).astype(np.int64)
+        """Every ranged pair in one row per (sender, group), in self._ranged order, so a rebuild
+        classifies all of them in one compiled pass: the ranges of the ranged_perfect pairs and
+        of the ranged links with other stages (NaN: no such pair) and those links."""
+        n, ng = self.n, len(self._ranged)
+        self._gsrc = np.array([src for src, _ in self._ranged], dtype=np.int64)
+        self._rp_r = np.full((ng, n), np.nan)
+        self._cd_r = np.full((ng, n), np.nan)
+        self._cd_link: list[dict[int, NetemLink]] = []
+        for k, (_, g) in enumerate(self._ranged):
+            g.k = k
+            for dst, r in g.ranged_perfect.items():
+                self._rp_r[k, dst] = r
+            for dst, link in g.ranged.items():
+                self._cd_r[k, dst] = link.config.range_m
+            self._cd_link.append(g.ranged)
+        self._any_rp = any(g.ranged_perfect for _, g in self._ranged)
+        self._any_cd = any(g.ranged for _, g in self._ranged)
+        r_all = [r for _, g in self._ranged for r in (*g.ranged_perfect.values(),
+                 *(link.config.range_m for link in g.ranged.values()))]  # fmt: skip
+        # the side of the grid's cells: any pair that may be in range is in adjacent cells
+        self._reach = max(r_all) * _HI + self._skin if r_all else 0.0
+        # the ranged_perfect lists of the last rebuild (receivers surely in range, near the
+        # edge with their range), and the receivers in range at positions version _mem_at
+        self._sure = self._near = self._near_r = _NO_IDX
+        self._sure_off = self._near_off = np.zeros(ng + 1, dtype=np.int64)
+        self._mem = _NO_IDX
+        self._mem_off: list[int] = [0] * (ng + 1)
+        self._mem_at = -1
 
     # ------------------------------------------------------------------ positions and neighbours
 
@@ -355,36 +473,38 @@ class RadioNetwork:
             if not moved <= 0.25 * self._skin * self._skin:  # also when non-finite
                 self._ref = None
 
-    def _rebuild(self) -> None:
-        """Classify every ranged pair by its distance now (one compiled pass over all pairs)."""
+    def _xy_arrays(self) -> tuple[np.ndarray, np.ndarray]:
         p = np.array(self._positions, dtype=float)
-        x, y = np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])
-        groups = [g for _, g in self._ranged]
-        ng = len(groups)
-        if len(self._rp_r):
-            idx = np.empty((2, len(self._rp_r)), dtype=np.int64)
-            offs = np.empty((2, ng + 1), dtype=np.int64)
-            _classify(x, y, self._rp_src, self._rp_dst, self._rp_r, self._rp_off, self._skin, True,
-                      idx[0], offs[0], idx[1], offs[1])  # fmt: skip
-            so, no = offs.tolist()
-            sure_dst = self._rp_dst[idx[0, : so[-1]]].tolist()
-            near = idx[1, : no[-1]]
-            near_dst, near_r = self._rp_dst[near].tolist(), self._rp_r[near].tolist()
-            for k, g in enumerate(groups):
-                if g.ranged_perfect:
-                    g.sure = tuple(sure_dst[so[k] : so[k + 1]])
-                    g.border = list(zip(near_dst[no[k] : no[k + 1]], near_r[no[k] : no[k + 1]], strict=True))
-        if self._cd_link:
-            idx = np.empty((2, len(self._cd_link)), dtype=np.int64)
-            offs = np.empty((2, ng + 1), dtype=np.int64)
-            _classify(x, y, self._cd_src, self._cd_dst, self._cd_r, self._cd_off, self._skin, False,
-                      idx[0], offs[0], idx[1], offs[1])  # fmt: skip
-            co = offs[1].tolist()
-            keep = idx[1, : co[-1]].tolist()
-            dst, links = self._cd_dst.tolist(), self._cd_link
-            for k, g in enumerate(groups):
+        return np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])
+
+    def _rebuild(self) -> None:
+        """Classify every ranged pair by its distance now (one compiled pass over the pairs
+        in the cells around each sender)."""
+        x, y = self._xy_arrays()
+        ng, n = len(self._ranged), self.n
+        if self._any_rp:
+            sure, near = np.empty(ng * n, dtype=np.int64), np.empty(ng * n, dtype=np.int64)
+            so, no = np.empty(ng + 1, dtype=np.int64), np.empty(ng + 1, dtype=np.int64)
+            self.pairs_measured += _classify(
+                x, y, self._gsrc, self._rp_r, self._reach, self._skin, True, sure, so, near, no
+            )
+            self._sure, self._near = sure[: so[-1]], near[: no[-1]]
+            self._sure_off, self._near_off = so, no
+            rows = np.repeat(np.arange(ng), np.diff(no))
+            self._near_r = self._rp_r[rows, self._near]
+            self._mem_at = -1
+        if self._any_cd:
+            near = np.empty(ng * n, dtype=np.int64)
+            so, no = np.empty(ng + 1, dtype=np.int64), np.empty(ng + 1, dtype=np.int64)
+            self.pairs_measured += _classify(
+                x, y, self._gsrc, self._cd_r, self._reach, self._skin, False, near, so, near, no
+            )
+            co = no.tolist()
+            keep = near[: co[-1]].tolist()
+            for k, (_, g) in enumerate(self._ranged):
                 if g.ranged:
-                    cand = [(dst[j], links[j]) for j in keep[co[k] : co[k + 1]]]
+                    links = self._cd_link[k]
+                    cand = [(d, links[d]) for d in keep[co[k] : co[k + 1]]]
                     g.cand = [(d, link) for d, link in cand if link._bank is None]
                     by_bank: dict[int, tuple[LossBank, list[tuple[int, int, float]]]] = {}
                     for d, link in cand:
@@ -392,8 +512,29 @@ class RadioNetwork:
                             by_bank.setdefault(id(link._bank), (link._bank, []))[1].append(
                                 (d, link._row, link.config.range_m))
                     g.cand_banked = list(by_bank.values())
-        self._ref = p
+        self._ref = np.array(self._positions, dtype=float)
         self.rebuilds += 1
+
+    def _members_now(self) -> None:
+        """Every ranged_perfect group's receivers in range at the positions now (one compiled
+        pass over the lists' pairs near the edge); a pair within 1e-12 of its range is
+        decided by the float64 distance every per-link path uses (math.hypot)."""
+        x, y = self._xy_arrays()
+        mem = np.empty(len(self._sure) + len(self._near), dtype=np.int64)
+        off = np.empty(len(self._ranged) + 1, dtype=np.int64)
+        so, no, near, near_r = self._sure_off, self._near_off, self._near, self._near_r
+        if _in_range(x, y, self._gsrc, self._sure, so, near, near_r, no, mem, off):
+            xs, ys = x.tolist(), y.tolist()
+            parts = []
+            for k, a in enumerate(self._gsrc.tolist()):
+                parts.append(self._sure[so[k] : so[k + 1]])
+                edge = zip(near[no[k] : no[k + 1]].tolist(), near_r[no[k] : no[k + 1]].tolist())
+                ok = [b for b, r in edge if math.hypot(xs[a] - xs[b], ys[a] - ys[b]) <= r]
+                parts.append(np.array(ok, dtype=np.int64))
+            lens = [len(parts[2 * k]) + len(parts[2 * k + 1]) for k in range(len(self._ranged))]
+            mem = np.concatenate(parts) if parts else _NO_IDX
+            off = np.cumsum([0, *lens])
+        self._mem, self._mem_off, self._mem_at = mem, off.tolist(), self._version
 
     def _partition_open(self, t_us: int) -> bool:
         for start, end in self._windows:
@@ -465,21 +606,13 @@ class RadioNetwork:
             xy = self._xy = self._positions.tolist()
         x, y = xy[src]
         heap = self._heap
-        if g.members_at == self._version:  # this sender's earlier frame of this tick decided
-            members = g.members
-        else:
-            members = g.sure
-            if g.border:
-                hyp = math.hypot
-                extra = []
-                for dst, r in g.border:
-                    p = xy[dst]
-                    if hyp(x - p[0], y - p[1]) <= r:
-                        extra.append(dst)
-                if extra:
-                    members = (*members, *extra)
-            members = np.array(members, dtype=np.int64)
-            g.members, g.members_at = members, self._version
+        members = g.members
+        if g.members_at != self._version and g.ranged_perfect:
+            if self._mem_at != self._version:  # the first ranged frame since the robots moved
+                self._members_now()
+            k, off = g.k, self._mem_off
+            members = g.members = self._mem[off[k] : off[k + 1]]
+            g.members_at = self._version
         if len(members):
             self._count += 1
             data = frame if len(members) == 1 else _Multi(frame, members)
@@ -678,8 +811,6 @@ class RadioNetwork:
         return out.tobytes(), starts
 
 
-_NO_IDX = np.zeros(0, dtype=np.int64)
-
 
 @njit(cache=True)
 def _fan_out(codes, lens, whole, mem, mlen, starts):  # pragma: no cover - compiled
@@ -712,15 +843,20 @@ def _fan_out(codes, lens, whole, mem, mlen, starts):  # pragma: no cover - compi
     for e in range(codes.shape[0]):
         c = codes[e]
         ln = lens[e]
+        src = whole[off : off + ln]
         if c >= 0:
             p = pos[c]
-            out[p : p + ln] = whole[off : off + ln]
+            dst = out[p : p + ln]
+            for i in range(ln):  # element by element through views: 2.5x a slice assignment
+                dst[i] = src[i]
             pos[c] = p + ln
         else:
             for q in range(m, m + mlen[j]):
                 k = mem[q]
                 p = pos[k]
-                out[p : p + ln] = whole[off : off + ln]
+                dst = out[p : p + ln]
+                for i in range(ln):
+                    dst[i] = src[i]
                 pos[k] = p + ln
             m += mlen[j]
             j += 1

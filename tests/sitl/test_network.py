@@ -92,7 +92,7 @@ def _links(n, pick, seed):
     return a, b
 
 
-@pytest.mark.parametrize("expand_max", [0, 512], ids=["sliced", "expanded"])
+@pytest.mark.parametrize("expand_max", [0, 100_000], ids=["compiled", "expanded"])
 @pytest.mark.parametrize("mix", ["perfect", "fixed_delay", "mixed", "ranged", "ranged_walk", "radios_and_partition",
                                  "lossy", "lossy_ranged_walk", "lossy_radios_and_partition"])
 def test_every_receiver_gets_the_bytes_of_one_link_per_receiver(mix, expand_max):
@@ -124,7 +124,7 @@ def test_every_receiver_gets_the_bytes_of_one_link_per_receiver(mix, expand_max)
                     if d != s:
                         radios_a[(s, d)], radios_b[(s, d)] = ra, rb
     net = RadioNetwork(n, links_a, part, radios_a)
-    net.expand_max = expand_max  # 0: every tick through the sliced fan-out
+    net.expand_max = expand_max  # 0: every tick through the compiled fan-out
     ref = _Reference(n, links_b, part, radios_b)
     frames = [bytes([0xFD, k % 40, *rng.integers(0, 256, 10 + k % 40).tolist()]) for k in range(64)]
     got_all: list = []
@@ -244,3 +244,102 @@ def test_a_robot_leaving_range_stops_hearing_on_the_tick_it_crosses():
     want = [5.4 + 0.01 * k <= 6.0 for k in range(100)]
     assert heard == want and sum(want) == 61
     assert net.rebuilds <= 5
+
+
+def _ranged_net(n, r_of, seed=0):
+    """A network of n robots whose robot-to-robot links are perfect within r_of(s, d) m."""
+    links = {}
+    for s in [*range(n), GCS]:
+        for d in [*range(n), GCS]:
+            if s != d:
+                cfg = NetemConfig(range_m=r_of(s, d)) if GCS not in (s, d) else None
+                links[(s, d)] = PerfectLink() if cfg is None else NetemLink(cfg, np.random.default_rng(seed))
+    return RadioNetwork(n, links)
+
+
+def _heard(net, pos, t):
+    """Who heard whom when every robot broadcasts its index once at time t."""
+    net.positions = pos
+    net.now_us = t
+    for s in range(net.n):
+        net.transmit(s, bytes([0xFD, s]))
+    got = dict(net.due_joined(t))
+    return {d: sorted(got.get(d, b"")[1::2]) for d in range(net.n)}
+
+
+def _in_range(pos, r_of):
+    """The brute force: every pair measured with the float64 distance the links see."""
+    n = len(pos)
+    xy = np.asarray(pos, dtype=float).tolist()
+    return {d: [s for s in range(n) if s != d
+                and math.hypot(xy[s][0] - xy[d][0], xy[s][1] - xy[d][1]) <= r_of(s, d)]
+            for d in range(n)}  # fmt: skip
+
+
+@pytest.mark.parametrize("layout", ["lattice_at_range", "lattice_at_cell", "walk_across_cells",
+                                    "outlier", "non_finite", "coincident"])
+@pytest.mark.parametrize("ranges", ["one", "per_pair"])
+def test_the_grid_yields_exactly_the_robots_in_range(layout, ranges):
+    # Given robots on a lattice whose spacing is the range (pairs at exactly the range, on
+    # the grid's cell borders), or the cell side, or walking across cells, or one far outlier
+    # (the cells grow), or at NaN / infinite positions, or on top of one another
+    rng = np.random.default_rng(11)
+    if ranges == "one":
+        r_of = lambda s, d: 2.0  # noqa: E731
+    else:  # 1.5 to 2.25 m, different each way
+        r_of = lambda s, d: 1.5 + ((s * 7 + d * 3) % 4) * 0.25  # noqa: E731
+    r_max = 2.0
+    if layout.startswith("lattice"):
+        # 2.5 m: the grid's cell side (range + skin); every other lattice line on a cell border
+        side = r_max if layout == "lattice_at_range" else (r_max * (1 + 1e-12) + 0.5) / 2
+        pos = np.array([[i * side, j * side] for i in range(7) for j in range(6)], dtype=float)
+    elif layout == "outlier":
+        pos = rng.uniform(0.0, 10.0, (40, 2))
+        pos[7] = (1e7, -3e6)
+    else:
+        pos = rng.uniform(0.0, 12.0, (40, 2))
+    if layout == "non_finite":
+        pos[3] = (np.nan, 1.0)
+        pos[5] = (np.inf, np.inf)
+        pos[9] = (-np.inf, 2.0)
+    if layout == "coincident":
+        pos[10:15] = pos[2]
+    net = _ranged_net(len(pos), r_of)
+    steps = 60 if layout == "walk_across_cells" else 1
+    for k in range(steps):
+        if k:  # a drift of 5 cm per tick and jitter: every robot crosses cells (3 m in all),
+            pos = pos + (0.05, 0.03) + rng.normal(0.0, 0.01, pos.shape)  # lists kept and rebuilt
+        # When every robot broadcasts once
+        heard = _heard(net, pos, k * 10_000)
+        # Then each robot heard exactly the robots within range (brute force over all pairs)
+        assert heard == _in_range(pos, r_of)
+    assert sum(len(v) for v in heard.values()) > len(pos)
+    if layout == "walk_across_cells":
+        assert 5 <= net.rebuilds < steps / 2
+
+
+def test_a_robot_at_exactly_the_range_is_heard_and_one_ulp_beyond_is_not():
+    # Given robots at exactly 5 m (a 3-4-5 triangle) and one float64 step beyond it
+    far = np.nextafter(4.0, 5.0)
+    pos = np.array([[0.0, 0.0], [3.0, 4.0], [0.0, -5.0], [-3.0, -far]])
+    net = _ranged_net(4, lambda s, d: 5.0)
+    # When every robot broadcasts (the distances within 1e-12 of the range are decided by
+    # math.hypot, the links' own distance)
+    heard = _heard(net, pos, 0)
+    # Then robot 0 hears the two at 5 m and not the one beyond
+    assert heard[0] == [1, 2]
+    assert heard == _in_range(pos, lambda s, d: 5.0)
+
+
+def test_a_rebuild_measures_the_neighbours_not_every_pair():
+    # Given 250 robots spread over a 160 m square with a 5 m range (under 1 robot per cell)
+    n = 250
+    pos = np.random.default_rng(4).uniform(-80.0, 80.0, (n, 2))
+    net = _ranged_net(n, lambda s, d: 5.0)
+    # When the lists are built
+    heard = _heard(net, pos, 0)
+    # Then the robots heard are those in range, and the rebuild measured a few pairs per
+    # sender (its 3 x 3 cells of 5.5 m hold ~3 robots at this density), not n - 1
+    assert heard == _in_range(pos, lambda s, d: 5.0)
+    assert net.rebuilds == 1
+    assert net.pairs_measured < n * 10
