@@ -100,6 +100,13 @@ class SharedSeqMAVLink(mavlink.MAVLink):
         self._slot = slot
         super().__init__(file, srcSystem=sysid, srcComponent=compid)
 
+    def move_seqs(self, seqs: np.ndarray) -> None:
+        """Keep the sequence number in ``seqs[slot]`` from now on (the caller has copied it there,
+        e.g. with the state record it moved)."""
+        if seqs.dtype != np.uint8 or seqs.shape != self._seqs.shape:
+            raise ValueError("seqs must be a uint8 array of the same shape")
+        self._seqs = seqs
+
     @property
     def seq(self) -> int:  # type: ignore[override]
         return int(self._seqs[self._slot])
