@@ -66,8 +66,16 @@ from .params import ParamError, ParamTable, param_feeds
 from .rafc import rafc_beta
 from .scheduler import STREAMS, Scheduler, Task
 from .service import SERVICE_IDS, Service
-from .state import LAW_STATE_FIELDS, OUT_FIELDS, POS_TIMEOUT_US, new_records, out_view, robot_dtype
-from .telemetry import TX_COVERAGE, TX_OWN, TX_SLOTS, TX_VEHICLE, Telemetry
+from .state import (
+    HOT_STREAMS,
+    LAW_STATE_FIELDS,
+    OUT_FIELDS,
+    POS_TIMEOUT_US,
+    new_records,
+    out_view,
+    robot_dtype,
+)
+from .telemetry import TX_COVERAGE, TX_OWN, TX_VEHICLE, Telemetry
 
 F32 = np.float32
 _POS_LIMIT_M = POS_LIMIT_M  # inputs farther than this from the origin are rejected as out of domain
@@ -223,8 +231,9 @@ class FirmwareNode:
         autopilot: positions and detections in, velocity setpoints out, from the
         onboard-computer component of this system)."""
         self._radio_out = radio_out
-        # Sequence numbers of the three sending identities, shared with the compiled telemetry.
-        seqs = np.zeros(TX_SLOTS, dtype=np.uint8)
+        # Sequence numbers of the three sending identities: the record's, shared with the
+        # compiled telemetry.
+        seqs = self.rec["tx_seq"]
         self.mav = endpoint(self.sysid, self.compid, radio_out, seqs, TX_OWN)
         self.cmav = endpoint(self.sysid, COVERAGE_COMPID, radio_out, seqs, TX_COVERAGE)  # own seq
         self.telemetry = Telemetry(self, seqs)
@@ -271,8 +280,12 @@ class FirmwareNode:
         for d in STREAMS:
             sched.add_stream(d, sched.rate_div(self.params, d.param), run[d.task])
         sched.add("params", 1, self.service.pace)
-        sched.reschedule()
+        # A batched caller runs the control task and the hot streams compiled (firmware/batch.py),
+        # scheduled by the record's copy of their rates.
+        sched.set_compiled(("control", *HOT_STREAMS))
+        sched.mirror(HOT_STREAMS, self.rec["tx_div"], self.rec["tx_phase"])
         self._schedule = sched.schedule  # the scheduler changes this list in place
+        self._py_schedule = sched.py_schedule  # ... and this one
 
     def _warm(self, boot_us: int) -> None:
         """Load the compiled kernels now, not in the first real step, then start from rest."""
@@ -315,6 +328,12 @@ class FirmwareNode:
         e.g. one array of every robot's record for a batched step; the node then works on it."""
         records[i] = self.rec
         self._bind(records, i)
+        seqs = self.rec["tx_seq"]  # the sequence numbers moved with the record
+        for ep in (self.mav, self.cmav, self.vmav):
+            if ep is not None:
+                ep.move_seqs(seqs)
+        self.telemetry.seqs = seqs
+        self.scheduler.mirror(HOT_STREAMS, self.rec["tx_div"], self.rec["tx_phase"])
 
     @property
     def flags(self) -> int:
@@ -585,23 +604,28 @@ class FirmwareNode:
         self.ticks = k + 1
 
     def tick_after_control(self, t_us: int) -> None:
-        """:meth:`tick` without its control task, which the caller ran already for this tick
-        (control.control_batch, with this robot's position and detections)."""
+        """:meth:`tick` without the tasks the caller ran already for this tick in compiled code
+        (firmware.batch.tick_batch: this robot's position and detections, its control task and
+        its hot streams, :data:`state.HOT_STREAMS`): the rest of the table (the timing stream,
+        the params task), in table order."""
         k = self.ticks
-        control = self._control_task
-        sched = self._schedule
-        for task in sched[k % len(sched)]:
-            if task is not control:
-                task.run(t_us)
+        py = self._py_schedule
+        for task in py[k % len(py)]:
+            task.run(t_us)
         self.ticks = k + 1
 
     @property
     def batchable(self) -> bool:
-        """Whether control.control_batch plus :meth:`tick_after_control` is all this robot's
+        """Whether firmware.batch.tick_batch plus :meth:`tick_after_control` is all this robot's
         base tick needs: no signing, no vehicle link (an ideal vehicle moved by its setpoint),
-        hence no companion, and the control task as built (not wrapped)."""
-        return (self.signer is None and self.vehicle_out is None and self.comp is None
-                and self._control_task.run == self.control_now)  # fmt: skip
+        hence no companion, the compiled telemetry on, and the control task and the hot streams'
+        tasks as built (not wrapped)."""
+        if self.signer is not None or self.vehicle_out is not None or self.comp is not None:
+            return False
+        tasks = self.telemetry.tasks()
+        sched = self.scheduler
+        return (self.telemetry.compiled and self._control_task.run == self.control_now
+                and all(sched.task(n).run == tasks[n] for n in HOT_STREAMS))  # fmt: skip
 
     def run_task(self, name: str, t_us: int) -> None:
         """Run task ``name`` of the table once, now, out of schedule (tools and tests):

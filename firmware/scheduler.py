@@ -16,9 +16,12 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
+
 from protocol import mavlink_swarmcov as mavlink
 
 from .params import ParamError, ParamTable
+from .state import HOT_STREAMS
 
 
 @dataclass
@@ -56,6 +59,9 @@ STREAMS: tuple[StreamDef, ...] = (
     StreamDef(mavlink.MAVLINK_MSG_ID_COVERAGE_TIMING, "timing", "COM_HB_HZ", mavlink.MAV_DATA_STREAM_EXTRA3),
 )  # fmt: skip
 STREAM_OF = {d.msgid: d for d in STREAMS}
+# The streams compiled telemetry writes come first in every tick's order (a batched tick writes
+# them before the Python tasks run: firmware/batch.py).
+assert tuple(d.task for d in STREAMS[: len(HOT_STREAMS)]) == HOT_STREAMS
 
 
 class Scheduler:
@@ -75,6 +81,11 @@ class Scheduler:
         self._by_name: dict[str, Task] = {}
         self._stream_task: dict[int, Task] = {}
         self._stream_default: dict[int, int] = {}  # msgid -> div at the parameter's rate
+        #: Tasks a batched caller runs in compiled code instead (:meth:`set_compiled`), and per
+        #: tick the rest: :attr:`schedule` without them (changed in place, like it).
+        self.compiled: frozenset[str] = frozenset()
+        self.py_schedule: list[list[Task]] = []
+        self._mirror: tuple[tuple[str, ...], np.ndarray, np.ndarray] | None = None
 
     def rate_div(self, params: ParamTable, name: str) -> int:
         """The divider of the rate parameter ``name`` (Hz); it must divide the base rate."""
@@ -115,6 +126,26 @@ class Scheduler:
         live = [t for t in self.tasks if t.div > 0]
         period = math.lcm(*(t.div for t in live))
         self.schedule[:] = [[t for t in live if k % t.div == t.phase] for k in range(period)]
+        cset = self.compiled
+        self.py_schedule[:] = [[t for t in ts if t.name not in cset] for ts in self.schedule]
+        if self._mirror is not None:
+            names, div, phase = self._mirror
+            for k, name in enumerate(names):
+                t = self._by_name[name]
+                div[k], phase[k] = t.div, t.phase
+
+    def set_compiled(self, names: tuple[str, ...]) -> None:
+        """Name the tasks a batched caller runs in compiled code (the control task and the hot
+        streams); :attr:`py_schedule` is the table without them."""
+        self.compiled = frozenset(names)
+        self.reschedule()
+
+    def mirror(self, names: tuple[str, ...], div: np.ndarray, phase: np.ndarray) -> None:
+        """Keep the divider and phase of the tasks ``names`` in ``div[k]`` and ``phase[k]``
+        (the state record's ``tx_div``, ``tx_phase``: what compiled telemetry schedules by),
+        now and on every rate change."""
+        self._mirror = (names, div, phase)
+        self.reschedule()
 
     # ------------------------------------------------------- stream rates
     def stream_interval_us(self, msgid: int) -> int:

@@ -42,6 +42,28 @@ FLAG_TABLE_FULL = 32  # the neighbour table is at capacity
 POS_TIMEOUT_US = 250_000  # own position estimate older than this: no valid position
 SLOTS = 256  # sysid -> neighbour slot map, one entry per MAVLink system id
 
+# ---- transmit side (firmware/telemetry.py, firmware/scheduler.py) ----
+TX_SLOTS = 3  # sequence numbers of the node's sending identities (firmware.telemetry.TX_*)
+# The hot streams the compiled telemetry writes (firmware.telemetry.tx_streams), in the order
+# the task table runs them within a tick: the scheduler keeps their divider and phase here.
+HOT_STREAMS = ("position", "global_position", "coverage", "heartbeat")
+HOT_LPN, HOT_GPI, HOT_COV, HOT_HB = range(len(HOT_STREAMS))
+# GLOBAL_POSITION_INT's geodetic origin, float64 like PX4's MapProjection (docs/telemetry.md):
+# origin latitude and longitude (deg) and the metres per radian of longitude there.
+GEO_LAT0, GEO_LON0, GEO_M_PER_RAD_LON = range(3)
+GEO_SIZE = 3
+#: Record fields that are float64 by design (the float32 rule's one exemption, documented in
+#: docs/telemetry.md): the geodetic origin of GLOBAL_POSITION_INT, never read by the control step.
+FLOAT64_FIELDS = ("geo",)
+_TX = [
+    ("tx_seq", np.uint8, (TX_SLOTS,)),  # sequence numbers (the endpoints share them)
+    ("tx_div", np.int32, (len(HOT_STREAMS),)),  # hot stream k runs every tx_div[k] ticks (0: off)
+    ("tx_phase", np.int32, (len(HOT_STREAMS),)),  # ... on ticks with tick % div == tx_phase[k]
+    ("boot_us", np.int64),  # time_boot_ms = (t_us - boot_us) // 1000
+    ("gpi_alt_mm", np.int32),  # GLOBAL_POSITION_INT.alt: the origin's altitude, mm
+    ("geo", np.float64, (GEO_SIZE,)),  # the geodetic origin (GEO_*), float64: see FLOAT64_FIELDS
+]
+
 _f4 = F32
 # The control configuration, copied from the parameter table on a set event.
 _CONFIG = [
@@ -184,6 +206,7 @@ def robot_dtype(capacity: int, vcap: int, max_det: int, n_dom: int, n_counts: in
         ("edge_src", np.int32, (vcap,)),
         ("scratch", F32, (vcap, 2)),
         ("scratch_lab", np.int32, (vcap,)),
+        *_TX,
     ], align=True)  # fmt: skip
 
 

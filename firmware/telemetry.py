@@ -19,6 +19,7 @@ sends through pymavlink (signing is Python's), with the same bytes but the signa
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -26,12 +27,23 @@ from numba import njit
 
 from protocol import mavlink_swarmcov as mavlink
 from protocol.codec import COVERAGE_COMPID, Encoder
-from protocol.frames import plane_to_geodetic
+from protocol.frames import EARTH_RADIUS_M, plane_to_geodetic
 
 from . import flight as FL
 from . import txframe as T
 from .comms import RX_BAD, RX_OK, RX_REJECTED
-from .state import OUT_FIELDS
+from .state import (
+    GEO_LAT0,
+    GEO_LON0,
+    GEO_M_PER_RAD_LON,
+    HOT_COV,
+    HOT_GPI,
+    HOT_HB,
+    HOT_LPN,
+    OUT_FIELDS,
+    POS_TIMEOUT_US,
+    TX_SLOTS,
+)
 
 if TYPE_CHECKING:
     from .node import FirmwareNode
@@ -57,7 +69,7 @@ _M, _CX, _CY, _E, _UX, _UY, _NCELL, _NUSED, _TF, _TG = (
 TX_OWN = 0  # the node's own component on the radio (node.mav)
 TX_COVERAGE = 1  # the dialect's component on the radio (node.cmav)
 TX_VEHICLE = 2  # the onboard-computer component on the vehicle link (node.vmav)
-TX_SLOTS = 3
+assert TX_SLOTS == 3
 _VEHICLE_COMP = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # node.vmav's component
 _GUIDED_ARMED = mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 _HB_VEHICLE = (mavlink.MAV_TYPE_GROUND_ROVER, mavlink.MAV_AUTOPILOT_GENERIC, _GUIDED_ARMED)
@@ -90,6 +102,98 @@ def tx_coverage(buf, seqs, slot, sysid, compid, boot_ms, z, out, rejected, mode,
     )  # fmt: skip
 
 
+_RAD2DEG = 180.0 / math.pi  # what math.degrees multiplies by
+_EARTH_R = float(EARTH_RADIUS_M)
+_MAV_STATE_ACTIVE = mavlink.MAV_STATE_ACTIVE
+_HB_V_TYPE, _HB_V_AP, _HB_V_BASE = _HB_VEHICLE
+_HDG_UNKNOWN = 65535
+#: Kernels that compute in float64 by design (the geodetic conversion of GLOBAL_POSITION_INT,
+#: as PX4's MapProjection::reproject does; docs/telemetry.md): the float32 check exempts them.
+FLOAT64_KERNELS = ("gpi_wire", "wire_int_f64")
+
+
+def geo_origin(origin: tuple[float, float, float]) -> tuple[tuple[float, float, float], int]:
+    """The record's ``geo`` (state.GEO_*) and ``gpi_alt_mm`` of a mission origin (lat deg, lon deg,
+    alt m): what :func:`protocol.frames.plane_to_geodetic` computes once per origin."""
+    lat0, lon0, alt0 = origin
+    return (lat0, lon0, _EARTH_R * math.cos(math.radians(lat0))), wire_int(alt0 * 1000, _I32)
+
+
+@njit(cache=True)
+def wire_int_f64(v, limit):  # pragma: no cover - compiled
+    """:func:`wire_int` compiled: float64 ``v`` rounded half to even, clamped, 0 for NaN."""
+    if math.isnan(v):
+        return 0
+    if not -1e18 < v < 1e18:
+        return limit if v > 0 else -limit
+    return max(-limit, min(limit, np.int64(np.rint(v))))
+
+
+@njit(cache=True)
+def gpi_wire(r):  # pragma: no cover - compiled
+    """GLOBAL_POSITION_INT's lat, lon (degE7) and vx, vy (north, east, cm/s) of the record ``r``:
+    its plane position through the geodetic origin ``r.geo`` and its velocity command, in
+    float64, operation for operation what :meth:`Telemetry.global_position` computes in Python
+    (protocol.frames.plane_to_geodetic, then wire_int)."""
+    g = r.geo
+    x = np.float64(r.z[0])
+    y = np.float64(r.z[1])
+    lat = g[GEO_LAT0] + (y / _EARTH_R) * _RAD2DEG
+    lon = g[GEO_LON0] + (x / g[GEO_M_PER_RAD_LON]) * _RAD2DEG
+    u = r.ctl.u
+    return (wire_int_f64(lat * 1e7, _I32), wire_int_f64(lon * 1e7, _I32),
+            wire_int_f64(np.float64(u[1]) * 100.0, _I16), wire_int_f64(np.float64(u[0]) * 100.0, _I16))  # fmt: skip
+
+
+@njit(cache=True)
+def _due(r, k, tick):  # pragma: no cover - compiled
+    d = r.tx_div[k]
+    return d > 0 and tick % d == r.tx_phase[k]
+
+
+@njit(cache=True)
+def tx_streams(records, j, t_us, tick, buf, off, ends, nf):  # pragma: no cover - compiled
+    """The hot streams of ``records[j]`` due at base tick ``tick`` (its ``tx_div``/``tx_phase``),
+    in task-table order (LOCAL_POSITION_NED, GLOBAL_POSITION_INT, COVERAGE_STATE, HEARTBEAT),
+    written at ``buf[off:]``, each frame's end offset appended to ``ends`` from ``nf``: the
+    frames :meth:`Telemetry.position`, :meth:`~Telemetry.global_position`,
+    :meth:`~Telemetry.coverage` and :meth:`~Telemetry.heartbeat` send for an unsigned robot
+    that drives its vehicle itself (no companion). Returns (offset after the last frame, frames)."""
+    r = records[j]
+    seqs = r.tx_seq
+    sysid = r.sysid
+    ms = ((t_us - r.boot_us) // 1000) & 0xFFFFFFFF
+    pos_ok = t_us - r.z_t_us <= POS_TIMEOUT_US
+    c = r.ctl
+    z = r.z
+    if pos_ok and _due(r, HOT_LPN, tick):
+        off = T.put_local_position_ned(buf, off, seqs, TX_OWN, sysid, r.compid, ms, z[1], z[0], _ZERO,
+                                       c.u[1], c.u[0], _ZERO)  # fmt: skip
+        ends[nf] = off
+        nf += 1
+    if pos_ok and _due(r, HOT_GPI, tick):
+        lat, lon, vn, ve = gpi_wire(r)
+        off = T.put_global_position_int(buf, off, seqs, TX_OWN, sysid, r.compid, ms, lat, lon, r.gpi_alt_mm,
+                                        0, vn, ve, 0, _HDG_UNKNOWN)  # fmt: skip
+        ends[nf] = off
+        nf += 1
+    if _due(r, HOT_COV, tick):
+        rejected = (r.rejected_inputs + r.rx_counts[RX_REJECTED]) & 0xFFFF
+        off = T.put_coverage_state(
+            buf, off, seqs, TX_COVERAGE, sysid, COVERAGE_COMPID, ms, z[0], z[1], c.cx, c.cy, c.m, c.e,
+            c.u[0], c.u[1], c.theta_f_norm, c.theta_g_norm, rejected, r.mode, np.int64(c.nused),
+            np.int64(c.ncell), r.cov_flags, 0,
+        )  # fmt: skip
+        ends[nf] = off
+        nf += 1
+    if _due(r, HOT_HB, tick):
+        off = T.put_heartbeat(buf, off, seqs, TX_OWN, sysid, r.compid, _HB_V_TYPE, _HB_V_AP, _HB_V_BASE,
+                              r.mode, _MAV_STATE_ACTIVE)  # fmt: skip
+        ends[nf] = off
+        nf += 1
+    return off, nf
+
+
 class Telemetry:
     """The stream tasks of ``node``; the encoders send through its endpoints (``node.mav``,
     and ``node.cmav`` for the dialect's messages, each with its own sequence)."""
@@ -97,6 +201,11 @@ class Telemetry:
     def __init__(self, node: FirmwareNode, seqs: np.ndarray) -> None:
         self.node = node
         self.seqs = seqs  # uint8[TX_SLOTS], shared with node.mav, node.cmav and node.vmav
+        rec = node.rec  # what tx_streams reads besides the control step's state
+        rec["boot_us"] = node.boot_us  # (and compid, set with the identity)
+        geo, alt_mm = geo_origin(node.mission.origin)
+        rec["geo"][:] = geo
+        rec["gpi_alt_mm"] = alt_mm
         self.buf = np.zeros(T.FRAME_MAX, dtype=np.uint8)  # one frame at a time
         self._dv = np.zeros(4, dtype=np.float32)  # a companion's down and NED velocity, float32
         #: False: every message through pymavlink (``Encoder``), as a signed endpoint does;
