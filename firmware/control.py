@@ -199,28 +199,34 @@ def detections_task(records, i, t_us, det, n_det, tick, limit):  # pragma: no co
 
 
 @njit(cache=True)
+def control_row(records, j, t_us, tick, z, ok, det, n_det, limit):  # pragma: no cover - compiled
+    """What the node does one robot at a time in a base tick before its streams, for the robot
+    whose record is ``records[j]``: its own position ``z`` (float32[2], plane, m) if ``ok``
+    (the caller's range check of the float64 reading, as FirmwareNode.set_position makes it;
+    else rejected and counted), its detections ``det`` (float32, ``n_det`` rows, checked
+    against ``limit``: FirmwareNode.set_detections), then :func:`control_task`."""
+    r = records[j]
+    if ok:
+        r.z[0] = z[0]
+        r.z[1] = z[1]
+        r.z_t_us = t_us
+    else:
+        r.rejected_inputs += 1
+    m = min(n_det, r.intr.shape[0])
+    _, bad = detections_task(records, j, t_us, det, m, tick, limit)
+    r.rejected_inputs += bad + n_det - m
+    control_task(records, j, t_us, tick)
+
+
+@njit(cache=True)
 def control_batch(records, robots, t_us, tick, z, z_ok, det, n_det, limit):  # pragma: no cover
     """The control-rate work of every robot in ``records`` (one row each) at base time ``t_us``
     and base tick ``tick`` (the same for all: one clock), in one call. Row j is robot
-    ``robots[j]`` (its index in ``z``, ``z_ok`` and ``det``); for it, in this order, what its
-    node does one robot at a time: the own position ``z[robots[j]]`` (float32, plane, m) if
-    ``z_ok[robots[j]]`` (the caller's range check of the float64 reading, as
-    FirmwareNode.set_position makes it; else rejected and counted), the detections
-    ``det[robots[j]]`` (or ``det[0]`` for every robot when ``det`` has one row; float32,
-    ``n_det`` rows, checked against ``limit``: FirmwareNode.set_detections), then
-    :func:`control_task`."""
+    ``robots[j]`` (its index in ``z``, ``z_ok`` and ``det``); for it, :func:`control_row` with
+    ``z[robots[j]]``, ``z_ok[robots[j]]`` and ``det[robots[j]]`` (or ``det[0]`` for every robot
+    when ``det`` has one row). firmware.batch.tick_batch adds the hot streams."""
     shared = det.shape[0] == 1
     for j in range(records.shape[0]):
         i = robots[j]
-        r = records[j]
-        if z_ok[i]:
-            r.z[0] = z[i, 0]
-            r.z[1] = z[i, 1]
-            r.z_t_us = t_us
-        else:
-            r.rejected_inputs += 1
         d = det[0] if shared else det[i]
-        m = min(n_det, r.intr.shape[0])
-        _, bad = detections_task(records, j, t_us, d, m, tick, limit)
-        r.rejected_inputs += bad + n_det - m
-        control_task(records, j, t_us, tick)
+        control_row(records, j, t_us, tick, z[i], z_ok[i], d, n_det, limit)

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from firmware.companion import POS_LIMIT_M
-from firmware.control import control_batch
+from firmware.batch import TxBuffer, tick_batch
 from firmware.node import FirmwareNode
 from firmware.record import RecordingNode
 from firmware.state import new_records
@@ -47,6 +47,27 @@ __all__ = ["Simulation"]
 
 _LIMIT = float(POS_LIMIT_M)  # what set_position and set_detections accept (firmware/companion.py)
 _LIMIT32 = np.float32(POS_LIMIT_M)
+
+
+_NO_FRAMES: list[bytes] = []
+
+
+def _split_frames(frames: list[list[bytes]], tx: TxBuffer, n: int, robots: np.ndarray) -> None:
+    """The ``n`` bytes of frames ``tx`` holds after a tick_batch, as each robot's list of frames
+    (``frames[robot]``), in the order they were written."""
+    data = tx.buf[:n].tobytes()
+    first = tx.first.tolist()
+    ends = tx.ends[: first[-1]].tolist()
+    start = 0
+    for j, i in enumerate(robots.tolist()):
+        a, b = first[j], first[j + 1]
+        if a == b:
+            continue
+        fr = []
+        for e in ends[a:b]:
+            fr.append(data[start:e])
+            start = e
+        frames[i] = fr
 
 
 def _discard(data: bytes) -> None:
@@ -75,6 +96,8 @@ class _Phases:
 
 class Simulation(World):
     """A scenario instantiated for lockstep: the world and N firmware nodes on its radio network."""
+
+    _tx: list[TxBuffer] | None = None  # each batch's transmit buffer (made at the first tick)
 
     def __init__(self, sc: Scenario, opt: RunOptions | None = None) -> None:
         opt = opt or RunOptions()
@@ -261,18 +284,30 @@ class Simulation(World):
     def _tick_robots(self, t_us: int, zm: np.ndarray, det: np.ndarray,
                      local: Callable[[int, int], int] | None) -> np.ndarray:  # fmt: skip
         """Step 3 with ideal vehicles: every firmware's task table; returns the velocity commands.
-        The batched robots' position, detections and control task first, in one call each batch."""
+        The batched robots' position, detections, control task and hot streams first, in one
+        compiled call each batch (firmware.batch.tick_batch); then, robot by robot in sysid
+        order, a batched robot's frames go to its radio and the rest of its table runs."""
         fp, batched = self.faults, self._batched
         tick = t_us // self.period_us
+        frames: list[list[bytes]] = [_NO_FRAMES] * self.n if self.batches else []
         if self.batches:  # the position's range check in float64, as set_position makes it
             z_ok = ((-_LIMIT < zm) & (zm < _LIMIT)).all(axis=1)
             z32 = zm.astype(np.float32)
-        for records, robots in self.batches:
-            control_batch(records, robots, t_us, tick, z32, z_ok, det, det.shape[1], _LIMIT32)
+            if self._tx is None or len(self._tx) != len(self.batches):
+                self._tx = [TxBuffer(len(records)) for records, _ in self.batches]
+        for (records, robots), tx in zip(self.batches, self._tx or (), strict=False):
+            n = tick_batch(records, robots, t_us, tick, z32, z_ok, det, det.shape[1], _LIMIT32, tx.buf, tx.ends,
+                           tx.first)  # fmt: skip
+            if n > 0:
+                _split_frames(frames, tx, n, robots)
+            elif n < 0:
+                raise RuntimeError("transmit buffer too small for the batch's frames")
         zm, det = self._per_robot(zm, det)
         u = np.empty((self.n, 2))
         for i, node in enumerate(self.nodes):
             if batched[i]:
+                for fr in frames[i]:
+                    node.radio_raw(fr)
                 node.tick_after_control(t_us)
                 u[i] = node.setpoint
                 continue
