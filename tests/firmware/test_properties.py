@@ -18,7 +18,8 @@ import pytest
 from numba import njit, types
 
 import firmware
-from firmware import control
+from firmware import control, state, telemetry
+from firmware.batch import TxBuffer, tick_batch
 from firmware.control import MODE_NAMES
 from firmware.node import FirmwareNode, Mission
 from firmware.params import PARAMS, param_index
@@ -51,6 +52,14 @@ def drive(node: FirmwareNode, steps: int, t0: int = 0, robot: int = 3) -> None:
 def make_node(controller: str, out=None, robot: int = 3) -> FirmwareNode:
     return FirmwareNode(robot + 1, Mission(SQUARE), out or (lambda b: None),
                         {"CTL_MODE": MODE_NAMES.index(controller)})  # fmt: skip
+
+
+def batch_args(node: FirmwareNode, t: int, tick: int) -> tuple:
+    """firmware.batch.tick_batch's arguments for ``node`` as a batch of one, at its own position
+    and with its three detections, and its transmit buffer."""
+    tx = TxBuffer(1)
+    return (node.records, np.zeros(1, dtype=np.int64), t, tick, node.z[None].copy(), np.ones(1, dtype=np.bool_),
+            node.intr[:3][None].copy(), 3, np.float32(1e5), tx.buf, tx.ends, tx.first)  # fmt: skip
 
 
 # ------------------------------------------------------------------ float32
@@ -102,9 +111,12 @@ def test_float32_checker_catches_a_float64_literal():
 
 @pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT") == "1", reason="needs compiled kernels")
 def test_no_float64_in_the_control_step():
-    # Given every controller run for some steps (so every kernel has its signatures)
+    # Given every controller run for some steps, and a batched tick of each on a tick where
+    # every hot stream is due (so every kernel has its signatures)
     for c in controllers():
-        drive(make_node(c), 20)
+        node = make_node(c)
+        drive(node, 20)
+        tick_batch(*batch_args(node, 20 * node.period_us, 0))
     kernels = firmware_kernels()
     assert any(k.__name__ == "control_step" for k in kernels)
     # Fresh compiles type every nested call, which gives nested kernels (linked from the
@@ -118,9 +130,13 @@ def test_no_float64_in_the_control_step():
         for k in todo:
             checked.add(k.__name__)
             leaks += float64_leaks(k)
-    assert {"control_step", "voronoi_cell", "clip_halfplane", "cell_moments", "lloyd_law"} <= checked
-    # Then no variable of any firmware kernel is float64
-    assert leaks == []
+    assert {"control_step", "voronoi_cell", "clip_halfplane", "cell_moments", "lloyd_law", "tick_batch",
+            "tx_streams", *telemetry.FLOAT64_KERNELS} <= checked  # fmt: skip
+    # Then no variable of any firmware kernel is float64, but in the geodetic conversion of
+    # GLOBAL_POSITION_INT, float64 by design (docs/telemetry.md), which does use it
+    exempt = [v for v in leaks if v.split(".")[0] in telemetry.FLOAT64_KERNELS]
+    assert {v.split(".")[0] for v in exempt} == set(telemetry.FLOAT64_KERNELS)
+    assert [v for v in leaks if v not in exempt] == []
 
 
 def float_fields_not_float32(dtype: np.dtype, prefix: str = "") -> list[str]:
@@ -146,7 +162,10 @@ def test_control_buffers_are_float32():
     # Given a node: every float field of its state record (configuration, outputs, law state,
     # buffers) is float32, and the node's arrays are views of the record
     n = make_node("lloyd")
-    assert float_fields_not_float32(n.records.dtype) == []
+    # (but the geodetic origin of GLOBAL_POSITION_INT, float64 by design, docs/telemetry.md;
+    # outside the part the laws take)
+    assert float_fields_not_float32(n.records.dtype) == list(state.FLOAT64_FIELDS) == ["geo"]
+    assert float_fields_not_float32(state.CTL) == []
     for name in ("z", "intr", "intr_v", "nbr_xy", "nbr_cen", "cell", "scratch", "setpoint", "out"):
         assert getattr(n, name).dtype == np.float32, name
         assert np.shares_memory(getattr(n, name), n.records), name
@@ -160,8 +179,9 @@ _ALLOC_SCRIPT = textwrap.dedent(
     from numba import njit
     from numba.core.runtime import rtsys
     sys.path.insert(0, {root!r})
+    from firmware.batch import tick_batch
     from firmware.control import control_batch, control_task
-    from tests.firmware.test_properties import drive, make_node
+    from tests.firmware.test_properties import batch_args, drive, make_node
 
     @njit(cache=False)
     def allocating(a):  # the negative control: a new array per call
@@ -188,6 +208,14 @@ _ALLOC_SCRIPT = textwrap.dedent(
         for _ in range(n):
             control_batch(records, robots, t_us, tick, z, z_ok, det, det.shape[1], lim)
         return records[0].cov_flags
+
+    @njit(cache=False)
+    def tick_loop(n, records, robots, t_us, tick, z, z_ok, det, n_det, lim, buf, ends, first):
+        nb = 0
+        for k in range(n):  # every tick of 10 s: every hot stream comes due
+            nb += tick_batch(records, robots, t_us, tick + k, z, z_ok, det, n_det, lim, buf, ends,
+                             first)  # fmt: skip
+        return nb
 
     def allocs(fn, *args):
         s0 = rtsys.get_allocation_stats()
@@ -218,6 +246,11 @@ _ALLOC_SCRIPT = textwrap.dedent(
         batch_loop(1, *bargs)
         batch = allocs(batch_loop, 1000, *bargs) - allocs(batch_loop, 1, *bargs)
         batch_valid = int(batch_loop(1, *bargs))
+        # the whole batched tick: control task and hot streams of one robot, frames written
+        targs = batch_args(node, t, node.ticks)
+        tick_loop(1, *targs)
+        tick_allocs = allocs(tick_loop, 1000, *targs) - allocs(tick_loop, 1, *targs)
+        tick_bytes = int(tick_loop(1000, *targs))
         drive(node, 1000, t0=2 * 10**6)
         tracemalloc.start()
         drive(node, 1000, t0=3 * 10**6)
@@ -226,7 +259,8 @@ _ALLOC_SCRIPT = textwrap.dedent(
         m2 = tracemalloc.get_traced_memory()[0]
         tracemalloc.stop()
         results[c] = {{"kernel_allocs": kernel, "flags": valid, "py_growth": m2 - m1,
-                       "batch_allocs": batch, "batch_flags": batch_valid}}
+                       "batch_allocs": batch, "batch_flags": batch_valid, "tick_allocs": tick_allocs,
+                       "tick_bytes": tick_bytes}}
     print(json.dumps(results))
     """
 )
@@ -250,6 +284,8 @@ def test_control_step_allocates_nothing_after_warm_up():
         assert res[c]["flags"] & control.FLAG_VALID, (c, res[c])
         assert res[c]["kernel_allocs"] == 0, (c, res[c])
         assert res[c]["batch_flags"] & control.FLAG_VALID and res[c]["batch_allocs"] == 0, (c, res[c])
+        # and so do 1000 batched ticks (control task and every hot stream, frames written)
+        assert res[c]["tick_allocs"] == 0 and res[c]["tick_bytes"] > 1000 * 36 // 5, (c, res[c])
         assert res[c]["py_growth"] <= 0, (c, res[c])
 
 

@@ -130,3 +130,53 @@ def test_a_signed_robot_signs_its_hot_messages_through_pymavlink():
     b.run(120)
     c.run(120)
     assert b.radio == c.radio and np.any([f.msgid in HOT for f in frames(b.radio)])
+
+
+def _state_values(rng: np.random.Generator, k: int) -> tuple[tuple[float, float], np.ndarray]:
+    """A position and the control step's outputs (OUT_FIELDS) for trial ``k``: ordinary values,
+    then NaN, infinities, huge and tiny ones, and integers +- 0.5 cm/s for the rounding rule."""
+    special = np.array([np.nan, np.inf, -np.inf, 3e38, -3e38, 1e-40, -0.0, 0.005, -0.005, 0.015,
+                        0.125, 0.375, -0.375])  # the last three: x.5 cm/s, rounded half to even
+    odd_z = np.concatenate([special, rng.uniform(-1e4, 1e4, 4)])
+    odd_out = np.concatenate([special, rng.uniform(-1e6, 1e6, 4)])
+    z = rng.uniform(-3, 3, 2) if k % 3 else rng.choice(odd_z, 2)
+    out = rng.uniform(-2, 2, 12) if k % 2 else rng.choice(odd_out, 12)
+    out[8:10] = rng.integers(0, 256, 2)  # ncell, nused: counts (uint8 on the wire)
+    return (float(z[0]), float(z[1])), out.astype(np.float32)
+
+
+def test_the_compiled_hot_streams_are_the_pymavlink_tasks_for_random_values():
+    # Given two robots of one mission, one sending through pymavlink, one the record as the
+    # batched tick does (firmware.telemetry.tx_streams)
+    from firmware.batch import TxBuffer
+    from firmware.telemetry import tx_streams
+
+    rng = np.random.default_rng(11)
+    sent: list[bytes] = []
+    py = FirmwareNode(4, Mission(SQUARE, origin=ORIGIN), sent.append, {"CTL_MODE": 2})
+    py.telemetry.compiled = False
+    rec = FirmwareNode(4, Mission(SQUARE, origin=ORIGIN), lambda b: None, {"CTL_MODE": 2})
+    tx = TxBuffer(1)
+    n_frames = 0
+    for k in range(400):
+        # When both hold the same position, outputs, mode, flags and counters
+        t = 10**6 + k * 10_000
+        (x, y), out = _state_values(rng, k)
+        flags, rejected = int(rng.integers(0, 64)), int(rng.integers(0, 70_000))
+        for node in (py, rec):
+            node.z[:] = (x, y)
+            node.rec["z_t_us"] = t - 1000 * (k % 300)  # now and then older than the 250-ms timeout
+            node.out[:] = out
+            node.flags = flags
+            node.rejected_inputs = rejected
+        rec.rx_counts[:] = py.rx_counts[:] = rng.integers(0, 2**20, len(py.rx_counts))
+        # and their hot streams all come due (robot 4: phase 4 of every divider)
+        sent.clear()
+        for task in ("position", "global_position", "coverage", "heartbeat"):
+            py.run_task(task, t)
+        off, nf = tx_streams(rec.records, rec.index, t, 4, tx.buf, 0, tx.ends, 0)
+        # Then the record's frames are pymavlink's, byte for byte, sequence numbers included
+        assert tx.buf[:off].tobytes() == b"".join(sent), (k, x, y, out)
+        assert nf == len(sent) and tx.ends[nf - 1] == off
+        n_frames += nf
+    assert n_frames > 1200  # the position streams too, on most trials

@@ -7,6 +7,10 @@ import os
 
 import pytest
 
+from firmware.params import PARAMS
+from firmware.state import HOT_GPI, HOT_LPN
+from protocol import mavlink_swarmcov as mavlink
+from protocol.codec import FrameReader, endpoint
 from sitl.sim.faults import Fault
 from sitl.sim.lockstep import RunOptions, Simulation
 from sitl.sim.scenario import load
@@ -15,11 +19,11 @@ FILES = ("telemetry.tlog", "coverage.csv", "truth.csv")
 JIT_OFF = os.environ.get("NUMBA_DISABLE_JIT") == "1"
 
 
-def _run(tmp_path, name: str, batch: bool, **kw) -> tuple[Simulation, dict[str, bytes]]:
+def _run(tmp_path, name: str, batch: bool, hook=None, **kw) -> tuple[Simulation, dict[str, bytes]]:
     out = tmp_path / f"{name}-{'batched' if batch else 'per-robot'}"
     sim = Simulation(load("9r3i"), RunOptions(duration_s=2.0, seed=7, noise_m=0.01, detect_noise_m=0.02,
                                               out_dir=out, batch=batch, **kw))  # fmt: skip
-    sim.run()
+    sim.run(None if hook is None else lambda frac: hook(sim, frac))
     return sim, {f: (out / f).read_bytes() for f in FILES}
 
 
@@ -71,3 +75,40 @@ def test_a_wrapped_control_task_runs_on_the_per_robot_path():
     # Then robot 2 runs robot by robot, its wrapped task on every one of the 20 ticks, the others batched
     assert sim.batched.tolist() == [True, False, True, True, True]
     assert calls == [k * 10_000 for k in range(20)]
+
+
+_LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+_GPI = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+
+
+def _ground_station_requests(sim: Simulation, frac: float) -> None:
+    """What a ground station asks of three robots during the run, at the same simulated times
+    in either run (between two ticks, where a delivered request takes effect too)."""
+    t = sim.net.now_us
+    if t == 500_000:
+        sim.nodes[1].set_stream_div(_LPN, 2)  # robot 2: LOCAL_POSITION_NED at 50 Hz
+        sim.nodes[3].set_stream_div(_GPI, 0)  # robot 4: GLOBAL_POSITION_INT off
+        out: list[bytes] = []
+        endpoint(255, mavlink.MAV_COMP_ID_MISSIONPLANNER, out.append).param_request_list_send(6, 0)
+        sim.nodes[5].radio_in(t, out[0])  # robot 6: the parameter list, one PARAM_VALUE a tick
+    elif t == 1_200_000:
+        sim.nodes[3].set_stream_div(_GPI, 4)  # robot 4: GLOBAL_POSITION_INT back, at 25 Hz
+
+
+@pytest.mark.skipif(JIT_OFF, reason="2-s runs of nine robots need the compiled kernels")
+def test_stream_rates_and_a_parameter_list_set_during_the_run_give_the_same_bytes(tmp_path):
+    # Given 9R3I in which a ground station changes two robots' stream rates and asks a third for
+    # its parameter list (PARAM_VALUEs from pymavlink between the compiled frames, one sequence)
+    sim_b, batched = _run(tmp_path, "rates", True, _ground_station_requests)
+    sim_p, per_robot = _run(tmp_path, "rates", False, _ground_station_requests)
+    # Then all nine robots stayed batched, and the record's copy of the rates followed the changes
+    assert sim_b.batched.all()
+    assert sim_b.nodes[1].rec["tx_div"][HOT_LPN] == 2 and sim_b.nodes[3].rec["tx_div"][HOT_GPI] == 4
+    reader = FrameReader(wanted=(mavlink.MAVLINK_MSG_ID_PARAM_VALUE,))
+    values = [f for f in reader.feed(batched["telemetry.tlog"]) if f.fields is not None and f.sysid == 6]
+    assert len(values) == len(PARAMS)  # robot 6 answered the whole list
+    # And the tlog, both CSVs and every record are those of the robot-by-robot run
+    for name in FILES:
+        assert batched[name] == per_robot[name], name
+    for a, b in zip(sim_b.nodes, sim_p.nodes, strict=True):
+        assert a.rec.tobytes() == b.rec.tobytes()
