@@ -380,9 +380,13 @@ def _local(tasks: Sequence[dict], workers: int) -> Iterable[dict[str, str]]:
     if forked:
         warm_up(tasks)
         gc.freeze()
-    warm = None if forked else _one_per_controller(tasks)
-    ex = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init, initargs=(warm,))
-    pending = {ex.submit(run_one, t) for t in tasks}
+    try:  # with fork, the pool starts every worker at the first submit
+        warm = None if forked else _one_per_controller(tasks)
+        ex = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init, initargs=(warm,))
+        pending = {ex.submit(run_one, t) for t in tasks}
+    finally:
+        if forked:
+            gc.unfreeze()  # the workers have their copy of the frozen heap; here it thaws
     try:
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
@@ -397,8 +401,6 @@ def _local(tasks: Sequence[dict], workers: int) -> Iterable[dict[str, str]]:
             ex.shutdown(wait=False)
         else:
             ex.shutdown(wait=True)
-        if forked:
-            gc.unfreeze()
 
 
 def _dask(tasks: Sequence[dict], address: str, timeout_s: float | None = None,
