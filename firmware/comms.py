@@ -45,6 +45,8 @@ WANT_PYTHON = 3
 WANT_FLAGS = 4  # COVERAGE_STATE for its validity flags only (laws that need no centroid)
 
 MAX_MSGID = 1 << 16  # every id of this dialect is below this
+UDP_MAX = 65_507  # the largest UDP payload: the longest datagram with O(1) CRC per candidate
+PENDING_MAX = 8  # frames of one datagram handed back to Python (more are counted: RX_PENDING_LOST)
 _STX = 0xFD
 _COV_COMP = COVERAGE_COMPID
 _LIMIT = np.float32(1.0e5)
@@ -266,3 +268,41 @@ def rx_datagram(records, i, buf, t_us, extra, wants, pending, pay, u32, f32, pre
     row: numba types an array argument from a cache, a record scalar on every call."""
     r = records[i]
     return rx_frames(r, buf, t_us, extra, wants[r.rx_want], pending, pay, u32, f32, pre, shift)
+
+
+@njit(cache=True)
+def rx_batch(records, m, rows, buf, ends, t_us, extra, wants, pending, n_pend, blocked, pay, u32,
+             f32, pre, shift):  # pragma: no cover - compiled  # fmt: skip
+    """The datagrams of one base tick for many robots, in one call: datagram e (e < ``m``) is
+    ``buf[ends[e - 1]:ends[e]]`` (from 0 for e = 0) for the robot whose record is
+    ``records[rows[e]]``, heard at ``t_us``, processed in order by :func:`rx_frames` with that
+    robot's want table, as :func:`rx_datagram` would.
+
+    ``n_pend[e]``: the frames of datagram e handed back to Python (rows of ``pending[e]``:
+    start in the datagram, length), or -1 when it was not processed: its robot had frames
+    handed back from an earlier datagram of this call, which Python must handle first (a
+    PARAM_SET may change what the robot's receive task wants), so Python delivers it on the
+    per-robot path after them. ``blocked``: one zeroed flag per row, left zeroed. Returns
+    the number of datagrams with ``n_pend[e] != 0``."""
+    special = 0
+    start = 0
+    for e in range(m):
+        stop = ends[e]
+        j = rows[e]
+        if blocked[j]:
+            n_pend[e] = -1
+            special += 1
+        else:
+            r = records[j]
+            k = rx_frames(r, buf[start:stop], t_us, extra, wants[r.rx_want], pending[e], pay, u32,
+                          f32, pre, shift)  # fmt: skip
+            n_pend[e] = k
+            if k:
+                blocked[j] = 1
+                special += 1
+        start = stop
+    if special:
+        for e in range(m):
+            blocked[rows[e]] = 0
+    return special
+

@@ -50,11 +50,13 @@ from protocol.signing import COMPANION_LINK_ID, SigningConfig
 
 from . import control as C
 from .comms import (
+    PENDING_MAX,
     RX_BAD,
     RX_COUNTS,
     RX_OK,
     RX_SKIPPED,
     RX_UNKNOWN,
+    UDP_MAX,
     crc_extra_table,
     rx_datagram,
     want_table,
@@ -109,8 +111,7 @@ _COV_CX = wire_index(mavlink.MAVLink_coverage_state_message, "centroid_x")
 _COV_CY = wire_index(mavlink.MAVLink_coverage_state_message, "centroid_y")
 _COV_FLAGS = wire_index(mavlink.MAVLink_coverage_state_message, "flags")
 
-_CRC_EXTRA = crc_extra_table()
-_UDP_MAX = 65_507  # the largest UDP payload: the longest datagram with O(1) CRC per candidate
+CRC_EXTRA = crc_extra_table()  # the receive task's tables, shared by every node (and a batch)
 # A companion also routes: every targeted message, and heartbeats (a ground station's goes on
 # to the autopilot), come back to Python.
 _PYTHON_IDS_C = tuple(sorted({*SERVICE_IDS, *TARGETED_IDS, mavlink.MAVLINK_MSG_ID_HEARTBEAT}))
@@ -205,9 +206,9 @@ class FirmwareNode:
         self._det_in = np.zeros((DET_SLOTS, 2), dtype=F32)  # a COVERAGE_DETECTION's entries
         self._params_seen = -1
         # The compiled comms task's scratch.
-        self._pending = np.zeros((8, 2), dtype=np.int64)
+        self._pending = np.zeros((PENDING_MAX, 2), dtype=np.int64)
         self._pay = np.zeros(256, dtype=np.uint8)
-        self._pre = np.zeros(_UDP_MAX + 1, dtype=np.uint16)  # prefix CRCs of one datagram
+        self._pre = np.zeros(UDP_MAX + 1, dtype=np.uint16)  # prefix CRCs of one datagram
         self._u32 = np.zeros(1, dtype=np.uint32)
         self._f32 = self._u32.view(F32)
 
@@ -522,11 +523,19 @@ class FirmwareNode:
         if self.verifier is not None:
             self._radio_in_signed(t_us, data)
             return
-        n_pend = rx_datagram(self.records, self.index, data, t_us, _CRC_EXTRA, RX_WANTS,
+        n_pend = rx_datagram(self.records, self.index, data, t_us, CRC_EXTRA, RX_WANTS,
                              self._pending, self._pay, self._u32, self._f32, self._pre,
                              _SHIFT)  # fmt: skip
         if n_pend:
             self.radio_pending(t_us, data, self._pending, n_pend)
+
+    @property
+    def rx_batchable(self) -> bool:
+        """Whether the compiled receive task and :meth:`radio_pending` are all :meth:`radio_in`
+        does for this robot, so a batched receive (comms.BatchReceiver) may stand in for it:
+        no signature check, no companion routing, and radio_in not replaced (a spy, a recorder)."""
+        return (self.verifier is None and self.comp is None and "radio_in" not in self.__dict__
+                and type(self).radio_in is FirmwareNode.radio_in)  # fmt: skip
 
     def radio_pending(self, t_us: int, data: bytes, pending: np.ndarray, n: int) -> None:
         """The frames the compiled receive task handed back from datagram ``data`` (rows of

@@ -19,8 +19,11 @@ Python beyond telemetry (ideal vehicle, no signing, not recorded, no fault, one 
 keep their state records in one array per record layout, and step 3's position,
 detections and control task of all of them is one compiled call
 (firmware.control.control_batch); each then runs the rest of its task table on its own.
-A control task reads and writes only its own robot's record, and no frame is delivered
-within a tick, so the bytes sent are those of the per-robot loop
+Step 1's datagrams for those robots are one compiled call too (firmware.rxbatch: the
+receive task of each robot in arrival order); the frames it hands back (PARAM, commands)
+reach each robot's service at the place of their datagram in the tick's arrival order.
+A control or receive task reads and writes only its own robot's record, and no frame is
+delivered within a tick, so the bytes sent are those of the per-robot loop
 (tests/sitl/test_batch.py).
 """
 
@@ -36,6 +39,7 @@ from firmware.companion import POS_LIMIT_M
 from firmware.batch import TxBuffer, tick_batch
 from firmware.node import FirmwareNode
 from firmware.record import RecordingNode
+from firmware.rxbatch import BatchReceiver
 from firmware.state import new_records
 
 from .network import GCS
@@ -98,6 +102,7 @@ class Simulation(World):
     """A scenario instantiated for lockstep: the world and N firmware nodes on its radio network."""
 
     _tx: list[TxBuffer] | None = None  # each batch's transmit buffer (made at the first tick)
+    _rx_for: object = None  # the batches the batched receive was planned for (_rx_plan)
 
     def __init__(self, sc: Scenario, opt: RunOptions | None = None) -> None:
         opt = opt or RunOptions()
@@ -249,21 +254,89 @@ class Simulation(World):
         return self._finish(rec, n_ticks * self.dt, wall, ph)
 
     def _deliver(self, t_us: int, local: Callable[[int, int], int] | None, ph: _Phases) -> None:
-        """Step 1: each receiver takes the datagrams due this tick in one pass, in arrival order."""
-        net, gcs, nodes, fp, clock = self.net, self.gcs, self.nodes, self.faults, time.perf_counter_ns
+        """Step 1: each receiver takes the datagrams due this tick in one pass, in arrival order.
+        The batched robots' datagrams go to the compiled receive task in one call per batch
+        (:meth:`_deliver_batched`); the ground station and the other robots take theirs here."""
+        net, clock = self.net, time.perf_counter_ns
         c0 = clock()
         due = net.due_joined(t_us)
         c1 = clock()
         ph.net += c1 - c0
+        if self._rx_for is not self.batches:
+            self._rx_plan()
+        if self._rx and due:
+            due = self._deliver_batched(t_us, due, local, ph)
         for dst, data in due:
-            if dst == GCS:
-                if fp is None or fp.gcs_ok(t_us):
-                    g0 = clock()
-                    gcs.receive(t_us, data)
-                    ph.rx += clock() - g0
-            elif fp is None or fp.alive(dst, t_us):
-                nodes[dst].radio_in(t_us if local is None else local(dst, t_us), data)
+            self._deliver_one(t_us, dst, data, local, ph)
         ph.fw += clock() - c1
+
+    def _deliver_one(self, t_us: int, dst: int, data: bytes,
+                     local: Callable[[int, int], int] | None, ph: _Phases) -> None:  # fmt: skip
+        """One datagram to the ground station or to a robot on its own path."""
+        fp = self.faults
+        if dst == GCS:
+            if fp is None or fp.gcs_ok(t_us):
+                g0 = time.perf_counter_ns()
+                self.gcs.receive(t_us, data)
+                ph.rx += time.perf_counter_ns() - g0
+        elif fp is None or fp.alive(dst, t_us):
+            self.nodes[dst].radio_in(t_us if local is None else local(dst, t_us), data)
+
+    def _rx_plan(self) -> None:
+        """Which robots the batched receive takes (a batched robot whose radio_in is the node's
+        own: FirmwareNode.rx_batchable), one firmware.rxbatch.BatchReceiver per batch.
+        ``_rx_slot[dst]`` is (batch, row) or None; it has one more entry, None, which GCS (-1)
+        indexes."""
+        self._rx_for = self.batches
+        self._rx: list[BatchReceiver] = []
+        self._rx_slot: list[tuple[int, int] | None] = [None] * (self.n + 1)
+        for records, robots in self.batches:
+            nodes = [self.nodes[i] for i in robots.tolist()]
+            nodes = [nd if nd.rx_batchable else None for nd in nodes]
+            if not any(nodes):
+                continue
+            for j, i in enumerate(robots.tolist()):
+                if nodes[j] is not None:
+                    self._rx_slot[i] = (len(self._rx), j)
+            self._rx.append(BatchReceiver(records, nodes))
+
+    def _deliver_batched(self, t_us: int, due: list[tuple[int, bytes]],
+                         local: Callable[[int, int], int] | None,
+                         ph: _Phases) -> list[tuple[int, bytes]]:  # fmt: skip
+        """The batched robots' datagrams of ``due``, one compiled call per batch
+        (comms.rx_batch: each robot's datagrams in order, what its radio_in would do); returns
+        the rest, in order, for :meth:`_deliver_one`. No other delivery reads or writes a
+        batched robot's record, so only the Python side effects need their order: when a
+        robot's datagram handed frames back (PARAM, commands), every delivery of the tick runs
+        here in arrival order, those frames handled (and, after them, its later datagrams
+        delivered) at the place of their datagram."""
+        slots, rxs = self._rx_slot, self._rx
+        per: list[tuple[list[int], list[bytes]]] = [([], []) for _ in rxs]
+        rest = []
+        for item in due:
+            s = slots[item[0]]
+            if s is None:
+                rest.append(item)
+            else:
+                rows, datagrams = per[s[0]]
+                rows.append(s[1])
+                datagrams.append(item[1])
+        special = 0
+        for rx, (rows, datagrams) in zip(rxs, per, strict=True):
+            if rows:
+                special += rx.deliver(t_us, rows, datagrams)
+        if not special:
+            return rest
+        seen = [0] * len(rxs)
+        for dst, data in due:
+            s = slots[dst]
+            if s is None:
+                self._deliver_one(t_us, dst, data, local, ph)
+                continue
+            e = seen[s[0]]
+            seen[s[0]] = e + 1
+            rxs[s[0]].hand_back(t_us, e, data)  # nothing owed unless n_pend[e] != 0
+        return []
 
     def _sense(self, z: np.ndarray, intr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Step 2: each robot's noisy own position ((N, 2) float64) and its detections

@@ -1,18 +1,23 @@
 """The batched lockstep: one compiled call per base tick for the control-rate work of every
-robot that can take it, and the same bytes as running each robot on its own."""
+robot that can take it, one for their datagrams, and the same bytes as running each robot on
+its own."""
 
 from __future__ import annotations
 
 import os
 
+import numpy as np
 import pytest
 
+from firmware.node import FirmwareNode
 from firmware.params import PARAMS
+from firmware.rxbatch import BatchReceiver
 from firmware.state import HOT_GPI, HOT_LPN
 from protocol import mavlink_swarmcov as mavlink
 from protocol.codec import FrameReader, endpoint
 from sitl.sim.faults import Fault
 from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.network import GCS
 from sitl.sim.scenario import load
 
 FILES = ("telemetry.tlog", "coverage.csv", "truth.csv")
@@ -112,3 +117,87 @@ def test_stream_rates_and_a_parameter_list_set_during_the_run_give_the_same_byte
         assert batched[name] == per_robot[name], name
     for a, b in zip(sim_b.nodes, sim_p.nodes, strict=True):
         assert a.rec.tobytes() == b.rec.tobytes()
+
+
+def _with_ground_traffic(sim: Simulation) -> None:
+    """Robot 1's params task (every base tick) also puts the ground station's PARAM and command
+    traffic on the air at set times: reads, a parameter list, sets (the failure detector's gain, a law
+    switch to SCAT) and a message-interval command, each for one robot."""
+    gcs = endpoint(255, mavlink.MAV_COMP_ID_MISSIONPLANNER, lambda b: sim.net.transmit(GCS, b))
+    real = mavlink.MAV_PARAM_TYPE_REAL32
+    plan = {
+        200_000: lambda: gcs.param_request_read_send(3, 1, b"CTL_VMAX", -1),
+        400_000: lambda: gcs.param_request_list_send(2, 1),
+        600_000: lambda: gcs.param_set_send(5, 1, b"NBR_FD_K", 8.0, real),
+        800_000: lambda: gcs.param_set_send(7, 1, b"CTL_MODE", 1.0, real),  # to SCAT
+        1_000_000: lambda: gcs.command_long_send(4, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                                 mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 200_000, 0, 0, 0,
+                                                 0, 0),  # fmt: skip
+    }
+
+    def wrap(body):
+        def run(t_us: int) -> None:
+            body(t_us)
+            send = plan.get(t_us)
+            if send is not None:
+                send()
+
+        return run
+
+    sim.nodes[0].wrap_task("params", wrap)
+
+
+@pytest.mark.skipif(JIT_OFF, reason="2-s runs of nine robots need the compiled kernels")
+def test_batched_receive_hands_parameter_traffic_back_in_order_with_the_same_bytes(tmp_path, monkeypatch):
+    # Given 9R3I whose ground station reads, lists and sets parameters and sends a command
+    # during the run, once batched (receive included) and once robot by robot
+    handed: list[tuple[int, int]] = []
+    calls = {"radio_in": 0}
+    hand_back, radio_in = BatchReceiver.hand_back, FirmwareNode.radio_in
+
+    def spy_hand_back(self, t_us, e, data):
+        if self.n_pend[e]:
+            handed.append((t_us, int(self.rows[e])))
+        hand_back(self, t_us, e, data)
+
+    def spy_radio_in(self, t_us, data):
+        calls["radio_in"] += 1
+        radio_in(self, t_us, data)
+
+    monkeypatch.setattr(BatchReceiver, "hand_back", spy_hand_back)
+    monkeypatch.setattr(FirmwareNode, "radio_in", spy_radio_in)
+    runs = {}
+    for batch in (True, False):
+        out = tmp_path / ("batched" if batch else "per-robot")
+        sim = Simulation(load("9r3i"), RunOptions(duration_s=1.5, seed=3, out_dir=out, batch=batch))
+        _with_ground_traffic(sim)
+        calls["radio_in"] = 0
+        sim.run()
+        runs[batch] = (sim, {f: (out / f).read_bytes() for f in FILES}, calls["radio_in"])
+    (sim_b, batched, rin_b), (sim_p, per_robot, rin_p) = runs[True], runs[False]
+    # Then the batched run delivered every robot's datagrams in its compiled call (no radio_in)
+    # and handed the ground station's frames back to every robot's service (each hears them;
+    # the service answers those for it), at the ticks of the traffic only
+    assert sim_b.batched.all() and rin_b == 0 and rin_p > 1000
+    assert {row for _, row in handed} == set(range(9))
+    assert {t for t, _ in handed} == {t + 10_000 for t in range(200_000, 1_000_001, 200_000)}
+    # And the tlog (the robots' PARAM_VALUE and COMMAND_ACK answers included) and CSVs are the same
+    for name in FILES:
+        assert batched[name] == per_robot[name], name
+    acks = _tlog_msgids(batched["telemetry.tlog"])
+    assert acks.count(mavlink.MAVLINK_MSG_ID_PARAM_VALUE) > 20 and mavlink.MAVLINK_MSG_ID_COMMAND_ACK in acks
+    # And the records agree: the sets took effect on both paths
+    for a, b in zip(sim_b.nodes, sim_p.nodes, strict=True):
+        assert a.rec.tobytes() == b.rec.tobytes(), a.sysid
+    assert sim_b.nodes[4].fd["k"] == np.float32(8.0) and sim_b.nodes[6].mode == 1
+
+
+def _tlog_msgids(tlog: bytes) -> list[int]:
+    """Message ids of a tlog's MAVLink 2 frames (8-byte stamp, then the frame)."""
+    ids, i = [], 0
+    while i + 8 < len(tlog):
+        f = tlog[i + 8 :]
+        n = 12 + f[1] + (13 if f[2] & 1 else 0)
+        ids.append(f[7] | f[8] << 8 | f[9] << 16)
+        i += 8 + n
+    return ids
