@@ -34,6 +34,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from firmware.companion import POS_LIMIT_M
 from firmware.batch import TxBuffer, tick_batch
@@ -72,6 +73,27 @@ def _split_frames(frames: list[list[bytes]], tx: TxBuffer, n: int, robots: np.nd
             fr.append(data[start:e])
             start = e
         frames[i] = fr
+
+
+@njit(cache=True)
+def _integrate(z, u, d, vmax, dt):  # pragma: no cover - compiled
+    """z + (u + d) dt (eq. (1)), each robot's u scaled down to speed vmax if faster; d is
+    (N, 2) or one (1, 2) for all. The float64 operations of the numpy expression, in its
+    order, robot by robot (numba contracts nothing into an FMA without fastmath)."""
+    n = z.shape[0]
+    out = np.empty((n, 2))
+    per_robot = d.shape[0] != 1
+    for i in range(n):
+        ux, uy = u[i, 0], u[i, 1]
+        sp = np.hypot(ux, uy)
+        if sp > vmax:
+            f = vmax / sp
+            ux *= f
+            uy *= f
+        k = i if per_robot else 0
+        out[i, 0] = z[i, 0] + (ux + d[k, 0]) * dt  # eq. (1)
+        out[i, 1] = z[i, 1] + (uy + d[k, 1]) * dt
+    return out
 
 
 def _discard(data: bytes) -> None:
@@ -403,12 +425,8 @@ class Simulation(World):
 
     def _move(self, z: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Step 4, ideal vehicles: single integrator (eq. (1)) with the vehicle's own speed limit."""
-        vmax = self.vmax
-        sp = np.hypot(u[:, 0], u[:, 1])
-        over = sp > vmax
-        if over.any():
-            u[over] *= (vmax / sp[over])[:, None]
-        return z + (u + self.disturbance()) * self.dt  # eq. (1)
+        d = self.disturbance()
+        return _integrate(z, u, d if d.ndim == 2 else d[None], self.vmax, self.dt)
 
     def _finish(self, rec: SampleLog, duration_s: float, wall: float, ph: _Phases) -> RunResult:
         """Close the ground station's files and the recordings; the run's result."""

@@ -94,12 +94,16 @@ class Circle(Trajectory):
     phase: float = 0.0
     clockwise: bool = False
 
+    def __post_init__(self) -> None:
+        # the signed angular rate, evaluated every tick (the same float as computed per call)
+        w = 2.0 * math.pi / self.period_s if self.period_s else math.inf
+        object.__setattr__(self, "_w", -w if self.clockwise else w)
+
     def _angle(self, t: float) -> float:
-        w = 2.0 * math.pi / self.period_s
-        return self.phase + (-w if self.clockwise else w) * t
+        return self.phase + self._w * t  # type: ignore[attr-defined]
 
     def position(self, t: float) -> tuple[float, float]:
-        a = self._angle(t)
+        a = self.phase + self._w * t  # type: ignore[attr-defined]
         return self.cx + self.radius * math.cos(a), self.cy + self.radius * math.sin(a)
 
     def velocity(self, t: float) -> tuple[float, float]:

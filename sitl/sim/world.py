@@ -215,6 +215,7 @@ class World:
         self.z = np.array(sc.robots, dtype=float)
         self.net.positions = self.z  # ranged links see the robots where they start, from t = 0
         self.wind = np.array(sc.wind_mps, dtype=float)
+        self._intruder_paths = [tr.position for tr in sc.intruders]
         self._dist_state = np.zeros((n, 2))
         self._autopilot_setup(sc, n)
 
@@ -278,7 +279,11 @@ class World:
         return sig.on_wall_clock() if self.wall_clock else sig
 
     def intruders_at(self, t_s: float) -> np.ndarray:
-        return np.array([tr.position(t_s) for tr in self.sc.intruders], dtype=float).reshape(-1, 2)
+        """The intruders' true positions at ``t_s``, (m, 2) float64."""
+        xy: list[float] = []
+        for position in self._intruder_paths:  # one flat list: the cheapest array to build
+            xy += position(t_s)
+        return np.array(xy, dtype=float).reshape(-1, 2)
 
     def disturbance(self) -> np.ndarray:
         """Constant wind plus a first-order Gauss-Markov gust (time constant 1 s), m/s."""
