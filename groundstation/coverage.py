@@ -153,16 +153,40 @@ def _clip_halfplane(src, n, dst, nx, ny, c):
 
 
 @njit(cache=True)
-def _cells_kernel(pos, dom, tol):
-    """Bounded Voronoi cells V_i ∩ Q (V_i of Sect. 2). Returns (buf (N, cap, 2), counts (N,))."""
+def _reach2(a, n, zx, zy, slack):
+    """(max distance from z to the vertices a[:n], times 1 + 1e-6, plus ``slack``)², or inf."""
+    r2 = 0.0
+    for v in range(n):
+        ex = a[v, 0] - zx
+        ey = a[v, 1] - zy
+        r2 = max(r2, ex * ex + ey * ey)
+    r = math.sqrt(r2) * (1.0 + 1e-6) + slack
+    return r * r if math.isfinite(r) else math.inf
+
+
+@njit(cache=True)
+def _cells_kernel(pos, dom, tol, prune=True):
+    """Bounded Voronoi cells V_i ∩ Q (V_i of Sect. 2). Returns (buf (N, cap, 2), counts (N,)).
+
+    Robot i's cell is Q clipped by every other robot's bisector, in index order. With
+    ``prune``, a bisector farther from z_i than twice the cell's farthest vertex is skipped:
+    every vertex is then inside by a margin far beyond the rounding of the half-plane test,
+    so the clip would return the polygon unchanged, vertex for vertex (the cells are the same
+    bits either way, tested); a cell then costs its neighbours, not N."""
     n_rob = pos.shape[0]
     k = dom.shape[0]
     cap = k + n_rob + 1
-    out = np.zeros((n_rob, cap, 2))
+    out = np.empty((n_rob, cap, 2))  # cell i is out[i, :cnt[i]]; nothing reads past it
     cnt = np.zeros(n_rob, dtype=np.int64)
     a = np.empty((cap, 2))
     b = np.empty((cap, 2))
     tol2 = tol * tol
+    scale = 0.0  # the largest coordinate: the half-plane test's rounding is ~1e-16 of it
+    for v in range(k):
+        scale = max(scale, abs(dom[v, 0]), abs(dom[v, 1]))
+    for j in range(n_rob):
+        scale = max(scale, abs(pos[j, 0]), abs(pos[j, 1]))
+    slack = 1e-9 * scale
     for i in range(n_rob):
         zx = pos[i, 0]
         zy = pos[i, 1]
@@ -170,21 +194,27 @@ def _cells_kernel(pos, dom, tol):
             a[v, 0] = dom[v, 0]
             a[v, 1] = dom[v, 1]
         n = k
+        reach2 = _reach2(a, n, zx, zy, slack) if prune else math.inf
         for j in range(n_rob):
             if j == i or n == 0:
                 continue
             dx = pos[j, 0] - zx
             dy = pos[j, 1] - zy
-            if dx * dx + dy * dy <= tol2:
+            dd = dx * dx + dy * dy
+            if dd <= tol2:
                 # Coincident rule: vertical line x = z_i.x, lower index keeps the left side.
                 if i < j:
                     n = _clip_halfplane(a, n, b, 1.0, 0.0, zx)
                 else:
                     n = _clip_halfplane(a, n, b, -1.0, 0.0, -zx)
+            elif dd > 4.0 * reach2 and dd < math.inf:
+                continue  # |z_j - z_i| / 2 beyond every vertex: the clip changes nothing
             else:
                 # Bisector: (q − (z_i + z_j)/2)·(z_j − z_i) ≤ 0.
                 n = _clip_halfplane(a, n, b, dx, dy, dx * (zx + 0.5 * dx) + dy * (zy + 0.5 * dy))
             a, b = b, a
+            if prune:
+                reach2 = _reach2(a, n, zx, zy, slack)
         if n < 3:
             n = 0
         for v in range(n):

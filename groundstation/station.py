@@ -259,8 +259,8 @@ class GroundStation:
         if tlog is not None:
             # tlog records: 8-byte big-endian microseconds, then the raw frame; every frame of
             # one call has the same stamp, so the records are one join and one write.
-            ts = _TLOG_TS.pack(self.tlog_time_us(t_us))
-            tlog.write(ts + ts.join([fr.raw for fr in frames]))
+            ts = _TLOG_TS.pack((self.tlog_epoch_us + t_us) & ~3)  # tlog_time_us(t_us)
+            tlog.write(ts + ts.join([fr[5] for fr in frames]))  # fr.raw
         stats = self.stats
         for msgid, sysid, compid, seq, fields, _ in frames:
             key = (sysid, compid)

@@ -207,14 +207,27 @@ class FrameReader:
         self._unpack = {}
         self.set_wanted(wanted)
         self.frames_ok = 0
-        self.frames_bad = 0  # CRC failures and malformed headers
-        self.unknown = 0  # frames with an id outside the dialect
-        self.bytes_dropped = 0  # garbage skipped while resyncing
+        # frames_bad, unknown and bytes_dropped: the compiled walk's running counts (_counts)
         self.skipped = 0  # unwanted frames dropped by header (skip_unwanted)
         self._skip = skip_unwanted
         self.verifier = verifier
         self.rejected = 0  # CRC-valid frames the verifier refused
         self._now: int | None = None
+
+    @property
+    def frames_bad(self) -> int:
+        """CRC failures and malformed headers."""
+        return int(self._counts[SCAN_BAD])
+
+    @property
+    def unknown(self) -> int:
+        """Frames with an id outside the dialect."""
+        return int(self._counts[SCAN_UNKNOWN])
+
+    @property
+    def bytes_dropped(self) -> int:
+        """Garbage skipped while resyncing."""
+        return int(self._counts[SCAN_DROPPED])
 
     def set_wanted(self, wanted: Iterable[int]) -> None:
         """Change the ids to unpack (and, with ``skip_unwanted``, the ids kept)."""
@@ -252,27 +265,34 @@ class FrameReader:
             rows = self._rows = np.zeros((n // (HEADER_LEN + CRC_LEN) + 1, 3), dtype=np.int64)
         if self._pre.shape[0] < n + 1:
             self._pre = np.zeros(n + 1, dtype=np.int64)
-        c = self._counts
-        c[:] = 0
-        found, keep = _scan(np.frombuffer(buf, dtype=np.uint8), _EXTRA_TABLE, not self.datagram, rows, c, self._pre, _SHIFT)
-        self.frames_bad += int(c[SCAN_BAD])
-        self.unknown += int(c[SCAN_UNKNOWN])
-        self.bytes_dropped += int(c[SCAN_DROPPED])
+        found, keep = _scan(np.frombuffer(buf, dtype=np.uint8), _EXTRA_TABLE, not self.datagram, rows,
+                            self._counts, self._pre, _SHIFT)  # fmt: skip
         if keep < n:
             self._buf = bytearray(buf[keep:])
         elif self._buf:
             self._buf = bytearray()
         frames: list[Frame] = []
         unpack = self._unpack
+        skip, verifier = self._skip, self.verifier
         for start, flen, msgid in rows[:found].tolist():
-            if self._skip and msgid not in unpack:
+            if skip and msgid not in unpack:
                 self.skipped += 1
                 continue
             raw = buf[start : start + flen]
-            if self.verifier is not None and not self.verifier.check(raw, self._now):
+            if verifier is not None and not verifier.check(raw, self._now):
                 self.rejected += 1
                 continue
-            frames.append(self._accept(raw, msgid, buf[start + 1]))
+            fields = None
+            up = unpack.get(msgid)
+            if up is not None:  # as _accept unpacks
+                unpack_from, size = up
+                plen = raw[1]
+                if plen >= size:
+                    fields = unpack_from(raw, HEADER_LEN)
+                else:
+                    fields = unpack_from(raw[HEADER_LEN : HEADER_LEN + plen] + bytes(size - plen))
+            frames.append(_new_frame(Frame, (msgid, raw[5], raw[6], raw[4], fields, raw)))
+        self.frames_ok += len(frames)
         return frames
 
     def _accept(self, raw: bytes, msgid: int, plen: int) -> Frame:

@@ -267,3 +267,45 @@ def test_stored_gauss_roots_are_scipys_bit_for_bit() -> None:
         # Then they are exactly what scipy computes, sign of zero included
         for got, want in zip((xj, wj, xl, wl), (*roots_jacobi(n, 1.0, 0.0), *roots_legendre(n)), strict=True):
             assert got.tobytes() == np.asarray(want, dtype=float).tobytes()
+
+
+def _swarm(layout: str, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(positions, domain) of a swarm laid out as named."""
+    big = np.array([(-20.0, -20.0), (20.0, -20.0), (20.0, 20.0), (-20.0, 20.0)])
+    if layout == "uniform":
+        return rng.uniform(-19.0, 19.0, (200, 2)), big
+    if layout == "clusters":  # tight clumps far apart: tiny cells next to huge ones
+        c = rng.uniform(-15.0, 15.0, (6, 2))
+        return (c[rng.integers(0, 6, 150)] + rng.normal(0.0, 0.05, (150, 2))), big
+    if layout == "coincident_and_outside":
+        p = rng.uniform(-2.4, 2.4, (60, 2))
+        p[5:9] = p[4]  # coincident: the vertical-line rule
+        p[20] = p[21] + 5e-7
+        p[30] = (7.0, 0.5)  # outside Q
+        return p, SQUARE
+    if layout == "far_apart":  # a few robots over a huge Q: cells span kilometres
+        huge = np.array([(-5e3, -5e3), (5e3, -5e3), (5e3, 5e3), (-5e3, 5e3)])
+        return rng.uniform(-4e3, 4e3, (40, 2)), huge
+    p = rng.uniform(-2.4, 2.4, (40, 2))  # non_finite
+    p[3] = (np.nan, 0.0)
+    p[7] = (np.inf, 1.0)
+    return p, HEXAGON
+
+
+@pytest.mark.parametrize("layout", ["uniform", "clusters", "coincident_and_outside", "far_apart",
+                                    "non_finite"])
+def test_skipping_far_bisectors_leaves_every_cell_bit_for_bit(layout: str) -> None:
+    # Given a swarm (uniform, clustered, coincident, outside Q, kilometres apart, non-finite)
+    from groundstation.coverage import COINCIDENT_TOL, _cells_kernel, _domain
+
+    pos, dom = _swarm(layout, np.random.default_rng(len(layout)))
+    dom = _domain(dom)
+    # When the cells are clipped by every bisector, and with the far ones skipped
+    full, n_full = _cells_kernel(pos, dom, COINCIDENT_TOL, False)
+    fast, n_fast = _cells_kernel(pos, dom, COINCIDENT_TOL, True)
+    # Then every cell has the same vertices, in the same order, to the last bit
+    assert n_fast.tolist() == n_full.tolist()
+    for i in range(len(pos)):
+        assert fast[i, : n_fast[i]].tobytes() == full[i, : n_full[i]].tobytes()
+    if layout != "non_finite":  # (a NaN robot's bisector empties every cell, either way)
+        assert (n_full >= 3).sum() >= len(pos) // 2
