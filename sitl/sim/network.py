@@ -178,7 +178,8 @@ def _classify(x, y, gsrc, r, reach, skin, sure_ok, sure_dst, sure_off, near_dst,
     """Sort the ranged pairs of each group g (sender gsrc[g], receivers b with a finite r[g, b],
     their range) by distance at positions (x, y): surely in range (d + skin < r, with
     ``sure_ok``) into sure_dst, else possibly in range (d - skin <= r) into near_dst, else out;
-    group g's run starts at sure_off[g] / near_off[g], receivers ascending. Candidates come
+    group g's run starts at sure_off[g] / near_off[g], receivers in grid order (the order
+    changes nothing: each receiver has its own link and its own arrivals). Candidates come
     from a grid of cells of side ``reach`` (at least every range plus the skin), the sender's
     cell and the 8 around it, so a group costs its neighbours, not N. A NaN or infinite
     distance is out (heard by nobody), as a non-finite position is in no cell. Returns the
@@ -207,12 +208,13 @@ def _classify(x, y, gsrc, r, reach, skin, sure_ok, sure_dst, sure_off, near_dst,
                     if b != a and not math.isnan(r[g, b]):
                         cand[m] = b
                         m += 1
-        cand[:m].sort()
         measured += m
+        xa, ya = x[a], y[a]
         for t in range(m):
             b = cand[t]
             rb = r[g, b]
-            d = math.hypot(x[a] - x[b], y[a] - y[b])
+            dx, dy = xa - x[b], ya - y[b]
+            d = math.sqrt(dx * dx + dy * dy)  # within 1e-15 of math.hypot: far inside the margins
             if sure_ok and d + skin < rb * _LO:
                 sure_dst[ns] = b
                 ns += 1
@@ -238,10 +240,12 @@ def _in_range(x, y, gsrc, sure_dst, sure_off, near_dst, near_r, near_off, mem, m
             mem[m] = sure_dst[t]
             m += 1
         a = gsrc[g]
+        xa, ya = x[a], y[a]
         for t in range(near_off[g], near_off[g + 1]):
             b = near_dst[t]
             r = near_r[t]
-            d = math.hypot(x[a] - x[b], y[a] - y[b])
+            dx, dy = xa - x[b], ya - y[b]
+            d = math.sqrt(dx * dx + dy * dy)  # within 1e-15 of math.hypot: inside the margin
             if d * _HI < r:
                 mem[m] = b
                 m += 1
@@ -601,10 +605,6 @@ class RadioNetwork:
     def _transmit_ranged(self, src: int, frame: bytes, t: int, t_air: int, g: _Group) -> None:
         if self._ref is None:
             self._rebuild()
-        xy = self._xy
-        if xy is None:
-            xy = self._xy = self._positions.tolist()
-        x, y = xy[src]
         heap = self._heap
         members = g.members
         if g.members_at != self._version and g.ranged_perfect:
@@ -621,6 +621,12 @@ class RadioNetwork:
                 self._instant.append(ev)
             else:
                 heapq.heappush(heap, ev)
+        if not (g.cand or g.cand_banked):
+            return
+        xy = self._xy
+        if xy is None:
+            xy = self._xy = self._positions.tolist()
+        x, y = xy[src]
         for dst, link in g.cand:
             p = xy[dst]
             for t_del, out in link.transmit(t_air, frame, math.hypot(x - p[0], y - p[1])):
