@@ -6,9 +6,10 @@ order, it does what that robot's node does in its own tick up to its Python-only
 position and detections input and the control task (:func:`firmware.control.control_row`),
 then the hot streams due on this tick (:func:`firmware.telemetry.tx_streams`:
 LOCAL_POSITION_NED, GLOBAL_POSITION_INT, COVERAGE_STATE, HEARTBEAT), written into one
-preallocated transmit buffer. The caller hands each robot's frames to its radio, then runs the
-rest of its task table (FirmwareNode.tick_after_control: COVERAGE_TIMING, the PARAM service) in
-Python. Every task of the table that writes frames runs after the hot streams within a tick, so
+preallocated transmit buffer, and its velocity command into the caller's array. The caller
+hands each robot with work for Python this tick (:attr:`TxBuffer.act`) its frames to its radio,
+then runs the rest of its task table (FirmwareNode.tick_after_control: COVERAGE_TIMING, the
+params task); the others' tick needs nothing of Python but its counter. Every task of the table that writes frames runs after the hot streams within a tick, so
 the frames and their sequence numbers are those of the robot's own tick (tests/sitl/test_batch.py).
 
 :class:`TxBuffer` is the buffer and its frame index, sized once for a number of robots.
@@ -20,7 +21,7 @@ import numpy as np
 from numba import njit
 
 from .control import control_row
-from .state import HOT_STREAMS
+from .state import HOT_STREAMS, PY_TIMING
 from .telemetry import tx_streams
 from .txframe import FRAME_MAX
 
@@ -30,32 +31,45 @@ FRAMES_PER_ROBOT = len(HOT_STREAMS)
 
 class TxBuffer:
     """The transmit buffer of ``n`` robots' hot frames of one base tick: ``buf`` (bytes),
-    ``ends`` (each frame's end offset in ``buf``, in order) and ``first`` (robot row j's frames
-    are ``ends[first[j]:first[j + 1]]``; a frame starts where the one before ends)."""
+    ``ends`` (each frame's end offset in ``buf``, in order), ``first`` (robot row j's frames
+    are ``ends[first[j]:first[j + 1]]``; a frame starts where the one before ends) and ``act``
+    (the rows with work for Python this tick, in row order: frames to hand to the radio, the
+    timing stream due, a parameter list under way, or a wrapped Python task: every tick)."""
 
     def __init__(self, n: int) -> None:
         self.buf = np.zeros(max(1, n) * FRAMES_PER_ROBOT * FRAME_MAX, dtype=np.uint8)
         self.ends = np.zeros(max(1, n) * FRAMES_PER_ROBOT, dtype=np.int64)
         self.first = np.zeros(n + 1, dtype=np.int64)
+        self.act = np.zeros(max(1, n), dtype=np.int64)
 
 
 @njit(cache=True)
-def tick_batch(records, robots, t_us, tick, z, z_ok, det, n_det, limit, buf, ends,
-               first):  # pragma: no cover - compiled  # fmt: skip
+def tick_batch(records, robots, t_us, tick, z, z_ok, det, n_det, limit, u, buf, ends, first,
+               act):  # pragma: no cover - compiled  # fmt: skip
     """One base tick (time ``t_us``, tick ``tick``: one clock for all) of every robot in
     ``records`` (one row each): row j is robot ``robots[j]``, whose sensor readings are
     ``z[robots[j]]`` if ``z_ok[robots[j]]`` (float32, plane, m; the caller's float64 range
     check) and ``det[robots[j]]`` (``det[0]`` for all when ``det`` has one row; float32,
-    ``n_det`` rows, checked against ``limit``). Its control task, then its hot streams into
-    ``buf`` (:class:`TxBuffer`). Returns the number of bytes written."""
+    ``n_det`` rows, checked against ``limit``). Its control task, its velocity command into
+    ``u[robots[j]]`` (float32, m/s, for the vehicle), then its hot streams into ``buf``, and
+    whether Python has work for it (:class:`TxBuffer`). Returns (bytes written, rows in act)."""
     shared = det.shape[0] == 1
     off = 0
     nf = 0
+    na = 0
     first[0] = 0
     for j in range(records.shape[0]):
         i = robots[j]
         d = det[0] if shared else det[i]
         control_row(records, j, t_us, tick, z[i], z_ok[i], d, n_det, limit)
+        r = records[j]
+        u[i, 0] = r.ctl.u[0]
+        u[i, 1] = r.ctl.u[1]
         off, nf = tx_streams(records, j, t_us, tick, buf, off, ends, nf)
         first[j + 1] = nf
-    return off
+        dt = r.tx_div[PY_TIMING]
+        if (nf > first[j] or r.param_list != 0 or r.py_every != 0
+                or (dt > 0 and tick % dt == r.tx_phase[PY_TIMING])):  # fmt: skip
+            act[na] = j
+            na += 1
+    return off, na

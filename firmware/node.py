@@ -71,6 +71,7 @@ from .service import SERVICE_IDS, Service
 from .state import (
     HOT_STREAMS,
     LAW_STATE_FIELDS,
+    SCHEDULED,
     OUT_FIELDS,
     POS_TIMEOUT_US,
     new_records,
@@ -110,6 +111,10 @@ _LPN_VY = wire_index(mavlink.MAVLink_local_position_ned_message, "vy")  # east
 _COV_CX = wire_index(mavlink.MAVLink_coverage_state_message, "centroid_x")
 _COV_CY = wire_index(mavlink.MAVLink_coverage_state_message, "centroid_y")
 _COV_FLAGS = wire_index(mavlink.MAVLink_coverage_state_message, "flags")
+
+# The tasks a batched robot runs in Python (FirmwareNode.tick_after_control); firmware.batch
+# knows when each has work: the timing stream by its schedule, the params task by param_list.
+_PYTHON_TASKS = frozenset(("timing", "params"))
 
 CRC_EXTRA = crc_extra_table()  # the receive task's tables, shared by every node (and a batch)
 # A companion also routes: every targeted message, and heartbeats (a ground station's goes on
@@ -284,7 +289,7 @@ class FirmwareNode:
         # A batched caller runs the control task and the hot streams compiled (firmware/batch.py),
         # scheduled by the record's copy of their rates.
         sched.set_compiled(("control", *HOT_STREAMS))
-        sched.mirror(HOT_STREAMS, self.rec["tx_div"], self.rec["tx_phase"])
+        sched.mirror(SCHEDULED, self.rec["tx_div"], self.rec["tx_phase"])
         self._schedule = sched.schedule  # the scheduler changes this list in place
         self._py_schedule = sched.py_schedule  # ... and this one
 
@@ -334,7 +339,7 @@ class FirmwareNode:
             if ep is not None:
                 ep.move_seqs(seqs)
         self.telemetry.seqs = seqs
-        self.scheduler.mirror(HOT_STREAMS, self.rec["tx_div"], self.rec["tx_phase"])
+        self.scheduler.mirror(SCHEDULED, self.rec["tx_div"], self.rec["tx_phase"])
 
     @property
     def flags(self) -> int:
@@ -627,14 +632,19 @@ class FirmwareNode:
     def batchable(self) -> bool:
         """Whether firmware.batch.tick_batch plus :meth:`tick_after_control` is all this robot's
         base tick needs: no signing, no vehicle link (an ideal vehicle moved by its setpoint),
-        hence no companion, the compiled telemetry on, and the control task and the hot streams'
-        tasks as built (not wrapped)."""
+        hence no companion, the compiled telemetry on, the control task and the hot streams'
+        tasks as built (not wrapped), and its Python tasks the timing stream and the params task,
+        as built or wrapped with :meth:`wrap_task` (then the batched tick visits it every tick)."""
         if self.signer is not None or self.vehicle_out is not None or self.comp is not None:
             return False
         tasks = self.telemetry.tasks()
         sched = self.scheduler
+        python = {t.name for t in sched.tasks} - sched.compiled  # what the batched tick knows of
+        own = {"timing": tasks["timing"], "params": self.service.pace}
         return (self.telemetry.compiled and self._control_task.run == self.control_now
-                and all(sched.task(n).run == tasks[n] for n in HOT_STREAMS))  # fmt: skip
+                and all(sched.task(n).run == tasks[n] for n in HOT_STREAMS)
+                and python <= _PYTHON_TASKS
+                and (self.rec["py_every"] or all(sched.task(n).run == own[n] for n in python)))  # fmt: skip
 
     def run_task(self, name: str, t_us: int) -> None:
         """Run task ``name`` of the table once, now, out of schedule (tools and tests):
@@ -648,6 +658,8 @@ class FirmwareNode:
         :meth:`run_task`; :meth:`control_now` stays the unwrapped control task."""
         t: Task = self.scheduler.task(name)
         t.run = wrap(t.run)
+        if name not in self.scheduler.compiled:  # a batched tick visits this robot every tick
+            self.rec["py_every"] = 1
 
     def pos_ok(self, t_us: int) -> bool:
         """A valid own position: one fix at least, none older than _POS_TIMEOUT_US."""

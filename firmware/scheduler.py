@@ -128,6 +128,9 @@ class Scheduler:
         self.schedule[:] = [[t for t in live if k % t.div == t.phase] for k in range(period)]
         cset = self.compiled
         self.py_schedule[:] = [[t for t in ts if t.name not in cset] for ts in self.schedule]
+        self._write_mirror()
+
+    def _write_mirror(self) -> None:
         if self._mirror is not None:
             names, div, phase = self._mirror
             for k, name in enumerate(names):
@@ -145,7 +148,7 @@ class Scheduler:
         (the state record's ``tx_div``, ``tx_phase``: what compiled telemetry schedules by),
         now and on every rate change."""
         self._mirror = (names, div, phase)
-        self.reschedule()
+        self._write_mirror()
 
     # ------------------------------------------------------- stream rates
     def stream_interval_us(self, msgid: int) -> int:

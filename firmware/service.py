@@ -162,6 +162,7 @@ class Service:
         sysid, own_comp = self.node.sysid, self.own_comp
         if mid == _PLIST and f[_PLIST_SYS] in (0, sysid) and f[_PLIST_COMP] in own_comp:
             self.list_next = 0  # (re)start the paced list at index 0
+            self.node.rec["param_list"] = 1  # the params task has work (a batched tick reads it)
         elif mid == _PREAD and f[_PREAD_SYS] in (0, sysid) and f[_PREAD_COMP] in own_comp:
             self._param_read(f, src_sys, src_comp)
         elif mid == _PSET and f[_PSET_SYS] == sysid and f[_PSET_COMP] in own_comp:
@@ -275,6 +276,8 @@ class Service:
         if self.list_next < len(PARAMS):
             self.send_param(self.list_next)
             self.list_next += 1
+            if self.list_next == len(PARAMS):
+                self.node.rec["param_list"] = 0
         else:
             self.node.refresh_if_changed()
 

@@ -48,6 +48,10 @@ TX_SLOTS = 3  # sequence numbers of the node's sending identities (firmware.tele
 # the task table runs them within a tick: the scheduler keeps their divider and phase here.
 HOT_STREAMS = ("position", "global_position", "coverage", "heartbeat")
 HOT_LPN, HOT_GPI, HOT_COV, HOT_HB = range(len(HOT_STREAMS))
+# The schedule the record keeps: the hot streams, then the one stream that stays in Python
+# (COVERAGE_TIMING), so a batched tick knows which robots have Python work this tick.
+SCHEDULED = (*HOT_STREAMS, "timing")
+PY_TIMING = len(HOT_STREAMS)
 # GLOBAL_POSITION_INT's geodetic origin, float64 like PX4's MapProjection (docs/telemetry.md):
 # origin latitude and longitude (deg) and the metres per radian of longitude there.
 GEO_LAT0, GEO_LON0, GEO_M_PER_RAD_LON = range(3)
@@ -57,8 +61,10 @@ GEO_SIZE = 3
 FLOAT64_FIELDS = ("geo",)
 _TX = [
     ("tx_seq", np.uint8, (TX_SLOTS,)),  # sequence numbers (the endpoints share them)
-    ("tx_div", np.int32, (len(HOT_STREAMS),)),  # hot stream k runs every tx_div[k] ticks (0: off)
-    ("tx_phase", np.int32, (len(HOT_STREAMS),)),  # ... on ticks with tick % div == tx_phase[k]
+    ("tx_div", np.int32, (len(SCHEDULED),)),  # stream SCHEDULED[k] runs every tx_div[k] ticks (0: off)
+    ("tx_phase", np.int32, (len(SCHEDULED),)),  # ... on ticks with tick % div == tx_phase[k]
+    ("param_list", np.int32),  # 1 while the params task answers a PARAM_REQUEST_LIST
+    ("py_every", np.int32),  # 1: a Python task is wrapped, so Python visits the robot every tick
     ("boot_us", np.int64),  # time_boot_ms = (t_us - boot_us) // 1000
     ("gpi_alt_mm", np.int32),  # GLOBAL_POSITION_INT.alt: the origin's altitude, mm
     ("geo", np.float64, (GEO_SIZE,)),  # the geodetic origin (GEO_*), float64: see FLOAT64_FIELDS

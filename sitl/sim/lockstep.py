@@ -54,25 +54,23 @@ _LIMIT = float(POS_LIMIT_M)  # what set_position and set_detections accept (firm
 _LIMIT32 = np.float32(POS_LIMIT_M)
 
 
-_NO_FRAMES: list[bytes] = []
-
-
-def _split_frames(frames: list[list[bytes]], tx: TxBuffer, n: int, robots: np.ndarray) -> None:
-    """The ``n`` bytes of frames ``tx`` holds after a tick_batch, as each robot's list of frames
-    (``frames[robot]``), in the order they were written."""
-    data = tx.buf[:n].tobytes()
+def _frames_of(tx: TxBuffer, n: int, na: int, robots: np.ndarray) -> list[tuple[int, list[bytes]]]:
+    """The robots with work for Python (``tx.act[:na]``) after a tick_batch that wrote ``n`` bytes
+    into ``tx``: (robot, its frames in the order they were written)."""
+    data = tx.buf[:n].tobytes() if n else b""
     first = tx.first.tolist()
     ends = tx.ends[: first[-1]].tolist()
-    start = 0
-    for j, i in enumerate(robots.tolist()):
+    rob = robots.tolist()
+    out = []
+    for j in tx.act[:na].tolist():
         a, b = first[j], first[j + 1]
-        if a == b:
-            continue
+        start = ends[a - 1] if a else 0
         fr = []
         for e in ends[a:b]:
             fr.append(data[start:e])
             start = e
-        frames[i] = fr
+        out.append((rob[j], fr))
+    return out
 
 
 @njit(cache=True)
@@ -125,6 +123,7 @@ class Simulation(World):
 
     _tx: list[TxBuffer] | None = None  # each batch's transmit buffer (made at the first tick)
     _rx_for: object = None  # the batches the batched receive was planned for (_rx_plan)
+    _batched_all = False  # every robot is in a batch (set with _tx)
 
     def __init__(self, sc: Scenario, opt: RunOptions | None = None) -> None:
         opt = opt or RunOptions()
@@ -379,32 +378,33 @@ class Simulation(World):
     def _tick_robots(self, t_us: int, zm: np.ndarray, det: np.ndarray,
                      local: Callable[[int, int], int] | None) -> np.ndarray:  # fmt: skip
         """Step 3 with ideal vehicles: every firmware's task table; returns the velocity commands.
-        The batched robots' position, detections, control task and hot streams first, in one
-        compiled call each batch (firmware.batch.tick_batch); then, robot by robot in sysid
-        order, a batched robot's frames go to its radio and the rest of its table runs."""
-        fp, batched = self.faults, self._batched
-        tick = t_us // self.period_us
-        frames: list[list[bytes]] = [_NO_FRAMES] * self.n if self.batches else []
-        if self.batches:  # the position's range check in float64, as set_position makes it
-            z_ok = ((-_LIMIT < zm) & (zm < _LIMIT)).all(axis=1)
-            z32 = zm.astype(np.float32)
-            if self._tx is None or len(self._tx) != len(self.batches):
-                self._tx = [TxBuffer(len(records)) for records, _ in self.batches]
-        for (records, robots), tx in zip(self.batches, self._tx or (), strict=False):
-            n = tick_batch(records, robots, t_us, tick, z32, z_ok, det, det.shape[1], _LIMIT32, tx.buf, tx.ends,
-                           tx.first)  # fmt: skip
-            if n > 0:
-                _split_frames(frames, tx, n, robots)
-            elif n < 0:
-                raise RuntimeError("transmit buffer too small for the batch's frames")
-        zm, det = self._per_robot(zm, det)
-        u = np.empty((self.n, 2))
-        for i, node in enumerate(self.nodes):
-            if batched[i]:
-                for fr in frames[i]:
+        The batched robots' position, detections, control task, velocity command and hot streams
+        first, in one compiled call each batch (firmware.batch.tick_batch); then, in sysid order,
+        a batched robot with work for Python hands its frames to its radio and runs the rest of
+        its table, and the others tick robot by robot."""
+        u = np.empty((self.n, 2), dtype=np.float32)  # the firmware's commands, float32 as they are
+        work = self._tick_batches(t_us, zm, det, u) if self.batches else []
+        nodes, k1 = self.nodes, t_us // self.period_us + 1
+        if self._batched_all:
+            for i, frames in work:
+                node = nodes[i]
+                for fr in frames:
                     node.radio_raw(fr)
                 node.tick_after_control(t_us)
-                u[i] = node.setpoint
+            for node in nodes:
+                node.ticks = k1  # the idle ones' counter (tick_after_control set the others')
+            return u.astype(np.float64)
+        fp, batched = self.faults, self._batched
+        zm, det = self._per_robot(zm, det)
+        todo = dict(work)
+        for i, node in enumerate(nodes):
+            if batched[i]:
+                frames = todo.get(i)
+                if frames is not None:
+                    for fr in frames:
+                        node.radio_raw(fr)
+                    node.tick_after_control(t_us)
+                node.ticks = k1
                 continue
             x, y = zm[i]
             if fp is not None and fp.touches_robot(i):
@@ -421,7 +421,30 @@ class Simulation(World):
                     node.set_detections(t_loc, det[i])
                     node.tick(t_loc)
             u[i] = node.setpoint
-        return u
+        return u.astype(np.float64)
+
+    def _tick_batches(self, t_us: int, zm: np.ndarray, det: np.ndarray,
+                      u: np.ndarray) -> list[tuple[int, list[bytes]]]:  # fmt: skip
+        """The batches' compiled tick (writes the batched robots' rows of ``u``, float32); returns the
+        robots with work for Python this tick, in sysid order, each with its frames in order."""
+        tick = t_us // self.period_us
+        z_ok = ((-_LIMIT < zm) & (zm < _LIMIT)).all(axis=1)  # in float64, as set_position checks
+        z32 = zm.astype(np.float32)
+        txs = self._tx
+        if txs is None or len(txs) != len(self.batches):
+            txs = self._tx = [TxBuffer(len(records)) for records, _ in self.batches]
+            self._batched_all = bool(self.batched.all())
+        work: list[tuple[int, list[bytes]]] = []
+        for (records, robots), tx in zip(self.batches, txs, strict=True):
+            n, na = tick_batch(records, robots, t_us, tick, z32, z_ok, det, det.shape[1], _LIMIT32, u, tx.buf,
+                               tx.ends, tx.first, tx.act)  # fmt: skip
+            if n < 0:
+                raise RuntimeError("transmit buffer too small for the batch's frames")
+            if na:
+                work += _frames_of(tx, n, na, robots)
+        if len(txs) > 1:
+            work.sort(key=lambda w: w[0])
+        return work
 
     def _move(self, z: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Step 4, ideal vehicles: single integrator (eq. (1)) with the vehicle's own speed limit."""

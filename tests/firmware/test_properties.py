@@ -59,7 +59,8 @@ def batch_args(node: FirmwareNode, t: int, tick: int) -> tuple:
     and with its three detections, and its transmit buffer."""
     tx = TxBuffer(1)
     return (node.records, np.zeros(1, dtype=np.int64), t, tick, node.z[None].copy(), np.ones(1, dtype=np.bool_),
-            node.intr[:3][None].copy(), 3, np.float32(1e5), tx.buf, tx.ends, tx.first)  # fmt: skip
+            node.intr[:3][None].copy(), 3, np.float32(1e5), np.zeros((1, 2), dtype=np.float32), tx.buf, tx.ends, tx.first,
+            tx.act)  # fmt: skip
 
 
 # ------------------------------------------------------------------ float32
@@ -210,11 +211,11 @@ _ALLOC_SCRIPT = textwrap.dedent(
         return records[0].cov_flags
 
     @njit(cache=False)
-    def tick_loop(n, records, robots, t_us, tick, z, z_ok, det, n_det, lim, buf, ends, first):
+    def tick_loop(n, records, robots, t_us, tick, z, z_ok, det, n_det, lim, u, buf, ends, first, act):
         nb = 0
         for k in range(n):  # every tick of 10 s: every hot stream comes due
-            nb += tick_batch(records, robots, t_us, tick + k, z, z_ok, det, n_det, lim, buf, ends,
-                             first)  # fmt: skip
+            nb += tick_batch(records, robots, t_us, tick + k, z, z_ok, det, n_det, lim, u, buf, ends,
+                             first, act)[0]  # fmt: skip
         return nb
 
     def allocs(fn, *args):
