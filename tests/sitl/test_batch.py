@@ -112,6 +112,7 @@ def test_stream_rates_and_a_parameter_list_set_during_the_run_give_the_same_byte
     reader = FrameReader(wanted=(mavlink.MAVLINK_MSG_ID_PARAM_VALUE,))
     values = [f for f in reader.feed(batched["telemetry.tlog"]) if f.fields is not None and f.sysid == 6]
     assert len(values) == len(PARAMS)  # robot 6 answered the whole list
+    assert sim_b.nodes[5].rec["param_list"] == 0  # ...and its params task is idle again
     # And the tlog, both CSVs and every record are those of the robot-by-robot run
     for name in FILES:
         assert batched[name] == per_robot[name], name
@@ -201,3 +202,22 @@ def _tlog_msgids(tlog: bytes) -> list[int]:
         ids.append(f[7] | f[8] << 8 | f[9] << 16)
         i += 8 + n
     return ids
+
+
+def test_a_wrapped_stream_task_keeps_its_robot_on_the_per_robot_path():
+    # Given 5R1I in which robot 4's LOCAL_POSITION_NED task is wrapped (it counts its runs)
+    sim = Simulation(load("5r1i"), RunOptions(duration_s=0.2))
+    calls: list[int] = []
+
+    def wrap(body):
+        def run(t_us: int) -> None:
+            calls.append(t_us)
+            body(t_us)
+
+        return run
+
+    sim.nodes[3].wrap_task("position", wrap)
+    sim.run()
+    # Then robot 4 runs robot by robot, its wrapped task on its 4 position ticks of 20 (phase 4 of 5)
+    assert sim.batched.tolist() == [True, True, True, False, True]
+    assert calls == [k * 10_000 for k in range(20) if k % 5 == 4]
