@@ -21,7 +21,6 @@ from numba import njit
 
 from protocol import mavlink_swarmcov as mavlink
 from protocol.codec import COVERAGE_COMPID
-from protocol.scan import prefix_crc, slice_crc
 
 from .neighbours import NBR_INVALID, NC_EVICTED, NC_PRESUMED_DEAD, nbr_heard_position, nbr_slot
 
@@ -119,6 +118,58 @@ def crc16(buf, start, stop, crc):  # pragma: no cover - compiled
     return crc
 
 
+def _slice4_tables() -> np.ndarray:
+    """``T[k, x]``: the CRC-16/MCRF4XX state after byte x from state 0, then k zero bytes. With
+    them four bytes advance the state at once (slicing-by-4): the 16-bit state mixes into the
+    first two bytes, and the four lookups do not wait on each other."""
+    t = np.zeros((4, 256), dtype=np.int64)
+    for b in range(256):
+        crc = b
+        for _ in range(8):  # reflected polynomial 0x8408
+            crc = (crc >> 1) ^ 0x8408 if crc & 1 else crc >> 1
+        t[0, b] = crc
+    for k in range(1, 4):
+        t[k] = (t[k - 1] >> 8) ^ t[0, t[k - 1] & 0xFF]
+    return t
+
+
+_T4 = _slice4_tables()
+
+
+@njit(cache=True)
+def prefix_crc4(buf, pre):  # pragma: no cover - compiled
+    """pre[q]: CRC state after buf[0:4q] from 0, q = 0 .. len(buf) // 4 (:func:`crc_at` gives
+    every other offset). Four bytes a step: the per-byte prefix chain, a load and an xor
+    deep per byte, was most of the receive task's time."""
+    crc = np.int64(0)
+    pre[0] = 0
+    for q in range(len(buf) // 4):
+        k = 4 * q
+        x = crc ^ (np.int64(buf[k]) | (np.int64(buf[k + 1]) << 8))
+        crc = _T4[3, x & 0xFF] ^ _T4[2, x >> 8] ^ _T4[1, np.int64(buf[k + 2])] ^ _T4[0, np.int64(buf[k + 3])]
+        pre[q + 1] = crc
+
+
+@njit(cache=True)
+def crc_at(buf, pre, k):  # pragma: no cover - compiled
+    """CRC state after buf[0:k] from 0, from :func:`prefix_crc4`'s states (at most 3 steps)."""
+    q = k >> 2
+    crc = np.int64(pre[q])
+    for j in range(4 * q, k):
+        crc = (crc >> 8) ^ _T4[0, (crc ^ np.int64(buf[j])) & 0xFF]
+    return crc
+
+
+@njit(cache=True)
+def slice_crc4(buf, pre, shift, start, stop, crc):  # pragma: no cover - compiled
+    """CRC of buf[start:stop] continuing ``crc``, in O(1) from :func:`prefix_crc4`'s states: the
+    state after buf[a:b] from S is A^(b-a)(S ^ P(a)) ^ P(b), A^L from ``shift``
+    (protocol.scan.SHIFT)."""
+    s = crc ^ crc_at(buf, pre, start)
+    n = stop - start
+    return shift[n, 0, s & 0xFF] ^ shift[n, 1, (s >> 8) & 0xFF] ^ crc_at(buf, pre, stop)
+
+
 @njit(cache=True)
 def _f32_at(buf, off, u32, f32):  # pragma: no cover - compiled
     u32[0] = np.uint32(buf[off]) | (np.uint32(buf[off + 1]) << 8) | (np.uint32(buf[off + 2]) << 16) | (
@@ -153,7 +204,7 @@ def rx_frames(r, buf, t_us, extra, want, pending, pay, u32, f32, pre, shift):  #
     slot = r.slot
     fast = len(buf) < pre.shape[0]
     if fast:
-        prefix_crc(buf, pre)
+        prefix_crc4(buf, pre)
     n = len(buf)
     n_pend = 0
     i = 0
@@ -186,7 +237,7 @@ def rx_frames(r, buf, t_us, extra, want, pending, pay, u32, f32, pre, shift):  #
         # skipping an unchecked claimed length would lose the valid frames it covers.
         end = i + 10 + plen
         if fast:
-            crc = crc16_byte(extra[msgid], slice_crc(pre, shift, i + 1, end, 0xFFFF))
+            crc = crc16_byte(extra[msgid], slice_crc4(buf, pre, shift, i + 1, end, 0xFFFF))
         else:
             crc = crc16_byte(extra[msgid], crc16(buf, i + 1, end, 0xFFFF))
         if crc != (buf[end] | (buf[end + 1] << 8)):

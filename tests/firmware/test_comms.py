@@ -32,6 +32,23 @@ def test_crc_matches_pymavlink():
         assert comms.crc16(np.frombuffer(data, np.uint8), 0, n, 0xFFFF) == mavlink.x25crc(data).crc
 
 
+def test_the_four_byte_prefix_crc_gives_every_slices_crc():
+    # Given random buffers of every length class (empty, under one step of 4 bytes, many steps)
+    from protocol.scan import SHIFT
+
+    rng = np.random.default_rng(4)
+    for n in (0, 1, 3, 4, 5, 8, 13, 300):
+        buf = rng.integers(0, 256, n, dtype=np.uint8)
+        pre = np.zeros(n // 4 + 1, dtype=np.uint16)
+        comms.prefix_crc4(buf, pre)
+        # Then the O(1) CRC of every slice the receive task can ask for (up to the longest frame)
+        # is the byte-by-byte CRC-16/MCRF4XX, from MAVLink's initial state and from another
+        for a in range(n + 1):
+            for b in range(a, min(n, a + SHIFT.shape[0] - 1) + 1):
+                for init in (0xFFFF, 0x1234):
+                    assert comms.slice_crc4(buf, pre, SHIFT, a, b, init) == comms.crc16(buf, a, b, init)
+
+
 def _stream(rng, n_frames: int, damage: bool) -> tuple[bytes, list[bytes]]:
     frames: list[bytes] = []
     mavs = {s: endpoint(s, 1, frames.append) for s in range(2, 12)}
