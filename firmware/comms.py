@@ -146,7 +146,8 @@ def prefix_crc4(buf, pre):  # pragma: no cover - compiled
     for q in range(len(buf) // 4):
         k = 4 * q
         x = crc ^ (np.int64(buf[k]) | (np.int64(buf[k + 1]) << 8))
-        crc = _T4[3, x & 0xFF] ^ _T4[2, x >> 8] ^ _T4[1, np.int64(buf[k + 2])] ^ _T4[0, np.int64(buf[k + 3])]
+        crc = (_T4[3, x & 0xFF] ^ _T4[2, x >> 8] ^ _T4[1, np.int64(buf[k + 2])]
+               ^ _T4[0, np.int64(buf[k + 3])])  # fmt: skip
         pre[q + 1] = crc
 
 
