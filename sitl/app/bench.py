@@ -4,7 +4,9 @@
   filled with the other eight, three intruder detections; the node's control
   task (Python call plus compiled kernel) timed call by call after warm-up;
   the median over ``steps`` calls, in microseconds; and the compiled step alone,
-  in nanoseconds (both measured by ``sitl.app.timing``, which ``swarmcov paper`` uses too).
+  in nanoseconds (both measured by ``sitl.app.timing``, which ``swarmcov paper`` uses too);
+  and the batched lockstep's compiled tick (every robot's control task and due hot streams in
+  one call, over 100 ticks of 9R3I), µs per robot-tick.
 * telemetry: each hot message (LOCAL_POSITION_NED, GLOBAL_POSITION_INT,
   COVERAGE_STATE, HEARTBEAT) sent by one robot's telemetry task, median µs, through
   pymavlink (``python``, the signed path) and through the compiled encoders
@@ -37,7 +39,7 @@ from ..sim.lockstep import Simulation
 from ..sim.world import RunOptions
 from ..sim.scenario import load
 from .sweep import build_spec, run_sweep
-from .timing import compiled_step_ns, control_step_us, encoder_ns, telemetry_task_us
+from .timing import batched_tick_us, compiled_step_ns, control_step_us, encoder_ns, telemetry_task_us
 
 
 def sitl_realtime_factor(scenario: str = "9r3i", duration_s: float = 10.0, controller: str = "lloyd") -> float:
@@ -247,6 +249,7 @@ def sweep_runs_per_min(scenario: str = "9r3i", run_s: float = 5.0, workers: int 
 def bench(steps: int = 5000, duration_s: float = 10.0) -> dict:
     ctl = {c: round(control_step_us(c, steps), 3) for c in available_controllers()}
     compiled = {c: round(compiled_step_ns(c), 1) for c in available_controllers()}
+    batched = {c: round(batched_tick_us(c), 3) for c in available_controllers()}
     telemetry = {m: {k: round(v, 3) for k, v in w.items()} for m, w in telemetry_task_us().items()}
     encoder = {m: round(v, 1) for m, v in encoder_ns().items()}
     rows = scaling(duration_s)
@@ -260,6 +263,7 @@ def bench(steps: int = 5000, duration_s: float = 10.0) -> dict:
         "cpus": os.cpu_count(),
         "control_step_us": ctl,
         "compiled_step_ns": compiled,
+        "batched_tick_us": batched,
         "ratios": ratio,
         "telemetry_task_us": telemetry,
         "encoder_ns": encoder,

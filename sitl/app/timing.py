@@ -12,6 +12,9 @@ filled with the others (positions and centroids) and the intruders detected;
   through pymavlink and through the compiled encoders (firmware/txframe.py), and the
   compiled encoder alone.
 
+* ``batched_tick_us``: the batched lockstep's compiled tick (control task and hot streams of
+  every robot of the scenario in one call), per robot-tick.
+
 Timings are wall-clock on a shared machine: compare numbers from one run.
 """
 
@@ -23,10 +26,15 @@ import numpy as np
 from numba import njit
 
 from firmware import txframe as T
+from firmware.batch import TxBuffer, tick_batch
+from firmware.companion import POS_LIMIT_M
 from firmware.control import MODE_NAMES, control_step
 from firmware.node import FirmwareNode, Mission
+from firmware.state import new_records
 
 from ..sim.scenario import Scenario, load
+
+_LIMIT32 = np.float32(POS_LIMIT_M)  # what the batched tick accepts as a position or detection
 
 
 def timing_node(controller: str, scenario: str = "9r3i", robot: int = 3) -> tuple[FirmwareNode, Scenario]:
@@ -167,3 +175,41 @@ def encoder_ns(n: int = 20000, reps: int = 7) -> dict[str, float]:
             times.append((time.perf_counter_ns() - t0) / n)
         out[msg] = float(np.median(times))
     return out
+
+
+def batched_tick_us(controller: str, scenario: str = "9r3i", ticks: int = 100, reps: int = 7) -> float:
+    """The batched lockstep's control-rate work per robot-tick, µs: one ``firmware.batch.tick_batch``
+    call per base tick over every robot of ``scenario`` (position and detections input, control
+    task, velocity command, due hot streams written; the call's boundary included), as
+    ``sitl/sim/lockstep.py`` makes it. Every robot's neighbours are heard, the intruders move;
+    ``ticks`` consecutive ticks (100: every stream comes due at its rate), the median over
+    ``reps`` of their mean, divided by the robots."""
+    sc = load(scenario)
+    n = len(sc.robots)
+    nodes = [timing_node(controller, scenario, i)[0] for i in range(n)]
+    records = new_records(nodes[0].records.dtype, n)
+    for j, nd in enumerate(nodes):
+        nd.adopt_record(records, j)
+    robots = np.arange(n, dtype=np.int64)
+    z = np.asarray(sc.robots, dtype=np.float32)
+    z_ok = np.ones(n, dtype=np.bool_)
+    period = nodes[0].period_us
+    det = [np.array([[tr.position(k * period * 1e-6) for tr in sc.intruders]], dtype=np.float32)
+           for k in range(ticks * (reps + 1))]  # fmt: skip
+    u = np.zeros((n, 2), dtype=np.float32)
+    tx = TxBuffer(n)
+    clock = time.perf_counter_ns
+    sums = []
+    for rep in range(reps + 1):  # the first: warm-up
+        total = 0
+        for k in range(rep * ticks, (rep + 1) * ticks):
+            t_us = k * period
+            records["nbr_t_pos"][:] = records["nbr_t_cen"][:] = t_us  # the neighbours stay fresh
+            d = det[k]
+            t0 = clock()
+            tick_batch(records, robots, t_us, k, z, z_ok, d, d.shape[1], _LIMIT32, u, tx.buf, tx.ends, tx.first,
+                       tx.act)  # fmt: skip
+            total += clock() - t0
+        if rep:
+            sums.append(total / (ticks * n))
+    return float(np.median(sums)) / 1000.0
