@@ -428,7 +428,7 @@ class Simulation(World):
         """The batches' compiled tick (writes the batched robots' rows of ``u``, float32); returns the
         robots with work for Python this tick, in sysid order, each with its frames in order."""
         tick = t_us // self.period_us
-        z_ok = ((-_LIMIT < zm) & (zm < _LIMIT)).all(axis=1)  # in float64, as set_position checks
+        z_ok = np.abs(zm).max(axis=1) < _LIMIT  # in float64, as set_position checks (NaN: False)
         z32 = zm.astype(np.float32)
         txs = self._tx
         if txs is None or len(txs) != len(self.batches):
