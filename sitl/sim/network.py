@@ -255,6 +255,28 @@ def _in_range(x, y, gsrc, sure_dst, sure_off, near_dst, near_r, near_off, mem, m
     return unsure
 
 
+@njit(cache=True)
+def _within(x, y, src, off, dst, r, inside):  # pragma: no cover - compiled
+    """inside[t]: receiver dst[t] of slot k (t in off[k]:off[k + 1], sender src[k]) within its
+    range r[t] at positions (x, y). Returns how many distances are within 1e-12 of their
+    range (or NaN): those the caller decides with the links' own float64 distance."""
+    unsure = 0
+    for k in range(src.shape[0]):
+        a = src[k]
+        xa, ya = x[a], y[a]
+        for t in range(off[k], off[k + 1]):
+            dx, dy = xa - x[dst[t]], ya - y[dst[t]]
+            d = math.sqrt(dx * dx + dy * dy)  # within 1e-15 of math.hypot: inside the margin
+            if d * _HI < r[t]:
+                inside[t] = True
+            elif d * _LO > r[t]:
+                inside[t] = False
+            else:
+                inside[t] = False
+                unsure += 1
+    return unsure
+
+
 def _loss_banks(links: dict[tuple[int, int], LinkModel]) -> list[LossBank]:
     """Links that draw only in their loss stage run it in batches: one LossBank per
     configuration (each link keeps its own generator and stream)."""
@@ -304,7 +326,7 @@ class _Group:
         # rows, their receivers, scratch for the outcome), and the ranged ones that may be in
         # range, per bank: (bank, [(receiver, row, range)]).
         self.banked: list[tuple[LossBank, np.ndarray, np.ndarray, np.ndarray]] = []
-        self.cand_banked: list[tuple[LossBank, list[tuple[int, int, float]]]] = []
+        self.cand_banked: list[tuple[LossBank, int]] = []  # (bank, network's slot)
         # Neighbour lists (rebuilt when a robot has moved half the skin): the ranged links that
         # may be in range (the ranged_perfect receivers' lists are the network's, row k).
         self.k = -1  # this group's row among the network's ranged groups
@@ -437,12 +459,22 @@ class RadioNetwork:
         self._rp_r = np.full((ng, n), np.nan)
         self._cd_r = np.full((ng, n), np.nan)
         self._cd_link: list[dict[int, NetemLink]] = []
+        # of those links: the LossBank (index into self._cd_banks; -1: none) and its row
+        self._cd_bank = np.full((ng, n), -1, dtype=np.int64)
+        self._cd_row = np.zeros((ng, n), dtype=np.int64)
+        self._cd_banks: list[LossBank] = []
+        bank_ix: dict[int, int] = {}
         for k, (_, g) in enumerate(self._ranged):
             g.k = k
             for dst, r in g.ranged_perfect.items():
                 self._rp_r[k, dst] = r
             for dst, link in g.ranged.items():
                 self._cd_r[k, dst] = link.config.range_m
+                if link._bank is not None:
+                    b = bank_ix.setdefault(id(link._bank), len(self._cd_banks))
+                    if b == len(self._cd_banks):
+                        self._cd_banks.append(link._bank)
+                    self._cd_bank[k, dst], self._cd_row[k, dst] = b, link._row
             self._cd_link.append(g.ranged)
         self._any_rp = any(g.ranged_perfect for _, g in self._ranged)
         self._any_cd = any(g.ranged for _, g in self._ranged)
@@ -503,21 +535,66 @@ class RadioNetwork:
             self.pairs_measured += _classify(
                 x, y, self._gsrc, self._cd_r, self._reach, self._skin, False, near, so, near, no
             )
-            co = no.tolist()
-            keep = near[: co[-1]].tolist()
-            for k, (_, g) in enumerate(self._ranged):
-                if g.ranged:
-                    links = self._cd_link[k]
-                    cand = [(d, links[d]) for d in keep[co[k] : co[k + 1]]]
-                    g.cand = [(d, link) for d, link in cand if link._bank is None]
-                    by_bank: dict[int, tuple[LossBank, list[tuple[int, int, float]]]] = {}
-                    for d, link in cand:
-                        if link._bank is not None:
-                            by_bank.setdefault(id(link._bank), (link._bank, []))[1].append(
-                                (d, link._row, link.config.range_m))
-                    g.cand_banked = list(by_bank.values())
+            self._sort_candidates(no.tolist(), near)
         self._ref = np.array(self._positions, dtype=float)
         self.rebuilds += 1
+
+    def _sort_candidates(self, co: list[int], near: np.ndarray) -> None:
+        """The ranged links with other stages that may be in range (group k's receivers are
+        near[co[k]:co[k + 1]]): each group's per-link ones in ``cand``; the banked ones as one
+        slot per (group, bank) in flat arrays (sender, receivers, bank rows, ranges), so one
+        compiled pass per tick finds those in range (:meth:`_banked_now`)."""
+        ng = len(self._ranged)
+        dst = near[: co[-1]]
+        grp = np.repeat(np.arange(ng), np.diff(np.asarray(co)))
+        bank = self._cd_bank[grp, dst]
+        per_link = bank < 0
+        for _, g in self._ranged:
+            g.cand, g.cand_banked = [], []
+        if per_link.any():
+            for k, d in zip(grp[per_link].tolist(), dst[per_link].tolist(), strict=True):
+                self._ranged[k][1].cand.append((d, self._cd_link[k][d]))
+        banked = ~per_link
+        nb = max(1, len(self._cd_banks))
+        key = grp[banked] * nb + bank[banked]  # slot order: by group, then bank
+        order = np.argsort(key, kind="stable")
+        key = key[order]
+        self._cb_dst = dst[banked][order]
+        self._cb_row = self._cd_row[grp[banked], dst[banked]][order]
+        self._cb_r = self._cd_r[grp[banked], dst[banked]][order]
+        keys, first = np.unique(key, return_index=True)
+        self._cb_src = self._gsrc[keys // nb]
+        self._cb_off = [*first.tolist(), len(key)]
+        for slot, kb in enumerate(keys.tolist()):
+            self._ranged[kb // nb][1].cand_banked.append((self._cd_banks[kb % nb], slot))
+        self._cb_in = np.zeros(len(key), dtype=np.bool_)
+        self._cb_at = -1  # the positions version _cb_in is for
+        self._cb_now: list[tuple[int, np.ndarray, np.ndarray] | None] = [None] * len(keys)
+
+    def _banked_now(self) -> None:
+        """Which banked candidates are in range at the positions now (NetemLink's range stage:
+        a link drops a frame farther than its range before any draw), one compiled pass; a
+        distance within 1e-12 of the range is decided by math.hypot, as the link's own."""
+        x, y = self._xy_arrays()
+        src, dst, r, off, inside = self._cb_src, self._cb_dst, self._cb_r, self._cb_off, self._cb_in
+        if _within(x, y, src, np.array(off, dtype=np.int64), dst, r, inside):
+            xs, ys, ds, rs = x.tolist(), y.tolist(), dst.tolist(), r.tolist()
+            for k, a in enumerate(src.tolist()):
+                for t in range(off[k], off[k + 1]):
+                    b = ds[t]
+                    inside[t] = not math.hypot(xs[a] - xs[b], ys[a] - ys[b]) > rs[t]
+        self._cb_at = self._version
+
+    def _banked_in_range(self, k: int) -> tuple[int, np.ndarray, np.ndarray]:
+        """(version, bank rows, receivers) of slot k's candidates in range now."""
+        now = self._cb_now[k]
+        if now is None or now[0] != self._version:
+            if self._cb_at != self._version:
+                self._banked_now()
+            a, b = self._cb_off[k], self._cb_off[k + 1]
+            sel = self._cb_in[a:b]
+            now = self._cb_now[k] = (self._version, self._cb_row[a:b][sel], self._cb_dst[a:b][sel])
+        return now
 
     def _members_now(self) -> None:
         """Every ranged_perfect group's receivers in range at the positions now (one compiled
@@ -621,28 +698,29 @@ class RadioNetwork:
                 self._instant.append(ev)
             else:
                 heapq.heappush(heap, ev)
-        if not (g.cand or g.cand_banked):
-            return
+        if g.cand:
+            self._transmit_per_link(src, frame, t_air, g.cand)
+        for bank, k in g.cand_banked:
+            _, rows, dsts = self._banked_in_range(k)  # the same for the sender's frames this tick
+            if len(rows):
+                keep = np.empty(len(rows), dtype=np.bool_)
+                bank.keep(rows, keep)
+                self._push_kept(t_air + bank.delay_us, frame, dsts, keep)
+
+    def _transmit_per_link(self, src: int, frame: bytes, t_air: int,
+                           cand: list[tuple[int, LinkModel]]) -> None:  # fmt: skip
+        """``frame`` through each ranged link of ``cand`` that has other stages, with its
+        distance (the link's range stage drops it beyond the range, before any draw)."""
         xy = self._xy
         if xy is None:
             xy = self._xy = self._positions.tolist()
         x, y = xy[src]
-        for dst, link in g.cand:
+        heap = self._heap
+        for dst, link in cand:
             p = xy[dst]
             for t_del, out in link.transmit(t_air, frame, math.hypot(x - p[0], y - p[1])):
                 self._count += 1
                 heapq.heappush(heap, (t_del, self._count, dst, out))
-        for bank, entries in g.cand_banked:
-            rows, dsts = [], []
-            for dst, row, r in entries:
-                p = xy[dst]
-                if not math.hypot(x - p[0], y - p[1]) > r:  # NetemLink's range stage, before any draw
-                    rows.append(row)
-                    dsts.append(dst)
-            if rows:
-                keep = np.empty(len(rows), dtype=np.bool_)
-                bank.keep(np.array(rows, dtype=np.int64), keep)
-                self._push_kept(t_air + bank.delay_us, frame, np.array(dsts, dtype=np.int64), keep)
 
     def _push_kept(self, t_del: int, frame: bytes, dsts: np.ndarray, keep: np.ndarray) -> None:
         """One queue entry for the receivers ``dsts`` (receiver indices) whose loss stage kept
@@ -815,7 +893,6 @@ class RadioNetwork:
         out = _fan_out(np.array(codes, dtype=np.int64), lens, np.frombuffer(whole, dtype=np.uint8),
                        mem, mlen, starts)  # fmt: skip
         return out.tobytes(), starts
-
 
 
 @njit(cache=True)

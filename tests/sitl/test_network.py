@@ -205,7 +205,9 @@ def test_a_ranged_broadcast_costs_its_neighbours_not_the_swarm(monkeypatch, cfg)
 
     def candidates(self, src, frame, t, t_air, g):
         orig_cand(self, src, frame, t, t_air, g)  # builds the lists on its first call
-        batched.extend(float(np.hypot(*(pos[src] - pos[d]))) for _, entries in g.cand_banked for d, _, _ in entries)
+        off = self._cb_off  # the banked candidates: one slot per (sender, bank)
+        batched.extend(float(np.hypot(*(pos[src] - pos[d])))
+                       for _, k in g.cand_banked for d in self._cb_dst[off[k] : off[k + 1]].tolist())  # fmt: skip
 
     monkeypatch.setattr(RadioNetwork, "_transmit_ranged", candidates)
     # When every robot broadcasts once
@@ -246,14 +248,18 @@ def test_a_robot_leaving_range_stops_hearing_on_the_tick_it_crosses():
     assert net.rebuilds <= 5
 
 
-def _ranged_net(n, r_of, seed=0):
-    """A network of n robots whose robot-to-robot links are perfect within r_of(s, d) m."""
+def _ranged_net(n, r_of, seed=0, cfg=None):
+    """A network of n robots whose robot-to-robot links are perfect within r_of(s, d) m (or
+    have the configuration ``cfg``, each its own stream)."""
     links = {}
     for s in [*range(n), GCS]:
         for d in [*range(n), GCS]:
-            if s != d:
-                cfg = NetemConfig(range_m=r_of(s, d)) if GCS not in (s, d) else None
-                links[(s, d)] = PerfectLink() if cfg is None else NetemLink(cfg, np.random.default_rng(seed))
+            if GCS in (s, d):
+                if s != d:
+                    links[(s, d)] = PerfectLink()
+            elif s != d:
+                c = NetemConfig(range_m=r_of(s, d)) if cfg is None else cfg
+                links[(s, d)] = NetemLink(c, np.random.default_rng(seed + len(links)))
     return RadioNetwork(n, links)
 
 
@@ -278,13 +284,14 @@ def _in_range(pos, r_of):
 
 @pytest.mark.parametrize("layout", ["lattice_at_range", "lattice_at_cell", "walk_across_cells",
                                     "outlier", "non_finite", "coincident"])
-@pytest.mark.parametrize("ranges", ["one", "per_pair"])
+@pytest.mark.parametrize("ranges", ["one", "per_pair", "loss_bank"])
 def test_the_grid_yields_exactly_the_robots_in_range(layout, ranges):
     # Given robots on a lattice whose spacing is the range (pairs at exactly the range, on
     # the grid's cell borders), or the cell side, or walking across cells, or one far outlier
     # (the cells grow), or at NaN / infinite positions, or on top of one another
     rng = np.random.default_rng(11)
-    if ranges == "one":
+    cfg = NetemConfig(range_m=2.0, loss=1e-12) if ranges == "loss_bank" else None  # banked
+    if ranges != "per_pair":
         r_of = lambda s, d: 2.0  # noqa: E731
     else:  # 1.5 to 2.25 m, different each way
         r_of = lambda s, d: 1.5 + ((s * 7 + d * 3) % 4) * 0.25  # noqa: E731
@@ -304,7 +311,7 @@ def test_the_grid_yields_exactly_the_robots_in_range(layout, ranges):
         pos[9] = (-np.inf, 2.0)
     if layout == "coincident":
         pos[10:15] = pos[2]
-    net = _ranged_net(len(pos), r_of)
+    net = _ranged_net(len(pos), r_of, cfg=cfg)
     steps = 60 if layout == "walk_across_cells" else 1
     for k in range(steps):
         if k:  # a drift of 5 cm per tick and jitter: every robot crosses cells (3 m in all),
@@ -318,11 +325,14 @@ def test_the_grid_yields_exactly_the_robots_in_range(layout, ranges):
         assert 5 <= net.rebuilds < steps / 2
 
 
-def test_a_robot_at_exactly_the_range_is_heard_and_one_ulp_beyond_is_not():
-    # Given robots at exactly 5 m (a 3-4-5 triangle) and one float64 step beyond it
+@pytest.mark.parametrize("cfg", [None, NetemConfig(range_m=5.0, loss=1e-12)], ids=["range_only", "loss_bank"])
+def test_a_robot_at_exactly_the_range_is_heard_and_one_ulp_beyond_is_not(cfg):
+    # Given robots at exactly 5 m (a 3-4-5 triangle) and one float64 step beyond it, on
+    # links perfect within 5 m, or with a loss stage too (run in a LossBank)
     far = np.nextafter(4.0, 5.0)
     pos = np.array([[0.0, 0.0], [3.0, 4.0], [0.0, -5.0], [-3.0, -far]])
-    net = _ranged_net(4, lambda s, d: 5.0)
+    net = _ranged_net(4, lambda s, d: 5.0, cfg=cfg)
+    assert bool(net.banks) == (cfg is not None)
     # When every robot broadcasts (the distances within 1e-12 of the range are decided by
     # math.hypot, the links' own distance)
     heard = _heard(net, pos, 0)
