@@ -39,7 +39,14 @@ from ..sim.lockstep import Simulation
 from ..sim.world import RunOptions
 from ..sim.scenario import load
 from .sweep import build_spec, run_sweep
-from .timing import batched_tick_us, compiled_step_ns, control_step_us, encoder_ns, telemetry_task_us
+from .timing import (
+    batched_tick_us,
+    compiled_step_ns,
+    control_step_us,
+    encoder_ns,
+    receive_us,
+    telemetry_task_us,
+)
 
 
 def sitl_realtime_factor(scenario: str = "9r3i", duration_s: float = 10.0, controller: str = "lloyd") -> float:
@@ -252,6 +259,7 @@ def bench(steps: int = 5000, duration_s: float = 10.0) -> dict:
     batched = {c: round(batched_tick_us(c), 3) for c in available_controllers()}
     telemetry = {m: {k: round(v, 3) for k, v in w.items()} for m, w in telemetry_task_us().items()}
     encoder = {m: round(v, 1) for m, v in encoder_ns().items()}
+    receive = {k: round(v, 3) for k, v in receive_us().items()}
     rows = scaling(duration_s)
     rate, runs, workers = sweep_runs_per_min("9r3i", 5.0, seeds=8)
     ratio = {}
@@ -267,6 +275,7 @@ def bench(steps: int = 5000, duration_s: float = 10.0) -> dict:
         "ratios": ratio,
         "telemetry_task_us": telemetry,
         "encoder_ns": encoder,
+        "receive_us": receive,
         "sitl_realtime_factor": {r["scenario"]: r["realtime_factor"] for r in rows},
         "robot_tick_us": {r["scenario"]: r["robot_tick_us"] for r in rows},
         "scaling": rows,

@@ -10,10 +10,10 @@ filled with the others (positions and centroids) and the intruders detected;
   compiled code, the median per step in nanoseconds;
 * ``telemetry_task_us`` and ``encoder_ns``: what each hot telemetry message costs to send,
   through pymavlink and through the compiled encoders (firmware/txframe.py), and the
-  compiled encoder alone.
-
+  compiled encoder alone;
 * ``batched_tick_us``: the batched lockstep's compiled tick (control task and hot streams of
-  every robot of the scenario in one call), per robot-tick.
+  every robot of the scenario in one call), per robot-tick;
+* ``receive_us``: what the receive task costs per datagram, robot by robot and batched.
 
 Timings are wall-clock on a shared machine: compare numbers from one run.
 """
@@ -21,6 +21,7 @@ Timings are wall-clock on a shared machine: compare numbers from one run.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 from numba import njit
@@ -30,9 +31,12 @@ from firmware.batch import TxBuffer, tick_batch
 from firmware.companion import POS_LIMIT_M
 from firmware.control import MODE_NAMES, control_step
 from firmware.node import FirmwareNode, Mission
+from firmware.rxbatch import BatchReceiver
 from firmware.state import new_records
 
+from ..sim.lockstep import Simulation
 from ..sim.scenario import Scenario, load
+from ..sim.world import RunOptions
 
 _LIMIT32 = np.float32(POS_LIMIT_M)  # what the batched tick accepts as a position or detection
 
@@ -213,3 +217,60 @@ def batched_tick_us(controller: str, scenario: str = "9r3i", ticks: int = 100, r
         if rep:
             sums.append(total / (ticks * n))
     return float(np.median(sums)) / 1000.0
+
+
+def _replay_cpu_s(run: Callable[[int], None], passes: int, reps: int, span_us: int) -> float:
+    """Best of ``reps`` process CPU seconds for ``passes`` calls of ``run(offset_us)``, every
+    offset later than the last (the receivers' clocks only go forward)."""
+    best = float("inf")
+    for rep in range(reps):
+        t0 = time.process_time()
+        for p in range(passes):
+            run((1 + rep * passes + p) * span_us)
+        best = min(best, time.process_time() - t0)
+    return best
+
+
+def receive_us(scenario: str = "25r4i", duration_s: float = 2.0, passes: int = 20,
+               reps: int = 15) -> dict[str, float]:  # fmt: skip
+    """What the receive task costs per datagram, µs: the datagrams the robots heard in a batched
+    lockstep run of ``scenario``, replayed ``passes`` times into the same robots, best of
+    ``reps`` in process CPU time (the machine is shared): ``radio_in_us``, robot 1's through
+    FirmwareNode.radio_in, one call each; ``batched_us``, every batched robot's, one
+    firmware.rxbatch call per base tick (Python hand-over included), per datagram."""
+    sim = Simulation(load(scenario), RunOptions(duration_s=duration_s))
+    ticks: list[tuple[int, list[tuple[int, bytes]]]] = []
+    due_joined = sim.net.due_joined
+
+    def heard(t_us: int) -> list[tuple[int, bytes]]:
+        due = due_joined(t_us)
+        ticks.append((t_us, due))
+        return due
+
+    sim.net.due_joined = heard  # type: ignore[method-assign]
+    sim.run()
+    records, robots = sim.batches[0]
+    row = {i: j for j, i in enumerate(robots.tolist())}
+    rx = BatchReceiver(records, [sim.nodes[i] for i in robots.tolist()])
+    batched = [(t, [row[d] for d, _ in due if d in row], [x for d, x in due if d in row])
+               for t, due in ticks]  # fmt: skip
+    batched = [b for b in batched if b[1]]
+    own = [(t, x) for t, due in ticks for d, x in due if d == 0]
+    node, span = sim.nodes[0], int(duration_s * 1e6) + 1_000_000
+
+    def one_by_one(off: int) -> None:
+        for t, data in own:
+            node.radio_in(t + off, data)
+
+    def in_batches(off: int) -> None:
+        for t, rows, datagrams in batched:
+            rx.deliver(t + off, rows, datagrams)
+
+    n_b = sum(len(r) for _, r, _ in batched)
+    return {
+        "radio_in_us": _replay_cpu_s(one_by_one, passes, reps, span) / (passes * len(own)) * 1e6,
+        "radio_in_datagrams": len(own),
+        "radio_in_bytes_mean": sum(len(x) for _, x in own) / len(own),
+        "batched_us": _replay_cpu_s(in_batches, passes, reps, span) / (passes * n_b) * 1e6,
+        "batched_datagrams": n_b,
+    }

@@ -131,3 +131,25 @@ def test_markdown_from_a_bad_file_is_one_line_and_exit_2(capsys, tmp_path):
     assert main(["bench", "--markdown-from", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not a swarmcov bench --json result" in err[0]
+
+
+def test_the_receive_timer_replays_every_datagram_the_robots_heard():
+    # Given the datagrams each robot of 5R1I receives in 0.2 s, counted robot by robot
+    from sitl.app.timing import receive_us
+
+    sim = Simulation(load("5r1i"), RunOptions(duration_s=0.2, batch=False))
+    heard = [0] * sim.n
+    for i, nd in enumerate(sim.nodes):
+        def spy(t_us, data, i=i, recv=nd.radio_in):
+            heard[i] += 1
+            recv(t_us, data)
+
+        nd.radio_in = spy
+    sim.run()
+    # When the receive timer replays that run (one pass, one repeat)
+    res = receive_us("5r1i", 0.2, passes=1, reps=1)
+    # Then it replayed robot 1's datagrams one by one and all five robots' in batches, each at a
+    # finite cost
+    assert res["radio_in_datagrams"] == heard[0] > 10 and res["radio_in_bytes_mean"] > 36
+    assert res["batched_datagrams"] == sum(heard)
+    assert 0 < res["radio_in_us"] < 1e4 and 0 < res["batched_us"] < 1e4
