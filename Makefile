@@ -11,6 +11,8 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[sim,test]'
+	# bytecode written once: the generated dialect alone takes ~0.2 s to compile in every process
+	$(BIN)/python -m compileall -q firmware protocol sitl groundstation
 	touch $(STAMP)
 
 install: $(STAMP)
