@@ -9,8 +9,9 @@ LOCAL_POSITION_NED, GLOBAL_POSITION_INT, COVERAGE_STATE, HEARTBEAT), written int
 preallocated transmit buffer, and its velocity command into the caller's array. The caller
 hands each robot with work for Python this tick (:attr:`TxBuffer.act`) its frames to its radio,
 then runs the rest of its task table (FirmwareNode.tick_after_control: COVERAGE_TIMING, the
-params task); the others' tick needs nothing of Python but its counter. Every task of the table that writes frames runs after the hot streams within a tick, so
-the frames and their sequence numbers are those of the robot's own tick (tests/sitl/test_batch.py).
+params task); the others' tick needs nothing of Python but its counter. Every task of the
+table that writes frames runs after the hot streams within a tick, so the frames and their
+sequence numbers are those of the robot's own tick (tests/sitl/test_batch.py).
 
 :class:`TxBuffer` is the buffer and its frame index, sized once for a number of robots.
 """

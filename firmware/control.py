@@ -216,17 +216,3 @@ def control_row(records, j, t_us, tick, z, ok, det, n_det, limit):  # pragma: no
     _, bad = detections_task(records, j, t_us, det, m, tick, limit)
     r.rejected_inputs += bad + n_det - m
     control_task(records, j, t_us, tick)
-
-
-@njit(cache=True)
-def control_batch(records, robots, t_us, tick, z, z_ok, det, n_det, limit):  # pragma: no cover
-    """The control-rate work of every robot in ``records`` (one row each) at base time ``t_us``
-    and base tick ``tick`` (the same for all: one clock), in one call. Row j is robot
-    ``robots[j]`` (its index in ``z``, ``z_ok`` and ``det``); for it, :func:`control_row` with
-    ``z[robots[j]]``, ``z_ok[robots[j]]`` and ``det[robots[j]]`` (or ``det[0]`` for every robot
-    when ``det`` has one row). firmware.batch.tick_batch adds the hot streams."""
-    shared = det.shape[0] == 1
-    for j in range(records.shape[0]):
-        i = robots[j]
-        d = det[0] if shared else det[i]
-        control_row(records, j, t_us, tick, z[i], z_ok[i], d, n_det, limit)

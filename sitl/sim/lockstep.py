@@ -17,8 +17,9 @@ pure function of (scenario, controller, seed, options).
 Batched (``RunOptions.batch``, the default): the robots whose base tick needs nothing of
 Python beyond telemetry (ideal vehicle, no signing, not recorded, no fault, one clock)
 keep their state records in one array per record layout, and step 3's position,
-detections and control task of all of them is one compiled call
-(firmware.control.control_batch); each then runs the rest of its task table on its own.
+detections, control task and hot telemetry streams of all of them is one compiled call
+(firmware.batch.tick_batch); only a robot with work for Python that tick (COVERAGE_TIMING,
+a parameter list, a wrapped task) then runs the rest of its task table on its own.
 Step 1's datagrams for those robots are one compiled call too (firmware.rxbatch: the
 receive task of each robot in arrival order); the frames it hands back (PARAM, commands)
 reach each robot's service at the place of their datagram in the tick's arrival order.

@@ -68,7 +68,8 @@ class RunOptions:
     faults: list[Fault] = field(default_factory=list)
     # Lockstep: the control-rate work of every robot that can take it (ideal vehicle, no
     # signing, no recording, no fault, one clock) in one compiled call per base tick
-    # (firmware.control.control_batch); False: every robot on its own. Same bytes either way.
+    # (firmware.batch.tick_batch; its receive in firmware.rxbatch); False: every robot on its
+    # own. Same bytes either way.
     batch: bool = True
 
 

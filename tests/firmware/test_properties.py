@@ -181,7 +181,7 @@ _ALLOC_SCRIPT = textwrap.dedent(
     from numba.core.runtime import rtsys
     sys.path.insert(0, {root!r})
     from firmware.batch import tick_batch
-    from firmware.control import control_batch, control_task
+    from firmware.control import control_task
     from tests.firmware.test_properties import batch_args, drive, make_node
 
     @njit(cache=False)
@@ -203,12 +203,6 @@ _ALLOC_SCRIPT = textwrap.dedent(
         for _ in range(n):
             f = control_task(records, i, t_us, tick)
         return f
-
-    @njit(cache=False)
-    def batch_loop(n, records, robots, t_us, tick, z, z_ok, det, lim):
-        for _ in range(n):
-            control_batch(records, robots, t_us, tick, z, z_ok, det, det.shape[1], lim)
-        return records[0].cov_flags
 
     @njit(cache=False)
     def tick_loop(n, records, robots, t_us, tick, z, z_ok, det, n_det, lim, u, buf, ends, first, act):
@@ -240,13 +234,6 @@ _ALLOC_SCRIPT = textwrap.dedent(
         step_loop(1, *args)
         kernel = allocs(step_loop, 1000, *args) - allocs(step_loop, 1, *args)
         valid = int(step_loop(1, *args))
-        # the batched lockstep's call: position, detections and control task of one robot
-        bargs = (node.records, np.zeros(1, dtype=np.int64), t, node.ticks,
-                 node.z[None].copy(), np.ones(1, dtype=np.bool_), node.intr[:3][None].copy(),
-                 np.float32(1e5))
-        batch_loop(1, *bargs)
-        batch = allocs(batch_loop, 1000, *bargs) - allocs(batch_loop, 1, *bargs)
-        batch_valid = int(batch_loop(1, *bargs))
         # the whole batched tick: control task and hot streams of one robot, frames written
         targs = batch_args(node, t, node.ticks)
         tick_loop(1, *targs)
@@ -260,7 +247,7 @@ _ALLOC_SCRIPT = textwrap.dedent(
         m2 = tracemalloc.get_traced_memory()[0]
         tracemalloc.stop()
         results[c] = {{"kernel_allocs": kernel, "flags": valid, "py_growth": m2 - m1,
-                       "batch_allocs": batch, "batch_flags": batch_valid, "tick_allocs": tick_allocs,
+                       "tick_allocs": tick_allocs,
                        "tick_bytes": tick_bytes}}
     print(json.dumps(results))
     """
@@ -284,7 +271,6 @@ def test_control_step_allocates_nothing_after_warm_up():
     for c in controllers():
         assert res[c]["flags"] & control.FLAG_VALID, (c, res[c])
         assert res[c]["kernel_allocs"] == 0, (c, res[c])
-        assert res[c]["batch_flags"] & control.FLAG_VALID and res[c]["batch_allocs"] == 0, (c, res[c])
         # and so do 1000 batched ticks (control task and every hot stream, frames written)
         assert res[c]["tick_allocs"] == 0 and res[c]["tick_bytes"] > 1000 * 36 // 5, (c, res[c])
         assert res[c]["py_growth"] <= 0, (c, res[c])
