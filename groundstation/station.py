@@ -35,15 +35,14 @@ from typing import Protocol
 import numpy as np
 
 from protocol import mavlink_swarmcov as mavlink
-from protocol.codec import COVERAGE_COMPID, GCS_SYSID, Frame, FrameReader, endpoint, wire_index
+from protocol.codec import _EXTRA_TABLE, COVERAGE_COMPID, GCS_SYSID, Frame, FrameReader, endpoint
+from protocol.scan import SHIFT as _SHIFT
 from protocol.signing import Signer, SigningConfig, Verifier
 
+from . import hear as _hear
 from .coverage import coverage_error
 
 _COV = mavlink.MAVLINK_MSG_ID_COVERAGE_STATE
-_COV_E = wire_index(mavlink.MAVLink_coverage_state_message, "error")
-_COV_FLAGS = wire_index(mavlink.MAVLink_coverage_state_message, "flags")
-_COV_FLIGHT = wire_index(mavlink.MAVLink_coverage_state_message, "flight_state")
 FLIGHT_STATES = tuple(
     name.removeprefix("COVERAGE_FLIGHT_STATE_")
     for _, name in sorted((v, k) for k, v in vars(mavlink).items() if k.startswith("COVERAGE_FLIGHT_STATE_")
@@ -51,7 +50,6 @@ FLIGHT_STATES = tuple(
 )  # index = COVERAGE_FLIGHT_STATE value
 FLIGHT_COLUMNS = ("t_s", "sysid", "state")
 _COMPANION = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
-_TLOG_TS = struct.Struct(">Q")
 # 2025-01-01 00:00:00 UTC in µs: station time 0 of a lockstep tlog (the signing clock's SITL
 # epoch, protocol.signing.SITL_EPOCH, is the same instant).
 SITL_EPOCH_US = 1_735_689_600_000_000
@@ -192,10 +190,6 @@ class GroundStation:
     mission: Mission
     out_dir: pathlib.Path | None = None
     reader: FrameReader = field(default_factory=lambda: FrameReader(wanted=(_COV,)))
-    # Per sender component (sysid, compid): a companion (191) and its autopilot (1, forwarded)
-    # number their frames independently.
-    stats: dict[tuple[int, int], SenderStats] = field(default_factory=dict)
-    reported_E: dict[int, float] = field(default_factory=dict)
     samples: list[Sample] = field(default_factory=list)
     signing: SigningConfig | None = None
     sink: Sink | None = None  # closed with the station
@@ -214,7 +208,10 @@ class GroundStation:
             self.verifier = self.signing.verifier()
             self.reader = FrameReader(wanted=(_COV,), verifier=self.verifier, datagram=True)
         self.reader.datagram = True  # each receive() is whole datagrams (UDP, or a lockstep tick's)
-        self.rejected_reports = 0  # COVERAGE_STATE with a negative, absurd or non-robot E_i
+        # Per sender component and per robot, in arrays the compiled receive updates (stats,
+        # reported_E and rejected_reports read them).
+        self._hs = _hear.HearState()
+        self._no_damage = np.zeros_like(self.reader._counts)  # receive() re-walks valid frames
         self._E_max = _E_bound(self.mission)
         # Load the compiled geometry now, so the first sample costs what every sample costs.
         m = self.mission
@@ -247,7 +244,6 @@ class GroundStation:
     def receive(self, t_us: int, data: bytes) -> list[Frame]:
         """Bytes heard on the ground station's link at simulated time ``t_us``; returns the
         frames it accepted (CRC-valid and, when signed, verified)."""
-        tlog = self._tlog
         now = None
         if self.signing is not None:
             now = self.signing.timestamp(t_us)
@@ -256,40 +252,72 @@ class GroundStation:
         frames = self.reader.feed(data, now)
         if not frames:
             return frames
-        if tlog is not None:
-            # tlog records: 8-byte big-endian microseconds, then the raw frame; every frame of
-            # one call has the same stamp, so the records are one join and one write.
-            ts = _TLOG_TS.pack((self.tlog_epoch_us + t_us) & ~3)  # tlog_time_us(t_us)
-            tlog.write(ts + ts.join([fr[5] for fr in frames]))  # fr.raw
-        stats = self.stats
-        for msgid, sysid, compid, seq, fields, _ in frames:
-            key = (sysid, compid)
-            st = stats.get(key)
-            if st is None:
-                st = stats[key] = SenderStats()
-            last = st.last_seq
-            if seq == ((last + 1) & 0xFF) and last >= 0 and not st.missing:
-                st.received += 1  # the next number, nothing missing: SenderStats.update's result
-                st.last_seq = seq
-            else:
-                st.update(seq)
-            if msgid == _COV:
-                e = fields[_COV_E]
-                if not 1 <= sysid <= 254:
-                    self.rejected_reports += 1  # the broadcast id or a ground station's: no robot
-                elif not fields[_COV_FLAGS] & mavlink.COVERAGE_STATE_FLAGS_VALID:
-                    self.reported_E.pop(sysid, None)
-                elif 0.0 <= e <= self._E_max:  # False for NaN
-                    self.reported_E[sysid] = e
-                else:  # negative, non-finite or more than any cell of Q can hold: not summed
-                    self.rejected_reports += 1
-                    self.reported_E.pop(sysid, None)
-                fs = fields[_COV_FLIGHT]
-                if 1 <= sysid <= 254 and fs != self.flight_state.get(sysid, 0):
-                    self._flight_change(t_us, sysid, fs)
+        # The accepted frames, joined, walk the compiled receive again: all of them are found
+        # (each is valid, so the walk steps from one to the next) and counted as hear() counts.
+        self._account(t_us, frames[0][5] if len(frames) == 1 else b"".join([fr[5] for fr in frames]),
+                      self._no_damage)  # fmt: skip
         if self.sink is not None:
             self.sink.frames(self.tlog_time_us(t_us), frames)
         return frames
+
+    def hear(self, t_us: int, data: bytes) -> int:
+        """:meth:`receive` without the frames: the same tlog, counts and reports, in one
+        compiled pass when there is no sink, no verifier and no stream remainder; returns the
+        number of frames accepted."""
+        reader = self.reader
+        if self.sink is not None or reader.verifier is not None or reader._buf or not reader.datagram:
+            return len(self.receive(t_us, data))
+        found = self._account(t_us, data, reader._counts)
+        reader.frames_ok += found
+        return found
+
+    def _account(self, t_us: int, data: bytes, counts: np.ndarray) -> int:
+        """The compiled receive (:func:`groundstation.hear.hear`) over the datagram ``data``:
+        tlog records, per-sender counts, coverage reports and flight-state changes."""
+        n = len(data)
+        if n == 0:
+            return 0
+        hs = self._hs
+        if n > hs.max_n:
+            hs.reserve(n)
+        found, w, n_ev = _hear.hear(np.frombuffer(data, dtype=np.uint8), _EXTRA_TABLE, hs.rows, counts, hs.pre,
+                                    _SHIFT, (self.tlog_epoch_us + t_us) & ~3, hs.slot, hs.st, hs.miss,
+                                    hs.cov, hs.ctl, hs.events, hs.tlog, hs.u4, self._E_max)  # fmt: skip
+        if w and self._tlog is not None:
+            # tlog records: 8-byte big-endian microseconds (tlog_time_us), then the raw frame.
+            self._tlog.write(hs.tlog_view[:w])
+        if n_ev:
+            for sysid, state in hs.events[:n_ev].tolist():
+                self._flight_change(t_us, sysid, state)
+        return found
+
+    @property
+    def stats(self) -> dict[tuple[int, int], SenderStats]:
+        """Per sender component (sysid, compid), in the order first heard (a companion, 191, and
+        its autopilot, 1, forwarded, number their frames independently). A copy."""
+        hs = self._hs
+        n = int(hs.ctl[_hear.CTL_SENDERS])
+        out: dict[tuple[int, int], SenderStats] = {}
+        for row, miss in zip(hs.st[:n].tolist(), hs.miss[:n]):
+            key = row[_hear.KEY]
+            out[key >> 8, key & 0xFF] = SenderStats(
+                received=row[_hear.RECEIVED], lost=row[_hear.LOST], duplicates=row[_hear.DUPLICATES],
+                reordered=row[_hear.REORDERED], last_seq=row[_hear.LAST_SEQ],
+                missing=set(np.flatnonzero(miss).tolist()))  # fmt: skip
+        return out
+
+    @property
+    def reported_E(self) -> dict[int, float]:
+        """sysid -> the E_i of its last accepted COVERAGE_STATE, for the robots whose report
+        holds (valid, in range), by sysid. A copy."""
+        cov = self._hs.cov
+        ids = np.flatnonzero(cov[:, 1])
+        return dict(zip(ids.tolist(), cov[ids, 0].tolist()))
+
+    @property
+    def rejected_reports(self) -> int:
+        """COVERAGE_STATE frames with a negative, absurd or non-robot E_i."""
+        return int(self._hs.ctl[_hear.CTL_REJECTED])
 
     def endpoint(self, out, compid: int = mavlink.MAV_COMP_ID_MISSIONPLANNER) -> mavlink.MAVLink:
         """A sender as system 255, signed with this station's configuration when it has one.
@@ -306,7 +334,7 @@ class GroundStation:
 
     def E_reported(self) -> float:
         """Sum of the robots' last reported E_i (what the swarm believes)."""
-        return float(sum(self.reported_E[k] for k in sorted(self.reported_E)))  # eq. (10)
+        return float(sum(self.reported_E.values()))  # eq. (10), in sysid order
 
     # ------------------------------------------------------------- truth in
     def sample(self, t_s: float, robots: np.ndarray, intruders: np.ndarray,
@@ -316,7 +344,8 @@ class GroundStation:
         ``robot_ids``: the sysid of each row of ``robots`` (default 1..N)."""
         m = self.mission
         res = coverage_error(robots, intruders.reshape(-1, 2), m.domain, m.amp, m.sigma, m.base)
-        s = Sample(t_s, float(res.E), self.E_reported(), len(self.reported_E))
+        rep = self.reported_E
+        s = Sample(t_s, float(res.E), float(sum(rep.values())), len(rep))  # E_reported()
         self.samples.append(s)
         if self._cov_w is not None:
             ts = f"{t_s:.3f}"
@@ -343,15 +372,16 @@ class GroundStation:
         rx = lost = 0
         # A robot's coverage component (the dialect's messages, own sequence) counts with the
         # component it belongs to: its companion, or its only other component.
+        stats = self.stats
         merged: dict[tuple[int, int], list[SenderStats]] = {}
-        for sysid, compid in sorted(self.stats, key=lambda k: (k[0], k[1] == COVERAGE_COMPID, k[1])):
+        for sysid, compid in sorted(stats, key=lambda k: (k[0], k[1] == COVERAGE_COMPID, k[1])):
             if compid == COVERAGE_COMPID:
                 own = [k for k in merged if k[0] == sysid]
                 host = (sysid, _COMPANION) if (sysid, _COMPANION) in merged else (own[0] if own else None)
                 if host is not None:
-                    merged[host].append(self.stats[sysid, compid])
+                    merged[host].append(stats[sysid, compid])
                     continue
-            merged[sysid, compid] = [self.stats[sysid, compid]]
+            merged[sysid, compid] = [stats[sysid, compid]]
         comps: dict[int, int] = {}
         for sysid, _ in merged:
             comps[sysid] = comps.get(sysid, 0) + 1
@@ -359,7 +389,7 @@ class GroundStation:
             st = _summed(merged[key])
             sysid, compid = key
             name = str(sysid) if comps[sysid] == 1 else f"{sysid}:{compid}"  # "3", or "3:191" and "3:1"
-            if compid != _COMPANION and (sysid, _COMPANION) in self.stats:
+            if compid != _COMPANION and (sysid, _COMPANION) in stats:
                 out[name] = {"received": st.received, "lost": None, "duplicates": st.duplicates,
                              "reordered": None, "loss": None, "forwarded": True}  # fmt: skip
                 continue
