@@ -299,7 +299,7 @@ class Simulation(World):
         if dst == GCS:
             if fp is None or fp.gcs_ok(t_us):
                 g0 = time.perf_counter_ns()
-                self.gcs.receive(t_us, data)
+                self.gcs.hear(t_us, data)
                 ph.rx += time.perf_counter_ns() - g0
         elif fp is None or fp.alive(dst, t_us):
             self.nodes[dst].radio_in(t_us if local is None else local(dst, t_us), data)
