@@ -124,8 +124,8 @@ def hear(buf, extra, rows, counts, pre, shift, ts, slot, st, miss, cov, ctl, eve
          u4, e_max):  # pragma: no cover - compiled
     """Walk the datagram ``buf`` (uint8) and account for each valid frame in it.
 
-    ``u4``: (1,) uint32 scratch. ``rows``, ``counts``, ``pre``, ``shift``: as :func:`protocol.scan.scan` (``counts`` gains
-    the damage). ``ts``: the tlog stamp of these frames. Writes ``tlog[:w]`` (8-byte
+    ``u4``: (1,) uint32 scratch. ``rows``, ``counts``, ``pre``, ``shift``: as
+    :func:`protocol.scan.scan` (``counts`` gains the damage). ``ts``: the tlog stamp of these frames. Writes ``tlog[:w]`` (8-byte
     big-endian stamp, then the frame, per frame) and ``events[:e]`` ((sysid, flight_state) at
     each change, in order). Returns (frames, w, e).
     """

@@ -254,8 +254,8 @@ class GroundStation:
             return frames
         # The accepted frames, joined, walk the compiled receive again: all of them are found
         # (each is valid, so the walk steps from one to the next) and counted as hear() counts.
-        self._account(t_us, frames[0][5] if len(frames) == 1 else b"".join([fr[5] for fr in frames]),
-                      self._no_damage)  # fmt: skip
+        joined = frames[0][5] if len(frames) == 1 else b"".join([fr[5] for fr in frames])
+        self._account(t_us, joined, self._no_damage)
         if self.sink is not None:
             self.sink.frames(self.tlog_time_us(t_us), frames)
         return frames
@@ -265,7 +265,8 @@ class GroundStation:
         compiled pass when there is no sink, no verifier and no stream remainder; returns the
         number of frames accepted."""
         reader = self.reader
-        if self.sink is not None or reader.verifier is not None or reader._buf or not reader.datagram:
+        if self.sink is not None or reader.verifier is not None or reader._buf \
+                or not reader.datagram:
             return len(self.receive(t_us, data))
         found = self._account(t_us, data, reader._counts)
         reader.frames_ok += found
@@ -280,9 +281,10 @@ class GroundStation:
         hs = self._hs
         if n > hs.max_n:
             hs.reserve(n)
-        found, w, n_ev = _hear.hear(np.frombuffer(data, dtype=np.uint8), _EXTRA_TABLE, hs.rows, counts, hs.pre,
-                                    _SHIFT, (self.tlog_epoch_us + t_us) & ~3, hs.slot, hs.st, hs.miss,
-                                    hs.cov, hs.ctl, hs.events, hs.tlog, hs.u4, self._E_max)  # fmt: skip
+        found, w, n_ev = _hear.hear(np.frombuffer(data, dtype=np.uint8), _EXTRA_TABLE, hs.rows, counts,
+                                    hs.pre, _SHIFT, (self.tlog_epoch_us + t_us) & ~3, hs.slot, hs.st,
+                                    hs.miss, hs.cov, hs.ctl, hs.events, hs.tlog, hs.u4,
+                                    self._E_max)  # fmt: skip
         if w and self._tlog is not None:
             # tlog records: 8-byte big-endian microseconds (tlog_time_us), then the raw frame.
             self._tlog.write(hs.tlog_view[:w])
@@ -301,7 +303,8 @@ class GroundStation:
         for row, miss in zip(hs.st[:n].tolist(), hs.miss[:n]):
             key = row[_hear.KEY]
             out[key >> 8, key & 0xFF] = SenderStats(
-                received=row[_hear.RECEIVED], lost=row[_hear.LOST], duplicates=row[_hear.DUPLICATES],
+                received=row[_hear.RECEIVED], lost=row[_hear.LOST],
+                duplicates=row[_hear.DUPLICATES],
                 reordered=row[_hear.REORDERED], last_seq=row[_hear.LAST_SEQ],
                 missing=set(np.flatnonzero(miss).tolist()))  # fmt: skip
         return out
