@@ -125,9 +125,9 @@ def hear(buf, extra, rows, counts, pre, shift, ts, slot, st, miss, cov, ctl, eve
     """Walk the datagram ``buf`` (uint8) and account for each valid frame in it.
 
     ``u4``: (1,) uint32 scratch. ``rows``, ``counts``, ``pre``, ``shift``: as
-    :func:`protocol.scan.scan` (``counts`` gains the damage). ``ts``: the tlog stamp of these frames. Writes ``tlog[:w]`` (8-byte
-    big-endian stamp, then the frame, per frame) and ``events[:e]`` ((sysid, flight_state) at
-    each change, in order). Returns (frames, w, e).
+    :func:`protocol.scan.scan` (``counts`` gains the damage). ``ts``: the tlog stamp of
+    these frames. Writes ``tlog[:w]`` (8-byte big-endian stamp, then the frame, per frame)
+    and ``events[:e]`` ((sysid, flight_state) at each change, in order). Returns (frames, w, e).
     """
     found = scan(buf, extra, False, rows, counts, pre, shift)[0]
     w = 0

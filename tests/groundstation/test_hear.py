@@ -59,7 +59,8 @@ def _frames(rng: np.random.Generator, n: int) -> list[bytes]:
     """``n`` frames: COVERAGE_STATE (odd E values, invalid flags, sysid 0 and 255, trimmed
     payloads, changing flight states) and HEARTBEATs, from a few senders."""
     out: list[bytes] = []
-    mavs = {(s, c): endpoint(s, c, out.append) for s in (0, 1, 2, 3, 7, 254, 255) for c in (1, 25, 191)}
+    ids = [(s, c) for s in (0, 1, 2, 3, 7, 254, 255) for c in (1, 25, 191)]
+    mavs = {(s, c): endpoint(s, c, out.append) for s, c in ids}
     keys = list(mavs)
     odd = (0.0, -1.0, float("nan"), float("inf"), 3.4e38, 1e-45, 0.5, 1e30)
     for _ in range(n):
@@ -68,11 +69,12 @@ def _frames(rng: np.random.Generator, n: int) -> list[bytes]:
             jump = (-3, -2, -1, 0, 2, 5, 126, 127, 128, 129, 200)[rng.integers(11)]
             mav.seq = (mav.seq + jump) & 0xFF  # a duplicate, a gap (at the edges) or a late frame
         if rng.random() < 0.6:
-            e = float(odd[rng.integers(len(odd))]) if rng.random() < 0.3 else float(rng.random() * 5)
+            e = float(odd[rng.integers(len(odd))] if rng.random() < 0.3 else rng.random() * 5)
             flags = int(rng.integers(4))
             zeros = rng.random() < 0.3  # trailing zero fields: MAVLink 2 trims the payload
-            mav.coverage_state_send(1, 0, 0, 0, 0, 3.0, e, 0, 0, 0, 0, 0, 1, 0, 0, 0 if zeros else flags,
-                                    0 if zeros else int(rng.integers(6)))  # fmt: skip
+            flight = 0 if zeros else int(rng.integers(6))
+            mav.coverage_state_send(1, 0, 0, 0, 0, 3.0, e, 0, 0, 0, 0, 0, 1, 0, 0,
+                                    0 if zeros else flags, flight)
         else:
             mav.heartbeat_send(18, 8, 0, 0, 4)
     return out
@@ -87,9 +89,11 @@ def _damage(rng: np.random.Generator, data: bytes) -> bytes:
         b = b[: rng.integers(len(b) + 1)]  # cut short
     elif k < 0.4:
         at = int(rng.integers(len(b) + 1))
-        b[at:at] = rng.integers(0, 256, int(rng.integers(1, 40)), dtype=np.uint8).tobytes()  # garbage
+        junk = rng.integers(0, 256, int(rng.integers(1, 40)), dtype=np.uint8)
+        b[at:at] = junk.tobytes()  # garbage
     elif k < 0.45:
-        b[rng.integers(len(b) + 1):0] = b"\xfd" + bytes(rng.integers(0, 256, 11, dtype=np.uint8))  # false STX
+        at = int(rng.integers(len(b) + 1))
+        b[at:at] = b"\xfd" + rng.integers(0, 256, 11, dtype=np.uint8).tobytes()  # a false STX
     return bytes(b)
 
 
@@ -109,7 +113,8 @@ def _check(gcs: GroundStation, ref: Reference, tlog: pathlib.Path) -> None:
     assert gcs.reported_E == {k: ref.reported_E[k] for k in sorted(ref.reported_E)}
     assert gcs.E_reported() == float(sum(ref.reported_E[k] for k in sorted(ref.reported_E)))
     assert gcs.rejected_reports == ref.rejected
-    names = [FLIGHT_STATES[fs] if fs < len(FLIGHT_STATES) else str(fs) for _, _, fs in ref.flight_log]
+    names = [FLIGHT_STATES[fs] if fs < len(FLIGHT_STATES) else str(fs)
+             for _, _, fs in ref.flight_log]
     assert [(t, s, name) for (t, s, _), name in zip(ref.flight_log, names)] == gcs.flight_log
     for name in ("frames_ok", "frames_bad", "unknown", "bytes_dropped"):
         assert getattr(gcs.reader, name) == getattr(ref.reader, name), name

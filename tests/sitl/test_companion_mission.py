@@ -344,12 +344,12 @@ def test_a_ground_station_arms_and_switches_one_autopilot_through_the_swarm_radi
     sim = Injecting(sc, hook)
     receive = sim.gcs.receive
 
-    def spy(t_us, data):
+    def spy(t_us, data):  # lockstep's GroundStation.hear, through receive to see the frames
         frames = receive(t_us, data)
         heard.extend((t_us, fr) for fr in frames)
-        return frames
+        return len(frames)
 
-    sim.gcs.receive = spy
+    sim.gcs.hear = spy
     sim.run()
     # Then robot 3's autopilot armed (the others did not) ...
     assert sim.aps[2].armed and not sim.aps[0].armed and not sim.aps[1].armed

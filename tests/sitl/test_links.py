@@ -177,13 +177,13 @@ def test_measured_loss_matches_configured_loss():
 def _gcs_delivery_times(sc, **links) -> list[int]:
     sim = Simulation(sc, RunOptions(duration_s=1.0, links=links))
     times: list[int] = []
-    recv = sim.gcs.receive
+    recv = sim.gcs.hear  # what lockstep hands each ground-station datagram to
 
-    def spy(t_us: int, data: bytes) -> None:
+    def spy(t_us: int, data: bytes) -> int:
         times.append(t_us)
-        recv(t_us, data)
+        return recv(t_us, data)
 
-    sim.gcs.receive = spy  # type: ignore[method-assign]
+    sim.gcs.hear = spy  # type: ignore[method-assign]
     sim.run()
     return times
 
