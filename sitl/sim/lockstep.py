@@ -55,9 +55,10 @@ _LIMIT = float(POS_LIMIT_M)  # what set_position and set_detections accept (firm
 _LIMIT32 = np.float32(POS_LIMIT_M)
 
 
-def _frames_of(tx: TxBuffer, n: int, na: int, robots: np.ndarray) -> list[tuple[int, list[bytes]]]:
+def _frames_of(tx: TxBuffer, n: int, na: int, robots: np.ndarray) -> list[tuple[int, bytes, int, list[int]]]:
     """The robots with work for Python (``tx.act[:na]``) after a tick_batch that wrote ``n`` bytes
-    into ``tx``: (robot, its frames in the order they were written)."""
+    into ``tx``: (robot, the tick's bytes, where its frames start, each frame's end), its frames
+    in the order they were written (none: start == ends, empty)."""
     data = tx.buf[:n].tobytes() if n else b""
     first = tx.first.tolist()
     ends = tx.ends[: first[-1]].tolist()
@@ -65,12 +66,7 @@ def _frames_of(tx: TxBuffer, n: int, na: int, robots: np.ndarray) -> list[tuple[
     out = []
     for j in tx.act[:na].tolist():
         a, b = first[j], first[j + 1]
-        start = ends[a - 1] if a else 0
-        fr = []
-        for e in ends[a:b]:
-            fr.append(data[start:e])
-            start = e
-        out.append((rob[j], fr))
+        out.append((rob[j], data, ends[a - 1] if a else 0, ends[a:b]))
     return out
 
 
@@ -386,24 +382,24 @@ class Simulation(World):
         u = np.empty((self.n, 2), dtype=np.float32)  # the firmware's commands, float32 as they are
         work = self._tick_batches(t_us, zm, det, u) if self.batches else []
         nodes, k1 = self.nodes, t_us // self.period_us + 1
+        send = self.net.transmit_frames  # a batched robot's radio: the network (_sender, no fault)
         if self._batched_all:
-            for i, frames in work:
-                node = nodes[i]
-                for fr in frames:
-                    node.radio_raw(fr)
-                node.tick_after_control(t_us)
+            for i, data, start, ends in work:
+                if ends:
+                    send(i, data, start, ends)
+                nodes[i].tick_after_control(t_us)
             for node in nodes:
                 node.ticks = k1  # the idle ones' counter (tick_after_control set the others')
             return u.astype(np.float64)
         fp, batched = self.faults, self._batched
         zm, det = self._per_robot(zm, det)
-        todo = dict(work)
+        todo = {w[0]: w for w in work}
         for i, node in enumerate(nodes):
             if batched[i]:
-                frames = todo.get(i)
-                if frames is not None:
-                    for fr in frames:
-                        node.radio_raw(fr)
+                w = todo.get(i)
+                if w is not None:
+                    if w[3]:
+                        send(i, w[1], w[2], w[3])
                     node.tick_after_control(t_us)
                 node.ticks = k1
                 continue
@@ -425,9 +421,10 @@ class Simulation(World):
         return u.astype(np.float64)
 
     def _tick_batches(self, t_us: int, zm: np.ndarray, det: np.ndarray,
-                      u: np.ndarray) -> list[tuple[int, list[bytes]]]:  # fmt: skip
+                      u: np.ndarray) -> list[tuple[int, bytes, int, list[int]]]:  # fmt: skip
         """The batches' compiled tick (writes the batched robots' rows of ``u``, float32); returns the
-        robots with work for Python this tick, in sysid order, each with its frames in order."""
+        robots with work for Python this tick, in sysid order, each with its frames in order
+        (:func:`_frames_of`)."""
         tick = t_us // self.period_us
         z_ok = np.abs(zm).max(axis=1) < _LIMIT  # in float64, as set_position checks (NaN: False)
         z32 = zm.astype(np.float32)
@@ -435,7 +432,7 @@ class Simulation(World):
         if txs is None or len(txs) != len(self.batches):
             txs = self._tx = [TxBuffer(len(records)) for records, _ in self.batches]
             self._batched_all = bool(self.batched.all())
-        work: list[tuple[int, list[bytes]]] = []
+        work: list[tuple[int, bytes, int, list[int]]] = []
         for (records, robots), tx in zip(self.batches, txs, strict=True):
             n, na = tick_batch(records, robots, t_us, tick, z32, z_ok, det, det.shape[1], _LIMIT32, u, tx.buf,
                                tx.ends, tx.first, tx.act)  # fmt: skip

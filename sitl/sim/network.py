@@ -404,6 +404,11 @@ class RadioNetwork:
                         if g.ranged_perfect or g.ranged]  # fmt: skip
         self._skin = min(0.5, min(ranges) / 4.0) if ranges else 0.0
         self._flatten_ranged()
+        # The senders whose every link hands a frame on unchanged, to receivers fixed for the
+        # tick, at a time the frame does not change (no radio serialiser, no stage that draws
+        # or queues per frame): transmit_frames puts a tick's frames of one on the air as one.
+        self._whole = [all(g.radio is None and not g.others and not g.banked and not g.ranged
+                           for g in self._groups[src]) for src in range(n)]  # fmt: skip
         self._ref: np.ndarray | None = None  # positions the lists were built at (None: rebuild)
         self._xy: list[list[float]] | None = None
         self._positions = np.zeros((n, 2))
@@ -643,6 +648,24 @@ class RadioNetwork:
         self._transmit(src, frame)
         self.transmit_ns += _clock() - t0
 
+    def transmit_frames(self, src: int, data: bytes, start: int, ends: Sequence[int]) -> None:
+        """Put robot ``src``'s frames ``data[start:ends[0]]``, ``data[ends[0]:ends[1]]``, ...
+        on the air at :attr:`now_us`, in order: the deliveries :meth:`due_joined` gives are
+        those of one :meth:`transmit` per frame. Where each of the sender's links hands every
+        frame on unchanged at one time to receivers fixed for the tick (perfect, fixed-delay
+        and ranged-perfect links, no radio serialiser) and no partition window is open, the
+        frames travel as one delivery of their bytes back to back: no other frame is sent
+        between them, so each receiver's arrive back to back anyway, and due_joined joins a
+        receiver's deliveries. Otherwise each frame goes on its own."""
+        t0 = _clock()
+        if self._whole[src] and (self.partitions is None or not self._partition_open(self.now_us)):
+            self._transmit(src, data[start : ends[-1]])
+        else:
+            for e in ends:
+                self._transmit(src, data[start:e])
+                start = e
+        self.transmit_ns += _clock() - t0
+
     def _transmit(self, src: int, frame: bytes) -> None:
         t = self.now_us
         part = self.partitions
@@ -800,7 +823,8 @@ class RadioNetwork:
 
     def due(self, t_us: int) -> dict[int, list[bytes]]:
         """Pop the deliveries due at or before ``t_us``: destination -> datagrams in arrival
-        order (one datagram per delivered frame)."""
+        order (one datagram per delivered frame, or per :meth:`transmit_frames` it delivered
+        as one)."""
         recv = self._expand(self._pop_due(t_us))
         return {a: got for a in self._addrs if (got := recv[a]) is not None}
 

@@ -92,26 +92,25 @@ def _links(n, pick, seed):
     return a, b
 
 
-@pytest.mark.parametrize("expand_max", [0, 100_000], ids=["compiled", "expanded"])
-@pytest.mark.parametrize("mix", ["perfect", "fixed_delay", "mixed", "ranged", "ranged_walk", "radios_and_partition",
-                                 "lossy", "lossy_ranged_walk", "lossy_radios_and_partition"])
-def test_every_receiver_gets_the_bytes_of_one_link_per_receiver(mix, expand_max):
-    # Given 12 robots moving at random and a link mix, in the network and in a reference
-    # that pushes every (frame, receiver) pair through its own link
-    n = 12
-    rng = np.random.default_rng(5)
-    table = {
-        "perfect": lambda s, d: 0,
-        "fixed_delay": lambda s, d: 1 + (s + d) % 2,
-        "mixed": lambda s, d: (3 * s + d) % len(CONFIGS),
-        "ranged": lambda s, d: 3 + (s * d) % 3 if GCS not in (s, d) else 0,
-        "ranged_walk": lambda s, d: 3 + (s * d) % 3 if GCS not in (s, d) else 0,
-        "radios_and_partition": lambda s, d: (s + 2 * d) % 3,
-        "lossy": lambda s, d: 9 + (s + d) % 4,
-        "lossy_ranged_walk": lambda s, d: (4, 11)[(s + d) % 2] if GCS not in (s, d) else 9,
-        "lossy_radios_and_partition": lambda s, d: (9, 10, 12)[(s + 2 * d) % 3],
-    }
-    links_a, links_b = _links(n, table[mix], 9)
+#: Link mixes: which CONFIGS entry serves each directed link.
+MIXES = {
+    "perfect": lambda s, d: 0,
+    "fixed_delay": lambda s, d: 1 + (s + d) % 2,
+    "mixed": lambda s, d: (3 * s + d) % len(CONFIGS),
+    "ranged": lambda s, d: 3 + (s * d) % 3 if GCS not in (s, d) else 0,
+    "ranged_walk": lambda s, d: 3 + (s * d) % 3 if GCS not in (s, d) else 0,
+    "ranged_perfect": lambda s, d: 3 if GCS not in (s, d) else 0,
+    "radios_and_partition": lambda s, d: (s + 2 * d) % 3,
+    "lossy": lambda s, d: 9 + (s + d) % 4,
+    "lossy_ranged_walk": lambda s, d: (4, 11)[(s + d) % 2] if GCS not in (s, d) else 9,
+    "lossy_radios_and_partition": lambda s, d: (9, 10, 12)[(s + 2 * d) % 3],
+}
+
+
+def _mix(n, mix):
+    """Two identical sets of links for ``mix`` (MIXES), its partition schedule (or None) and
+    two identical sets of radio serialisers."""
+    links_a, links_b = _links(n, MIXES[mix], 9)
     part = None
     radios_a: dict = {}
     radios_b: dict = {}
@@ -123,6 +122,18 @@ def test_every_receiver_gets_the_bytes_of_one_link_per_receiver(mix, expand_max)
                 for d in [*range(n), GCS]:
                     if d != s:
                         radios_a[(s, d)], radios_b[(s, d)] = ra, rb
+    return links_a, links_b, part, radios_a, radios_b
+
+
+@pytest.mark.parametrize("expand_max", [0, 100_000], ids=["compiled", "expanded"])
+@pytest.mark.parametrize("mix", ["perfect", "fixed_delay", "mixed", "ranged", "ranged_walk", "radios_and_partition",
+                                 "lossy", "lossy_ranged_walk", "lossy_radios_and_partition"])
+def test_every_receiver_gets_the_bytes_of_one_link_per_receiver(mix, expand_max):
+    # Given 12 robots moving at random and a link mix, in the network and in a reference
+    # that pushes every (frame, receiver) pair through its own link
+    n = 12
+    rng = np.random.default_rng(5)
+    links_a, links_b, part, radios_a, radios_b = _mix(n, mix)
     net = RadioNetwork(n, links_a, part, radios_a)
     net.expand_max = expand_max  # 0: every tick through the compiled fan-out
     ref = _Reference(n, links_b, part, radios_b)
@@ -156,6 +167,51 @@ def test_every_receiver_gets_the_bytes_of_one_link_per_receiver(mix, expand_max)
     if mix.startswith("lossy"):  # the loss stages ran in batches
         assert net.banks
     assert sum(len(v) for w in want_all for v in w.values()) > 10_000
+
+
+@pytest.mark.parametrize("expand_max", [0, 100_000], ids=["compiled", "expanded"])
+@pytest.mark.parametrize("mix", sorted(MIXES))
+def test_a_robot_ticks_frames_in_one_call_give_the_deliveries_of_one_call_each(mix, expand_max):
+    # Given two identical networks of 12 robots moving at random on a link mix
+    n = 12
+    rng = np.random.default_rng(11)
+    links_a, links_b, part, radios_a, radios_b = _mix(n, mix)
+    per_frame = RadioNetwork(n, links_a, part, radios_a)
+    per_tick = RadioNetwork(n, links_b, part, radios_b)
+    per_tick.expand_max = per_frame.expand_max = expand_max
+    frames = [bytes([0xFD, k % 40, *rng.integers(0, 256, 10 + k % 40).tolist()]) for k in range(64)]
+    got_all: list = []
+    want_all: list = []
+    pos = rng.uniform(-6.0, 6.0, (n, 2))
+    for tick in range(30):
+        t = tick * 10_000
+        pos = pos + rng.normal(0.0, 0.05 if mix.endswith("walk") else 2.0, (n, 2))
+        per_frame.positions = per_tick.positions = pos
+        want_all.append(per_frame.due_joined(t))
+        got_all.append(per_tick.due_joined(t))
+        per_frame.now_us = per_tick.now_us = t
+        # When each robot sends 0 to 4 frames a tick: one transmit each on one network, all
+        # of the robot-tick's frames (back to back in one buffer) in one call on the other
+        for src in [*range(n), GCS]:
+            picked = [frames[int(rng.integers(0, len(frames)))] for _ in range(int(rng.integers(0, 5)))]
+            for f in picked:
+                per_frame.transmit(src, f)
+            if src == GCS:
+                for f in picked:
+                    per_tick.transmit(src, f)
+            elif picked:
+                pad = bytes(int(rng.integers(0, 7)))  # the robot's frames sit inside a longer buffer
+                data = pad + b"".join(picked) + b"\xff" * 3
+                ends = np.cumsum([len(pad), *map(len, picked)]).tolist()[1:]
+                per_tick.transmit_frames(src, data, len(pad), ends)
+    # Then every receiver got the same bytes in every tick, in the same order
+    assert got_all == want_all
+    assert sum(len(b) for w in want_all for _, b in w) > 20_000
+    # and a sender whose links hand frames on unchanged put a tick's frames on the air as one
+    if mix in ("perfect", "fixed_delay", "ranged_perfect"):
+        assert per_tick._count < per_frame._count / 2
+    if mix.startswith("lossy"):
+        assert per_tick._count == per_frame._count
 
 
 def test_due_lists_join_to_due_joined():
