@@ -340,21 +340,54 @@ def rx_batch(records, m, rows, buf, ends, t_us, extra, wants, pending, n_pend, b
     start = 0
     for e in range(m):
         stop = ends[e]
-        j = rows[e]
-        if blocked[j]:
-            n_pend[e] = -1
-            special += 1
-        else:
-            r = records[j]
-            k = rx_frames(r, buf[start:stop], t_us, extra, wants[r.rx_want], pending[e], pay, u32,
-                          f32, pre, shift)  # fmt: skip
-            n_pend[e] = k
-            if k:
-                blocked[j] = 1
-                special += 1
+        special += _rx_one(records, rows[e], buf[start:stop], e, t_us, extra, wants, pending,
+                           n_pend, blocked, pay, u32, f32, pre, shift)  # fmt: skip
         start = stop
     if special:
         for e in range(m):
             blocked[rows[e]] = 0
     return special
+
+
+@njit(cache=True)
+def _rx_one(records, j, seg, e, t_us, extra, wants, pending, n_pend, blocked, pay, u32, f32, pre,
+            shift):  # pragma: no cover - compiled  # fmt: skip
+    """Datagram e (``seg``) of a batched receive for row j: n_pend[e] as :func:`rx_batch` says;
+    returns 1 if it needs Python."""
+    if blocked[j]:
+        n_pend[e] = -1
+        return 1
+    r = records[j]
+    k = rx_frames(r, seg, t_us, extra, wants[r.rx_want], pending[e], pay, u32, f32, pre, shift)
+    n_pend[e] = k
+    if k:
+        blocked[j] = 1
+        return 1
+    return 0
+
+
+@njit(cache=True)
+def rx_spans(records, take, robots, starts, buf, rows, t_us, extra, wants, pending, n_pend, blocked,
+             pay, u32, f32, pre, shift):  # pragma: no cover - compiled  # fmt: skip
+    """:func:`rx_batch` of one base tick's deliveries as the network's fan-out holds them:
+    receiver k's datagram (its frames of the tick, joined) is ``buf[starts[k]:starts[k + 1]]``
+    (empty: none), and row j (if ``take[j]``) is receiver ``robots[j]``. The rows with a
+    datagram, in row order, are datagrams 0, 1, ... (``rows[e]``: its row, ``n_pend[e]`` as
+    rx_batch says). Returns (datagrams, how many need Python)."""
+    m = 0
+    special = 0
+    for j in range(records.shape[0]):
+        if take[j]:
+            i = robots[j]
+            a = starts[i]
+            b = starts[i + 1]
+            if b > a:
+                rows[m] = j
+                special += _rx_one(records, j, buf[a:b], m, t_us, extra, wants, pending, n_pend,
+                                   blocked, pay, u32, f32, pre, shift)  # fmt: skip
+                m += 1
+    if special:
+        for e in range(m):
+            blocked[rows[e]] = 0
+    return m, special
 

@@ -13,6 +13,10 @@ the same replies in the same order.
 A robot whose datagram handed frames back has its later datagrams of the same call left
 unprocessed (a PARAM_SET may change what its receive task wants, or its failure detector);
 :meth:`~BatchReceiver.hand_back` delivers them on the per-robot path after those frames.
+
+:meth:`~BatchReceiver.deliver_spans` takes the tick's deliveries as the network's fan-out holds
+them (every receiver's bytes in one buffer, with offsets; :func:`firmware.comms.rx_spans`), so
+nothing is sliced or joined per receiver in Python.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ import numpy as np
 
 from protocol.scan import SHIFT
 
-from .comms import PENDING_MAX, UDP_MAX, rx_batch
+from .comms import PENDING_MAX, UDP_MAX, rx_batch, rx_spans
 from .node import CRC_EXTRA, RX_WANTS, FirmwareNode
 
 _NO_JIT = numba.config.DISABLE_JIT
@@ -46,6 +50,7 @@ class BatchReceiver:
                                    or not nd.rx_batchable):  # fmt: skip
                 raise ValueError(f"row {j}: its node does not run on this row, or not rx_batchable")
         self.records, self.nodes = records, list(nodes)
+        self.take = np.array([nd is not None for nd in nodes], dtype=np.uint8)
         self.blocked = np.zeros(len(records), dtype=np.uint8)
         self._grow(2 * len(records))
         self.pay = np.zeros(256, dtype=np.uint8)
@@ -75,6 +80,16 @@ class BatchReceiver:
         return rx_batch(self.records, m, self.rows, buf, self.ends, t_us, CRC_EXTRA, RX_WANTS,
                         self.pending, self.n_pend, self.blocked, self.pay, self.u32, self.f32,
                         self.pre, SHIFT)  # fmt: skip
+
+    def deliver_spans(self, t_us: int, data: bytes, starts: np.ndarray, robots: np.ndarray) -> int:
+        """:meth:`deliver` of a base tick's deliveries as one buffer: receiver k's datagram is
+        ``data[starts[k]:starts[k + 1]]`` (empty: none; int64 ``starts``), and row j is receiver
+        ``robots[j]``. The rows with a node and a datagram, in row order, are the datagrams
+        ``e`` = 0, 1, ... of :meth:`hand_back`. Returns how many need Python."""
+        buf = data if _NO_JIT else np.frombuffer(data, dtype=np.uint8)  # as in deliver
+        return rx_spans(self.records, self.take, robots, starts, buf, self.rows, t_us, CRC_EXTRA,
+                        RX_WANTS, self.pending, self.n_pend, self.blocked, self.pay, self.u32,
+                        self.f32, self.pre, SHIFT)[1]  # fmt: skip
 
     def hand_back(self, t_us: int, e: int, data: bytes) -> None:
         """What Python still owes datagram ``e`` (``data``) of the last :meth:`deliver`: the

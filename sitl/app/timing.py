@@ -240,14 +240,17 @@ def receive_us(scenario: str = "25r4i", duration_s: float = 2.0, passes: int = 2
     firmware.rxbatch call per base tick (Python hand-over included), per datagram."""
     sim = Simulation(load(scenario), RunOptions(duration_s=duration_s))
     ticks: list[tuple[int, list[tuple[int, bytes]]]] = []
-    due_joined = sim.net.due_joined
+    due_spans, addrs = sim.net.due_spans, sim.net.addrs
 
-    def heard(t_us: int) -> list[tuple[int, bytes]]:
-        due = due_joined(t_us)
-        ticks.append((t_us, due))
-        return due
+    def heard(t_us: int) -> tuple[bytes, np.ndarray] | None:
+        spans = due_spans(t_us)
+        if spans is not None:
+            data, st = spans[0], spans[1].tolist()
+            ticks.append((t_us, [(addrs[k], data[st[k] : st[k + 1]]) for k in range(len(addrs))
+                                 if st[k + 1] > st[k]]))  # fmt: skip
+        return spans
 
-    sim.net.due_joined = heard  # type: ignore[method-assign]
+    sim.net.due_spans = heard  # type: ignore[method-assign]
     sim.run()
     records, robots = sim.batches[0]
     row = {i: j for j, i in enumerate(robots.tolist())}

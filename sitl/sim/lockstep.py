@@ -55,7 +55,8 @@ _LIMIT = float(POS_LIMIT_M)  # what set_position and set_detections accept (firm
 _LIMIT32 = np.float32(POS_LIMIT_M)
 
 
-def _frames_of(tx: TxBuffer, n: int, na: int, robots: np.ndarray) -> list[tuple[int, bytes, int, list[int]]]:
+def _frames_of(tx: TxBuffer, n: int, na: int,
+               robots: np.ndarray) -> list[tuple[int, bytes, int, list[int]]]:  # fmt: skip
     """The robots with work for Python (``tx.act[:na]``) after a tick_batch that wrote ``n`` bytes
     into ``tx``: (robot, the tick's bytes, where its frames start, each frame's end), its frames
     in the order they were written (none: start == ends, empty)."""
@@ -277,15 +278,21 @@ class Simulation(World):
         (:meth:`_deliver_batched`); the ground station and the other robots take theirs here."""
         net, clock = self.net, time.perf_counter_ns
         c0 = clock()
-        due = net.due_joined(t_us)
+        spans = net.due_spans(t_us)
         c1 = clock()
         ph.net += c1 - c0
+        if spans is None:
+            return
         if self._rx_for is not self.batches:
             self._rx_plan()
-        if self._rx and due:
-            due = self._deliver_batched(t_us, due, local, ph)
-        for dst, data in due:
-            self._deliver_one(t_us, dst, data, local, ph)
+        data, starts = spans
+        st = starts.tolist()
+        addrs = net.addrs
+        if not (self._rx and self._deliver_batched(t_us, data, starts, st, local, ph)):
+            for k in self._rx_rest:
+                a, b = st[k], st[k + 1]
+                if b > a:
+                    self._deliver_one(t_us, addrs[k], data[a:b], local, ph)
         ph.fw += clock() - c1
 
     def _deliver_one(self, t_us: int, dst: int, data: bytes,
@@ -304,9 +311,11 @@ class Simulation(World):
         """Which robots the batched receive takes (a batched robot whose radio_in is the node's
         own: FirmwareNode.rx_batchable), one firmware.rxbatch.BatchReceiver per batch.
         ``_rx_slot[dst]`` is (batch, row) or None; it has one more entry, None, which GCS (-1)
-        indexes."""
+        indexes. ``_rx_rest``: the other receivers' indices (the network's: robot i is i, the
+        ground station N), in address order."""
         self._rx_for = self.batches
         self._rx: list[BatchReceiver] = []
+        self._rx_batches: list[tuple[np.ndarray, np.ndarray]] = []
         self._rx_slot: list[tuple[int, int] | None] = [None] * (self.n + 1)
         for records, robots in self.batches:
             nodes = [self.nodes[i] for i in robots.tolist()]
@@ -317,44 +326,39 @@ class Simulation(World):
                 if nodes[j] is not None:
                     self._rx_slot[i] = (len(self._rx), j)
             self._rx.append(BatchReceiver(records, nodes))
+            self._rx_batches.append((records, robots))
+        self._rx_rest = [k for k, a in enumerate(self.net.addrs) if self._rx_slot[a] is None]
 
-    def _deliver_batched(self, t_us: int, due: list[tuple[int, bytes]],
-                         local: Callable[[int, int], int] | None,
-                         ph: _Phases) -> list[tuple[int, bytes]]:  # fmt: skip
-        """The batched robots' datagrams of ``due``, one compiled call per batch
-        (comms.rx_batch: each robot's datagrams in order, what its radio_in would do); returns
-        the rest, in order, for :meth:`_deliver_one`. No other delivery reads or writes a
-        batched robot's record, so only the Python side effects need their order: when a
-        robot's datagram handed frames back (PARAM, commands), every delivery of the tick runs
-        here in arrival order, those frames handled (and, after them, its later datagrams
-        delivered) at the place of their datagram."""
-        slots, rxs = self._rx_slot, self._rx
-        per: list[tuple[list[int], list[bytes]]] = [([], []) for _ in rxs]
-        rest = []
-        for item in due:
-            s = slots[item[0]]
-            if s is None:
-                rest.append(item)
-            else:
-                rows, datagrams = per[s[0]]
-                rows.append(s[1])
-                datagrams.append(item[1])
+    def _deliver_batched(self, t_us: int, data: bytes, starts: np.ndarray, st: list[int],
+                         local: Callable[[int, int], int] | None, ph: _Phases) -> bool:  # fmt: skip
+        """The batched robots' datagrams of the tick's deliveries (receiver k's at
+        ``data[st[k]:st[k + 1]]``; ``starts`` the same offsets as an array), one compiled call
+        per batch (comms.rx_spans: each robot's datagram, what its radio_in would do). No other
+        delivery reads or writes a batched robot's record, so only the Python side effects
+        need their order: when a robot's datagram handed frames back (PARAM, commands), every
+        delivery of the tick runs here in arrival order, those frames handled (and, after
+        them, its later datagrams delivered) at the place of their datagram; returns True then
+        (the tick's deliveries are done), False if the others are still to be delivered."""
         special = 0
-        for rx, (rows, datagrams) in zip(rxs, per, strict=True):
-            if rows:
-                special += rx.deliver(t_us, rows, datagrams)
+        for rx, (_, robots) in zip(self._rx, self._rx_batches, strict=True):
+            special += rx.deliver_spans(t_us, data, starts, robots)
         if not special:
-            return rest
+            return False
+        slots, rxs, addrs = self._rx_slot, self._rx, self.net.addrs
         seen = [0] * len(rxs)
-        for dst, data in due:
+        for k in range(len(st) - 1):
+            a, b = st[k], st[k + 1]
+            if b == a:
+                continue
+            dst = addrs[k]
             s = slots[dst]
             if s is None:
-                self._deliver_one(t_us, dst, data, local, ph)
+                self._deliver_one(t_us, dst, data[a:b], local, ph)
                 continue
             e = seen[s[0]]
             seen[s[0]] = e + 1
-            rxs[s[0]].hand_back(t_us, e, data)  # nothing owed unless n_pend[e] != 0
-        return []
+            rxs[s[0]].hand_back(t_us, e, data[a:b])  # nothing owed unless n_pend[e] != 0
+        return True
 
     def _sense(self, z: np.ndarray, intr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Step 2: each robot's noisy own position ((N, 2) float64) and its detections

@@ -377,7 +377,7 @@ class RadioNetwork:
         # receiver) pairs per call, and copies them in one compiled pass above it (same bytes;
         # measured: the two cost the same near 220 pairs).
         self.expand_max = 256
-        self._addrs = (*range(n), GCS)
+        self._addrs = self.addrs = (*range(n), GCS)  # receiver k's address (k = N: the station)
         self._all = frozenset(self._addrs)
         self.banks = _loss_banks(links)
         ranges: list[float] = []
@@ -892,6 +892,31 @@ class RadioNetwork:
             if b > a:
                 out.append((addrs[k], buf[a:b]))
         return out
+
+    def due_spans(self, t_us: int) -> tuple[bytes, np.ndarray] | None:
+        """The deliveries due at or before ``t_us`` in one buffer: receiver k's (robot index k,
+        the ground station N) joined in arrival order at ``data[starts[k]:starts[k + 1]]``
+        (int64 ``starts``, N + 2 long); None when nothing is due. The bytes of
+        :meth:`due_joined`, without a bytes object per receiver."""
+        events = self._pop_due(t_us)
+        if not events:
+            return None
+        pairs = 0
+        for dst, data in events:
+            pairs += len(data.idx) if dst < GCS else 1  # type: ignore[attr-defined]
+        if pairs > self.expand_max:
+            return self._fan_out(events)
+        recv = self._expand(events)  # recv[-1]: the ground station, receiver N
+        parts: list[bytes] = []
+        starts = [0]
+        acc = 0
+        for got in recv:
+            if got is not None:
+                parts += got
+                for f in got:
+                    acc += len(f)
+            starts.append(acc)
+        return b"".join(parts), np.array(starts, dtype=np.int64)
 
     def _fan_out(self, events: list[tuple[int, object]]) -> tuple[bytes, np.ndarray]:
         """Every receiver's frames of ``events`` copied in arrival order into one buffer,

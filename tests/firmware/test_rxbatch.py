@@ -145,6 +145,58 @@ def test_batched_and_per_robot_receive_leave_identical_records_and_send_identica
     assert [k for k, n in enumerate(owed) if n] == [5, 9, 12, 20]
 
 
+def _run_spans(spans: bool) -> tuple[list[FirmwareNode], list[list[bytes]], list[int]]:
+    """The ticks of _ticks with each robot's datagrams of a tick joined into one (as the
+    lockstep's network delivers them): robot by robot, or as one buffer with offsets
+    (deliver_spans) in which robot j is receiver ROBOT_AT[j] among receivers that the batch
+    does not take (they hear bytes too), and robot 4's row has no node in the batch (its
+    datagram goes to its own radio_in)."""
+    nodes, sent, records = _swarm(spans)
+    rx = BatchReceiver(records, [*nodes[:3], None]) if spans else None
+    robot_at = np.array([1, 3, 4, 7], dtype=np.int64)
+    owed: list[int] = []
+    for t, due in _ticks():
+        joined: dict[int, bytes] = {}
+        for i, data in due:
+            joined[i] = joined.get(i, b"") + data
+        mine = sorted(joined.items())
+        if rx is None:
+            for i, data in mine:
+                nodes[i].radio_in(t, data)
+        else:
+            parts = [bytes([0xFD, 9, k]) * (k % 3) for k in range(9)]  # others' bytes (or none)
+            for i, data in mine:
+                parts[robot_at[i]] = data
+            starts = np.cumsum([0, *map(len, parts)]).astype(np.int64)
+            owed.append(rx.deliver_spans(t, b"".join(parts), starts, robot_at))
+            e = 0
+            for i, data in mine:
+                if i == 3:
+                    nodes[3].radio_in(t, data)
+                    continue
+                rx.hand_back(t, e, data)
+                e += 1
+        for nd in nodes:
+            nd.tick(t)
+    return nodes, sent, owed
+
+
+def test_the_fanout_buffer_and_offsets_give_the_records_and_bytes_of_each_robots_radio_in():
+    # Given four robots run twice over the same 40 ticks, each robot's datagrams of a tick joined
+    per, per_sent, _unused = _run_spans(False)
+    # When one run hands the batch the tick's deliveries as one buffer with offsets (other
+    # receivers' bytes in between, one robot's row without a node)
+    bat, bat_sent, owed = _run_spans(True)
+    # Then every record and every frame sent is what each robot's own radio_in gives
+    for a, b in zip(per, bat, strict=True):
+        assert a.rec.tobytes() == b.rec.tobytes(), a.sysid
+    for a, b in zip(per_sent, bat_sent, strict=True):
+        assert a == b
+    assert bat[1].mode == MODE_NAMES.index("scat") and bat[3].fd["k"] == np.float32(8.0)
+    # And the compiled call handed frames back on the ticks with the taken robots' PARAM traffic
+    assert [k for k, n in enumerate(owed) if n] == [5, 9, 12, 20]
+
+
 def test_a_robots_datagram_after_frames_handed_back_waits_for_them():
     # Given robot 1 with two datagrams in one call: a PARAM_SET of CTL_MODE to SCAT, then a centroid
     nodes, _, records = _swarm(True)
@@ -186,7 +238,7 @@ _ALLOC_SCRIPT = textwrap.dedent(
     from numba import njit
     from numba.core.runtime import rtsys
     sys.path.insert(0, {root!r})
-    from firmware.comms import rx_batch
+    from firmware.comms import rx_batch, rx_spans
     from firmware.node import CRC_EXTRA, RX_WANTS
     from firmware.rxbatch import BatchReceiver
     from protocol.scan import SHIFT
@@ -197,6 +249,13 @@ _ALLOC_SCRIPT = textwrap.dedent(
         s = 0
         for _ in range(n):
             s += rx_batch(*rx_args)
+        return s
+
+    @njit(cache=False)
+    def spans_loop(n, rx_args):
+        s = 0
+        for _ in range(n):
+            s += rx_spans(*rx_args)[1]
         return s
 
     @njit(cache=False)
@@ -221,11 +280,19 @@ _ALLOC_SCRIPT = textwrap.dedent(
     buf = np.frombuffer(b"".join(d for _, d in due), dtype=np.uint8)
     args = (rx.records, m, rx.rows, buf, rx.ends, 10**7, CRC_EXTRA, RX_WANTS, rx.pending, rx.n_pend,
             rx.blocked, rx.pay, rx.u32, rx.f32, rx.pre, SHIFT)
+    joined = [b"".join(d for i, d in due if i == j) for j in range(len(nodes))]  # one per robot
+    starts = np.cumsum([0, *map(len, joined), 0]).astype(np.int64)  # receiver 4: nothing
+    spans = (rx.records, rx.take, np.arange(len(nodes), dtype=np.int64), starts,
+             np.frombuffer(b"".join(joined), dtype=np.uint8), rx.rows.copy(), 10**7, CRC_EXTRA,
+             RX_WANTS, rx.pending.copy(), rx.n_pend.copy(), rx.blocked, rx.pay, rx.u32, rx.f32,
+             rx.pre, SHIFT)  # its own rows and hand-back scratch: rx_batch's are read below
     out = {{}}
-    for name, fn in (("batch", batch_loop), ("negative_control", allocating_loop)):
-        fn(1, args)
+    for name, fn, a in (("batch", batch_loop, args), ("negative_control", allocating_loop, args),
+                        ("spans", spans_loop, spans)):
+        fn(1, a)
         # allocations inside compiled code: (1000 calls) - (1 call); the boundary's cancel out
-        out[name] = allocs(fn, 1000, args) - allocs(fn, 1, args)
+        out[name] = allocs(fn, 1000, a) - allocs(fn, 1, a)
+    out["spans_special"] = int(spans_loop(1, spans))
     out["special"] = int(batch_loop(1, args))
     out["n_pend"] = rx.n_pend[:m].tolist()
     print(json.dumps(out))
@@ -251,3 +318,5 @@ def test_the_batched_receive_allocates_nothing():
         res["special"] >= 2 and 1 in [k for k in res["n_pend"] if k > 0] and -1 in res["n_pend"]
     ), res
     assert res["batch"] == 0, res
+    # ...and so do 1000 of that tick as the network's fan-out holds it (one buffer, offsets)
+    assert res["spans_special"] >= 1 and res["spans"] == 0, res

@@ -169,9 +169,20 @@ def test_every_receiver_gets_the_bytes_of_one_link_per_receiver(mix, expand_max)
     assert sum(len(v) for w in want_all for v in w.values()) > 10_000
 
 
+def _spans_joined(net, t):
+    """due_spans as due_joined's (address, bytes) list."""
+    spans = net.due_spans(t)
+    if spans is None:
+        return []
+    data, starts = spans
+    assert starts.dtype == np.int64 and len(starts) == net.n + 2 and starts[0] == 0
+    st = starts.tolist()
+    return [(a, data[st[k] : st[k + 1]]) for k, a in enumerate(net.addrs) if st[k + 1] > st[k]]
+
+
 @pytest.mark.parametrize("expand_max", [0, 100_000], ids=["compiled", "expanded"])
 @pytest.mark.parametrize("mix", sorted(MIXES))
-def test_a_robot_ticks_frames_in_one_call_give_the_deliveries_of_one_call_each(mix, expand_max):
+def test_one_call_per_robot_tick_and_one_buffer_deliver_what_per_frame_calls_do(mix, expand_max):
     # Given two identical networks of 12 robots moving at random on a link mix
     n = 12
     rng = np.random.default_rng(11)
@@ -188,23 +199,25 @@ def test_a_robot_ticks_frames_in_one_call_give_the_deliveries_of_one_call_each(m
         pos = pos + rng.normal(0.0, 0.05 if mix.endswith("walk") else 2.0, (n, 2))
         per_frame.positions = per_tick.positions = pos
         want_all.append(per_frame.due_joined(t))
-        got_all.append(per_tick.due_joined(t))
+        got_all.append(_spans_joined(per_tick, t))
         per_frame.now_us = per_tick.now_us = t
         # When each robot sends 0 to 4 frames a tick: one transmit each on one network, all
         # of the robot-tick's frames (back to back in one buffer) in one call on the other
         for src in [*range(n), GCS]:
-            picked = [frames[int(rng.integers(0, len(frames)))] for _ in range(int(rng.integers(0, 5)))]
+            k = int(rng.integers(0, 5))
+            picked = [frames[int(rng.integers(0, len(frames)))] for _ in range(k)]
             for f in picked:
                 per_frame.transmit(src, f)
             if src == GCS:
                 for f in picked:
                     per_tick.transmit(src, f)
             elif picked:
-                pad = bytes(int(rng.integers(0, 7)))  # the robot's frames sit inside a longer buffer
+                pad = bytes(int(rng.integers(0, 7)))  # the frames sit inside a longer buffer
                 data = pad + b"".join(picked) + b"\xff" * 3
                 ends = np.cumsum([len(pad), *map(len, picked)]).tolist()[1:]
                 per_tick.transmit_frames(src, data, len(pad), ends)
-    # Then every receiver got the same bytes in every tick, in the same order
+    # Then every receiver got the same bytes in every tick, in the same order (read from the
+    # one buffer with offsets the lockstep hands the batched receive)
     assert got_all == want_all
     assert sum(len(b) for w in want_all for _, b in w) > 20_000
     # and a sender whose links hand frames on unchanged put a tick's frames on the air as one
