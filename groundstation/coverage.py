@@ -309,8 +309,14 @@ def _gauss_nodes(cells, cnt, intr, sigma, lam, w, off, hmax):
     const = np.zeros((n_cell, 3))
     sgn = np.ones(n_cell)
     starts = np.zeros(n_cell + 1, dtype=np.int64)
+    # Each fan triangle's rule (m, r, node count), chosen in pass 1 and used in pass 2.
+    n_tri = 0
+    for c in range(n_cell):
+        n_tri += max(cnt[c] - 2, 0)
+    rule = np.zeros((n_tri, 3), dtype=np.int64)
     # Pass 1: orientation, constant part, node count.
     total = 0
+    tri = 0
     for c in range(n_cell):
         n = cnt[c]
         area2 = 0.0
@@ -331,15 +337,21 @@ def _gauss_nodes(cells, cnt, intr, sigma, lam, w, off, hmax):
             const[c, 1] += area * (ax + bx + cx) / 3.0
             const[c, 2] += area * (ay + by + cy) / 3.0
             if area != 0.0:
-                total += _triangle_rule(ax, ay, bx, by, cx, cy, intr, sigma, hmax)[2]
+                m, r, count = _triangle_rule(ax, ay, bx, by, cx, cy, intr, sigma, hmax)
+                rule[tri, 0] = m
+                rule[tri, 1] = r
+                rule[tri, 2] = count
+                total += count
+            tri += 1
         starts[c + 1] = total
     xs = np.empty(total)
     ys = np.empty(total)
     wt = np.empty(total)
     arg = np.empty((n_int, total))
     inv2s2 = 1.0 / (2.0 * sigma * sigma)
-    # Pass 2: the nodes, on the same (m, n) choices.
+    # Pass 2: the nodes, on pass 1's (m, r) choices.
     t = 0
+    tri = 0
     for c in range(n_cell):
         n = cnt[c]
         ax = cells[c, 0, 0]
@@ -350,9 +362,12 @@ def _gauss_nodes(cells, cnt, intr, sigma, lam, w, off, hmax):
             cx = cells[c, k + 1, 0]
             cy = cells[c, k + 1, 1]
             area = sgn[c] * 0.5 * ((bx - ax) * (cy - ay) - (by - ay) * (cx - ax))
+            tri += 1
             if area == 0.0:
                 continue
-            m, r, count = _triangle_rule(ax, ay, bx, by, cx, cy, intr, sigma, hmax)
+            m = rule[tri - 1, 0]
+            r = rule[tri - 1, 1]
+            count = rule[tri - 1, 2]
             if count == 0:
                 continue
             lo = off[r]
@@ -440,6 +455,14 @@ def _reduce(const, starts, xs, ys, wt, g, amp, base, pos):
             cen[i, 0] = pos[i, 0]
             cen[i, 1] = pos[i, 1]
     return mom, cen, err
+
+
+@njit(cache=True)
+def _cells_nodes(pos, dom, tol, intr, sigma, lam, w, off, hmax):
+    """_cells_kernel, then _gauss_nodes on its cells: one call (the E-only path of
+    :class:`ErrorSampler`)."""
+    cells, cnt = _cells_kernel(pos, dom, tol)
+    return _gauss_nodes(cells, cnt, intr, sigma, lam, w, off, hmax)
 
 
 def _moments(cells, cnt, intr, amp, sigma, base, pos):
@@ -540,3 +563,28 @@ def coverage_error(
         C=cen,
         cells=[cells[i, : cnt[i]] for i in range(pos.shape[0])],
     )
+
+
+class ErrorSampler:
+    """``coverage_error(positions, intruders, domain, A, sigma, base).E`` for one domain and
+    density, sample after sample: the same kernels in the same order (so the same bits,
+    tested), with the domain checked once and no cells or per-robot arrays handed back."""
+
+    def __init__(self, domain: np.ndarray, A: float = PAPER_A, sigma: float = PAPER_SIGMA,
+                 base: float = PAPER_BASE) -> None:  # fmt: skip
+        if not sigma > 0.0:
+            raise ValueError("sigma must be positive")
+        self._dom = _domain(domain)
+        self._A, self._sigma, self._base = float(A), float(sigma), float(base)
+        self._rules = _rule_table()
+
+    def E(self, positions: np.ndarray, intruders: np.ndarray) -> float:
+        """E (eq. (10)) of robots at ``positions`` with ``intruders`` (shape (n, 2) each)."""
+        pos = _points(positions, "positions")
+        intr = _points(intruders, "intruders") if self._A != 0.0 else np.zeros((0, 2))
+        lam, w, off, hmax = self._rules
+        const, starts, xs, ys, wt, arg = _cells_nodes(pos, self._dom, COINCIDENT_TOL, intr,
+                                                      self._sigma, lam, w, off, hmax)  # fmt: skip
+        np.exp(arg, out=arg)  # eq. (47)
+        err = _reduce(const, starts, xs, ys, wt, arg, self._A, self._base, pos)[2]
+        return float(err.sum())                                             # eq. (10)

@@ -40,7 +40,7 @@ from protocol.scan import SHIFT as _SHIFT
 from protocol.signing import Signer, SigningConfig, Verifier
 
 from . import hear as _hear
-from .coverage import coverage_error
+from .coverage import ErrorSampler
 
 _COV = mavlink.MAVLINK_MSG_ID_COVERAGE_STATE
 FLIGHT_STATES = tuple(
@@ -215,7 +215,8 @@ class GroundStation:
         self._E_max = _E_bound(self.mission)
         # Load the compiled geometry now, so the first sample costs what every sample costs.
         m = self.mission
-        coverage_error(np.zeros((1, 2)), np.zeros((1, 2)), m.domain, m.amp, m.sigma, m.base)
+        self._E_true = ErrorSampler(m.domain, m.amp, m.sigma, m.base)
+        self._E_true.E(np.zeros((1, 2)), np.zeros((1, 2)))
         self._tlog = self._cov = self._truth = None
         self._cov_w = self._truth_w = None
         if self.out_dir is not None:
@@ -345,10 +346,9 @@ class GroundStation:
         """Record one sample: E_true from true positions (eq. (10)) next to E_reported.
 
         ``robot_ids``: the sysid of each row of ``robots`` (default 1..N)."""
-        m = self.mission
-        res = coverage_error(robots, intruders.reshape(-1, 2), m.domain, m.amp, m.sigma, m.base)
+        E = self._E_true.E(robots, intruders.reshape(-1, 2))  # coverage_error(...).E
         rep = self.reported_E
-        s = Sample(t_s, float(res.E), float(sum(rep.values())), len(rep))  # E_reported()
+        s = Sample(t_s, E, float(sum(rep.values())), len(rep))  # E_reported()
         self.samples.append(s)
         if self._cov_w is not None:
             ts = f"{t_s:.3f}"
