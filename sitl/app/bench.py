@@ -202,7 +202,7 @@ def control_step_markdown(res: dict) -> str:
         f"| ≥ {T['9r3i_x']:g}× ({_verdict(x['9r3i'] >= T['9r3i_x'])}) |",
         f"| 100R2I / 250R4I lockstep | {x['100r2i']:.1f}× / {x['250r4i']:.1f}× "
         f"| ≥ {T['100r2i_x']:g}× / ≥ {T['250r4i_x']:g}× "
-        f"({_verdict(x['100r2i'] >= T['100r2i_x'] and x['250r4i'] >= T['250r4i_x'])}) |",
+        f"({_verdict(x['100r2i'] >= T['100r2i_x'])} / {_verdict(x['250r4i'] >= T['250r4i_x'])}) |",
         f"| sweep throughput, 9R3I, {res['sweep_run_s']:g} s runs, {res['sweep_workers']} workers "
         f"| {res['sweep_runs_per_min']:.0f} runs/min "
         f"| ≥ {T['sweep_runs_per_min']:g} runs/min ({_verdict(res['sweep_runs_per_min'] >= T['sweep_runs_per_min'])}) |",
