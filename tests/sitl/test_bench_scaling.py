@@ -89,7 +89,7 @@ def test_the_documented_control_step_table_is_generated_from_the_committed_bench
 
 
 def test_the_control_step_table_shows_the_measured_figures_and_judges_them():
-    # Given the committed result, with Lloyd's step at 12.5 µs and 9R3I at 250x real time
+    # Given the committed result, with Lloyd's step at 12.5 µs, 9R3I at 250x, 100R2I at 15x, 250R4I at 6x
     import copy
 
     from sitl.app.bench import control_step_markdown
@@ -98,10 +98,13 @@ def test_the_control_step_table_shows_the_measured_figures_and_judges_them():
     res = copy.deepcopy(res)
     res["control_step_us"]["lloyd"] = 12.5
     res["sitl_realtime_factor"]["9r3i"] = 250.0
+    res["sitl_realtime_factor"]["100r2i"] = 15.0  # one of the pair under its target, one over
+    res["sitl_realtime_factor"]["250r4i"] = 6.0
     rows = {ln.split(" | ")[0]: ln for ln in control_step_markdown(res).splitlines() if ln.startswith("| ")}
     # Then each row carries its figure and the verdict against its target
     assert rows["| Lloyd control step (node task, median)"].endswith("| 12.5 µs | ≤ 10 µs (not met) |")
     assert rows["| 9R3I lockstep with all MAVLink traffic"].endswith("| 250.0× | ≥ 200× (met) |")
+    assert rows["| 100R2I / 250R4I lockstep"].endswith("| 15.0× / 6.0× | ≥ 20× / ≥ 5× (not met / met) |")
     sweep = next(v for k, v in rows.items() if k.startswith("| sweep throughput"))
     assert f"| {res['sweep_runs_per_min']:.0f} runs/min |" in sweep
 
