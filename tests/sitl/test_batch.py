@@ -63,10 +63,8 @@ def test_a_robot_a_fault_touches_stays_on_its_own_path_with_the_same_bytes(tmp_p
         assert batched[name] == per_robot[name], name
 
 
-def test_a_wrapped_control_task_runs_on_the_per_robot_path():
-    # Given 5R1I in which robot 2's control task is wrapped (a fault injected after the step)
-    sim = Simulation(load("5r1i"), RunOptions(duration_s=0.2))
-    calls: list[int] = []
+def _counting(calls: list[int]):
+    """A task wrapper that appends each run's time to ``calls``, then runs the task."""
 
     def wrap(body):
         def run(t_us: int) -> None:
@@ -75,6 +73,14 @@ def test_a_wrapped_control_task_runs_on_the_per_robot_path():
 
         return run
 
+    return wrap
+
+
+def test_a_wrapped_control_task_runs_on_the_per_robot_path():
+    # Given 5R1I in which robot 2's control task is wrapped (a fault injected after the step)
+    sim = Simulation(load("5r1i"), RunOptions(duration_s=0.2))
+    calls: list[int] = []
+    wrap = _counting(calls)
     sim.nodes[1].wrap_task("control", wrap)
     sim.run()
     # Then robot 2 runs robot by robot, its wrapped task on every one of the 20 ticks, the others batched
@@ -208,14 +214,7 @@ def test_a_wrapped_stream_task_keeps_its_robot_on_the_per_robot_path():
     # Given 5R1I in which robot 4's LOCAL_POSITION_NED task is wrapped (it counts its runs)
     sim = Simulation(load("5r1i"), RunOptions(duration_s=0.2))
     calls: list[int] = []
-
-    def wrap(body):
-        def run(t_us: int) -> None:
-            calls.append(t_us)
-            body(t_us)
-
-        return run
-
+    wrap = _counting(calls)
     sim.nodes[3].wrap_task("position", wrap)
     sim.run()
     # Then robot 4 runs robot by robot, its wrapped task on its 4 position ticks of 20 (phase 4 of 5)
