@@ -105,6 +105,19 @@ def _approximators(zeta, theta_f, theta_g, ex, ey):  # pragma: no cover - compil
 
 
 @njit(cache=True)
+def _onto_ball(theta, norm, bound):  # pragma: no cover - compiled
+    """Scale ``theta`` (N_RULES, 2) in place back onto the ball of radius ``bound`` when its
+    Frobenius norm ``norm`` is beyond it; returns the norm after."""
+    if norm > bound:
+        s = bound / norm
+        for k in range(N_RULES):
+            theta[k, 0] *= s
+            theta[k, 1] *= s
+        return bound
+    return norm
+
+
+@njit(cache=True)
 def _adapt(c, zeta, ex, ey, ux, uy, e_i, beta):  # pragma: no cover - compiled
     """One explicit-Euler step of Θ_F, Θ_G with the applied input (ux, uy), projected onto
     Ω_F, Ω_G; writes the Frobenius norms to ``c.theta_f_norm``, ``c.theta_g_norm``."""
@@ -126,22 +139,8 @@ def _adapt(c, zeta, ex, ey, ux, uy, e_i, beta):  # pragma: no cover - compiled
         theta_g[k, 1] = keep * theta_g[k, 1] + a_g * z_k * uy
         ng2 += theta_g[k, 0] * theta_g[k, 0] + theta_g[k, 1] * theta_g[k, 1]
     # Projection onto Ω_F, Ω_G (eqs. (28)–(29)): radial scaling back onto the ball.
-    nf = np.sqrt(nf2)
-    ng = np.sqrt(ng2)
-    d_f = c.d_f
-    d_g = c.d_g
-    if nf > d_f:  # eq. (28)
-        s = d_f / nf
-        for k in range(N_RULES):
-            theta_f[k, 0] *= s
-            theta_f[k, 1] *= s
-        nf = d_f
-    if ng > d_g:  # eq. (29)
-        s = d_g / ng
-        for k in range(N_RULES):
-            theta_g[k, 0] *= s
-            theta_g[k, 1] *= s
-        ng = d_g
+    nf = _onto_ball(theta_f, np.sqrt(nf2), c.d_f)  # eq. (28)
+    ng = _onto_ball(theta_g, np.sqrt(ng2), c.d_g)  # eq. (29)
     c.theta_f_norm = nf
     c.theta_g_norm = ng
 
