@@ -8,9 +8,10 @@ dialect (the endpoints of this project parse with their own
 :class:`~protocol.codec.FrameReader`).
 
 Datagram transports (UDP) hand over one datagram per read. Stream transports (TCP,
-serial) are cut into whole MAVLink 2 frames first, so a receiver that treats every
-read as whole frames (the firmware's compiled radio task) sees the same thing on
-every transport.
+serial) are cut into whole frames first, so a receiver that treats every read as whole
+frames (the firmware's compiled radio task) sees the same thing on every transport:
+MAVLink 2 frames, and the MAVLink 1 frames (0xFE) whose CRC holds, which a UDP datagram
+would have carried too (the companion recognises a MAVLink 1 autopilot by them).
 """
 
 from __future__ import annotations
@@ -18,9 +19,11 @@ from __future__ import annotations
 
 from pymavlink import mavutil
 
-from .codec import CRC_LEN, HEADER_LEN, IFLAG_SIGNED, SIGNATURE_LEN, STX
+from .codec import _CRC_EXTRA, CRC_LEN, HEADER_LEN, IFLAG_SIGNED, SIGNATURE_LEN, STX, _crc
 
 UDP_MAX = 65535
+STX1 = 0xFE  # MAVLink 1 start byte
+V1_HEADER_LEN = 6  # STX, len, seq, sysid, compid, msgid
 
 
 class TransportError(ValueError):
@@ -28,8 +31,10 @@ class TransportError(ValueError):
 
 
 class _StreamFramer:
-    """Cuts a byte stream into candidate MAVLink 2 frames (length from the header; the
-    receiver checks the CRC). Bytes before an STX are dropped."""
+    """Cuts a byte stream into frames: MAVLink 2 candidates by the length in their header
+    (the receiver checks the CRC), and MAVLink 1 frames whose CRC holds for a message of
+    the dialect. A MAVLink 1 candidate whose CRC fails is one dropped byte, so a stray
+    0xFE cannot swallow the frames after it. Bytes before a start byte are dropped."""
 
     def __init__(self) -> None:
         self._buf = bytearray()
@@ -41,21 +46,47 @@ class _StreamFramer:
         out: list[bytes] = []
         i, n = 0, len(buf)
         while i < n:
-            if buf[i] != STX:
-                j = buf.find(STX, i)
-                j = n if j < 0 else j
+            b = buf[i]
+            if b == STX:
+                if n - i < HEADER_LEN:
+                    break
+                flen = HEADER_LEN + buf[i + 1] + CRC_LEN + (SIGNATURE_LEN if buf[i + 2] & IFLAG_SIGNED else 0)
+            elif b == STX1:
+                if n - i < V1_HEADER_LEN:
+                    break
+                flen = V1_HEADER_LEN + buf[i + 1] + CRC_LEN
+            else:
+                j = _next_start(buf, i)
                 self.dropped += j - i
                 i = j
                 continue
-            if n - i < HEADER_LEN:
-                break
-            flen = HEADER_LEN + buf[i + 1] + CRC_LEN + (SIGNATURE_LEN if buf[i + 2] & IFLAG_SIGNED else 0)
             if n - i < flen:
                 break
+            if b == STX1 and not _v1_crc_ok(buf, i, flen):
+                self.dropped += 1
+                i += 1
+                continue
             out.append(bytes(buf[i : i + flen]))
             i += flen
         del buf[:i]
         return out
+
+
+def _next_start(buf: bytearray, i: int) -> int:
+    """The first MAVLink 1 or 2 start byte at or after ``i`` (``len(buf)``: none)."""
+    n = len(buf)
+    j2, j1 = buf.find(STX, i), buf.find(STX1, i)
+    return min(n if j2 < 0 else j2, n if j1 < 0 else j1)
+
+
+def _v1_crc_ok(buf: bytearray, i: int, flen: int) -> bool:
+    """Whether the MAVLink 1 frame ``buf[i:i + flen]`` has the CRC of its message (the
+    CRC covers the bytes after STX, then the message's CRC_EXTRA)."""
+    extra = _CRC_EXTRA.get(buf[i + 5])
+    if extra is None:
+        return False
+    end = i + flen - CRC_LEN
+    return _crc(buf[i + 1 : end], extra) == buf[end] | (buf[end + 1] << 8)
 
 
 class Link:
