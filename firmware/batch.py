@@ -7,11 +7,11 @@ position and detections input and the control task (:func:`firmware.control.cont
 then the hot streams due on this tick (:func:`firmware.telemetry.tx_streams`:
 LOCAL_POSITION_NED, GLOBAL_POSITION_INT, COVERAGE_STATE, HEARTBEAT), written into one
 preallocated transmit buffer, and its velocity command into the caller's array. The caller
-hands each robot with work for Python this tick (:attr:`TxBuffer.act`) its frames to its radio,
-then runs the rest of its task table (FirmwareNode.tick_after_control: COVERAGE_TIMING, the
-params task); the others' tick needs nothing of Python but its counter. Every task of the
-table that writes frames runs after the hot streams within a tick, so the frames and their
-sequence numbers are those of the robot's own tick (tests/sitl/test_batch.py).
+hands the frames of the robots that wrote some (:attr:`TxBuffer.act`) to the radio, and runs the
+rest of the task table (FirmwareNode.tick_after_control: COVERAGE_TIMING, the params task) of
+those with a Python task due; the others' tick needs nothing of Python but its counter. Every
+task of the table that writes frames runs after the hot streams within a tick, so the frames and
+their sequence numbers are those of the robot's own tick (tests/sitl/test_batch.py).
 
 :class:`TxBuffer` is the buffer and its frame index, sized once for a number of robots.
 """
@@ -34,8 +34,9 @@ class TxBuffer:
     """The transmit buffer of ``n`` robots' hot frames of one base tick: ``buf`` (bytes),
     ``ends`` (each frame's end offset in ``buf``, in order), ``first`` (robot row j's frames
     are ``ends[first[j]:first[j + 1]]``; a frame starts where the one before ends) and ``act``
-    (the rows with work for Python this tick, in row order: frames to hand to the radio, the
-    timing stream due, a parameter list under way, or a wrapped Python task: every tick)."""
+    (the rows with work for Python this tick, in row order: ``j`` for a row whose only work is
+    frames to hand to the radio, ``~j`` (-j - 1) for a row with a Python task due: the timing
+    stream, a parameter list under way, or a wrapped Python task, every tick)."""
 
     def __init__(self, n: int) -> None:
         self.buf = np.zeros(max(1, n) * FRAMES_PER_ROBOT * FRAME_MAX, dtype=np.uint8)
@@ -53,11 +54,13 @@ def tick_batch(records, robots, t_us, tick, z, z_ok, det, n_det, limit, u, buf, 
     check) and ``det[robots[j]]`` (``det[0]`` for all when ``det`` has one row; float32,
     ``n_det`` rows, checked against ``limit``). Its control task, its velocity command into
     ``u[robots[j]]`` (float32, m/s, for the vehicle), then its hot streams into ``buf``, and
-    whether Python has work for it (:class:`TxBuffer`). Returns (bytes written, rows in act)."""
+    whether Python has work for it (:class:`TxBuffer`). Returns (bytes written, rows in act,
+    of them rows with a Python task due)."""
     shared = det.shape[0] == 1
     off = 0
     nf = 0
     na = 0
+    npy = 0
     first[0] = 0
     for j in range(records.shape[0]):
         i = robots[j]
@@ -69,8 +72,11 @@ def tick_batch(records, robots, t_us, tick, z, z_ok, det, n_det, limit, u, buf, 
         off, nf = tx_streams(records, j, t_us, tick, buf, off, ends, nf)
         first[j + 1] = nf
         dt = r.tx_div[PY_TIMING]
-        if (nf > first[j] or r.param_list != 0 or r.py_every != 0
-                or (dt > 0 and tick % dt == r.tx_phase[PY_TIMING])):  # fmt: skip
+        if r.param_list != 0 or r.py_every != 0 or (dt > 0 and tick % dt == r.tx_phase[PY_TIMING]):
+            act[na] = ~j
+            na += 1
+            npy += 1
+        elif nf > first[j]:
             act[na] = j
             na += 1
-    return off, na
+    return off, na, npy

@@ -56,18 +56,19 @@ _LIMIT32 = np.float32(POS_LIMIT_M)
 
 
 def _frames_of(tx: TxBuffer, n: int, na: int,
-               robots: np.ndarray) -> list[tuple[int, bytes, int, list[int]]]:  # fmt: skip
+               robots: np.ndarray) -> list[tuple[int, bytes, int, list[int], bool]]:  # fmt: skip
     """The robots with work for Python (``tx.act[:na]``) after a tick_batch that wrote ``n`` bytes
-    into ``tx``: (robot, the tick's bytes, where its frames start, each frame's end), its frames
-    in the order they were written (none: start == ends, empty)."""
+    into ``tx``: (robot, the tick's bytes, where its frames start, each frame's end, whether a
+    Python task is due), its frames in the order they were written (none: start == ends, empty)."""
     data = tx.buf[:n].tobytes() if n else b""
     first = tx.first.tolist()
     ends = tx.ends[: first[-1]].tolist()
     rob = robots.tolist()
     out = []
-    for j in tx.act[:na].tolist():
-        a, b = first[j], first[j + 1]
-        out.append((rob[j], data, ends[a - 1] if a else 0, ends[a:b]))
+    for a in tx.act[:na].tolist():
+        j = ~a if a < 0 else a
+        f, g = first[j], first[j + 1]
+        out.append((rob[j], data, ends[f - 1] if f else 0, ends[f:g], a < 0))
     return out
 
 
@@ -381,19 +382,31 @@ class Simulation(World):
         """Step 3 with ideal vehicles: every firmware's task table; returns the velocity commands.
         The batched robots' position, detections, control task, velocity command and hot streams
         first, in one compiled call each batch (firmware.batch.tick_batch); then, in sysid order,
-        a batched robot with work for Python hands its frames to its radio and runs the rest of
-        its table, and the others tick robot by robot."""
+        a batched robot with frames hands them to the network and one with a Python task due runs
+        the rest of its table, and the others tick robot by robot. With one batch of every robot,
+        the frames of consecutive robots with no Python task due go to the network in one call
+        (RadioNetwork.transmit_block), cut where a robot runs Python (:meth:`_tick_all`)."""
         u = np.empty((self.n, 2), dtype=np.float32)  # the firmware's commands, float32 as they are
-        work = self._tick_batches(t_us, zm, det, u) if self.batches else []
+        txs = self._tx
+        if self.batches and (txs is None or len(txs) != len(self.batches)):
+            self._tx = [TxBuffer(len(records)) for records, _ in self.batches]
+            self._batched_all = bool(self.batched.all())
         nodes, k1 = self.nodes, t_us // self.period_us + 1
-        send = self.net.transmit_frames  # a batched robot's radio: the network (_sender, no fault)
-        if self._batched_all:
-            for i, data, start, ends in work:
-                if ends:
-                    send(i, data, start, ends)
-                nodes[i].tick_after_control(t_us)
+        if self._batched_all and len(self.batches) == 1:
+            self._tick_all(t_us, zm, det, u)
             for node in nodes:
                 node.ticks = k1  # the idle ones' counter (tick_after_control set the others')
+            return u.astype(np.float64)
+        work = self._tick_batches(t_us, zm, det, u) if self.batches else []
+        send = self.net.transmit_frames  # a batched robot's radio: the network (_sender, no fault)
+        if self._batched_all:
+            for i, data, start, ends, py in work:
+                if ends:
+                    send(i, data, start, ends)
+                if py:
+                    nodes[i].tick_after_control(t_us)
+            for node in nodes:
+                node.ticks = k1
             return u.astype(np.float64)
         fp, batched = self.faults, self._batched
         zm, det = self._per_robot(zm, det)
@@ -404,7 +417,8 @@ class Simulation(World):
                 if w is not None:
                     if w[3]:
                         send(i, w[1], w[2], w[3])
-                    node.tick_after_control(t_us)
+                    if w[4]:
+                        node.tick_after_control(t_us)
                 node.ticks = k1
                 continue
             x, y = zm[i]
@@ -424,27 +438,74 @@ class Simulation(World):
             u[i] = node.setpoint
         return u.astype(np.float64)
 
+    def _sensed(self, zm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The batched tick's positions: float32, and whether each passes set_position's check."""
+        z_ok = np.abs(zm).max(axis=1) < _LIMIT  # in float64, as set_position checks (NaN: False)
+        return zm.astype(np.float32), z_ok
+
+    def _tick_all(self, t_us: int, zm: np.ndarray, det: np.ndarray, u: np.ndarray) -> None:
+        """Step 3 when one batch holds every robot: its compiled tick, then in row (sysid) order
+        the frames of each run of robots with no Python task due in one network call
+        (RadioNetwork.transmit_block), and each robot with one its frames and the rest of its
+        table (FirmwareNode.tick_after_control)."""
+        (records, robots), tx = self.batches[0], self._tx[0]  # type: ignore[index]
+        z32, z_ok = self._sensed(zm)
+        n, na, npy = tick_batch(records, robots, t_us, t_us // self.period_us, z32, z_ok, det,
+                                det.shape[1], _LIMIT32, u, tx.buf, tx.ends, tx.first,
+                                tx.act)  # fmt: skip
+        if n < 0:
+            raise RuntimeError("transmit buffer too small for the batch's frames")
+        if not na:
+            return
+        act = tx.act[:na].tolist()
+        first = tx.first.tolist()
+        ends = tx.ends[: first[-1]].tolist()
+        data = tx.buf[:n].tobytes()
+        rob = robots.tolist()
+        block = self.net.transmit_block
+        if not npy:  # every row in act has frames and nothing else
+            f = first[act[0]]
+            block([rob[j] for j in act], data, ends[f - 1] if f else 0, ends,
+                  [first[j] for j in act] + [first[act[-1] + 1]])  # fmt: skip
+            return
+        nodes, send = self.nodes, self.net.transmit_frames
+        run: list[int] = []
+        for a in act:
+            if a >= 0:
+                run.append(a)
+                continue
+            if run:
+                f = first[run[0]]
+                block([rob[j] for j in run], data, ends[f - 1] if f else 0, ends,
+                      [first[j] for j in run] + [first[run[-1] + 1]])  # fmt: skip
+                run = []
+            j = ~a
+            f, g = first[j], first[j + 1]
+            if g > f:
+                send(rob[j], data, ends[f - 1] if f else 0, ends[f:g])
+            nodes[rob[j]].tick_after_control(t_us)
+        if run:
+            f = first[run[0]]
+            block([rob[j] for j in run], data, ends[f - 1] if f else 0, ends,
+                  [first[j] for j in run] + [first[run[-1] + 1]])  # fmt: skip
+
     def _tick_batches(self, t_us: int, zm: np.ndarray, det: np.ndarray,
-                      u: np.ndarray) -> list[tuple[int, bytes, int, list[int]]]:  # fmt: skip
+                      u: np.ndarray) -> list[tuple[int, bytes, int, list[int], bool]]:  # fmt: skip
         """The batches' compiled tick (writes the batched robots' rows of ``u``, float32); returns the
         robots with work for Python this tick, in sysid order, each with its frames in order
         (:func:`_frames_of`)."""
         tick = t_us // self.period_us
-        z_ok = np.abs(zm).max(axis=1) < _LIMIT  # in float64, as set_position checks (NaN: False)
-        z32 = zm.astype(np.float32)
-        txs = self._tx
-        if txs is None or len(txs) != len(self.batches):
-            txs = self._tx = [TxBuffer(len(records)) for records, _ in self.batches]
-            self._batched_all = bool(self.batched.all())
-        work: list[tuple[int, bytes, int, list[int]]] = []
+        z32, z_ok = self._sensed(zm)
+        work: list[tuple[int, bytes, int, list[int], bool]] = []
+        txs: list[TxBuffer] = self._tx  # type: ignore[assignment]
         for (records, robots), tx in zip(self.batches, txs, strict=True):
-            n, na = tick_batch(records, robots, t_us, tick, z32, z_ok, det, det.shape[1], _LIMIT32, u, tx.buf,
-                               tx.ends, tx.first, tx.act)  # fmt: skip
+            n, na, _ = tick_batch(records, robots, t_us, tick, z32, z_ok, det, det.shape[1],
+                                  _LIMIT32, u, tx.buf, tx.ends, tx.first, tx.act)  # fmt: skip
             if n < 0:
                 raise RuntimeError("transmit buffer too small for the batch's frames")
             if na:
                 work += _frames_of(tx, n, na, robots)
-        if len(txs) > 1:
+        if len(self.batches) > 1:
             work.sort(key=lambda w: w[0])
         return work
 

@@ -9,7 +9,10 @@ things keep that cheap without changing a single delivered byte:
   number or holds state) share one queue entry per frame: the frame is enqueued once
   with the array of its receivers, and fanned out when it is due. In lockstep the
   fan-out of a tick with many (frame, receiver) pairs is one compiled pass that copies
-  each receiver's frames, in arrival order, into one buffer (:func:`_fan_out`).
+  each receiver's frames, in arrival order, into one buffer (:func:`_fan_out`). The batched
+  lockstep's robots that send in a row (:meth:`RadioNetwork.transmit_block`) share one queue
+  entry per delivery time for all their frames of the tick, where each of their links would
+  hand the frames on unchanged.
 * **A grid and neighbour lists.** Links with a range (``range_m``) deliver only within
   it, so each sender keeps the list of robots that may be in range (Verlet lists: range
   plus a skin of min(0.5 m, range / 4)), kept while no robot has moved half the skin and
@@ -53,6 +56,7 @@ GCS = -1  # network address of the ground station
 _clock = time.perf_counter_ns
 _SHARED = -2  # queue entries whose data is a _Shared delivery
 _MULTI = -3  # queue entries whose data is a _Multi delivery
+_BLOCK = -4  # queue entries whose data is a _Block delivery
 _NO_IDX = np.zeros(0, dtype=np.int64)  # no receivers
 
 
@@ -106,6 +110,21 @@ class _Multi:
 
     def __init__(self, frame: bytes, idx: np.ndarray) -> None:
         self.frame = frame
+        self.idx = idx
+
+
+class _Block:
+    """Several senders' frames of one tick at one delivery time
+    (:meth:`RadioNetwork.transmit_block`): ``data`` holds sender k's bytes back to back,
+    ``lens[k]`` long, for the ``mlen[k]`` receivers that follow in ``idx`` (receiver indices:
+    robot i is i, the ground station N; none: 0)."""
+
+    __slots__ = ("data", "idx", "lens", "mlen")
+
+    def __init__(self, data: bytes, lens: list[int], mlen: list[int], idx: np.ndarray) -> None:
+        self.data = data
+        self.lens = lens
+        self.mlen = mlen
         self.idx = idx
 
 
@@ -409,6 +428,23 @@ class RadioNetwork:
         # or queues per frame): transmit_frames puts a tick's frames of one on the air as one.
         self._whole = [all(g.radio is None and not g.others and not g.banked and not g.ranged
                            for g in self._groups[src]) for src in range(n)]  # fmt: skip
+        # Such a sender's deliveries, for transmit_block: (delay, receiver indices) of its shared
+        # entries merged by delay, and its group with ranged_perfect receivers (or None), whose
+        # receivers in range are heard at its send time.
+        self._deliv: list[tuple[list[tuple[int, np.ndarray]], _Group | None] | None] = []
+        for src in range(n):
+            if not self._whole[src]:
+                self._deliv.append(None)
+                continue
+            by_delay: dict[int, list[np.ndarray]] = {}
+            ranged = None
+            for g in self._groups[src]:
+                for delay, _, members, idx in g.shared:
+                    idx = self._index_of(members) if idx is None else idx
+                    by_delay.setdefault(delay, []).append(idx)
+                if g.ranged_perfect:
+                    ranged = g
+            self._deliv.append(([(d, np.concatenate(v)) for d, v in by_delay.items()], ranged))
         self._ref: np.ndarray | None = None  # positions the lists were built at (None: rebuild)
         self._xy: list[list[float]] | None = None
         self._positions = np.zeros((n, 2))
@@ -666,6 +702,85 @@ class RadioNetwork:
                 start = e
         self.transmit_ns += _clock() - t0
 
+    def transmit_block(self, srcs: Sequence[int], data: bytes, start: int, ends: Sequence[int],
+                       first: Sequence[int]) -> None:  # fmt: skip
+        """Robots ``srcs[0]``, ``srcs[1]``, ... each put their frames of this tick on the air at
+        :attr:`now_us`, one sender after the other: sender k's frames (at least one) end at
+        ``ends[first[k]:first[k + 1]]``, the first of sender 0's at ``start``, each frame starting
+        where the one before ends. The deliveries are those of :meth:`transmit_frames` per sender,
+        in this order. The frames of consecutive senders that :meth:`transmit_frames` would put on
+        the air as one (every link hands frames on unchanged to receivers fixed for the tick, no
+        partition window open) travel as one queue entry per delivery time: no other frame is
+        sent between theirs, so each receiver's arrive in the senders' order anyway, back to back;
+        each receiver gets the bytes of the senders whose links reach it at that time."""
+        t0 = _clock()
+        whole = self._whole
+        if self.partitions is not None and self._partition_open(self.now_us):
+            whole = [False] * self.n
+        bnd = [start, *(ends[f - 1] for f in first[1 : len(srcs) + 1])]  # k's: bnd[k]:bnd[k + 1]
+        k, m = 0, len(srcs)
+        while k < m:
+            e = k
+            while e < m and whole[srcs[e]]:
+                e += 1
+            if e - k >= 2:
+                self._block(srcs[k:e], data, bnd[k : e + 1])
+                k = e
+                continue
+            src = srcs[k]
+            if whole[src]:
+                self._transmit(src, data[bnd[k] : bnd[k + 1]])
+            else:
+                a = bnd[k]
+                for b in ends[first[k] : first[k + 1]]:
+                    self._transmit(src, data[a:b])
+                    a = b
+            k += 1
+        self.transmit_ns += _clock() - t0
+
+    def _block(self, srcs: Sequence[int], data: bytes, bnd: list[int]) -> None:
+        """The frames of whole senders ``srcs`` (sender k's at ``data[bnd[k]:bnd[k + 1]]``), one
+        :class:`_Block` per delivery time."""
+        t = self.now_us
+        m = len(srcs)
+        lens = [bnd[k + 1] - bnd[k] for k in range(m)]
+        by_delay: dict[int, list[np.ndarray]] = {}
+        for k, src in enumerate(srcs):
+            table, g = self._deliv[src]  # type: ignore[misc]
+            for delay, idx in table:
+                got = by_delay.get(delay)
+                if got is None:
+                    got = by_delay[delay] = [_NO_IDX] * m
+                got[k] = idx
+            if g is not None:
+                mem = self._ranged_members(g)
+                if len(mem):
+                    got = by_delay.get(0)
+                    if got is None:
+                        got = by_delay[0] = [_NO_IDX] * m
+                    got[k] = mem if got[k] is _NO_IDX else np.concatenate((got[k], mem))
+        piece = data[bnd[0] : bnd[-1]]
+        for delay, parts in by_delay.items():
+            self._count += 1
+            ev = (t + delay, self._count, _BLOCK, _Block(piece, lens, [len(p) for p in parts],
+                                                         np.concatenate(parts)))  # fmt: skip
+            if delay == 0:
+                self._instant.append(ev)
+            else:
+                heapq.heappush(self._heap, ev)
+
+    def _ranged_members(self, g: _Group) -> np.ndarray:
+        """The ranged_perfect receivers of group ``g`` in range at the positions now."""
+        if self._ref is None:
+            self._rebuild()
+        if g.members_at != self._version:
+            if self._mem_at != self._version:  # the first ranged frame since the robots moved
+                self._members_now()
+            k, off = g.k, self._mem_off
+            g.members = self._mem[off[k] : off[k + 1]]
+            g.members_at = self._version
+        return g.members
+
     def _transmit(self, src: int, frame: bytes) -> None:
         t = self.now_us
         part = self.partitions
@@ -706,13 +821,7 @@ class RadioNetwork:
         if self._ref is None:
             self._rebuild()
         heap = self._heap
-        members = g.members
-        if g.members_at != self._version and g.ranged_perfect:
-            if self._mem_at != self._version:  # the first ranged frame since the robots moved
-                self._members_now()
-            k, off = g.k, self._mem_off
-            members = g.members = self._mem[off[k] : off[k + 1]]
-            g.members_at = self._version
+        members = self._ranged_members(g) if g.ranged_perfect else _NO_IDX
         if len(members):
             self._count += 1
             data = frame if len(members) == 1 else _Multi(frame, members)
@@ -851,6 +960,19 @@ class RadioNetwork:
                         recv[a] = [frame]
                     else:
                         got.append(frame)
+            elif dst == _BLOCK:  # each sender's bytes, one datagram, to its receivers
+                whole, idx = data.data, data.idx.tolist()  # type: ignore[attr-defined]
+                off = m = 0
+                for ln, ml in zip(data.lens, data.mlen):  # type: ignore[attr-defined]
+                    frame = whole[off : off + ln]
+                    for a in idx[m : m + ml]:
+                        got = recv[a]
+                        if got is None:
+                            recv[a] = [frame]
+                        else:
+                            got.append(frame)
+                    off += ln
+                    m += ml
             else:
                 got = recv[dst]
                 if got is None:
@@ -925,22 +1047,32 @@ class RadioNetwork:
         n = self.n
         frames: list[bytes] = []
         codes: list[int] = []
+        lens: list[int] = []
         parts: list[np.ndarray] = []
+        mlen: list[int] = []
         for dst, data in events:
-            if dst < GCS:  # _SHARED or _MULTI: its receivers' indices
+            if dst == _BLOCK:  # one piece per sender, each to its receivers
+                frames.append(data.data)  # type: ignore[attr-defined]
+                parts.append(data.idx)  # type: ignore[attr-defined]
+                codes += [-1] * len(data.lens)  # type: ignore[attr-defined]
+                lens += data.lens  # type: ignore[attr-defined]
+                mlen += data.mlen  # type: ignore[attr-defined]
+            elif dst < GCS:  # _SHARED or _MULTI: its receivers' indices
                 frames.append(data.frame)  # type: ignore[attr-defined]
                 parts.append(data.idx)  # type: ignore[attr-defined]
                 codes.append(-1)
+                lens.append(len(data.frame))  # type: ignore[attr-defined]
+                mlen.append(len(data.idx))  # type: ignore[attr-defined]
             else:
                 frames.append(data)  # type: ignore[arg-type]
                 codes.append(n if dst == GCS else dst)
+                lens.append(len(data))  # type: ignore[arg-type]
         whole = b"".join(frames)
-        lens = np.fromiter(map(len, frames), dtype=np.int64, count=len(frames))
         mem = np.concatenate(parts) if parts else _NO_IDX
-        mlen = np.fromiter(map(len, parts), dtype=np.int64, count=len(parts))
         starts = np.empty(n + 2, dtype=np.int64)
-        out = _fan_out(np.array(codes, dtype=np.int64), lens, np.frombuffer(whole, dtype=np.uint8),
-                       mem, mlen, starts)  # fmt: skip
+        out = _fan_out(np.array(codes, dtype=np.int64), np.array(lens, dtype=np.int64),
+                       np.frombuffer(whole, dtype=np.uint8), mem, np.array(mlen, dtype=np.int64),
+                       starts)  # fmt: skip
         return out.tobytes(), starts
 
 

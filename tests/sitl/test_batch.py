@@ -51,6 +51,34 @@ def test_batched_and_per_robot_lockstep_write_identical_bytes(tmp_path, controll
 
 
 @pytest.mark.skipif(JIT_OFF, reason="2-s runs of nine robots need the compiled kernels")
+@pytest.mark.parametrize("links", [{"range_m": 3.0}, {"delay_ms": 20.0}, {"loss": 0.1}],
+                         ids=["range", "latency", "loss"])  # fmt: skip
+def test_batched_senders_on_ranged_delayed_and_lossy_links_write_the_per_robot_bytes(
+    tmp_path, links, monkeypatch
+):
+    # Given 9R3I on 3-m radios, 20-ms links or lossy links, run batched (counting the network
+    # calls that carry several robots' frames) and robot by robot
+    from sitl.sim.network import RadioNetwork
+
+    blocks = []
+    block = RadioNetwork.transmit_block
+
+    def counted(net, srcs, *args):
+        blocks.append(len(srcs))
+        block(net, srcs, *args)
+
+    monkeypatch.setattr(RadioNetwork, "transmit_block", counted)
+    _, batched = _run(tmp_path, "links", True, links=links)
+    _, per_robot = _run(tmp_path, "links", False, links=links)
+    # Then the tlog and both CSVs are byte for byte the same
+    for name in FILES:
+        assert len(batched[name]) > 500, name
+        assert batched[name] == per_robot[name], f"{links}: {name} differs"
+    # And the batched run handed the network whole runs of senders, often several robots' at once
+    assert len(blocks) > 150 and sum(k > 1 for k in blocks) > 50
+
+
+@pytest.mark.skipif(JIT_OFF, reason="2-s runs of nine robots need the compiled kernels")
 def test_a_robot_a_fault_touches_stays_on_its_own_path_with_the_same_bytes(tmp_path):
     # Given 9R3I in which robot 3 loses GPS for half a second and robot 5 dies
     faults = [Fault("gps", 3, 0.5, 0.5), Fault("death", 5, 1.0)]

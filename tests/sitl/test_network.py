@@ -104,6 +104,10 @@ MIXES = {
     "lossy": lambda s, d: 9 + (s + d) % 4,
     "lossy_ranged_walk": lambda s, d: (4, 11)[(s + d) % 2] if GCS not in (s, d) else 9,
     "lossy_radios_and_partition": lambda s, d: (9, 10, 12)[(s + 2 * d) % 3],
+    # a sender's frames reach some receivers at once and the others 20 ms later
+    "two_delays": lambda s, d: (0, 1)[(s + d) % 2],
+    # robots 0-3 on perfect links, 4-7 ranged-perfect (the ground station at once), 8-11 lossy
+    "some_whole": lambda s, d: 0 if s < 4 or s == GCS else (3 if d != GCS else 0) if s < 8 else 9,
 }
 
 
@@ -225,6 +229,77 @@ def test_one_call_per_robot_tick_and_one_buffer_deliver_what_per_frame_calls_do(
         assert per_tick._count < per_frame._count / 2
     if mix.startswith("lossy"):
         assert per_tick._count == per_frame._count
+
+
+def _tick_buffer(rng, senders, frames):
+    """One tick's frames of ``senders`` back to back in one buffer, as the batched tick writes
+    them: (picked frames per sender, buffer, where the first starts, each frame's end, sender
+    k's frames at ends[first[k]:first[k + 1]])."""
+    picked = [[frames[int(rng.integers(0, len(frames)))] for _ in range(int(rng.integers(1, 5)))]
+              for _ in senders]  # fmt: skip
+    pad = bytes(int(rng.integers(0, 7)))
+    flat = [f for p in picked for f in p]
+    data = pad + b"".join(flat) + b"\xff" * 3
+    ends = np.cumsum([len(pad), *map(len, flat)]).tolist()[1:]
+    first = np.cumsum([0, *map(len, picked)]).tolist()
+    return picked, data, len(pad), ends, first
+
+
+@pytest.mark.parametrize("expand_max", [0, 100_000], ids=["compiled", "expanded"])
+@pytest.mark.parametrize("mix", sorted(MIXES))
+def test_a_block_of_senders_delivers_what_one_call_per_sender_does(mix, expand_max):
+    # Given two identical networks of 12 robots moving at random on a link mix
+    n = 12
+    rng = np.random.default_rng(17)
+    links_a, links_b, part, radios_a, radios_b = _mix(n, mix)
+    per_sender = RadioNetwork(n, links_a, part, radios_a)
+    per_block = RadioNetwork(n, links_b, part, radios_b)
+    per_sender.expand_max = per_block.expand_max = expand_max
+    frames = [bytes([0xFD, k % 40, *rng.integers(0, 256, 10 + k % 40).tolist()]) for k in range(64)]
+    got_all: list = []
+    want_all: list = []
+    lists_a: list = []
+    lists_b: list = []
+    pos = rng.uniform(-6.0, 6.0, (n, 2))
+    for tick in range(30):
+        t = tick * 10_000
+        pos = pos + rng.normal(0.0, 0.05 if mix.endswith("walk") else 2.0, (n, 2))
+        per_sender.positions = per_block.positions = pos
+        if tick % 3 == 2:  # now and then drained per datagram, as in real time
+            lists_a.append(per_sender.due(t))
+            lists_b.append(per_block.due(t))
+        else:
+            want_all.append(per_sender.due_joined(t))
+            got_all.append(_spans_joined(per_block, t))
+        per_sender.now_us = per_block.now_us = t
+        # When a random half of the robots send 1 to 4 frames, written back to back in one
+        # buffer in sysid order: one transmit_frames per sender on one network, one
+        # transmit_block per run of senders (cut at random, the ground station sending at a
+        # cut) on the other
+        senders = sorted(rng.choice(n, int(rng.integers(0, n + 1)), replace=False).tolist())
+        picked, data, start, ends, first = _tick_buffer(rng, senders, frames)
+        cuts = sorted({0, len(senders), *rng.integers(0, len(senders) + 1, 2).tolist()})
+        for a, b in zip(cuts, cuts[1:]):
+            for k in range(a, b):
+                f = first[k]
+                per_sender.transmit_frames(senders[k], data, ends[f - 1] if f else start,
+                                           ends[f : first[k + 1]])  # fmt: skip
+            f = first[a]
+            per_block.transmit_block(senders[a:b], data, ends[f - 1] if f else start, ends,
+                                     first[a : b + 1])  # fmt: skip
+            gcs_frame = frames[int(rng.integers(0, len(frames)))]
+            per_sender.transmit(GCS, gcs_frame)
+            per_block.transmit(GCS, gcs_frame)
+    # Then every receiver got the same bytes in every tick, in the same order, and the same
+    # datagrams when drained one by one
+    assert got_all == want_all
+    assert lists_a == lists_b
+    assert sum(len(b) for w in want_all for _, b in w) > 20_000
+    # and where senders' links all hand frames on unchanged, a run of them was one entry
+    if mix in ("perfect", "fixed_delay", "ranged_perfect", "two_delays"):
+        assert per_block._count < per_sender._count * 0.6
+    if mix.startswith("lossy"):
+        assert per_block._count == per_sender._count
 
 
 def test_due_lists_join_to_due_joined():
