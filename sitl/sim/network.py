@@ -428,29 +428,27 @@ class RadioNetwork:
         # or queues per frame): transmit_frames puts a tick's frames of one on the air as one.
         self._whole = [all(g.radio is None and not g.others and not g.banked and not g.ranged
                            for g in self._groups[src]) for src in range(n)]  # fmt: skip
-        # Such a sender's deliveries, for transmit_block: (delay, receiver indices) of its shared
-        # entries merged by delay, and its group with ranged_perfect receivers (or None), whose
-        # receivers in range are heard at its send time.
-        self._deliv: list[tuple[list[tuple[int, np.ndarray]], _Group | None] | None] = []
-        for src in range(n):
-            if not self._whole[src]:
-                self._deliv.append(None)
-                continue
-            by_delay: dict[int, list[np.ndarray]] = {}
-            ranged = None
-            for g in self._groups[src]:
-                for delay, _, members, idx in g.shared:
-                    idx = self._index_of(members) if idx is None else idx
-                    by_delay.setdefault(delay, []).append(idx)
-                if g.ranged_perfect:
-                    ranged = g
-            self._deliv.append(([(d, np.concatenate(v)) for d, v in by_delay.items()], ranged))
+        self._deliv = [self._deliveries(src) if self._whole[src] else None for src in range(n)]
         self._ref: np.ndarray | None = None  # positions the lists were built at (None: rebuild)
         self._xy: list[list[float]] | None = None
         self._positions = np.zeros((n, 2))
         self._version = 0  # bumped whenever the positions are set
         self.rebuilds = 0  # neighbour-list rebuilds so far
         self.pairs_measured = 0  # (sender, receiver) distances the rebuilds measured (the grid's)
+
+    def _deliveries(self, src: int) -> tuple[list[tuple[int, np.ndarray]], _Group | None]:
+        """A sender whose links all hand frames on unchanged, for transmit_block: (delay,
+        receiver indices) of its shared entries merged by delay, and its group with
+        ranged_perfect receivers (or None), whose receivers in range hear it at once."""
+        by_delay: dict[int, list[np.ndarray]] = {}
+        ranged = None
+        for g in self._groups[src]:
+            for delay, _, members, idx in g.shared:
+                idx = self._index_of(members) if idx is None else idx
+                by_delay.setdefault(delay, []).append(idx)
+            if g.ranged_perfect:
+                ranged = g
+        return [(d, np.concatenate(v)) for d, v in by_delay.items()], ranged
 
     def _sort_receivers(self, src: int, g: _Group, ranges: list[float]) -> None:
         """Sort the receivers of ``src``'s group ``g`` by how their links are served (shared,
