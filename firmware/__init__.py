@@ -15,10 +15,12 @@ yourself.
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import os
 import pathlib
 import re
 import sys
+import types
 
 import numba
 import numpy
@@ -87,6 +89,36 @@ def cache_key(firmware_dir: pathlib.Path = _HERE, protocol_dir: pathlib.Path = _
         h.update(b"\0")
         h.update(p.read_bytes())
     return h.hexdigest()[:16]
+
+
+#: What numba imports to see whether BLAS is there (numba/np/arraymath.py, ``_check_blas``).
+BLAS_PROBE = "scipy.linalg.cython_blas"
+
+
+def init_numba() -> None:
+    """Initialise numba's CPU target, as its first cached-kernel load would, without importing
+    ``scipy.linalg``; then every kernel load is only the kernel's own code.
+
+    That first load imports numba's lowering registries, among them ``numba.np.arraymath``,
+    which at import checks that BLAS is there by importing :data:`BLAS_PROBE`: all of
+    ``scipy.linalg`` and its array-API layer, about 0.1 s of a cold process (a sweep pays it
+    before its first run). No firmware or ground-station kernel calls BLAS. While the
+    registries load, the probe finds a placeholder module, so numba records BLAS as present,
+    as the real import would (scipy is installed: a placeholder is only put where
+    ``scipy`` is); the placeholder goes at once, so a kernel that does use BLAS imports the
+    real module when numba compiles it. Does nothing once numba's registries are loaded."""
+    if numba.config.DISABLE_JIT or "numba.np.arraymath" in sys.modules:
+        return
+    from numba.core.registry import cpu_target
+
+    placeholder = BLAS_PROBE not in sys.modules and importlib.util.find_spec("scipy") is not None
+    if placeholder:
+        sys.modules[BLAS_PROBE] = types.ModuleType(BLAS_PROBE)
+    try:
+        cpu_target.target_context.refresh()
+    finally:
+        if placeholder:
+            del sys.modules[BLAS_PROBE]
 
 
 if not os.environ.get("NUMBA_CACHE_DIR"):

@@ -49,6 +49,7 @@ from protocol.scan import SHIFT as _SHIFT
 from protocol.signing import COMPANION_LINK_ID, SigningConfig
 
 from . import control as C
+from . import init_numba
 from .comms import (
     PENDING_MAX,
     RX_BAD,
@@ -156,9 +157,14 @@ class FirmwareNode:
         boot_us: int = 0,
         signing: SigningConfig | None = None,
         vehicle_out: Callable[[bytes], None] | None = None,
+        warm: bool = True,
     ) -> None:
+        """``warm``: load the compiled kernels now (:meth:`_warm`), not in the first step; a
+        host that loads the kernels its loop calls itself (the lockstep simulator) passes False.
+        The node's state is the same either way."""
         if not 1 <= sysid <= 254:
             raise ValueError(f"sysid must be in 1..254, got {sysid}")
+        init_numba()  # before the first kernel load (_warm)
         self.sysid = sysid
         self.params = ParamTable(params)
         self.boot_us = boot_us
@@ -167,10 +173,11 @@ class FirmwareNode:
         self._setup_buffers()
         self._setup_identity(vehicle_out)
         self.refresh()
-        self._setup_comms(radio_out, vehicle_out)
+        self._setup_comms(radio_out, vehicle_out, warm)
         self._setup_signing(signing)
         self._setup_tasks()
-        self._warm(boot_us)
+        if warm:
+            self._warm(boot_us)
 
     # ---------------------------------------------------------------- setup
     def _setup_rate(self) -> None:
@@ -232,7 +239,8 @@ class FirmwareNode:
         # from it, so the node encodes by it too (param_cast).
         self.autopilot_type = mavlink.MAV_AUTOPILOT_GENERIC
 
-    def _setup_comms(self, radio_out: Callable[[bytes], None], vehicle_out: Callable[[bytes], None] | None) -> None:
+    def _setup_comms(self, radio_out: Callable[[bytes], None], vehicle_out: Callable[[bytes], None] | None,
+                     warm: bool = True) -> None:  # fmt: skip
         """Radio endpoints, the receive readers and the vehicle link (companion computer <->
         autopilot: positions and detections in, velocity setpoints out, from the
         onboard-computer component of this system)."""
@@ -242,7 +250,7 @@ class FirmwareNode:
         seqs = self.rec["tx_seq"]
         self.mav = endpoint(self.sysid, self.compid, radio_out, seqs, TX_OWN)
         self.cmav = endpoint(self.sysid, COVERAGE_COMPID, radio_out, seqs, TX_COVERAGE)  # own seq
-        self.telemetry = Telemetry(self, seqs)
+        self.telemetry = Telemetry(self, seqs, warm)
         # The PARAM (and, for a companion, routed) frames the comms task hands back.
         self.reader = FrameReader(wanted=SERVICE_IDS if self.comp is None else _PYTHON_IDS_C, datagram=True)
         self.vehicle_out = vehicle_out

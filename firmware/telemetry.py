@@ -198,7 +198,7 @@ class Telemetry:
     """The stream tasks of ``node``; the encoders send through its endpoints (``node.mav``,
     and ``node.cmav`` for the dialect's messages, each with its own sequence)."""
 
-    def __init__(self, node: FirmwareNode, seqs: np.ndarray) -> None:
+    def __init__(self, node: FirmwareNode, seqs: np.ndarray, warm: bool = True) -> None:
         self.node = node
         self.seqs = seqs  # uint8[TX_SLOTS], shared with node.mav, node.cmav and node.vmav
         rec = node.rec  # what tx_streams reads besides the control step's state
@@ -215,7 +215,8 @@ class Telemetry:
         self.tx_lpn = Encoder(node.mav, mavlink.MAVLink_local_position_ned_message)
         self.tx_gpi = Encoder(node.mav, mavlink.MAVLink_global_position_int_message)
         self.tx_cov = Encoder(node.cmav, mavlink.MAVLink_coverage_state_message)
-        self.warm()
+        if warm:
+            self.warm()
 
     def warm(self) -> None:
         """Load the compiled encoders now, not in the first telemetry tick (nothing is sent and

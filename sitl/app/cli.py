@@ -160,7 +160,8 @@ def _cmd_run(a: argparse.Namespace) -> int:
     print(
         f"{summary['scenario']} {summary['controller']}: E0={summary['E0']:.4g} "
         f"E_final={summary['E_final']:.4g} over {summary['duration_s']:g} s "
-        f"({summary['realtime_factor']:.1f}x real time) -> {out}"
+        f"({summary['realtime_factor']:.1f}x real time, after {summary['kernel_load_s']:.2f} s loading kernels"
+        f") -> {out}"
     )
     return 0
 

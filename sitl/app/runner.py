@@ -47,7 +47,8 @@ def summary_of(sc: Scenario, sim: Simulation, res: RunResult) -> dict[str, Any]:
         "detect_noise_m": sim.detect_noise_m,
         "disturbance_mps": sim.disturbance_mps,
         **metrics_of(res),
-        "wall_s": res.wall_s,
+        "wall_s": res.wall_s,  # the loop's (kernel_load_s, before it, is not in it)
+        "kernel_load_s": res.kernel_load_s,
         "tlog_epoch_us": sim.gcs.tlog_epoch_us,  # Unix time of t = 0 in telemetry.tlog (0: from zero)
         "realtime_factor": res.realtime_factor,
         "link_overrides": sim.link_overrides,

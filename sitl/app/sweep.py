@@ -180,12 +180,10 @@ class SweepSpec:
 _SCENARIOS: dict[str, Any] = {}
 
 
-def run_one(task: dict[str, Any]) -> dict[str, str]:
-    """Run one grid point (in a worker process or on a Dask worker): its sweep.csv row."""
-    from ..sim.lockstep import Simulation
-    from ..sim.world import RunOptions
-    from .metrics import metrics_of
+def _options(task: dict[str, Any]) -> tuple[Any, Any]:
+    """The scenario (parsed once per process) and the run options of one grid point."""
     from ..sim.scenario import loads
+    from ..sim.world import RunOptions
 
     text = task["scenario_text"]
     sc = _SCENARIOS.get(text)
@@ -200,12 +198,21 @@ def run_one(task: dict[str, Any]) -> dict[str, str]:
         from ..sim.faults import parse_spec
 
         opt.faults = [parse_spec(s) for s in task["faults"].split(";")]
-    sim = Simulation(sc, opt)
+    return sc, opt
+
+
+def run_one(task: dict[str, Any]) -> dict[str, str]:
+    """Run one grid point (in a worker process or on a Dask worker): its sweep.csv row."""
+    from ..sim.lockstep import Simulation
+    from .metrics import metrics_of
+
+    sim = Simulation(*_options(task))
     res = sim.run()
     m = metrics_of(res)
     m["frames_received"] = int(res.link["all"]["received"])
     m["crc_bad"] = int(res.link["all"]["crc_bad"])
     m["wall_s"] = res.wall_s
+    point = task["point"]
     row = {"controller": point["controller"], "seed": str(point["seed"])}
     for c in task["axis_columns"]:
         row[c] = fmt_value(point.get(c))
@@ -217,23 +224,26 @@ def run_one(task: dict[str, Any]) -> dict[str, str]:
     return {c: row[c] for c in task["columns"]}
 
 
-#: Simulated seconds of a warm-up run: enough ticks for every hot path (the first frames
-#: delivered, a sample of the ground station) to load its compiled kernels.
-WARM_S = 0.05
-
-
 def warm_up(tasks: Sequence[dict[str, Any]]) -> None:
     """Get this process ready to run ``tasks``: import what :func:`run_one` needs, parse the
-    scenario, and load the compiled kernels with one short run per controller (nothing of a
-    warm-up run is kept: every run is a pure function of its task, tests/sitl/test_sweep.py)."""
-    for t in _one_per_controller(tasks):
-        run_one({**t, "duration_s": WARM_S})
+    scenario, and load the compiled kernels of every kind of run among them
+    (``sitl.sim.lockstep.load_kernels``: one scratch run per kind, nothing of it kept; every
+    run is a pure function of its task, tests/sitl/test_sweep.py)."""
+    from ..sim.lockstep import load_kernels
+    from . import metrics  # noqa: F401 - what run_one imports
+
+    for t in _one_per_kind(tasks):
+        load_kernels(*_options(t))
 
 
-def _one_per_controller(tasks: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    first: dict[str, dict[str, Any]] = {}
+def _one_per_kind(tasks: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """A task of each kind of run (the same kernels): controller, which link settings are on
+    (not their values), faults."""
+    from ..sim.lockstep import links_on
+
+    first: dict[tuple, dict[str, Any]] = {}
     for t in tasks:
-        first.setdefault(t["point"]["controller"], t)
+        first.setdefault((t["point"]["controller"], links_on(t["links"]), t.get("faults", NO_FAULT)), t)
     return list(first.values())
 
 
@@ -381,7 +391,7 @@ def _local(tasks: Sequence[dict], workers: int) -> Iterable[dict[str, str]]:
         warm_up(tasks)
         gc.freeze()
     try:  # with fork, the pool starts every worker at the first submit
-        warm = None if forked else _one_per_controller(tasks)
+        warm = None if forked else _one_per_kind(tasks)
         ex = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init, initargs=(warm,))
         pending = {ex.submit(run_one, t) for t in tasks}
     finally:

@@ -32,8 +32,9 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
+import numba
 import numpy as np
 from numba import njit
 
@@ -48,8 +49,14 @@ from .network import GCS
 from .scenario import Scenario
 from .world import RunOptions, RunResult, SampleLog, World
 
-__all__ = ["Simulation"]
+__all__ = ["Simulation", "links_on", "load_kernels"]
 
+
+#: Simulated seconds of the scratch run that loads a run's kernels (:meth:`Simulation.load_kernels`):
+#: every compiled path of the loop is taken by then (a sample, the batched tick, deliveries to
+#: the robots and the ground station over a link up to this slow).
+LOAD_S = 0.25
+_LOADED: set[tuple] = set()  # the kinds of run whose kernels this process has loaded
 
 _LIMIT = float(POS_LIMIT_M)  # what set_position and set_detections accept (firmware/companion.py)
 _LIMIT32 = np.float32(POS_LIMIT_M)
@@ -117,6 +124,47 @@ class _Phases:
         return out
 
 
+def links_on(links: dict[str, object]) -> tuple[tuple[str, bool], ...]:
+    """Which of a run's link settings (``RunOptions.links``) are on, not their values: what of
+    them decides the kernels a run calls."""
+    return tuple(sorted((k, v is not None and v is not False and v != 0) for k, v in links.items()))
+
+
+def _kernel_kind(sc: Scenario, opt: RunOptions) -> tuple | None:
+    """What decides which compiled kernels (and which of their signatures) a run calls: the
+    scenario, law, parameters, which link settings are on, signing, faults, recording, batching,
+    vehicles and clocks; not the seed, the values of the link settings or the duration. None:
+    unknown (a link factory: its models are the caller's)."""
+    if opt.link_factory is not None:
+        return None
+    params = tuple(sorted({**sc.params, **opt.params}.items()))
+    signed = opt.signing is not None or sc.signing is not None
+    faults = tuple(f.spec() for f in (*sc.faults, *opt.faults))
+    clocks = sc.clock_offset_ms > 0 or sc.clock_drift_ppm > 0
+    return (sc.name, opt.controller or sc.controller, params, links_on(opt.links), signed, faults,
+            opt.batch, opt.record_dir is not None, tuple(sc.autopilots or ()), clocks)  # fmt: skip
+
+
+def load_kernels(sc: Scenario, opt: RunOptions | None = None) -> float:
+    """Load (or compile) every kernel the loop of a run of ``sc`` with ``opt`` calls, so that its
+    loop's wall time is the loop's; returns the wall seconds it took (0.0: loaded already). A
+    scratch run does it: another Simulation of the same scenario and options, without files,
+    over the first :data:`LOAD_S` simulated seconds; nothing of it reaches the run (its state,
+    streams and files are its own). Once per kind of run (:func:`_kernel_kind`) and process;
+    never with a link factory (its links may count their uses) or without JIT (nothing to load)."""
+    opt = opt or RunOptions()
+    kind = _kernel_kind(sc, opt)
+    if kind is None or kind in _LOADED or numba.config.DISABLE_JIT:
+        return 0.0
+    t0 = time.perf_counter()
+    dur = min(opt.duration_s if opt.duration_s is not None else sc.duration_s, LOAD_S)
+    batch = opt.batch and opt.record_dir is None  # a recording node runs on its own path
+    scratch = Simulation(sc, replace(opt, out_dir=None, record_dir=None, duration_s=dur, batch=batch))
+    scratch._run()  # the loop alone: it loads what it calls
+    _LOADED.add(kind)
+    return time.perf_counter() - t0
+
+
 class Simulation(World):
     """A scenario instantiated for lockstep: the world and N firmware nodes on its radio network."""
 
@@ -145,15 +193,23 @@ class Simulation(World):
                                         signing=self.signing_for(i + 1))
                           for i in range(n)]  # fmt: skip
         else:
+            # Not warmed one by one: load_kernels loads what the loop calls (a batched robot
+            # never calls the per-robot kernels).
             self.nodes = [FirmwareNode(i + 1, fm, self._sender(i), self.node_params(i),
                                        boot_us=self.clock_offset_us[i],
                                        signing=self.signing_for(i + 1),
-                                       vehicle_out=None if self.aps[i] is None else vouts[i])
+                                       vehicle_out=None if self.aps[i] is None else vouts[i], warm=False)
                           for i in range(n)]  # fmt: skip
         assert self.nodes[0].period_us == self.period_us
         self._batch_on = opt.batch
+        self._opt = opt
+        self.kernel_load_s = 0.0  # set by run(): load_kernels' wall time
         self.batches: list[tuple[np.ndarray, np.ndarray]] = []  # set when the run starts (_batch)
         self.batched = np.zeros(n, dtype=bool)
+
+    def load_kernels(self) -> float:
+        """:func:`load_kernels` of this run (its scenario and options)."""
+        return load_kernels(self.sc, self._opt)
 
     def _batch(self) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray]:
         """Move the state records of the robots the batched step can take into one array per
@@ -231,7 +287,13 @@ class Simulation(World):
         return self.clock_offset_us[i] + t + int(round(t * self.clock_drift_ppm[i] * 1e-6))
 
     def run(self, progress: Callable[[float], None] | None = None) -> RunResult:
-        """Run the scenario to its end, one base tick at a time (the module's steps 1 to 5)."""
+        """Run the scenario to its end, one base tick at a time (the module's steps 1 to 5),
+        its kernels loaded first (:meth:`load_kernels`, ``RunResult.kernel_load_s``); the
+        result's ``wall_s`` is the loop's."""
+        self.kernel_load_s = self.load_kernels()
+        return self._run(progress)
+
+    def _run(self, progress: Callable[[float], None] | None = None) -> RunResult:
         net, fp, clock = self.net, self.faults, time.perf_counter_ns
         n_ticks = int(round(self.duration_s / self.dt))
         rec = SampleLog(n_ticks // self.sample_div + 1, self.n, len(self.sc.intruders))
@@ -524,7 +586,7 @@ class Simulation(World):
         return RunResult(
             scenario=self.sc.name, controller=self.controller, seed=self.seed, duration_s=duration_s,
             **rec.series(), wall_s=wall, link=gcs.link_summary(), nodes=self.nodes, signing=gcs.signing_summary(),
-            phases_s=ph.seconds(self.net.transmit_ns, wall),
+            phases_s=ph.seconds(self.net.transmit_ns, wall), kernel_load_s=self.kernel_load_s,
             flight=gcs.flight_summary(), faults=[] if fp is None else fp.faults,
         )  # fmt: skip
 

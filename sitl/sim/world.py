@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from firmware import init_numba
 from firmware.control import MODE_NAMES
 from firmware.node import Mission as FirmwareMission
 from firmware.params import ParamError, ParamTable
@@ -94,6 +95,9 @@ class RunResult:
     phases_s: dict[str, float] = field(default_factory=dict)
     flight: dict | None = None  # the ground station's flight-state log (GroundStation.flight_summary)
     faults: list[Fault] = field(default_factory=list)  # the faults applied (sitl/sim/faults.py)
+    # Wall seconds spent loading the loop's compiled kernels before it started (lockstep:
+    # Simulation.load_kernels; 0.0 when this process had loaded them already). Not in wall_s.
+    kernel_load_s: float = 0.0
 
     @property
     def E0(self) -> float:
@@ -146,6 +150,7 @@ class World:
 
     def __init__(self, sc: Scenario, opt: RunOptions | None = None, wall_clock: bool = False) -> None:
         opt = opt or RunOptions()
+        init_numba()  # before the ground station and the nodes load their kernels
         self.sc = sc
         self.controller = opt.controller or sc.controller
         self.seed = sc.seed if opt.seed is None else opt.seed
