@@ -40,7 +40,6 @@ from __future__ import annotations
 import json
 import math
 import pathlib
-from collections import deque
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
@@ -164,7 +163,8 @@ def _finite(v: float) -> float | None:
 
 
 class _Decoder:
-    """Payload of one message id as a dict of named fields (from the codec's wire tuple)."""
+    """Payload of one message id as a dict of named fields (from the codec's wire tuple), and
+    as the JSON text of that dict (:meth:`encode`)."""
 
     def __init__(self, msg_class: type) -> None:
         self.names = list(msg_class.ordered_fieldnames)
@@ -173,13 +173,38 @@ class _Decoder:
         self._unpack = msg_class.unpacker.unpack_from
         self._size = msg_class.unpacker.size
         self.enums = [(f, e, e + "_") for f, e in _named_enums(msg_class).items()]
+        self.index = {n: i for i, n in enumerate(self.names)}  # field -> place in the wire tuple
+        # encode(): the text json.dumps writes for fields(), as one %-format of the wire tuple
+        # (keys in the same order, %d for integers, %r for floats as float.__repr__, the
+        # enums' names JSON-encoded once). Messages with arrays or strings take the dict.
+        scalar = not any(getattr(msg_class, "array_lengths", ())) and "char" not in msg_class.fieldtypes
+        self._template: str | None = None
+        if scalar:
+            keys = ["sysid", "compid", *self.names]
+            spec = ["%d", "%d", *("%r" if n in self.floats else "%d" for n in self.names)]
+            keys += [f"{name}_name" for name, _, _ in self.enums]
+            spec += ["%s"] * len(self.enums)
+            self._template = "{" + ", ".join(f"{json.dumps(k).replace('%', '%%')}: {v}"
+                                             for k, v in zip(keys, spec)) + "}"  # fmt: skip
+        self._float_at = [self.index[n] for n in self.names if n in self.floats]
+        self._enum_json = [(self.index[name], {v: json.dumps(entry.name.removeprefix(prefix))
+                                               for v, entry in mavlink.enums.get(enum, {}).items()})
+                           for name, enum, prefix in self.enums]  # fmt: skip
 
-    def fields(self, fr: Frame) -> dict[str, Any]:
+    def values(self, fr: Frame) -> tuple:
+        """The wire tuple of ``fr``'s payload (a trimmed payload padded with zeros)."""
         vals = fr.fields
         if vals is None:  # not unpacked by the station's reader
-            plen = fr.raw[1]
-            payload = fr.raw[10 : 10 + plen]
-            vals = self._unpack(payload + bytes(max(0, self._size - plen)))
+            raw = fr.raw
+            plen = raw[1]
+            if plen >= self._size:
+                return self._unpack(raw, 10)
+            vals = self._unpack(raw[10 : 10 + plen] + bytes(self._size - plen))
+        return vals
+
+    def fields(self, fr: Frame, vals: tuple | None = None) -> dict[str, Any]:
+        if vals is None:
+            vals = self.values(fr)
         out: dict[str, Any] = {"sysid": fr.sysid, "compid": fr.compid}
         for name, v in zip(self.names, vals):
             if isinstance(v, bytes):  # char arrays
@@ -190,6 +215,17 @@ class _Decoder:
         for name, enum, prefix in self.enums:  # e.g. flight_state_name = "COVER": plottable as a state
             out[f"{name}_name"] = _enum_name(enum, out[name], prefix)
         return out
+
+    def encode(self, fr: Frame, vals: tuple) -> bytes:
+        """``json.dumps(self.fields(fr, vals)).encode()``, the same bytes."""
+        tmpl = self._template
+        if tmpl is not None:
+            at = self._float_at
+            # sum: NaN or infinite when any float is; those are written as null by fields()
+            if not at or math.isfinite(sum([vals[i] for i in at])):
+                names = [m.get(vals[i]) or json.dumps(str(vals[i])) for i, m in self._enum_json]
+                return (tmpl % (fr.sysid, fr.compid, *vals, *names)).encode()
+        return json.dumps(self.fields(fr, vals)).encode()
 
 
 class SwarmChannels:
@@ -204,13 +240,17 @@ class SwarmChannels:
     def __init__(self, domain: np.ndarray, trail_s: float = TRAIL_S) -> None:
         import foxglove
         from foxglove import messages as fm
-        from foxglove.channels import LogChannel, SceneUpdateChannel
+        from foxglove.channels import LogChannel
+
+        from .scene import SceneWriter
 
         self._fm = fm
         self.context = foxglove.Context()
         ctx = self.context
         self.domain = np.asarray(domain, dtype=float)
-        self.scene = SceneUpdateChannel(TOPIC_SCENE, context=ctx)
+        # SceneUpdate bytes written by .scene.SceneWriter, on the channel SceneUpdateChannel makes
+        self.scene = foxglove.Channel(TOPIC_SCENE, schema=fm.SceneUpdate.get_schema(),
+                                      message_encoding="protobuf", context=ctx)  # fmt: skip
         self.error = foxglove.Channel(TOPIC_ERROR, schema=_ERROR_SCHEMA, context=ctx)
         self.link = foxglove.Channel(TOPIC_LINK, schema=_LINK_SCHEMA, context=ctx)
         self.events = LogChannel(TOPIC_EVENTS, context=ctx)
@@ -218,21 +258,25 @@ class SwarmChannels:
         self._faults: list[dict[str, Any]] = []  # scheduled: spec, kind, sysid, start_s, end_s
         self._fault_phase: list[int] = []  # per fault: 0 not begun, 1 active, 2 over
         self.robot: dict[int, tuple[Any, _Decoder]] = {}
+        self.wanted = frozenset(ROBOT_TOPICS)  # the station hands over these frames only
         for mid, topic in ROBOT_TOPICS.items():
             cls = mavlink.mavlink_map[mid]
             self.robot[mid] = (foxglove.Channel(topic, schema=message_schema(cls), context=ctx),
                                _Decoder(cls))  # fmt: skip
         self.trail_s = trail_s
-        self._trails: dict[tuple[str, int], deque] = {}
+        self._scene = SceneWriter(self.domain, trail_s, FRAME_ID, ROBOT_RGBA, INTRUDER_RGBA, CELL_RGBA,
+                                  DOMAIN_RGBA, FAULT_RGBA)  # fmt: skip
         self._heard: set[int] = set()
-        self._state: dict[int, dict[str, Any]] = {}  # last COVERAGE_STATE per sysid
+        self._state: dict[int, tuple] = {}  # last COVERAGE_STATE per sysid (its wire tuple)
+        self._cov = self.robot[_COV][1]
+        # flight_state, where the dialect names it: its place in COVERAGE_STATE's wire tuple
+        named = {f for f, _, _ in self._cov.enums}
+        self._flight_at = self._cov.index["flight_state"] if "flight_state" in named else None
         self._sinks: list[Any] = []  # closed with the channels (writers, servers)
         self.pacer: Callable[[float], None] | None = None  # called with t_s before each sample
         self.clock: Callable[[int], None] | None = None  # told each sample's tlog time (a live server)
         self.samples = 0
         self.live = None  # the live server, when there is one
-        self._domain_line = self._line(np.vstack([self.domain, self.domain[:1]]), DOMAIN_RGBA, 0.02,
-                                       fm.LinePrimitiveLineType.LineStrip)  # fmt: skip
 
     # ------------------------------------------------------------------ sinks
     def add_sink(self, sink: Any) -> None:
@@ -278,23 +322,33 @@ class SwarmChannels:
     def frames(self, t_us: int, frames: list[Frame]) -> None:
         """Frames the station accepted, at tlog time ``t_us`` (µs)."""
         robot = self.robot
+        ns = t_us * 1000
         for fr in frames:
             ch = robot.get(fr.msgid)
             if ch is None or fr.sysid > _MAX_SYSID:
                 continue
-            if fr.sysid not in self._heard:
-                self._heard.add(fr.sysid)
-                self.event(t_us, f"robot {fr.sysid} heard (component {fr.compid})")
+            sysid = fr.sysid
+            if sysid not in self._heard:
+                self._heard.add(sysid)
+                self.event(t_us, f"robot {sysid} heard (component {fr.compid})")
             channel, dec = ch
-            fields = dec.fields(fr)
+            vals = dec.values(fr)
             if fr.msgid == _COV:
-                last = self._state.get(fr.sysid)
-                now = fields.get("flight_state_name")
-                if now is not None and (last is None or last.get("flight_state_name") != now):
-                    was = "" if last is None else f"{last.get('flight_state_name')} -> "
-                    self.event(t_us, f"robot {fr.sysid} flight state {was}{now}")
-                self._state[fr.sysid] = fields
-            channel.log(json.dumps(fields).encode(), log_time=t_us * 1000)
+                last = self._state.get(sysid)
+                if self._flight_at is not None and (last is None or last[self._flight_at] != vals[self._flight_at]):
+                    now = self._name_of(dec, vals, "flight_state")
+                    was = "" if last is None else f"{self._name_of(dec, last, 'flight_state')} -> "
+                    self.event(t_us, f"robot {sysid} flight state {was}{now}")
+                self._state[sysid] = vals
+            channel.log(dec.encode(fr, vals), log_time=ns)
+
+    @staticmethod
+    def _name_of(dec: _Decoder, vals: tuple, name: str) -> str:
+        """The enum name of field ``name`` in a wire tuple, as ``fields()`` gives ``name_name``."""
+        for f, enum, prefix in dec.enums:
+            if f == name:
+                return _enum_name(enum, vals[dec.index[f]], prefix)
+        raise KeyError(name)
 
     def sample(self, station: GroundStation, t_us: int, s: Sample, robots: np.ndarray,
                intruders: np.ndarray, robot_ids: list[int]) -> None:  # fmt: skip
@@ -333,104 +387,36 @@ class SwarmChannels:
     def _stamp(self, t_us: int):
         return self._fm.Timestamp(sec=t_us // 1_000_000, nsec=(t_us % 1_000_000) * 1000)
 
-    def _colour(self, rgba: tuple[float, float, float, float]):
-        r, g, b, a = rgba
-        return self._fm.Color(r=r, g=g, b=b, a=a)
-
-    def _line(self, pts, rgba, thickness: float, kind):
-        """A line through ``pts``: an (n, 2) array, or Point3 objects as they are."""
-        fm = self._fm
-        if isinstance(pts, np.ndarray):
-            pts = [fm.Point3(x=float(x), y=float(y), z=0.0) for x, y in pts.tolist()]
-        return fm.LinePrimitive(type=kind, thickness=thickness, scale_invariant=False,
-                                points=pts, color=self._colour(rgba))  # fmt: skip
-
-    def _trail(self, key: tuple[str, int], t_s: float, xy: np.ndarray) -> list:
-        """The last ``trail_s`` seconds of positions (Point3 objects, made once each)."""
-        q = self._trails.get(key)
-        if q is None:
-            q = self._trails[key] = deque()
-        q.append((t_s, self._fm.Point3(x=float(xy[0]), y=float(xy[1]), z=0.0)))
-        while q and q[0][0] < t_s - self.trail_s:
-            q.popleft()
-        return [p for _, p in q]
-
-    def _robot_label(self, sysid: int) -> tuple[str, list]:
+    def _robot_label(self, sysid: int) -> tuple[str, list[tuple[str, str]]]:
         """A robot's label (its sysid, and its flight state when it has a flight manager) and the
-        entity's metadata, from its last COVERAGE_STATE (shown when the entity is selected)."""
-        fm = self._fm
-        meta = [fm.KeyValuePair(key="sysid", value=str(sysid))]
+        entity's metadata, (key, value) pairs from its last COVERAGE_STATE (shown when the
+        entity is selected)."""
+        meta = [("sysid", str(sysid))]
         st = self._state.get(sysid)
         if st is None:
             return str(sysid), meta
         text = str(sysid)
-        flight = st.get("flight_state")
-        if flight is not None:
-            name = st["flight_state_name"]
-            meta.append(fm.KeyValuePair(key="flight_state", value=name))
-            if flight != 0:  # 0: no flight manager (an ideal vehicle)
+        dec = self._cov
+        if self._flight_at is not None:
+            name = self._name_of(dec, st, "flight_state")
+            meta.append(("flight_state", name))
+            if st[self._flight_at] != 0:  # 0: no flight manager (an ideal vehicle)
                 text = f"{sysid} {name}"
-        meta.append(fm.KeyValuePair(key="controller", value=st["controller_name"]))
+        meta.append(("controller", self._name_of(dec, st, "controller")))
         for key in ("error", "mass", "neighbours", "flags"):
-            meta.append(fm.KeyValuePair(key=key, value=str(st.get(key))))
+            at = dec.index.get(key)
+            v = None if at is None else st[at]
+            if key in dec.floats:
+                v = _finite(float(v))
+            meta.append((key, str(v)))
         return text, meta
 
     def scene_update(self, t_us: int, robots: np.ndarray, intruders: np.ndarray,
-                     robot_ids: list[int], faulty: dict[int, list[str]] | None = None):  # fmt: skip
-        """The SceneUpdate of one sample: every entity, replaced whole (so seeking works).
-        ``faulty``: sysid -> kinds of the faults it is under (drawn grey, kinds in the label)."""
-        from .coverage import voronoi_cells  # here: the CLI imports this module at start-up
-
-        fm = self._fm
-        stamp = self._stamp(t_us)
-        t_s = t_us * 1e-6
-        span = float((self.domain.max(axis=0) - self.domain.min(axis=0)).max())
-        size = 0.03 * span
-        strip, loop = fm.LinePrimitiveLineType.LineStrip, fm.LinePrimitiveLineType.LineLoop
-        quat = fm.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
-
-        def sphere(x: float, y: float, rgba) -> Any:
-            return fm.SpherePrimitive(pose=fm.Pose(position=fm.Vector3(x=x, y=y, z=0.0), orientation=quat),
-                                      size=fm.Vector3(x=size, y=size, z=size), color=self._colour(rgba))  # fmt: skip
-
-        entities = [fm.SceneEntity(timestamp=stamp, frame_id=FRAME_ID, id="domain", lines=[self._domain_line])]
-        rob = np.asarray(robots, dtype=float).reshape(-1, 2)
-        ok = np.isfinite(rob).all(axis=1)
-        cells = voronoi_cells(rob[ok], self.domain) if ok.any() else []
-        cell_of = dict(zip(np.flatnonzero(ok).tolist(), cells))
-        for i, sysid in enumerate(robot_ids):
-            if not ok[i]:
-                continue
-            x, y = float(rob[i, 0]), float(rob[i, 1])
-            trail = self._trail(("robot", sysid), t_s, rob[i])
-            lines = [self._line(trail, (*ROBOT_RGBA[:3], 0.7), 0.01, strip)]
-            cell = cell_of[i]
-            if len(cell):
-                lines.append(self._line(cell, CELL_RGBA, 0.015, loop))
-            text, meta = self._robot_label(sysid)
-            rgba = ROBOT_RGBA
-            kinds = (faulty or {}).get(sysid)
-            if kinds:
-                rgba = FAULT_RGBA
-                text = f"{text} [{' '.join(kinds)}]"
-                meta.append(fm.KeyValuePair(key="faults", value=" ".join(kinds)))
-            label = fm.TextPrimitive(pose=fm.Pose(position=fm.Vector3(x=x, y=y + 1.2 * size, z=0.0),
-                                                  orientation=quat),
-                                     billboard=True, font_size=14.0, scale_invariant=True,
-                                     color=self._colour(rgba), text=text)  # fmt: skip
-            entities.append(fm.SceneEntity(timestamp=stamp, frame_id=FRAME_ID, id=f"robot/{sysid}",
-                                           spheres=[sphere(x, y, rgba)], lines=lines,
-                                           texts=[label], metadata=meta))  # fmt: skip
-        intr = np.asarray(intruders, dtype=float).reshape(-1, 2)
-        for j in range(intr.shape[0]):
-            if not np.isfinite(intr[j]).all():
-                continue
-            trail = self._trail(("intruder", j + 1), t_s, intr[j])
-            entities.append(fm.SceneEntity(
-                timestamp=stamp, frame_id=FRAME_ID, id=f"intruder/{j + 1}",
-                spheres=[sphere(float(intr[j, 0]), float(intr[j, 1]), INTRUDER_RGBA)],
-                lines=[self._line(trail, (*INTRUDER_RGBA[:3], 0.7), 0.01, strip)]))  # fmt: skip
-        return fm.SceneUpdate(entities=entities)
+                     robot_ids: list[int], faulty: dict[int, list[str]] | None = None) -> bytes:  # fmt: skip
+        """The SceneUpdate of one sample (protobuf bytes): every entity, replaced whole (so
+        seeking works). ``faulty``: sysid -> kinds of the faults it is under (drawn grey, kinds
+        in the label)."""
+        return self._scene.update(t_us, robots, intruders, robot_ids, self._robot_label, faulty)
 
 
 def open_channels(domain: np.ndarray, mcap_path: pathlib.Path | None = None,

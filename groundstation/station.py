@@ -35,7 +35,8 @@ from typing import Protocol
 import numpy as np
 
 from protocol import mavlink_swarmcov as mavlink
-from protocol.codec import _EXTRA_TABLE, COVERAGE_COMPID, GCS_SYSID, Frame, FrameReader, endpoint
+from protocol.codec import _EXTRA_TABLE, COVERAGE_COMPID, GCS_SYSID, HEADER_LEN as _HEADER_LEN
+from protocol.codec import Frame, FrameReader, endpoint
 from protocol.scan import SHIFT as _SHIFT
 from protocol.signing import Signer, SigningConfig, Verifier
 
@@ -142,20 +143,14 @@ def _E_bound(m: Mission, max_intruders: int = 16) -> float:
 class Sink(Protocol):
     """Where a :class:`GroundStation` also sends what it hears and samples (times: tlog µs)."""
 
+    # Optional: ``wanted``, the message ids whose frames it looks at (absent or None: all).
+
     def frames(self, t_us: int, frames: list[Frame]) -> None: ...
 
     def sample(self, station: GroundStation, t_us: int, s: Sample, robots: np.ndarray,
                intruders: np.ndarray, robot_ids: list[int]) -> None: ...  # fmt: skip
 
     def close(self) -> None: ...
-
-
-def _summed(parts: list[SenderStats]) -> SenderStats:
-    """One sender's counts from the independent sequences of its components."""
-    if len(parts) == 1:
-        return parts[0]
-    return SenderStats(received=sum(p.received for p in parts), lost=sum(p.lost for p in parts),
-                       duplicates=sum(p.duplicates for p in parts), reordered=sum(p.reordered for p in parts))  # fmt: skip
 
 
 def repair_tlog(path: pathlib.Path) -> tuple[int, int]:
@@ -262,16 +257,43 @@ class GroundStation:
         return frames
 
     def hear(self, t_us: int, data: bytes) -> int:
-        """:meth:`receive` without the frames: the same tlog, counts and reports, in one
-        compiled pass when there is no sink, no verifier and no stream remainder; returns the
-        number of frames accepted."""
+        """:meth:`receive` without the frames: the same tlog, counts, reports and sink, in one
+        compiled pass when there is no verifier and no stream remainder; returns the number of
+        frames accepted. A sink gets the frames of the ids it wants (its ``wanted``, when it
+        has one), as :meth:`receive` would give them."""
         reader = self.reader
-        if self.sink is not None or reader.verifier is not None or reader._buf \
-                or not reader.datagram:
+        if reader.verifier is not None or reader._buf or not reader.datagram:
             return len(self.receive(t_us, data))
         found = self._account(t_us, data, reader._counts)
         reader.frames_ok += found
+        if found and self.sink is not None:
+            frames = self._frames(data, found, getattr(self.sink, "wanted", None))
+            if frames:
+                self.sink.frames(self.tlog_time_us(t_us), frames)
         return found
+
+    def _frames(self, data: bytes, found: int, wanted) -> list[Frame]:
+        """The frames :meth:`_account` just found in ``data`` (its rows), those of ``wanted``
+        ids only (None: all), each as :meth:`protocol.codec.FrameReader.feed` returns it."""
+        rows = self._hs.rows[:found]
+        unpack = self.reader._unpack
+        frames: list[Frame] = []
+        new = tuple.__new__  # Frame(...) without its Python __new__, as the reader makes them
+        for start, flen, msgid in rows.tolist():
+            if wanted is not None and msgid not in wanted:
+                continue
+            raw = data[start : start + flen]
+            fields = None
+            up = unpack.get(msgid)
+            if up is not None:  # as FrameReader.feed unpacks
+                unpack_from, size = up
+                plen = raw[1]
+                if plen >= size:
+                    fields = unpack_from(raw, _HEADER_LEN)
+                else:
+                    fields = unpack_from(raw[_HEADER_LEN : _HEADER_LEN + plen] + bytes(size - plen))
+            frames.append(new(Frame, (msgid, raw[5], raw[6], raw[4], fields, raw)))
+        return frames
 
     def _account(self, t_us: int, data: bytes, counts: np.ndarray) -> int:
         """The compiled receive (:func:`groundstation.hear.hear`) over the datagram ``data``:
@@ -373,35 +395,39 @@ class GroundStation:
         None (not measurable) and stays out of the total."""
         out: dict[str, dict[str, float]] = {}
         rx = lost = 0
+        hs = self._hs
+        # key (sysid << 8 | compid) -> [received, lost, duplicates, reordered] (HearState.st)
+        counts = {row[_hear.KEY]: row[:4] for row in hs.st[: int(hs.ctl[_hear.CTL_SENDERS])].tolist()}
         # A robot's coverage component (the dialect's messages, own sequence) counts with the
         # component it belongs to: its companion, or its only other component.
-        stats = self.stats
-        merged: dict[tuple[int, int], list[SenderStats]] = {}
-        for sysid, compid in sorted(stats, key=lambda k: (k[0], k[1] == COVERAGE_COMPID, k[1])):
+        merged: dict[int, list[int]] = {}
+        first: dict[int, int] = {}  # sysid -> its first key in merged
+        for key in sorted(counts, key=lambda k: (k >> 8, k & 0xFF == COVERAGE_COMPID, k & 0xFF)):
+            sysid, compid = key >> 8, key & 0xFF
             if compid == COVERAGE_COMPID:
-                own = [k for k in merged if k[0] == sysid]
-                host = (sysid, _COMPANION) if (sysid, _COMPANION) in merged else (own[0] if own else None)
+                host = sysid << 8 | _COMPANION
+                host = host if host in merged else first.get(sysid)
                 if host is not None:
-                    merged[host].append(stats[sysid, compid])
+                    merged[host] = [a + b for a, b in zip(merged[host], counts[key])]
                     continue
-            merged[sysid, compid] = [stats[sysid, compid]]
+            merged[key] = counts[key]
+            first.setdefault(sysid, key)
         comps: dict[int, int] = {}
-        for sysid, _ in merged:
-            comps[sysid] = comps.get(sysid, 0) + 1
+        for key in merged:
+            comps[key >> 8] = comps.get(key >> 8, 0) + 1
         for key in sorted(merged):
-            st = _summed(merged[key])
-            sysid, compid = key
+            received, n_lost, duplicates, reordered = merged[key]
+            sysid, compid = key >> 8, key & 0xFF
             name = str(sysid) if comps[sysid] == 1 else f"{sysid}:{compid}"  # "3", or "3:191" and "3:1"
-            if compid != _COMPANION and (sysid, _COMPANION) in stats:
-                out[name] = {"received": st.received, "lost": None, "duplicates": st.duplicates,
+            if compid != _COMPANION and (sysid << 8 | _COMPANION) in counts:
+                out[name] = {"received": received, "lost": None, "duplicates": duplicates,
                              "reordered": None, "loss": None, "forwarded": True}  # fmt: skip
                 continue
-            rx += st.received
-            lost += st.lost
-            total = st.received + st.lost
-            out[name] = {"received": st.received, "lost": st.lost, "duplicates": st.duplicates,
-                               "reordered": st.reordered,
-                               "loss": st.lost / total if total else 0.0}  # fmt: skip
+            rx += received
+            lost += n_lost
+            total = received + n_lost
+            out[name] = {"received": received, "lost": n_lost, "duplicates": duplicates,
+                         "reordered": reordered, "loss": n_lost / total if total else 0.0}  # fmt: skip
         out["all"] = {"received": rx, "lost": lost, "loss": lost / (rx + lost) if rx + lost else 0.0,
                       "crc_bad": self.reader.frames_bad, "unknown": self.reader.unknown,
                       "rejected_reports": self.rejected_reports}  # fmt: skip

@@ -1,0 +1,283 @@
+"""run.mcap's messages, written without the per-message objects, are byte for byte what the
+Foxglove SDK and json.dumps write for the same content: the scene against SceneUpdate.encode()
+of the SDK's objects, the robot messages against json.dumps of their decoded fields, and a
+run recorded through the compiled receive against one recorded through receive()."""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import deque
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from groundstation import mcap as gm
+from groundstation.coverage import voronoi_cells
+from groundstation.scene import SceneWriter, point
+from groundstation.station import SITL_EPOCH_US, GroundStation, Mission
+from protocol import mavlink_swarmcov as mavlink
+from protocol.codec import FrameReader, endpoint
+from tests.groundstation.test_hear import _datagrams
+
+fm = pytest.importorskip("foxglove.messages")
+
+SQUARE = np.array([[-2.5, -2.5], [2.5, -2.5], [2.5, 2.5], [-2.5, 2.5]])
+COLOURS = (gm.ROBOT_RGBA, gm.INTRUDER_RGBA, gm.CELL_RGBA, gm.DOMAIN_RGBA, gm.FAULT_RGBA)
+
+
+class SdkScene:
+    """The scene built from the SDK's objects (SceneUpdate, SceneEntity, LinePrimitive, ...),
+    each field as SceneWriter documents it: the reference its bytes are compared with."""
+
+    def __init__(self, domain: np.ndarray, trail_s: float) -> None:
+        self.domain, self.trail_s = domain, trail_s
+        self.trails: dict[tuple[str, int], deque] = {}
+        span = float((domain.max(axis=0) - domain.min(axis=0)).max())
+        self.size = 0.03 * span
+
+    def _colour(self, rgba):
+        r, g, b, a = rgba
+        return fm.Color(r=r, g=g, b=b, a=a)
+
+    def _line(self, pts, rgba, thickness, kind):
+        if isinstance(pts, np.ndarray):
+            pts = [fm.Point3(x=float(x), y=float(y), z=0.0) for x, y in pts.tolist()]
+        return fm.LinePrimitive(type=kind, thickness=thickness, scale_invariant=False, points=pts,
+                                color=self._colour(rgba))  # fmt: skip
+
+    def _trail(self, key, t_s, xy):
+        q = self.trails.setdefault(key, deque())
+        q.append((t_s, fm.Point3(x=float(xy[0]), y=float(xy[1]), z=0.0)))
+        while q and q[0][0] < t_s - self.trail_s:
+            q.popleft()
+        return [p for _, p in q]
+
+    def update(self, t_us, robots, intruders, robot_ids, labels, faulty) -> bytes:
+        stamp = fm.Timestamp(sec=t_us // 1_000_000, nsec=(t_us % 1_000_000) * 1000)
+        t_s, size = t_us * 1e-6, self.size
+        strip, loop = fm.LinePrimitiveLineType.LineStrip, fm.LinePrimitiveLineType.LineLoop
+        quat = fm.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+
+        def sphere(x, y, rgba):
+            return fm.SpherePrimitive(pose=fm.Pose(position=fm.Vector3(x=x, y=y, z=0.0), orientation=quat),
+                                      size=fm.Vector3(x=size, y=size, z=size), color=self._colour(rgba))  # fmt: skip
+
+        closed = np.vstack([self.domain, self.domain[:1]])
+        entities = [fm.SceneEntity(timestamp=stamp, frame_id=gm.FRAME_ID, id="domain",
+                                   lines=[self._line(closed, gm.DOMAIN_RGBA, 0.02, strip)])]  # fmt: skip
+        rob = np.asarray(robots, dtype=float).reshape(-1, 2)
+        ok = np.isfinite(rob).all(axis=1)
+        cell_of = dict(zip(np.flatnonzero(ok).tolist(), voronoi_cells(rob[ok], self.domain)))
+        for i, sysid in enumerate(robot_ids):
+            if not ok[i]:
+                continue
+            x, y = float(rob[i, 0]), float(rob[i, 1])
+            lines = [self._line(self._trail(("robot", sysid), t_s, rob[i]), (*gm.ROBOT_RGBA[:3], 0.7), 0.01, strip)]
+            if len(cell_of[i]):
+                lines.append(self._line(cell_of[i], gm.CELL_RGBA, 0.015, loop))
+            text, pairs = labels(sysid)
+            rgba, kinds = gm.ROBOT_RGBA, faulty.get(sysid)
+            if kinds:
+                rgba, text = gm.FAULT_RGBA, f"{text} [{' '.join(kinds)}]"
+                pairs = [*pairs, ("faults", " ".join(kinds))]
+            meta = [fm.KeyValuePair(key=k, value=v) for k, v in pairs]
+            label = fm.TextPrimitive(pose=fm.Pose(position=fm.Vector3(x=x, y=y + 1.2 * size, z=0.0), orientation=quat),
+                                     billboard=True, font_size=14.0, scale_invariant=True,
+                                     color=self._colour(rgba), text=text)  # fmt: skip
+            entities.append(fm.SceneEntity(timestamp=stamp, frame_id=gm.FRAME_ID, id=f"robot/{sysid}",
+                                           spheres=[sphere(x, y, rgba)], lines=lines, texts=[label],
+                                           metadata=meta))  # fmt: skip
+        intr = np.asarray(intruders, dtype=float).reshape(-1, 2)
+        for j in range(intr.shape[0]):
+            if not np.isfinite(intr[j]).all():
+                continue
+            trail = self._trail(("intruder", j + 1), t_s, intr[j])
+            entities.append(fm.SceneEntity(
+                timestamp=stamp, frame_id=gm.FRAME_ID, id=f"intruder/{j + 1}",
+                spheres=[sphere(float(intr[j, 0]), float(intr[j, 1]), gm.INTRUDER_RGBA)],
+                lines=[self._line(trail, (*gm.INTRUDER_RGBA[:3], 0.7), 0.01, strip)]))  # fmt: skip
+        return fm.SceneUpdate(entities=entities).encode()
+
+
+def test_the_scene_bytes_are_the_sdks_encoding_of_the_same_objects():
+    # Given robots that move, sit on an axis (a 0.0 or -0.0 coordinate, left out on the wire),
+    # leave Q (an empty cell), vanish (NaN) and come back, under faults, with labels and metadata
+    # that change (an empty value, a non-ASCII one), and intruders, one of them lost a while
+    rng = np.random.default_rng(7)
+    mine = SceneWriter(SQUARE, 0.35, gm.FRAME_ID, *COLOURS)
+    ref = SdkScene(SQUARE, 0.35)
+    ids = [3, 1, 7, 250, 12]
+    for k in range(40):
+        rob = rng.uniform(-2.4, 2.4, (5, 2))
+        rob[0] = (0.0, -0.0) if k % 3 == 0 else (0.0, rob[0, 1])
+        if k % 5 == 1:
+            rob[1] = (9.0, 9.0)  # outside Q: no cell
+        if k % 7 == 2:
+            rob[2] = np.nan
+        intr = rng.uniform(-3.0, 3.0, (2, 2))
+        if 10 <= k < 14:
+            intr[1] = np.nan
+        faulty = {1: ["radio"], 250: ["death", "gps"]} if k % 4 == 0 else {}
+
+        def labels(sysid, k=k):
+            pairs = [("sysid", str(sysid)), ("note", "" if k % 2 else "é"), ("error", str(0.1 * k))]
+            return (f"{sysid} COVER" if sysid == 7 else str(sysid)), pairs
+
+        t_us = SITL_EPOCH_US + k * 100_000 + (0 if k % 6 else 7)  # a stamp with and without µs
+        # When both encode the sample
+        # Then the bytes are the same
+        assert mine.update(t_us, rob, intr, ids, labels, faulty) == \
+            ref.update(t_us, rob, intr, ids, labels, faulty), k
+
+
+def test_a_trail_point_is_a_point3_of_the_repeated_field():
+    # Given coordinates with and without zeros, negative zero and large values
+    for x, y in ((1.5, -2.25), (0.0, 3.0), (-0.0, 0.0), (1e300, -1e-300), (4.0, 0.0)):
+        # When one point of a LinePrimitive is encoded alone
+        line = fm.LinePrimitive(points=[fm.Point3(x=x, y=y, z=0.0)]).encode()
+        # Then it is the line's points field as the SDK writes it
+        assert point(5, x, y) == line, (x, y)
+
+
+def _robot_frames(seed: int) -> list:
+    """COVERAGE_STATE, COVERAGE_TIMING and HEARTBEAT frames with random and odd values (NaN,
+    infinities, a trimmed payload, unknown enum values), as FrameReader returns them."""
+    rng = np.random.default_rng(seed)
+    raw: list[bytes] = []
+    mav = endpoint(4, 191, raw.append)
+    odd = (0.0, -0.0, float("nan"), float("inf"), -float("inf"), 3.4e38, 1e-45, 0.1)
+    for _ in range(300):
+        f = [float(odd[rng.integers(len(odd))]) if rng.random() < 0.2 else float(rng.normal() * 10)
+             for _ in range(10)]  # fmt: skip
+        small = [int(v) for v in rng.integers(0, 9, 6)]
+        zeros = rng.random() < 0.2
+        mav.coverage_state_send(int(rng.integers(0, 2**32)), *f, small[0], small[1] % 4, small[2],
+                                small[3], 0 if zeros else small[4], 0 if zeros else small[5])  # fmt: skip
+        mav.coverage_timing_send(*[int(v) for v in rng.integers(0, 2**16, 6)])
+        mav.heartbeat_send(int(rng.integers(0, 50)), int(rng.integers(0, 20)), int(rng.integers(0, 256)),
+                           int(rng.integers(0, 2**32)), int(rng.integers(0, 10)))  # fmt: skip
+    reader = FrameReader(wanted=(mavlink.MAVLINK_MSG_ID_COVERAGE_STATE,), datagram=True)
+    return [fr for data in raw for fr in reader.feed(data)]
+
+
+def test_a_robot_message_is_json_dumps_of_its_fields():
+    # Given frames of the three robot messages with random and odd field values
+    frames = _robot_frames(3)
+    for fr in frames:
+        dec = gm._Decoder(mavlink.mavlink_map[fr.msgid])
+        vals = dec.values(fr)
+        # When one is encoded for its channel
+        text = dec.encode(fr, vals)
+        # Then it is json.dumps of the fields (NaN and infinities as null), and its values are
+        # those pymavlink decodes from the frame
+        assert text == json.dumps(dec.fields(fr)).encode()
+        msg = mavlink.MAVLink(None).decode(bytearray(fr.raw))
+        for name, v in json.loads(text).items():
+            if name in ("sysid", "compid") or name.endswith("_name"):
+                continue
+            want = getattr(msg, name)
+            assert v == want or (v is None and not math.isfinite(want)), name
+
+
+class _Tap:
+    """A sink that keeps what it is handed."""
+
+    def __init__(self, wanted=None) -> None:
+        self.wanted = wanted
+        self.got: list[tuple[int, list]] = []
+
+    def frames(self, t_us, frames):
+        # the unpacked fields by repr: a NaN equals itself there
+        self.got.append((t_us, [(*fr[:4], repr(fr.fields), fr.raw) for fr in frames]))
+
+    def sample(self, *a):
+        pass
+
+    def close(self):
+        pass
+
+
+@pytest.mark.parametrize("wanted", [None, frozenset(gm.ROBOT_TOPICS)])
+def test_hear_hands_a_sink_the_frames_receive_would(wanted):
+    # Given two stations with a sink, fed the same damaged datagrams, one through hear (the
+    # compiled receive) and one through receive (the frame reader)
+    by_hear, by_receive = _Tap(wanted), _Tap()
+    a = GroundStation(Mission(SQUARE), sink=by_hear)
+    b = GroundStation(Mission(SQUARE), sink=by_receive)
+    data = _datagrams(11, 300)
+    for k, d in enumerate(data):
+        a.hear(10_000 * k, d)
+        b.receive(10_000 * k, d)
+    # Then the first sink got the frames of the ids it wants, as the second got them, at the
+    # same times, and both stations counted the same
+    keep = [(t, [fr for fr in frs if wanted is None or fr[0] in wanted]) for t, frs in by_receive.got]
+    assert by_hear.got == [(t, frs) for t, frs in keep if frs]
+    assert sum(len(f) for _, f in by_hear.got) > 100
+    assert a.link_summary() == b.link_summary() and a.stats == b.stats
+
+
+def _link_summary_reference(gs: GroundStation) -> dict:
+    """link_summary by its documented rules, from the public per-component SenderStats."""
+    stats, comp, cov = gs.stats, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, 25
+    merged: dict[tuple[int, int], list] = {}
+    for sysid, compid in sorted(stats, key=lambda k: (k[0], k[1] == cov, k[1])):
+        if compid == cov:
+            own = [k for k in merged if k[0] == sysid]
+            host = (sysid, comp) if (sysid, comp) in merged else (own[0] if own else None)
+            if host is not None:
+                merged[host].append(stats[sysid, compid])
+                continue
+        merged[sysid, compid] = [stats[sysid, compid]]
+    out, rx, lost = {}, 0, 0
+    for sysid, compid in sorted(merged):
+        parts = merged[sysid, compid]
+        r, n, d, o = (sum(getattr(p, f) for p in parts) for f in ("received", "lost", "duplicates", "reordered"))
+        name = str(sysid) if sum(k[0] == sysid for k in merged) == 1 else f"{sysid}:{compid}"
+        if compid != comp and (sysid, comp) in stats:
+            out[name] = {"received": r, "lost": None, "duplicates": d, "reordered": None, "loss": None,
+                         "forwarded": True}  # fmt: skip
+            continue
+        rx, lost = rx + r, lost + n
+        out[name] = {"received": r, "lost": n, "duplicates": d, "reordered": o, "loss": n / (r + n) if r + n else 0.0}
+    out["all"] = {"received": rx, "lost": lost, "loss": lost / (rx + lost) if rx + lost else 0.0,
+                  "crc_bad": gs.reader.frames_bad, "unknown": gs.reader.unknown,
+                  "rejected_reports": gs.rejected_reports}  # fmt: skip
+    return out
+
+
+def test_link_summary_merges_components_by_its_rules():
+    # Given a station that heard systems 0..255 as components 1, 25 (coverage) and 191
+    # (companion), some alone, with gaps, duplicates and damage
+    gs = GroundStation(Mission(SQUARE))
+    for k, d in enumerate(_datagrams(5, 400)):
+        gs.hear(10_000 * k, d)
+    # Then its link summary is the one the per-component counts give by the merge rules
+    summary = gs.link_summary()
+    assert summary == _link_summary_reference(gs)
+    assert any(":" in k for k in summary) and any(v.get("forwarded") for v in summary.values())
+
+
+def test_a_recording_through_the_compiled_receive_is_the_one_receive_writes(tmp_path):
+    # Given two stations recording run.mcap, fed the same datagrams and samples, one through
+    # hear and one through receive
+    data = _datagrams(2, 200)
+    paths = []
+    for how in ("hear", "receive"):
+        path = tmp_path / f"{how}.mcap"
+        gs = GroundStation(Mission(SQUARE), sink=gm.open_channels(SQUARE, path))
+        for k, d in enumerate(data):
+            getattr(gs, how)(10_000 * k, d)
+            if k % 10 == 0:
+                rob = np.array([[0.1 * (k % 7), -1.0], [1.0, 0.5 + 0.01 * k]])
+                gs.sample(k * 0.01, rob, np.array([[0.0, 0.2]]), [1, 2])
+        gs.close()
+        paths.append(path)
+    # Then the recordings hold the same messages: topics, log times and bytes
+    def messages(path):
+        with open(path, "rb") as f:
+            return [(c.topic, m.log_time, m.data) for _, c, m in make_reader(f).iter_messages()]
+
+    a, b = messages(paths[0]), messages(paths[1])
+    assert a == b and len(a) > 100
