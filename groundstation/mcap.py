@@ -177,7 +177,8 @@ class _Decoder:
         # encode(): the text json.dumps writes for fields(), as one %-format of the wire tuple
         # (keys in the same order, %d for integers, %r for floats as float.__repr__, the
         # enums' names JSON-encoded once). Messages with arrays or strings take the dict.
-        scalar = not any(getattr(msg_class, "array_lengths", ())) and "char" not in msg_class.fieldtypes
+        arrays = any(getattr(msg_class, "array_lengths", ()))
+        scalar = not arrays and "char" not in msg_class.fieldtypes
         self._template: str | None = None
         if scalar:
             keys = ["sysid", "compid", *self.names]
@@ -264,8 +265,8 @@ class SwarmChannels:
             self.robot[mid] = (foxglove.Channel(topic, schema=message_schema(cls), context=ctx),
                                _Decoder(cls))  # fmt: skip
         self.trail_s = trail_s
-        self._scene = SceneWriter(self.domain, trail_s, FRAME_ID, ROBOT_RGBA, INTRUDER_RGBA, CELL_RGBA,
-                                  DOMAIN_RGBA, FAULT_RGBA)  # fmt: skip
+        self._scene = SceneWriter(self.domain, trail_s, FRAME_ID, ROBOT_RGBA, INTRUDER_RGBA,
+                                  CELL_RGBA, DOMAIN_RGBA, FAULT_RGBA)  # fmt: skip
         self._heard: set[int] = set()
         self._state: dict[int, tuple] = {}  # last COVERAGE_STATE per sysid (its wire tuple)
         self._cov = self.robot[_COV][1]
@@ -335,7 +336,8 @@ class SwarmChannels:
             vals = dec.values(fr)
             if fr.msgid == _COV:
                 last = self._state.get(sysid)
-                if self._flight_at is not None and (last is None or last[self._flight_at] != vals[self._flight_at]):
+                at = self._flight_at
+                if at is not None and (last is None or last[at] != vals[at]):
                     now = self._name_of(dec, vals, "flight_state")
                     was = "" if last is None else f"{self._name_of(dec, last, 'flight_state')} -> "
                     self.event(t_us, f"robot {sysid} flight state {was}{now}")
@@ -412,7 +414,8 @@ class SwarmChannels:
         return text, meta
 
     def scene_update(self, t_us: int, robots: np.ndarray, intruders: np.ndarray,
-                     robot_ids: list[int], faulty: dict[int, list[str]] | None = None) -> bytes:  # fmt: skip
+                     robot_ids: list[int],
+                     faulty: dict[int, list[str]] | None = None) -> bytes:  # fmt: skip
         """The SceneUpdate of one sample (protobuf bytes): every entity, replaced whole (so
         seeking works). ``faulty``: sysid -> kinds of the faults it is under (drawn grey, kinds
         in the label)."""

@@ -141,8 +141,10 @@ class SceneWriter:
         self._label = {k: _uint(2, 1) + _dbl(3, 14.0) + _uint(4, 1) + _ld(5, colour(c))
                        for k, c in (("robot", robot_rgba), ("fault", fault_rgba))}  # fmt: skip
         # Lines: (type and thickness, colour) around their points.
-        self._trail_line = {k: (_uint(1, LINE_STRIP) + _dbl(3, 0.01), _ld(6, colour((*c[:3], 0.7))))
-                            for k, c in (("robot", robot_rgba), ("intruder", intruder_rgba))}  # fmt: skip
+        self._trail_line = {
+            k: (_uint(1, LINE_STRIP) + _dbl(3, 0.01), _ld(6, colour((*c[:3], 0.7))))
+            for k, c in (("robot", robot_rgba), ("intruder", intruder_rgba))
+        }
         self._cell_line = (_uint(1, LINE_LOOP) + _dbl(3, 0.015), _ld(6, colour(cell_rgba)))
         closed = np.vstack([self.domain, self.domain[:1]])
         self._domain = _str(3, "domain") + _ld(11, line(LINE_STRIP, 0.02, points(5, closed),

@@ -27,7 +27,6 @@ from __future__ import annotations
 import csv
 import functools
 import pathlib
-import struct
 import time
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -35,8 +34,8 @@ from typing import Protocol
 import numpy as np
 
 from protocol import mavlink_swarmcov as mavlink
-from protocol.codec import _EXTRA_TABLE, COVERAGE_COMPID, GCS_SYSID, HEADER_LEN as _HEADER_LEN
-from protocol.codec import Frame, FrameReader, endpoint
+from protocol.codec import _EXTRA_TABLE, COVERAGE_COMPID, GCS_SYSID, Frame, FrameReader, endpoint
+from protocol.codec import HEADER_LEN as _HEADER_LEN
 from protocol.scan import SHIFT as _SHIFT
 from protocol.signing import Signer, SigningConfig, Verifier
 
@@ -397,7 +396,8 @@ class GroundStation:
         rx = lost = 0
         hs = self._hs
         # key (sysid << 8 | compid) -> [received, lost, duplicates, reordered] (HearState.st)
-        counts = {row[_hear.KEY]: row[:4] for row in hs.st[: int(hs.ctl[_hear.CTL_SENDERS])].tolist()}
+        rows = hs.st[: int(hs.ctl[_hear.CTL_SENDERS])].tolist()
+        counts = {row[_hear.KEY]: row[:4] for row in rows}
         # A robot's coverage component (the dialect's messages, own sequence) counts with the
         # component it belongs to: its companion, or its only other component.
         merged: dict[int, list[int]] = {}
@@ -427,7 +427,8 @@ class GroundStation:
             lost += n_lost
             total = received + n_lost
             out[name] = {"received": received, "lost": n_lost, "duplicates": duplicates,
-                         "reordered": reordered, "loss": n_lost / total if total else 0.0}  # fmt: skip
+                         "reordered": reordered,
+                         "loss": n_lost / total if total else 0.0}  # fmt: skip
         out["all"] = {"received": rx, "lost": lost, "loss": lost / (rx + lost) if rx + lost else 0.0,
                       "crc_bad": self.reader.frames_bad, "unknown": self.reader.unknown,
                       "rejected_reports": self.rejected_reports}  # fmt: skip

@@ -61,12 +61,14 @@ class SdkScene:
         quat = fm.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
 
         def sphere(x, y, rgba):
-            return fm.SpherePrimitive(pose=fm.Pose(position=fm.Vector3(x=x, y=y, z=0.0), orientation=quat),
-                                      size=fm.Vector3(x=size, y=size, z=size), color=self._colour(rgba))  # fmt: skip
+            at = fm.Pose(position=fm.Vector3(x=x, y=y, z=0.0), orientation=quat)
+            return fm.SpherePrimitive(pose=at, size=fm.Vector3(x=size, y=size, z=size),
+                                      color=self._colour(rgba))  # fmt: skip
 
         closed = np.vstack([self.domain, self.domain[:1]])
         entities = [fm.SceneEntity(timestamp=stamp, frame_id=gm.FRAME_ID, id="domain",
-                                   lines=[self._line(closed, gm.DOMAIN_RGBA, 0.02, strip)])]  # fmt: skip
+                                   lines=[self._line(closed, gm.DOMAIN_RGBA, 0.02,
+                                                     strip)])]  # fmt: skip
         rob = np.asarray(robots, dtype=float).reshape(-1, 2)
         ok = np.isfinite(rob).all(axis=1)
         cell_of = dict(zip(np.flatnonzero(ok).tolist(), voronoi_cells(rob[ok], self.domain)))
@@ -74,7 +76,14 @@ class SdkScene:
             if not ok[i]:
                 continue
             x, y = float(rob[i, 0]), float(rob[i, 1])
-            lines = [self._line(self._trail(("robot", sysid), t_s, rob[i]), (*gm.ROBOT_RGBA[:3], 0.7), 0.01, strip)]
+            lines = [
+                self._line(
+                    self._trail(("robot", sysid), t_s, rob[i]),
+                    (*gm.ROBOT_RGBA[:3], 0.7),
+                    0.01,
+                    strip,
+                )
+            ]
             if len(cell_of[i]):
                 lines.append(self._line(cell_of[i], gm.CELL_RGBA, 0.015, loop))
             text, pairs = labels(sysid)
@@ -83,10 +92,12 @@ class SdkScene:
                 rgba, text = gm.FAULT_RGBA, f"{text} [{' '.join(kinds)}]"
                 pairs = [*pairs, ("faults", " ".join(kinds))]
             meta = [fm.KeyValuePair(key=k, value=v) for k, v in pairs]
-            label = fm.TextPrimitive(pose=fm.Pose(position=fm.Vector3(x=x, y=y + 1.2 * size, z=0.0), orientation=quat),
+            above = fm.Vector3(x=x, y=y + 1.2 * size, z=0.0)
+            label = fm.TextPrimitive(pose=fm.Pose(position=above, orientation=quat),
                                      billboard=True, font_size=14.0, scale_invariant=True,
                                      color=self._colour(rgba), text=text)  # fmt: skip
-            entities.append(fm.SceneEntity(timestamp=stamp, frame_id=gm.FRAME_ID, id=f"robot/{sysid}",
+            entities.append(fm.SceneEntity(timestamp=stamp, frame_id=gm.FRAME_ID,
+                                           id=f"robot/{sysid}",
                                            spheres=[sphere(x, y, rgba)], lines=lines, texts=[label],
                                            metadata=meta))  # fmt: skip
         intr = np.asarray(intruders, dtype=float).reshape(-1, 2)
@@ -122,14 +133,16 @@ def test_the_scene_bytes_are_the_sdks_encoding_of_the_same_objects():
         faulty = {1: ["radio"], 250: ["death", "gps"]} if k % 4 == 0 else {}
 
         def labels(sysid, k=k):
-            pairs = [("sysid", str(sysid)), ("note", "" if k % 2 else "é"), ("error", str(0.1 * k))]
+            note = "" if k % 2 else "é"
+            pairs = [("sysid", str(sysid)), ("note", note), ("error", str(0.1 * k))]
             return (f"{sysid} COVER" if sysid == 7 else str(sysid)), pairs
 
         t_us = SITL_EPOCH_US + k * 100_000 + (0 if k % 6 else 7)  # a stamp with and without µs
         # When both encode the sample
         # Then the bytes are the same
-        assert mine.update(t_us, rob, intr, ids, labels, faulty) == \
-            ref.update(t_us, rob, intr, ids, labels, faulty), k
+        assert mine.update(t_us, rob, intr, ids, labels, faulty) == ref.update(
+            t_us, rob, intr, ids, labels, faulty
+        ), k
 
 
 def test_a_trail_point_is_a_point3_of_the_repeated_field():
@@ -154,9 +167,11 @@ def _robot_frames(seed: int) -> list:
         small = [int(v) for v in rng.integers(0, 9, 6)]
         zeros = rng.random() < 0.2
         mav.coverage_state_send(int(rng.integers(0, 2**32)), *f, small[0], small[1] % 4, small[2],
-                                small[3], 0 if zeros else small[4], 0 if zeros else small[5])  # fmt: skip
+                                small[3], 0 if zeros else small[4],
+                                0 if zeros else small[5])  # fmt: skip
         mav.coverage_timing_send(*[int(v) for v in rng.integers(0, 2**16, 6)])
-        mav.heartbeat_send(int(rng.integers(0, 50)), int(rng.integers(0, 20)), int(rng.integers(0, 256)),
+        mav.heartbeat_send(int(rng.integers(0, 50)), int(rng.integers(0, 20)),
+                           int(rng.integers(0, 256)),
                            int(rng.integers(0, 2**32)), int(rng.integers(0, 10)))  # fmt: skip
     reader = FrameReader(wanted=(mavlink.MAVLINK_MSG_ID_COVERAGE_STATE,), datagram=True)
     return [fr for data in raw for fr in reader.feed(data)]
@@ -212,7 +227,9 @@ def test_hear_hands_a_sink_the_frames_receive_would(wanted):
         b.receive(10_000 * k, d)
     # Then the first sink got the frames of the ids it wants, as the second got them, at the
     # same times, and both stations counted the same
-    keep = [(t, [fr for fr in frs if wanted is None or fr[0] in wanted]) for t, frs in by_receive.got]
+    keep = [
+        (t, [fr for fr in frs if wanted is None or fr[0] in wanted]) for t, frs in by_receive.got
+    ]
     assert by_hear.got == [(t, frs) for t, frs in keep if frs]
     assert sum(len(f) for _, f in by_hear.got) > 100
     assert a.link_summary() == b.link_summary() and a.stats == b.stats
@@ -233,14 +250,24 @@ def _link_summary_reference(gs: GroundStation) -> dict:
     out, rx, lost = {}, 0, 0
     for sysid, compid in sorted(merged):
         parts = merged[sysid, compid]
-        r, n, d, o = (sum(getattr(p, f) for p in parts) for f in ("received", "lost", "duplicates", "reordered"))
+        r, n, d, o = (
+            sum(getattr(p, f) for p in parts)
+            for f in ("received", "lost", "duplicates", "reordered")
+        )
         name = str(sysid) if sum(k[0] == sysid for k in merged) == 1 else f"{sysid}:{compid}"
         if compid != comp and (sysid, comp) in stats:
-            out[name] = {"received": r, "lost": None, "duplicates": d, "reordered": None, "loss": None,
+            out[name] = {"received": r, "lost": None, "duplicates": d, "reordered": None,
+                         "loss": None,
                          "forwarded": True}  # fmt: skip
             continue
         rx, lost = rx + r, lost + n
-        out[name] = {"received": r, "lost": n, "duplicates": d, "reordered": o, "loss": n / (r + n) if r + n else 0.0}
+        out[name] = {
+            "received": r,
+            "lost": n,
+            "duplicates": d,
+            "reordered": o,
+            "loss": n / (r + n) if r + n else 0.0,
+        }
     out["all"] = {"received": rx, "lost": lost, "loss": lost / (rx + lost) if rx + lost else 0.0,
                   "crc_bad": gs.reader.frames_bad, "unknown": gs.reader.unknown,
                   "rejected_reports": gs.rejected_reports}  # fmt: skip
@@ -249,14 +276,33 @@ def _link_summary_reference(gs: GroundStation) -> dict:
 
 def test_link_summary_merges_components_by_its_rules():
     # Given a station that heard systems 0..255 as components 1, 25 (coverage) and 191
-    # (companion), some alone, with gaps, duplicates and damage
+    # (companion), with gaps, duplicates and damage, and systems with some of them only: 1 and
+    # 25 (an ideal robot), 25 alone, 191 and 25, 2 and 25 (no companion)
     gs = GroundStation(Mission(SQUARE))
     for k, d in enumerate(_datagrams(5, 400)):
         gs.hear(10_000 * k, d)
+    out: list[bytes] = []
+    for sysid, comps in (
+        (20, (1, 25)),
+        (21, (25,)),
+        (22, (191, 25)),
+        (23, (2, 25)),
+        (24, (2, 1, 25)),
+    ):
+        for c in comps:
+            mav = endpoint(sysid, c, out.append)
+            for _ in range(3):
+                mav.heartbeat_send(18, 8, 0, 0, 4)
+            mav.seq += 2  # two lost
+            mav.heartbeat_send(18, 8, 0, 0, 4)
+    for k, d in enumerate(out):
+        gs.hear(5_000_000 + 10_000 * k, d)
     # Then its link summary is the one the per-component counts give by the merge rules
     summary = gs.link_summary()
     assert summary == _link_summary_reference(gs)
-    assert any(":" in k for k in summary) and any(v.get("forwarded") for v in summary.values())
+    assert summary["20"]["received"] == 8 and summary["21"]["lost"] == 2
+    assert "24:1" in summary and "24:2" in summary and "23" in summary
+    assert any(v.get("forwarded") for v in summary.values())
 
 
 def test_a_recording_through_the_compiled_receive_is_the_one_receive_writes(tmp_path):
@@ -274,6 +320,7 @@ def test_a_recording_through_the_compiled_receive_is_the_one_receive_writes(tmp_
                 gs.sample(k * 0.01, rob, np.array([[0.0, 0.2]]), [1, 2])
         gs.close()
         paths.append(path)
+
     # Then the recordings hold the same messages: topics, log times and bytes
     def messages(path):
         with open(path, "rb") as f:
