@@ -100,6 +100,18 @@ def _integrate(z, u, d, vmax, dt):  # pragma: no cover - compiled
     return out
 
 
+@njit(cache=True)
+def _sense32(zm, limit, z32, z_ok):  # pragma: no cover - compiled
+    """The batched tick's positions: ``zm`` (float64) as float32 into ``z32``, and into
+    ``z_ok`` whether both coordinates are within ``limit`` in float64 (as set_position checks;
+    NaN: not), robot by robot."""
+    for i in range(zm.shape[0]):
+        x, y = zm[i, 0], zm[i, 1]
+        z_ok[i] = abs(x) < limit and abs(y) < limit
+        z32[i, 0] = np.float32(x)
+        z32[i, 1] = np.float32(y)
+
+
 def _discard(data: bytes) -> None:
     """A vehicle link nobody listens to (lockstep moves the vehicle from ``setpoint``)."""
 
@@ -453,6 +465,9 @@ class Simulation(World):
         if self.batches and (txs is None or len(txs) != len(self.batches)):
             self._tx = [TxBuffer(len(records)) for records, _ in self.batches]
             self._batched_all = bool(self.batched.all())
+            self._rob = [robots.tolist() for _, robots in self.batches]
+            self._z32 = np.zeros((self.n, 2), dtype=np.float32)
+            self._z_ok = np.zeros(self.n, dtype=np.bool_)
         nodes, k1 = self.nodes, t_us // self.period_us + 1
         if self._batched_all and len(self.batches) == 1:
             self._tick_all(t_us, zm, det, u)
@@ -501,9 +516,10 @@ class Simulation(World):
         return u.astype(np.float64)
 
     def _sensed(self, zm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The batched tick's positions: float32, and whether each passes set_position's check."""
-        z_ok = np.abs(zm).max(axis=1) < _LIMIT  # in float64, as set_position checks (NaN: False)
-        return zm.astype(np.float32), z_ok
+        """The batched tick's positions: float32, and whether each passes set_position's check
+        (in float64; NaN: not), in arrays made once."""
+        _sense32(zm, _LIMIT, self._z32, self._z_ok)
+        return self._z32, self._z_ok
 
     def _tick_all(self, t_us: int, zm: np.ndarray, det: np.ndarray, u: np.ndarray) -> None:
         """Step 3 when one batch holds every robot: its compiled tick, then in row (sysid) order
@@ -523,7 +539,7 @@ class Simulation(World):
         first = tx.first.tolist()
         ends = tx.ends[: first[-1]].tolist()
         data = tx.buf[:n].tobytes()
-        rob = robots.tolist()
+        rob = self._rob[0]
         block = self.net.transmit_block
         if not npy:  # every row in act has frames and nothing else
             f = first[act[0]]

@@ -58,6 +58,9 @@ _SHARED = -2  # queue entries whose data is a _Shared delivery
 _MULTI = -3  # queue entries whose data is a _Multi delivery
 _BLOCK = -4  # queue entries whose data is a _Block delivery
 _NO_IDX = np.zeros(0, dtype=np.int64)  # no receivers
+# Ranged groups measured one by one after the robots moved, before all are measured at once
+# (RadioNetwork._ranged_members): a few senders per tick cost less alone.
+_SOLO_MAX = 4
 
 
 class RadioSerializer:
@@ -296,6 +299,74 @@ def _within(x, y, src, off, dst, r, inside):  # pragma: no cover - compiled
     return unsure
 
 
+@njit(cache=True)
+def _gather(srcs, off, idx, rk, r_off, r_mem, ranged, out, mlen):  # pragma: no cover - compiled
+    """Sender k (``srcs[k]``)'s receivers, one sender after the other, into ``out``, their number
+    into ``mlen[k]``: ``idx[off[a]:off[a + 1]]`` for sender a, then (with ``ranged``) its ranged
+    group's receivers in range, ``r_mem[r_off[g]:r_off[g + 1]]`` for g = ``rk[a]`` >= 0. Returns
+    how many receivers in all."""
+    m = 0
+    for k in range(srcs.shape[0]):
+        a = srcs[k]
+        c = m
+        for q in range(off[a], off[a + 1]):
+            out[m] = idx[q]
+            m += 1
+        g = rk[a]
+        if ranged and g >= 0:
+            for q in range(r_off[g], r_off[g + 1]):
+                out[m] = r_mem[q]
+                m += 1
+        mlen[k] = m - c
+    return m
+
+
+@njit(cache=True)
+def _members_into(x, y, a, g, sure, sure_off, near, near_r, near_off, out,
+                  m):  # pragma: no cover - compiled  # fmt: skip
+    """Ranged group g's (sender a's) receivers in range at positions (x, y), as :func:`_in_range`
+    decides them (its sure ones, then those near the edge within their range), into ``out``
+    from ``m`` on. Returns the new end, or -1 if a distance is within 1e-12 of its range (the
+    caller decides those pairs with math.hypot)."""
+    for q in range(sure_off[g], sure_off[g + 1]):
+        out[m] = sure[q]
+        m += 1
+    xa, ya = x[a], y[a]
+    for q in range(near_off[g], near_off[g + 1]):
+        b = near[q]
+        r = near_r[q]
+        dx, dy = xa - x[b], ya - y[b]
+        d = math.sqrt(dx * dx + dy * dy)  # as _in_range computes it
+        if d * _HI < r:
+            out[m] = b
+            m += 1
+        elif d * _LO <= r:
+            return -1
+    return m
+
+
+@njit(cache=True)
+def _gather_near(srcs, off, idx, rk, x, y, sure, sure_off, near, near_r, near_off, out,
+                 mlen):  # pragma: no cover - compiled  # fmt: skip
+    """:func:`_gather` with each ranged group's receivers in range decided here
+    (:func:`_members_into`), for the senders ``srcs`` only. Returns -1, with nothing decided,
+    if a distance is within 1e-12 of its range."""
+    m = 0
+    for k in range(srcs.shape[0]):
+        a = srcs[k]
+        c = m
+        for q in range(off[a], off[a + 1]):
+            out[m] = idx[q]
+            m += 1
+        g = rk[a]
+        if g >= 0:
+            m = _members_into(x, y, a, g, sure, sure_off, near, near_r, near_off, out, m)
+            if m < 0:
+                return -1
+        mlen[k] = m - c
+    return m
+
+
 def _loss_banks(links: dict[tuple[int, int], LinkModel]) -> list[LossBank]:
     """Links that draw only in their loss stage run it in batches: one LossBank per
     configuration (each link keeps its own generator and stream)."""
@@ -429,10 +500,14 @@ class RadioNetwork:
         self._whole = [all(g.radio is None and not g.others and not g.banked and not g.ranged
                            for g in self._groups[src]) for src in range(n)]  # fmt: skip
         self._deliv = [self._deliveries(src) if self._whole[src] else None for src in range(n)]
+        self._block_tables()
         self._ref: np.ndarray | None = None  # positions the lists were built at (None: rebuild)
         self._xy: list[list[float]] | None = None
         self._positions = np.zeros((n, 2))
         self._version = 0  # bumped whenever the positions are set
+        self._xy_at = -1  # the positions version of _xy_xy (_xy_now)
+        self._solo_at = self._solo_n = -1  # groups measured alone at positions version _solo_at
+        self._xy_xy = (np.zeros(0), np.zeros(0))
         self.rebuilds = 0  # neighbour-list rebuilds so far
         self.pairs_measured = 0  # (sender, receiver) distances the rebuilds measured (the grid's)
 
@@ -449,6 +524,31 @@ class RadioNetwork:
             if g.ranged_perfect:
                 ranged = g
         return [(d, np.concatenate(v)) for d, v in by_delay.items()], ranged
+
+    def _block_tables(self) -> None:
+        """The whole senders' deliveries as transmit_block's compiled gather reads them: per
+        delay (``_bdelay``), sender a's receivers at it are ``_bidx[d][_boff[d][a]:_boff[d][a +
+        1]]``; ``_brk[a]``: its row among the ranged groups (receivers in range at time 0), or
+        -1."""
+        n = self.n
+        self._bdelay = sorted({d for x in self._deliv if x is not None for d, _ in x[0]})
+        self._boff: list[np.ndarray] = []
+        self._bidx: list[np.ndarray] = []
+        for d in self._bdelay:
+            parts = []
+            for x in self._deliv:
+                got = None if x is None else dict(x[0]).get(d)
+                parts.append(_NO_IDX if got is None else got)
+            self._boff.append(np.cumsum([0, *map(len, parts)]).astype(np.int64))
+            self._bidx.append(np.concatenate(parts) if parts else _NO_IDX)
+        self._brk = np.array([-1 if x is None or x[1] is None else x[1].k for x in self._deliv],
+                             dtype=np.int64)  # fmt: skip
+        self._branged = bool((self._brk >= 0).any())
+        if 0 not in self._bdelay and self._branged:
+            self._bdelay.insert(0, 0)
+            self._boff.insert(0, np.zeros(n + 1, dtype=np.int64))
+            self._bidx.insert(0, _NO_IDX)
+        self._whole_a = np.array(self._whole, dtype=np.bool_)
 
     def _sort_receivers(self, src: int, g: _Group, ranges: list[float]) -> None:
         """Sort the receivers of ``src``'s group ``g`` by how their links are served (shared,
@@ -527,6 +627,7 @@ class RadioNetwork:
         self._sure_off = self._near_off = np.zeros(ng + 1, dtype=np.int64)
         self._mem = _NO_IDX
         self._mem_off: list[int] = [0] * (ng + 1)
+        self._mem_off_a = np.zeros(ng + 1, dtype=np.int64)  # the same offsets, as an array
         self._mem_at = -1
 
     # ------------------------------------------------------------------ positions and neighbours
@@ -547,6 +648,13 @@ class RadioNetwork:
             moved = float((d * d).sum(axis=1).max()) if len(d) else 0.0
             if not moved <= 0.25 * self._skin * self._skin:  # also when non-finite
                 self._ref = None
+
+    def _xy_now(self) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_xy_arrays`, made once per positions version."""
+        if self._xy_at != self._version:
+            self._xy_xy = self._xy_arrays()
+            self._xy_at = self._version
+        return self._xy_xy
 
     def _xy_arrays(self) -> tuple[np.ndarray, np.ndarray]:
         p = np.array(self._positions, dtype=float)
@@ -639,7 +747,7 @@ class RadioNetwork:
         """Every ranged_perfect group's receivers in range at the positions now (one compiled
         pass over the lists' pairs near the edge); a pair within 1e-12 of its range is
         decided by the float64 distance every per-link path uses (math.hypot)."""
-        x, y = self._xy_arrays()
+        x, y = self._xy_now()
         mem = np.empty(len(self._sure) + len(self._near), dtype=np.int64)
         off = np.empty(len(self._ranged) + 1, dtype=np.int64)
         so, no, near, near_r = self._sure_off, self._near_off, self._near, self._near_r
@@ -654,7 +762,8 @@ class RadioNetwork:
             lens = [len(parts[2 * k]) + len(parts[2 * k + 1]) for k in range(len(self._ranged))]
             mem = np.concatenate(parts) if parts else _NO_IDX
             off = np.cumsum([0, *lens])
-        self._mem, self._mem_off, self._mem_at = mem, off.tolist(), self._version
+        self._mem, self._mem_off, self._mem_off_a = mem, off.tolist(), np.asarray(off, dtype=np.int64)
+        self._mem_at = self._version
 
     def _partition_open(self, t_us: int) -> bool:
         for start, end in self._windows:
@@ -738,45 +847,64 @@ class RadioNetwork:
 
     def _block(self, srcs: Sequence[int], data: bytes, bnd: list[int]) -> None:
         """The frames of whole senders ``srcs`` (sender k's at ``data[bnd[k]:bnd[k + 1]]``), one
-        :class:`_Block` per delivery time."""
+        :class:`_Block` per delivery time; each sender's receivers at each delay gathered in one
+        compiled pass (:func:`_gather`; at delay 0 with its ranged receivers in range now, found
+        for these senders alone by :func:`_gather_near` unless the tick's are known already)."""
         t = self.now_us
         m = len(srcs)
         lens = [bnd[k + 1] - bnd[k] for k in range(m)]
-        by_delay: dict[int, list[np.ndarray]] = {}
-        for k, src in enumerate(srcs):
-            table, g = self._deliv[src]  # type: ignore[misc]
-            for delay, idx in table:
-                got = by_delay.get(delay)
-                if got is None:
-                    got = by_delay[delay] = [_NO_IDX] * m
-                got[k] = idx
-            if g is not None:
-                mem = self._ranged_members(g)
-                if len(mem):
-                    got = by_delay.get(0)
-                    if got is None:
-                        got = by_delay[0] = [_NO_IDX] * m
-                    got[k] = mem if got[k] is _NO_IDX else np.concatenate((got[k], mem))
+        sa = np.array(srcs, dtype=np.int64)
+        if self._branged and self._ref is None:
+            self._rebuild()
         piece = data[bnd[0] : bnd[-1]]
-        for delay, parts in by_delay.items():
+        cap = m * (self.n + 1)
+        for q, delay in enumerate(self._bdelay):
+            out = np.empty(cap, dtype=np.int64)
+            mlen = np.empty(m, dtype=np.int64)
+            tot = -1
+            if delay == 0 and self._branged and self._mem_at != self._version:
+                x, y = self._xy_now()
+                tot = _gather_near(sa, self._boff[q], self._bidx[q], self._brk, x, y, self._sure,
+                                   self._sure_off, self._near, self._near_r, self._near_off, out,
+                                   mlen)  # fmt: skip
+                if tot < 0:  # a distance at the edge: every group's members, as _members_now
+                    self._members_now()
+            if tot < 0:
+                tot = _gather(sa, self._boff[q], self._bidx[q], self._brk, self._mem_off_a,
+                              self._mem, delay == 0 and self._branged, out, mlen)  # fmt: skip
+            if not tot:
+                continue
             self._count += 1
-            ev = (t + delay, self._count, _BLOCK, _Block(piece, lens, [len(p) for p in parts],
-                                                         np.concatenate(parts)))  # fmt: skip
+            ev = (t + delay, self._count, _BLOCK, _Block(piece, lens, mlen.tolist(), out[:tot]))
             if delay == 0:
                 self._instant.append(ev)
             else:
                 heapq.heappush(self._heap, ev)
 
     def _ranged_members(self, g: _Group) -> np.ndarray:
-        """The ranged_perfect receivers of group ``g`` in range at the positions now."""
+        """The ranged_perfect receivers of group ``g`` in range at the positions now: the first
+        few groups asked after the robots moved are measured on their own (one compiled call
+        each, :func:`_members_into`), then every group's at once (:meth:`_members_now`)."""
         if self._ref is None:
             self._rebuild()
-        if g.members_at != self._version:
-            if self._mem_at != self._version:  # the first ranged frame since the robots moved
-                self._members_now()
+        v = self._version
+        if g.members_at != v:
+            if self._mem_at != v:
+                if self._solo_at != v:
+                    self._solo_at, self._solo_n = v, 0
+                if self._solo_n < _SOLO_MAX:
+                    self._solo_n += 1
+                    x, y = self._xy_now()
+                    out = np.empty(self.n, dtype=np.int64)
+                    m = _members_into(x, y, int(self._gsrc[g.k]), g.k, self._sure, self._sure_off,
+                                      self._near, self._near_r, self._near_off, out, 0)  # fmt: skip
+                    if m >= 0:
+                        g.members, g.members_at = out[:m], v
+                        return g.members
+                self._members_now()  # the first ranged frame since the robots moved
             k, off = g.k, self._mem_off
             g.members = self._mem[off[k] : off[k + 1]]
-            g.members_at = self._version
+            g.members_at = v
         return g.members
 
     def _transmit(self, src: int, frame: bytes) -> None:

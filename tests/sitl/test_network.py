@@ -407,11 +407,16 @@ def _ranged_net(n, r_of, seed=0, cfg=None):
     return RadioNetwork(n, links)
 
 
-def _heard(net, pos, t):
-    """Who heard whom when every robot broadcasts its index once at time t."""
+def _heard(net, pos, t, block=False):
+    """Who heard whom when every robot broadcasts its index once at time t (``block``: all in
+    one transmit_block)."""
     net.positions = pos
     net.now_us = t
-    for s in range(net.n):
+    if block:
+        data = b"".join(bytes([0xFD, s]) for s in range(net.n))
+        ends = list(range(2, 2 * net.n + 1, 2))
+        net.transmit_block(list(range(net.n)), data, 0, ends, list(range(net.n + 1)))
+    for s in range(net.n if not block else 0):
         net.transmit(s, bytes([0xFD, s]))
     got = dict(net.due_joined(t))
     return {d: sorted(got.get(d, b"")[1::2]) for d in range(net.n)}
@@ -429,7 +434,8 @@ def _in_range(pos, r_of):
 @pytest.mark.parametrize("layout", ["lattice_at_range", "lattice_at_cell", "walk_across_cells",
                                     "outlier", "non_finite", "coincident"])
 @pytest.mark.parametrize("ranges", ["one", "per_pair", "loss_bank"])
-def test_the_grid_yields_exactly_the_robots_in_range(layout, ranges):
+@pytest.mark.parametrize("block", [False, True], ids=["per_robot", "block"])
+def test_the_grid_yields_exactly_the_robots_in_range(layout, ranges, block):
     # Given robots on a lattice whose spacing is the range (pairs at exactly the range, on
     # the grid's cell borders), or the cell side, or walking across cells, or one far outlier
     # (the cells grow), or at NaN / infinite positions, or on top of one another
@@ -460,8 +466,8 @@ def test_the_grid_yields_exactly_the_robots_in_range(layout, ranges):
     for k in range(steps):
         if k:  # a drift of 5 cm per tick and jitter: every robot crosses cells (3 m in all),
             pos = pos + (0.05, 0.03) + rng.normal(0.0, 0.01, pos.shape)  # lists kept and rebuilt
-        # When every robot broadcasts once
-        heard = _heard(net, pos, k * 10_000)
+        # When every robot broadcasts once (one call each, or all in one transmit_block)
+        heard = _heard(net, pos, k * 10_000, block)
         # Then each robot heard exactly the robots within range (brute force over all pairs)
         assert heard == _in_range(pos, r_of)
     assert sum(len(v) for v in heard.values()) > len(pos)
@@ -478,11 +484,12 @@ def test_a_robot_at_exactly_the_range_is_heard_and_one_ulp_beyond_is_not(cfg):
     net = _ranged_net(4, lambda s, d: 5.0, cfg=cfg)
     assert bool(net.banks) == (cfg is not None)
     # When every robot broadcasts (the distances within 1e-12 of the range are decided by
-    # math.hypot, the links' own distance)
+    # math.hypot, the links' own distance), one frame each, then all in one block
     heard = _heard(net, pos, 0)
-    # Then robot 0 hears the two at 5 m and not the one beyond
-    assert heard[0] == [1, 2]
-    assert heard == _in_range(pos, lambda s, d: 5.0)
+    in_block = _heard(net, pos + 1.0, 10_000, block=True)  # moved: the block decides the range
+    # Then robot 0 hears the two at 5 m and not the one beyond, either way
+    assert heard[0] == [1, 2] and in_block[0] == [1, 2]
+    assert heard == in_block == _in_range(pos, lambda s, d: 5.0)
 
 
 def test_a_rebuild_measures_the_neighbours_not_every_pair():
