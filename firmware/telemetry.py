@@ -227,6 +227,7 @@ class Telemetry:
         tx_coverage(b, s, 0, 1, 1, 0, node.z, node.out, 0, 0, 0, 0)
         T.put_global_position_int(b, 0, s, 0, 1, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0)
         T.put_heartbeat(b, 0, s, 0, 1, 1, 0, 0, 0, 0, 0)
+        T.put_coverage_timing(b, 0, s, 0, 1, 1, 0, 0, 0, 0, 0, 0)
 
     def _fast(self) -> bool:
         """The compiled path: radio frames unsigned (signing stays with pymavlink)."""
@@ -360,14 +361,14 @@ class Telemetry:
         (node.vehicle_raw if vehicle else node.radio_raw)(self.buf[:n].tobytes())
 
     def timing(self, t_us: int) -> None:
-        """COVERAGE_TIMING: scheduler health and receive counters."""
+        """COVERAGE_TIMING: scheduler health and receive counters (compiled encoder unless
+        signed, as the hot streams)."""
         node = self.node
         rx = node.rx_counts
-        node.cmav.coverage_timing_send(
-            node.boot_ms(t_us),
-            node.ticks & 0xFFFFFFFF,
-            node.slips & 0xFFFF,
-            node.overruns & 0xFFFF,
-            int(rx[RX_BAD]) & 0xFFFF,
-            int(rx[RX_OK]) & 0xFFFF,
-        )
+        wire = (node.boot_ms(t_us), node.ticks & 0xFFFFFFFF, node.slips & 0xFFFF,
+                node.overruns & 0xFFFF, int(rx[RX_BAD]) & 0xFFFF, int(rx[RX_OK]) & 0xFFFF)  # fmt: skip
+        if self._fast():
+            self._radio(T.put_coverage_timing(self.buf, 0, self.seqs, TX_COVERAGE, node.sysid,
+                                              COVERAGE_COMPID, *wire))  # fmt: skip
+        else:
+            node.cmav.coverage_timing_send(*wire)

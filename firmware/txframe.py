@@ -1,8 +1,8 @@
 """The firmware's compiled transmit path: hot telemetry frames into a preallocated buffer.
 
-Every robot sends LOCAL_POSITION_NED, GLOBAL_POSITION_INT, COVERAGE_STATE and
-HEARTBEAT at fixed rates; these functions write one complete, unsigned MAVLink 2
-frame of each into a caller-owned ``uint8`` buffer, byte for byte what pymavlink
+Every robot sends LOCAL_POSITION_NED, GLOBAL_POSITION_INT, COVERAGE_STATE,
+HEARTBEAT and COVERAGE_TIMING at fixed rates; these functions write one complete,
+unsigned MAVLink 2 frame of each into a caller-owned ``uint8`` buffer, byte for byte what pymavlink
 packs for the same values: header (no incompat/compat flags), payload in wire
 order with its trailing zero bytes trimmed (at least one byte stays), CRC-16/X.25
 over header and payload plus the message's CRC_EXTRA.
@@ -80,6 +80,7 @@ _LPN = mavlink.MAVLink_local_position_ned_message
 _GPI = mavlink.MAVLink_global_position_int_message
 _COV = mavlink.MAVLink_coverage_state_message
 _HB = mavlink.MAVLink_heartbeat_message
+_TIM = mavlink.MAVLink_coverage_timing_message
 
 _o = _layout(_LPN, "time_boot_ms=I x=f y=f z=f vx=f vy=f vz=f")
 LPN_ID, LPN_EXTRA, LPN_SIZE = _LPN.id, _LPN.crc_extra, _LPN.unpacker.size
@@ -112,10 +113,15 @@ HB_STATUS, HB_VERSION = _o["system_status"], _o["mavlink_version"]
 # The protocol fills it in (``uint8_t_mavlink_version``): the dialect's default of heartbeat_send.
 _hb_send = inspect.signature(mavlink.MAVLink.heartbeat_send)
 HB_MAVLINK_VERSION = _hb_send.parameters["mavlink_version"].default
+
+_o = _layout(_TIM, "time_boot_ms=I ticks=I slips=H overruns=H frames_bad=H frames_ok=H")
+TIM_ID, TIM_EXTRA, TIM_SIZE = _TIM.id, _TIM.crc_extra, _TIM.unpacker.size
+TIM_TIME, TIM_TICKS, TIM_SLIPS, TIM_OVER = _o["time_boot_ms"], _o["ticks"], _o["slips"], _o["overruns"]
+TIM_BAD, TIM_OK = _o["frames_bad"], _o["frames_ok"]
 del _o, _hb_send
 
-#: Bytes the largest of these frames can take untrimmed (a buffer for one of each: 4x this).
-FRAME_MAX = HEADER_LEN + max(LPN_SIZE, GPI_SIZE, COV_SIZE, HB_SIZE) + CRC_LEN
+#: Bytes the largest of these frames can take untrimmed (one of each hot stream: 4x this).
+FRAME_MAX = HEADER_LEN + max(LPN_SIZE, GPI_SIZE, COV_SIZE, HB_SIZE, TIM_SIZE) + CRC_LEN
 
 
 @njit(cache=True)
@@ -269,3 +275,20 @@ def put_heartbeat(
     _int(buf, p + HB_STATUS, system_status, 1)
     _int(buf, p + HB_VERSION, HB_MAVLINK_VERSION, 1)
     return _close(buf, off, HB_SIZE, HB_ID, HB_EXTRA, seqs, slot, sysid, compid)
+
+
+@njit(cache=True)
+def put_coverage_timing(
+    buf, off, seqs, slot, sysid, compid, time_boot_ms, ticks, slips, overruns, frames_bad, frames_ok
+):  # pragma: no cover - compiled
+    """COVERAGE_TIMING (scheduler health, receive counters); the offset after it, or -1."""
+    if not _room(buf, off, TIM_SIZE):
+        return -1
+    p = off + HEADER_LEN
+    _int(buf, p + TIM_TIME, time_boot_ms, 4)
+    _int(buf, p + TIM_TICKS, ticks, 4)
+    _int(buf, p + TIM_SLIPS, slips, 2)
+    _int(buf, p + TIM_OVER, overruns, 2)
+    _int(buf, p + TIM_BAD, frames_bad, 2)
+    _int(buf, p + TIM_OK, frames_ok, 2)
+    return _close(buf, off, TIM_SIZE, TIM_ID, TIM_EXTRA, seqs, slot, sysid, compid)

@@ -119,9 +119,10 @@ def test_a_signed_robot_signs_its_hot_messages_through_pymavlink():
     a = Vehicle("lloyd", True, cfg)
     a.run(120)
     fr = frames(a.radio)
-    hot = [f for f in fr if f.msgid in HOT]
-    # Then every hot frame on the radio and the vehicle link carries a signature
-    assert len(hot) > 20
+    hot = [f for f in fr if f.msgid in HOT | {mavlink.MAVLINK_MSG_ID_COVERAGE_TIMING}]
+    # Then every hot frame (and COVERAGE_TIMING) on the radio and the vehicle link carries a
+    # signature
+    assert len(hot) > 20 and mavlink.MAVLINK_MSG_ID_COVERAGE_TIMING in {f.msgid for f in hot}
     assert all(f.raw[2] & 0x01 and len(f.raw) == 12 + f.raw[1] + 13 for f in hot)
     assert all(f.raw[2] & 0x01 for f in frames(a.vehicle))
     assert_one_sequence_per_identity(fr)

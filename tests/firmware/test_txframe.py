@@ -161,6 +161,15 @@ def test_heartbeat_is_pymavlinks_frame(ids, small, custom, status):
     assert compiled_frame(ids, T.put_heartbeat, *small, custom, status) == ref
 
 
+@settings(max_examples=300, deadline=None)
+@given(ids=IDS, t=st.lists(u(4), min_size=2, max_size=2), c=st.lists(u(2), min_size=4, max_size=4))
+def test_coverage_timing_is_pymavlinks_frame(ids, t, c):
+    # Given any time, tick count and counters (zeros at the end get trimmed)
+    ref = pymavlink_frame(*ids[:3], "coverage_timing_send", *t, *c)
+    # Then the compiled frame is pymavlink's
+    assert compiled_frame(ids, T.put_coverage_timing, *t, *c) == ref
+
+
 def test_an_all_zero_payload_keeps_one_byte():
     # Given a HEARTBEAT whose fields are all zero but the protocol's version byte, and an
     # LOCAL_POSITION_NED whose payload is all zero
@@ -310,6 +319,8 @@ _ALLOC_SCRIPT = textwrap.dedent(
                                          k, 2, 8, 6, 1, 0)
             elif which == 3:
                 o = T.put_heartbeat(buf, o, seqs, 0, 3, 1, 10, 8, 0, 1, 4)
+            elif which == 4:
+                o = T.put_coverage_timing(buf, o, seqs, 1, 3, 25, k, k, 0, 0, 3, k)
             else:
                 o = allocating_put(buf, o, seqs, 0, 3, 1, k, x)
         return o
@@ -323,7 +334,7 @@ _ALLOC_SCRIPT = textwrap.dedent(
     seqs = np.zeros(2, dtype=np.uint8)
     x = np.float32(1.5)
     res = {{}}
-    for which, name in enumerate(["lpn", "gpi", "cov", "hb", "negative_control"]):
+    for which, name in enumerate(["lpn", "gpi", "cov", "hb", "tim", "negative_control"]):
         each(1, which, buf, seqs, x)  # compiled and warm
         # (1000 frames) - (1 frame): the call boundary's own bookkeeping cancels out
         res[name] = allocs(1000, which, buf, seqs, x) - allocs(1, which, buf, seqs, x)
@@ -349,12 +360,13 @@ def test_the_encoders_allocate_nothing():
     res = json.loads(p.stdout.strip().splitlines()[-1])
     # Then the counters see an encoder that allocates a scratch array per frame...
     assert res["negative_control"] >= 999
-    # ...and not one allocation by any of the four
-    assert {k: res[k] for k in ("lpn", "gpi", "cov", "hb")} == {
+    # ...and not one allocation by any of the five
+    assert {k: res[k] for k in ("lpn", "gpi", "cov", "hb", "tim")} == {
         "lpn": 0,
         "gpi": 0,
         "cov": 0,
         "hb": 0,
+        "tim": 0,
     }
 
 
@@ -383,6 +395,7 @@ _NOJIT_SCRIPT = textwrap.dedent(
             ("global_position_int_send", T.put_global_position_int, [tm, *ints, *vel, 65535]),
             ("coverage_state_send", T.put_coverage_state, [tm, *f, 65535, *small[:4], 0]),
             ("heartbeat_send", T.put_heartbeat, [*small[:3], tm, small[3]]),
+            ("coverage_timing_send", T.put_coverage_timing, [tm, ints[0] % 2**32, vel[0] % 2**16, vel[1] % 2**16, 0, 0]),
         ]
         for send, put, vals in cases:
             py = [float(v) if isinstance(v, np.float32) else v for v in vals]
@@ -405,6 +418,6 @@ def test_the_encoders_give_pymavlinks_bytes_without_the_jit():
         env=env,
         timeout=300,
     )
-    # Then 800 random frames are pymavlink's, byte for byte
+    # Then 1000 random frames are pymavlink's, byte for byte
     assert p.returncode == 0, p.stderr[-2000:]
-    assert p.stdout.strip().splitlines()[-1] == "800"
+    assert p.stdout.strip().splitlines()[-1] == "1000"
