@@ -191,6 +191,18 @@ class _Decoder:
         self._enum_json = [(self.index[name], {v: json.dumps(entry.name.removeprefix(prefix))
                                                for v, entry in mavlink.enums.get(enum, {}).items()})
                            for name, enum, prefix in self.enums]  # fmt: skip
+        # field -> (its place in the wire tuple, value -> name): the names fields() gives
+        self._names = {name: (self.index[name], {v: entry.name.removeprefix(prefix)
+                                                 for v, entry in mavlink.enums.get(enum, {}).items()})
+                       for name, enum, prefix in self.enums}  # fmt: skip
+
+    def name_of(self, field: str, vals: tuple) -> str:
+        """The name of enum field ``field`` in the wire tuple ``vals``, as ``fields()`` gives
+        ``<field>_name`` (the number when the enum has no such entry)."""
+        at, names = self._names[field]
+        v = vals[at]
+        name = names.get(v)
+        return str(v) if name is None else name
 
     def values(self, fr: Frame) -> tuple:
         """The wire tuple of ``fr``'s payload (a trimmed payload padded with zeros)."""
@@ -273,6 +285,9 @@ class SwarmChannels:
         # flight_state, where the dialect names it: its place in COVERAGE_STATE's wire tuple
         named = {f for f, _, _ in self._cov.enums}
         self._flight_at = self._cov.index["flight_state"] if "flight_state" in named else None
+        # the COVERAGE_STATE fields of a robot's metadata: (key, place or None, float)
+        self._meta_fields = [(k, self._cov.index.get(k), k in self._cov.floats)
+                             for k in ("error", "mass", "neighbours", "flags")]  # fmt: skip
         self._sinks: list[Any] = []  # closed with the channels (writers, servers)
         self.pacer: Callable[[float], None] | None = None  # called with t_s before each sample
         self.clock: Callable[[int], None] | None = None  # told each sample's tlog time (a live server)
@@ -338,19 +353,11 @@ class SwarmChannels:
                 last = self._state.get(sysid)
                 at = self._flight_at
                 if at is not None and (last is None or last[at] != vals[at]):
-                    now = self._name_of(dec, vals, "flight_state")
-                    was = "" if last is None else f"{self._name_of(dec, last, 'flight_state')} -> "
+                    now = dec.name_of("flight_state", vals)
+                    was = "" if last is None else f"{dec.name_of('flight_state', last)} -> "
                     self.event(t_us, f"robot {sysid} flight state {was}{now}")
                 self._state[sysid] = vals
             channel.log(dec.encode(fr, vals), log_time=ns)
-
-    @staticmethod
-    def _name_of(dec: _Decoder, vals: tuple, name: str) -> str:
-        """The enum name of field ``name`` in a wire tuple, as ``fields()`` gives ``name_name``."""
-        for f, enum, prefix in dec.enums:
-            if f == name:
-                return _enum_name(enum, vals[dec.index[f]], prefix)
-        raise KeyError(name)
 
     def sample(self, station: GroundStation, t_us: int, s: Sample, robots: np.ndarray,
                intruders: np.ndarray, robot_ids: list[int]) -> None:  # fmt: skip
@@ -400,17 +407,14 @@ class SwarmChannels:
         text = str(sysid)
         dec = self._cov
         if self._flight_at is not None:
-            name = self._name_of(dec, st, "flight_state")
+            name = dec.name_of("flight_state", st)
             meta.append(("flight_state", name))
             if st[self._flight_at] != 0:  # 0: no flight manager (an ideal vehicle)
                 text = f"{sysid} {name}"
-        meta.append(("controller", self._name_of(dec, st, "controller")))
-        for key in ("error", "mass", "neighbours", "flags"):
-            at = dec.index.get(key)
+        meta.append(("controller", dec.name_of("controller", st)))
+        for key, at, real in self._meta_fields:
             v = None if at is None else st[at]
-            if key in dec.floats:
-                v = _finite(float(v))
-            meta.append((key, str(v)))
+            meta.append((key, str(_finite(float(v)) if real else v)))
         return text, meta
 
     def scene_update(self, t_us: int, robots: np.ndarray, intruders: np.ndarray,
