@@ -192,9 +192,11 @@ class _Decoder:
                                                for v, entry in mavlink.enums.get(enum, {}).items()})
                            for name, enum, prefix in self.enums]  # fmt: skip
         # field -> (its place in the wire tuple, value -> name): the names fields() gives
-        self._names = {name: (self.index[name], {v: entry.name.removeprefix(prefix)
-                                                 for v, entry in mavlink.enums.get(enum, {}).items()})
-                       for name, enum, prefix in self.enums}  # fmt: skip
+        self._names = {
+            name: (self.index[name], {v: entry.name.removeprefix(prefix)
+                                      for v, entry in mavlink.enums.get(enum, {}).items()})
+            for name, enum, prefix in self.enums
+        }  # fmt: skip
 
     def name_of(self, field: str, vals: tuple) -> str:
         """The name of enum field ``field`` in the wire tuple ``vals``, as ``fields()`` gives
