@@ -458,8 +458,8 @@ class Simulation(World):
         first, in one compiled call each batch (firmware.batch.tick_batch); then, in sysid order,
         a batched robot with frames hands them to the network and one with a Python task due runs
         the rest of its table, and the others tick robot by robot. With one batch of every robot,
-        the frames of consecutive robots with no Python task due go to the network in one call
-        (RadioNetwork.transmit_block), cut where a robot runs Python (:meth:`_tick_all`)."""
+        the frames of consecutive robots go to the network in one call
+        (RadioNetwork.transmit_block), cut after a robot that runs Python (:meth:`_tick_all`)."""
         u = np.empty((self.n, 2), dtype=np.float32)  # the firmware's commands, float32 as they are
         txs = self._tx
         if self.batches and (txs is None or len(txs) != len(self.batches)):
@@ -523,9 +523,9 @@ class Simulation(World):
 
     def _tick_all(self, t_us: int, zm: np.ndarray, det: np.ndarray, u: np.ndarray) -> None:
         """Step 3 when one batch holds every robot: its compiled tick, then in row (sysid) order
-        the frames of each run of robots with no Python task due in one network call
-        (RadioNetwork.transmit_block), and each robot with one its frames and the rest of its
-        table (FirmwareNode.tick_after_control)."""
+        the frames of each run of robots in one network call (RadioNetwork.transmit_block), a run
+        ending with the hot frames of a robot with a Python task due, whose table's rest
+        (FirmwareNode.tick_after_control) then runs."""
         (records, robots), tx = self.batches[0], self._tx[0]  # type: ignore[index]
         z32, z_ok = self._sensed(zm)
         n, na, npy = tick_batch(records, robots, t_us, t_us // self.period_us, z32, z_ok, det,
@@ -546,21 +546,20 @@ class Simulation(World):
             block([rob[j] for j in act], data, ends[f - 1] if f else 0, ends,
                   [first[j] for j in act] + [first[act[-1] + 1]])  # fmt: skip
             return
-        nodes, send = self.nodes, self.net.transmit_frames
+        nodes = self.nodes
         run: list[int] = []
         for a in act:
             if a >= 0:
                 run.append(a)
                 continue
+            j = ~a
+            if first[j + 1] > first[j]:  # its hot frames close the run, its Python tasks' follow
+                run.append(j)
             if run:
                 f = first[run[0]]
                 block([rob[j] for j in run], data, ends[f - 1] if f else 0, ends,
                       [first[j] for j in run] + [first[run[-1] + 1]])  # fmt: skip
                 run = []
-            j = ~a
-            f, g = first[j], first[j + 1]
-            if g > f:
-                send(rob[j], data, ends[f - 1] if f else 0, ends[f:g])
             nodes[rob[j]].tick_after_control(t_us)
         if run:
             f = first[run[0]]

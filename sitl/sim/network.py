@@ -61,6 +61,7 @@ _NO_IDX = np.zeros(0, dtype=np.int64)  # no receivers
 # Ranged groups measured one by one after the robots moved, before all are measured at once
 # (RadioNetwork._ranged_members): a few senders per tick cost less alone.
 _SOLO_MAX = 4
+_BCACHE_MAX = 4096  # sets of senders whose block receivers are kept (RadioNetwork._block)
 
 
 class RadioSerializer:
@@ -119,12 +120,13 @@ class _Multi:
 class _Block:
     """Several senders' frames of one tick at one delivery time
     (:meth:`RadioNetwork.transmit_block`): ``data`` holds sender k's bytes back to back,
-    ``lens[k]`` long, for the ``mlen[k]`` receivers that follow in ``idx`` (receiver indices:
-    robot i is i, the ground station N; none: 0)."""
+    ``lens[k]`` long, for the ``mlen[k]`` receivers (an int64 array) that follow in ``idx``
+    (receiver indices: robot i is i, the ground station N; none: 0). Nobody writes to the
+    arrays (a block's receivers may be shared by later blocks of the same senders)."""
 
     __slots__ = ("data", "idx", "lens", "mlen")
 
-    def __init__(self, data: bytes, lens: list[int], mlen: list[int], idx: np.ndarray) -> None:
+    def __init__(self, data: bytes, lens: list[int], mlen: np.ndarray, idx: np.ndarray) -> None:
         self.data = data
         self.lens = lens
         self.mlen = mlen
@@ -548,7 +550,8 @@ class RadioNetwork:
             self._bdelay.insert(0, 0)
             self._boff.insert(0, np.zeros(n + 1, dtype=np.int64))
             self._bidx.insert(0, _NO_IDX)
-        self._whole_a = np.array(self._whole, dtype=np.bool_)
+        self._neg = np.full(self.n + 1, -1, dtype=np.int64)  # a block's codes (_fan_out)
+        self._bcache: dict[tuple[int, ...], list[tuple[int, np.ndarray, np.ndarray]]] = {}
 
     def _sort_receivers(self, src: int, g: _Group, ranges: list[float]) -> None:
         """Sort the receivers of ``src``'s group ``g`` by how their links are served (shared,
@@ -849,15 +852,37 @@ class RadioNetwork:
         """The frames of whole senders ``srcs`` (sender k's at ``data[bnd[k]:bnd[k + 1]]``), one
         :class:`_Block` per delivery time; each sender's receivers at each delay gathered in one
         compiled pass (:func:`_gather`; at delay 0 with its ranged receivers in range now, found
-        for these senders alone by :func:`_gather_near` unless the tick's are known already)."""
+        for these senders alone by :func:`_gather_near` unless the tick's are known already).
+        Without ranged receivers they depend on the senders alone: kept per set of senders."""
         t = self.now_us
+        lens = [bnd[k + 1] - bnd[k] for k in range(len(srcs))]
+        piece = data[bnd[0] : bnd[-1]]
+        if self._branged:
+            got = self._receivers(srcs)
+        else:
+            key = tuple(srcs)
+            got = self._bcache.get(key)
+            if got is None:
+                if len(self._bcache) >= _BCACHE_MAX:
+                    self._bcache.clear()
+                got = self._bcache[key] = self._receivers(srcs)
+        for delay, mlen, idx in got:
+            self._count += 1
+            ev = (t + delay, self._count, _BLOCK, _Block(piece, lens, mlen, idx))
+            if delay == 0:
+                self._instant.append(ev)
+            else:
+                heapq.heappush(self._heap, ev)
+
+    def _receivers(self, srcs: Sequence[int]) -> list[tuple[int, np.ndarray, np.ndarray]]:
+        """(delay, each sender's number of receivers, the receivers) of whole senders ``srcs``
+        at each delay they reach someone at (:meth:`_block`)."""
         m = len(srcs)
-        lens = [bnd[k + 1] - bnd[k] for k in range(m)]
         sa = np.array(srcs, dtype=np.int64)
         if self._branged and self._ref is None:
             self._rebuild()
-        piece = data[bnd[0] : bnd[-1]]
         cap = m * (self.n + 1)
+        got = []
         for q, delay in enumerate(self._bdelay):
             out = np.empty(cap, dtype=np.int64)
             mlen = np.empty(m, dtype=np.int64)
@@ -872,14 +897,9 @@ class RadioNetwork:
             if tot < 0:
                 tot = _gather(sa, self._boff[q], self._bidx[q], self._brk, self._mem_off_a,
                               self._mem, delay == 0 and self._branged, out, mlen)  # fmt: skip
-            if not tot:
-                continue
-            self._count += 1
-            ev = (t + delay, self._count, _BLOCK, _Block(piece, lens, mlen.tolist(), out[:tot]))
-            if delay == 0:
-                self._instant.append(ev)
-            else:
-                heapq.heappush(self._heap, ev)
+            if tot:
+                got.append((delay, mlen, out[:tot]))
+        return got
 
     def _ranged_members(self, g: _Group) -> np.ndarray:
         """The ranged_perfect receivers of group ``g`` in range at the positions now: the first
@@ -1089,7 +1109,7 @@ class RadioNetwork:
             elif dst == _BLOCK:  # each sender's bytes, one datagram, to its receivers
                 whole, idx = data.data, data.idx.tolist()  # type: ignore[attr-defined]
                 off = m = 0
-                for ln, ml in zip(data.lens, data.mlen):  # type: ignore[attr-defined]
+                for ln, ml in zip(data.lens, data.mlen.tolist()):  # type: ignore[attr-defined]
                     frame = whole[off : off + ln]
                     for a in idx[m : m + ml]:
                         got = recv[a]
@@ -1149,6 +1169,12 @@ class RadioNetwork:
         events = self._pop_due(t_us)
         if not events:
             return None
+        if len(events) == 1 and events[0][0] == _BLOCK:  # the batched lockstep's usual tick
+            blk: _Block = events[0][1]  # type: ignore[assignment]
+            starts = np.empty(self.n + 2, dtype=np.int64)
+            out = _fan_out(self._neg[: len(blk.lens)], np.array(blk.lens, dtype=np.int64),
+                           np.frombuffer(blk.data, dtype=np.uint8), blk.idx, blk.mlen, starts)  # fmt: skip
+            return out.tobytes(), starts
         pairs = 0
         for dst, data in events:
             pairs += len(data.idx) if dst < GCS else 1  # type: ignore[attr-defined]
@@ -1182,7 +1208,7 @@ class RadioNetwork:
                 parts.append(data.idx)  # type: ignore[attr-defined]
                 codes += [-1] * len(data.lens)  # type: ignore[attr-defined]
                 lens += data.lens  # type: ignore[attr-defined]
-                mlen += data.mlen  # type: ignore[attr-defined]
+                mlen += data.mlen.tolist()  # type: ignore[attr-defined]
             elif dst < GCS:  # _SHARED or _MULTI: its receivers' indices
                 frames.append(data.frame)  # type: ignore[attr-defined]
                 parts.append(data.idx)  # type: ignore[attr-defined]
