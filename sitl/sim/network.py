@@ -465,7 +465,7 @@ class RadioNetwork:
         self.radios = radios or {}
         self.blocked = 0  # (frame, receiver) pairs stopped by a partition
         self.transmit_ns = 0  # wall time spent in transmit (the simulator's phase timers)
-        # due_joined expands the due frames into per-receiver lists up to this many (frame,
+        # due_spans expands the due frames into per-receiver lists up to this many (frame,
         # receiver) pairs per call, and copies them in one compiled pass above it (same bytes;
         # measured: the two cost the same near 220 pairs).
         self.expand_max = 256
@@ -796,12 +796,12 @@ class RadioNetwork:
 
     def transmit_frames(self, src: int, data: bytes, start: int, ends: Sequence[int]) -> None:
         """Put robot ``src``'s frames ``data[start:ends[0]]``, ``data[ends[0]:ends[1]]``, ...
-        on the air at :attr:`now_us`, in order: the deliveries :meth:`due_joined` gives are
+        on the air at :attr:`now_us`, in order: the deliveries :meth:`due_spans` gives are
         those of one :meth:`transmit` per frame. Where each of the sender's links hands every
         frame on unchanged at one time to receivers fixed for the tick (perfect, fixed-delay
         and ranged-perfect links, no radio serialiser) and no partition window is open, the
         frames travel as one delivery of their bytes back to back: no other frame is sent
-        between them, so each receiver's arrive back to back anyway, and due_joined joins a
+        between them, so each receiver's arrive back to back anyway, and due_spans joins a
         receiver's deliveries. Otherwise each frame goes on its own."""
         t0 = _clock()
         if self._whole[src] and (self.partitions is None or not self._partition_open(self.now_us)):
@@ -1127,45 +1127,23 @@ class RadioNetwork:
                     got.append(data)  # type: ignore[arg-type]
         return recv
 
-    def _joined_lists(self, events: list[tuple[int, object]]) -> list[tuple[int, bytes]]:
-        """due_joined by expansion: :meth:`_expand`'s list of frames per receiver, joined."""
-        recv = self._expand(events)
-        out = []
-        for a in self._addrs:
-            got = recv[a]
-            if got is not None:
-                out.append((a, got[0] if len(got) == 1 else b"".join(got)))
-        return out
-
     def due_joined(self, t_us: int) -> list[tuple[int, bytes]]:
-        """The deliveries due at or before ``t_us``, each receiver's joined into one buffer in
-        arrival order: (destination, bytes) by address. The same bytes as joining
-        :meth:`due`'s lists, without a list entry per (frame, receiver) pair."""
-        events = self._pop_due(t_us)
-        if not events:
+        """:meth:`due_spans` as a list, for tests and tools: (destination, its deliveries due at
+        or before ``t_us`` joined in arrival order) by address, receivers with nothing left out.
+        The same bytes as joining :meth:`due`'s lists."""
+        spans = self.due_spans(t_us)
+        if spans is None:
             return []
-        # Few (frame, receiver) pairs: one list entry each is cheaper than the compiled call.
-        pairs = 0
-        n = self.n
-        for dst, data in events:
-            pairs += len(data.idx) if dst < GCS else 1  # type: ignore[attr-defined]
-        if pairs <= self.expand_max:
-            return self._joined_lists(events)
-        buf, starts = self._fan_out(events)
-        out = []
-        addrs = self._addrs
+        data, starts = spans
         st = starts.tolist()
-        for k in range(n + 1):
-            a, b = st[k], st[k + 1]
-            if b > a:
-                out.append((addrs[k], buf[a:b]))
-        return out
+        return [(a, data[st[k] : st[k + 1]]) for k, a in enumerate(self._addrs) if st[k + 1] > st[k]]
 
     def due_spans(self, t_us: int) -> tuple[bytes, np.ndarray] | None:
         """The deliveries due at or before ``t_us`` in one buffer: receiver k's (robot index k,
         the ground station N) joined in arrival order at ``data[starts[k]:starts[k + 1]]``
-        (int64 ``starts``, N + 2 long); None when nothing is due. The bytes of
-        :meth:`due_joined`, without a bytes object per receiver."""
+        (int64 ``starts``, N + 2 long); None when nothing is due. Up to :attr:`expand_max`
+        (frame, receiver) pairs through one Python list per receiver, above it (or when the only
+        entry due is a :class:`_Block`) in one compiled pass (:func:`_fan_out`); the same bytes."""
         events = self._pop_due(t_us)
         if not events:
             return None

@@ -106,18 +106,45 @@ def _ticks(seed: int = 3) -> list[tuple[int, list[tuple[int, bytes]]]]:
     return ticks
 
 
-def _run(batched: bool) -> tuple[list[FirmwareNode], list[list[bytes]], list[int]]:
+def _run(batched: bool, joined: bool = False) -> tuple[list[FirmwareNode], list[list[bytes]],
+                                                      list[int]]:  # fmt: skip
+    """The ticks of _ticks, robot by robot (radio_in) or batched. ``joined``: each robot's
+    datagrams of a tick joined into one (as the lockstep's network delivers them), batched as
+    one buffer with offsets (deliver_spans) in which robot j is receiver ROBOT_AT[j] among
+    receivers that the batch does not take (they hear bytes too), and robot 4's row has no
+    node in the batch (its datagram goes to its own radio_in); else batched one datagram
+    each (deliver). Returns the nodes, what each sent, and per tick the datagrams that needed
+    Python after the compiled call."""
     nodes, sent, records = _swarm(batched)
-    rx = BatchReceiver(records, nodes) if batched else None
-    owed: list[int] = []  # per tick: datagrams that needed Python after the compiled call
+    rx = BatchReceiver(records, [*nodes[:3], None] if joined else nodes) if batched else None
+    robot_at = np.array([1, 3, 4, 7], dtype=np.int64)
+    owed: list[int] = []
     for t, due in _ticks():
+        if joined:
+            per_robot: dict[int, bytes] = {}
+            for i, data in due:
+                per_robot[i] = per_robot.get(i, b"") + data
+            due = sorted(per_robot.items())
         if rx is None:
             for i, data in due:
                 nodes[i].radio_in(t, data)
-        else:
+        elif not joined:
             owed.append(rx.deliver(t, [i for i, _ in due], [d for _, d in due]))
             for e, (_, data) in enumerate(due):
                 rx.hand_back(t, e, data)
+        else:
+            parts = [bytes([0xFD, 9, k]) * (k % 3) for k in range(9)]  # others' bytes (or none)
+            for i, data in due:
+                parts[robot_at[i]] = data
+            starts = np.cumsum([0, *map(len, parts)]).astype(np.int64)
+            owed.append(rx.deliver_spans(t, b"".join(parts), starts, robot_at))
+            e = 0
+            for i, data in due:
+                if i == 3:
+                    nodes[3].radio_in(t, data)
+                    continue
+                rx.hand_back(t, e, data)
+                e += 1
         for nd in nodes:
             nd.tick(t)  # the task table: PARAM answers (service.pace), telemetry
     return nodes, sent, owed
@@ -145,48 +172,12 @@ def test_batched_and_per_robot_receive_leave_identical_records_and_send_identica
     assert [k for k, n in enumerate(owed) if n] == [5, 9, 12, 20]
 
 
-def _run_spans(spans: bool) -> tuple[list[FirmwareNode], list[list[bytes]], list[int]]:
-    """The ticks of _ticks with each robot's datagrams of a tick joined into one (as the
-    lockstep's network delivers them): robot by robot, or as one buffer with offsets
-    (deliver_spans) in which robot j is receiver ROBOT_AT[j] among receivers that the batch
-    does not take (they hear bytes too), and robot 4's row has no node in the batch (its
-    datagram goes to its own radio_in)."""
-    nodes, sent, records = _swarm(spans)
-    rx = BatchReceiver(records, [*nodes[:3], None]) if spans else None
-    robot_at = np.array([1, 3, 4, 7], dtype=np.int64)
-    owed: list[int] = []
-    for t, due in _ticks():
-        joined: dict[int, bytes] = {}
-        for i, data in due:
-            joined[i] = joined.get(i, b"") + data
-        mine = sorted(joined.items())
-        if rx is None:
-            for i, data in mine:
-                nodes[i].radio_in(t, data)
-        else:
-            parts = [bytes([0xFD, 9, k]) * (k % 3) for k in range(9)]  # others' bytes (or none)
-            for i, data in mine:
-                parts[robot_at[i]] = data
-            starts = np.cumsum([0, *map(len, parts)]).astype(np.int64)
-            owed.append(rx.deliver_spans(t, b"".join(parts), starts, robot_at))
-            e = 0
-            for i, data in mine:
-                if i == 3:
-                    nodes[3].radio_in(t, data)
-                    continue
-                rx.hand_back(t, e, data)
-                e += 1
-        for nd in nodes:
-            nd.tick(t)
-    return nodes, sent, owed
-
-
 def test_the_fanout_buffer_and_offsets_give_the_records_and_bytes_of_each_robots_radio_in():
     # Given four robots run twice over the same 40 ticks, each robot's datagrams of a tick joined
-    per, per_sent, _unused = _run_spans(False)
+    per, per_sent, _unused = _run(False, joined=True)
     # When one run hands the batch the tick's deliveries as one buffer with offsets (other
     # receivers' bytes in between, one robot's row without a node)
-    bat, bat_sent, owed = _run_spans(True)
+    bat, bat_sent, owed = _run(True, joined=True)
     # Then every record and every frame sent is what each robot's own radio_in gives
     for a, b in zip(per, bat, strict=True):
         assert a.rec.tobytes() == b.rec.tobytes(), a.sysid
