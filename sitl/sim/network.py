@@ -1136,7 +1136,8 @@ class RadioNetwork:
             return []
         data, starts = spans
         st = starts.tolist()
-        return [(a, data[st[k] : st[k + 1]]) for k, a in enumerate(self._addrs) if st[k + 1] > st[k]]
+        return [(a, data[st[k] : st[k + 1]]) for k, a in enumerate(self._addrs)
+                if st[k + 1] > st[k]]  # fmt: skip
 
     def due_spans(self, t_us: int) -> tuple[bytes, np.ndarray] | None:
         """The deliveries due at or before ``t_us`` in one buffer: receiver k's (robot index k,
