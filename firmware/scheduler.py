@@ -125,9 +125,17 @@ class Scheduler:
         rate change, never in a tick."""
         live = [t for t in self.tasks if t.div > 0]
         period = math.lcm(*(t.div for t in live))
-        self.schedule[:] = [[t for t in live if k % t.div == t.phase] for k in range(period)]
+        sched: list[list[Task]] = [[] for _ in range(period)]
+        py: list[list[Task]] = [[] for _ in range(period)]
         cset = self.compiled
-        self.py_schedule[:] = [[t for t in ts if t.name not in cset] for ts in self.schedule]
+        for t in live:  # in table order: each tick's list is the tasks due on it, in that order
+            if 0 <= t.phase < t.div:  # (k % div == phase for no k otherwise)
+                for k in range(t.phase, period, t.div):
+                    sched[k].append(t)
+                    if t.name not in cset:
+                        py[k].append(t)
+        self.schedule[:] = sched
+        self.py_schedule[:] = py
         self._write_mirror()
 
     def _write_mirror(self) -> None:

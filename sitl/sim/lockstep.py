@@ -316,22 +316,25 @@ class Simulation(World):
         z = self.z
         self.batches, self.batched = self._batch()
         self._batched = self.batched.tolist()
+        period_us, div, intruders, deliver = self.period_us, self.sample_div, self.intruder_list, self._deliver
+        self._wind2 = self.wind[None]
         wall0 = time.perf_counter()
         for k in range(n_ticks + 1):
-            t_us = k * self.period_us
+            t_us = k * period_us
             t_s = t_us * 1e-6
             net.now_us = t_us
-            self._deliver(t_us, local, ph)
-            intr = self.intruders_at(t_s)
-            if k % self.sample_div == 0 and (fp is None or fp.gcs_ok(t_us)):
+            deliver(t_us, local, ph)
+            xy = intruders(t_s)
+            if k % div == 0 and (fp is None or fp.gcs_ok(t_us)):
                 g0 = clock()
+                intr = np.array(xy, dtype=float).reshape(-1, 2)  # intruders_at(t_s)
                 rec.add(t_s, self.gcs.sample(t_s, z if fp is None else z[fp.alive_mask(t_us)], intr), z, intr)
                 ph.gcs += clock() - g0  # E over live robots
                 if progress is not None:
                     progress(t_s / self.duration_s)
             if k == n_ticks:
                 break
-            zm, det = self._sense(z, intr)
+            zm, det = self._sense(z, xy)
             c0 = clock()
             if aps_any:
                 if fp is not None:
@@ -435,15 +438,16 @@ class Simulation(World):
             rxs[s[0]].hand_back(t_us, e, data[a:b])  # nothing owed unless n_pend[e] != 0
         return True
 
-    def _sense(self, z: np.ndarray, intr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _sense(self, z: np.ndarray, xy: list[float]) -> tuple[np.ndarray, np.ndarray]:
         """Step 2: each robot's noisy own position ((N, 2) float64) and its detections
-        (float32, (N, m, 2), or (1, m, 2) shared by all without detection noise)."""
-        n = self.n
+        (float32, (N, m, 2), or (1, m, 2) shared by all without detection noise) of the
+        intruders at ``xy`` (:meth:`intruder_list`)."""
         zm = z + self.rng_pos.normal(0.0, self.noise_m, z.shape) if self.noise_m > 0 else z
         if self.detect_noise_m > 0:  # every robot's detector has its own noise
-            det = (intr + self.rng_det.normal(0.0, self.detect_noise_m, (n, *intr.shape))).astype(np.float32)
-        else:
-            det = intr.astype(np.float32)[None]  # the sensors' float32, converted once
+            intr = np.array(xy, dtype=float).reshape(-1, 2)
+            det = (intr + self.rng_det.normal(0.0, self.detect_noise_m, (self.n, *intr.shape))).astype(np.float32)
+        else:  # the sensors' float32, converted once (as intruders_at(t).astype(np.float32))
+            det = np.array(xy, dtype=np.float32).reshape(1, -1, 2)
         return zm, det
 
     def _per_robot(self, zm: np.ndarray, det: np.ndarray) -> tuple[list, np.ndarray | tuple]:
@@ -588,8 +592,8 @@ class Simulation(World):
 
     def _move(self, z: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Step 4, ideal vehicles: single integrator (eq. (1)) with the vehicle's own speed limit."""
-        d = self.disturbance()
-        return _integrate(z, u, d if d.ndim == 2 else d[None], self.vmax, self.dt)
+        d = self._wind2 if self.disturbance_mps == 0.0 else self.disturbance()  # (1, 2): the wind alone
+        return _integrate(z, u, d, self.vmax, self.dt)
 
     def _finish(self, rec: SampleLog, duration_s: float, wall: float, ph: _Phases) -> RunResult:
         """Close the ground station's files and the recordings; the run's result."""

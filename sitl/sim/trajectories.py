@@ -125,15 +125,23 @@ class Waypoints(Trajectory):
         self._start = [tuple(p) for p in self.points.tolist()]
         self._dir = [tuple(d) for d in direction.tolist()]
         self._cum = np.concatenate([[0.0], np.cumsum(length)]).tolist()
+        self._last = len(self._dir) - 1
         self.loop_m = float(self._cum[-1])
 
     def _locate(self, t: float) -> tuple[int, float]:
+        """The segment at ``t`` and the distance travelled along it."""
         s = (self.speed * t) % self.loop_m
-        k = min(max(bisect.bisect_right(self._cum, s) - 1, 0), len(self._dir) - 1)
+        k = bisect.bisect_right(self._cum, s) - 1
+        k = 0 if k < 0 else (self._last if k > self._last else k)
         return k, s - self._cum[k]
 
     def position(self, t: float) -> tuple[float, float]:
-        k, s = self._locate(t)
+        # _locate inlined: called for every intruder at every base tick
+        s = (self.speed * t) % self.loop_m
+        cum = self._cum
+        k = bisect.bisect_right(cum, s) - 1
+        k = 0 if k < 0 else (self._last if k > self._last else k)
+        s -= cum[k]
         (px, py), (dx, dy) = self._start[k], self._dir[k]
         return px + s * dx, py + s * dy
 

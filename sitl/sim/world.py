@@ -286,10 +286,15 @@ class World:
 
     def intruders_at(self, t_s: float) -> np.ndarray:
         """The intruders' true positions at ``t_s``, (m, 2) float64."""
+        return np.array(self.intruder_list(t_s), dtype=float).reshape(-1, 2)
+
+    def intruder_list(self, t_s: float) -> list[float]:
+        """:meth:`intruders_at` as one flat list x0, y0, x1, ... (the cheapest to build; an
+        array of it in float32 holds what converting the float64 array would)."""
         xy: list[float] = []
-        for position in self._intruder_paths:  # one flat list: the cheapest array to build
+        for position in self._intruder_paths:
             xy += position(t_s)
-        return np.array(xy, dtype=float).reshape(-1, 2)
+        return xy
 
     def disturbance(self) -> np.ndarray:
         """Constant wind plus a first-order Gauss-Markov gust (time constant 1 s), m/s."""

@@ -61,3 +61,26 @@ def test_domains_are_made_counter_clockwise_and_must_be_convex():
         check_convex_polygon(np.array([[0, 0], [2, 0], [1, 0.2], [2, 2], [0, 2]], dtype=float), "q")
     with pytest.raises(ScenarioError, match="at least 3"):
         check_convex_polygon(np.array([[0, 0], [1, 1]], dtype=float), "q")
+
+
+def _walk(tr: Waypoints, t: float) -> tuple[float, float]:
+    """The waypoint walk written plainly: the segment where the distance travelled falls."""
+    s = (tr.speed * t) % tr.loop_m
+    k = min(max(sum(1 for c in tr._cum if c <= s) - 1, 0), len(tr.points) - 1)
+    seg = np.roll(tr.points, -1, axis=0) - tr.points
+    length = np.hypot(seg[:, 0], seg[:, 1])
+    d = seg[k] / (length[k] if length[k] > 0 else 1.0)
+    rest = s - tr._cum[k]
+    return tr.points[k][0] + rest * d[0], tr.points[k][1] + rest * d[1]
+
+
+@pytest.mark.parametrize("pts", [[[-1.0, 0.0], [-1.0, -1.5], [0.5, -1.5], [0.5, 0.0]],
+                                 [[0.0, 0.0], [1.0, 0.0], [1.0, 0.0], [0.0, 2.0]]])  # fmt: skip
+def test_waypoint_positions_are_the_plain_walk_to_the_bit(pts):
+    # Given a loop (the second with a zero-length segment)
+    tr = Waypoints(np.array(pts), 0.3)
+    # When sampled at every base tick of a minute and exactly at each corner
+    ts = [k * 10_000 * 1e-6 for k in range(6000)] + [c / tr.speed for c in tr._cum]
+    # Then every position is the plain walk's, bit for bit
+    for t in ts:
+        assert tr.position(t) == _walk(tr, t), t
