@@ -247,10 +247,37 @@ def _one_per_kind(tasks: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return list(first.values())
 
 
+#: A local worker's allocator hands out blocks of this many bytes or more as fresh pages
+#: (glibc ``M_MMAP_THRESHOLD``; see :func:`_fresh_pages_for_large_blocks`).
+MMAP_THRESHOLD = 2 << 20
+
+
+def _fresh_pages_for_large_blocks() -> bool:
+    """Make glibc's malloc serve every block of :data:`MMAP_THRESHOLD` bytes or more from fresh
+    pages (mmap), as it does for a process's first such blocks; True if set.
+
+    glibc raises its mmap threshold to the size of the largest block freed so far (up to
+    32 MB), so in a worker that has run once, the next run's large zeroed arrays (the ground
+    station's per-sender tables, about 20 MB, mostly never touched) come from recycled heap
+    that ``calloc`` must clear byte by byte: 2.2 ms of a 40-ms 9R3I run. Fixed, they are
+    zero pages the system maps on first touch. Only the arrays' memory, never their
+    contents, changes: nothing reaches a run's numbers."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        return bool(libc.mallopt(-3, MMAP_THRESHOLD))  # M_MMAP_THRESHOLD (malloc.h)
+    except (OSError, AttributeError):  # not glibc
+        return False
+
+
 def _worker_init(warm: Sequence[dict[str, Any]] | None = None) -> None:
     # Ctrl-C goes to the whole process group: the parent handles it (keeps the rows,
     # stops the pool); a worker dying mid-task would only add a traceback.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _fresh_pages_for_large_blocks()
     if warm:  # a worker not forked from a warm parent (spawn, forkserver) warms itself
         warm_up(warm)
 

@@ -209,9 +209,9 @@ def test_progress_bar_is_plain_text():
     assert "4/4 runs" in lines[-1] and "runs/min" in lines[-1]
 
 
-# One worker process runs many grid points in turn (warm-up first); whatever it keeps from
-# run to run (parsed scenario, loaded kernels, reused construction) must not reach a run's
-# numbers or bytes. The script runs the given tasks in one process and prints the last one's
+# One worker process runs many grid points in turn (warm-up first, its allocator tuned as a local
+# worker's); whatever it keeps from run to run (parsed scenario, loaded kernels, reused
+# construction, recycled memory) must not reach a run's numbers or bytes. The script runs the given tasks in one process and prints the last one's
 # sweep row and, for the same point written as ``swarmcov run`` writes it, its files' digests.
 _WORKER_SCRIPT = r"""
 import hashlib, json, pathlib, sys
@@ -221,6 +221,7 @@ from sitl.sim.scenario import load
 from sitl.sim.world import RunOptions
 tasks, out = json.loads(sys.argv[1]), pathlib.Path(sys.argv[2])
 if len(tasks) > 1:
+    assert sweep._fresh_pages_for_large_blocks() == sys.platform.startswith("linux")
     sweep.warm_up(tasks)
 for t in tasks[:-1]:
     sweep.run_one(t)
