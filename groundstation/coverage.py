@@ -153,16 +153,6 @@ def _clip_halfplane(src, n, dst, nx, ny, c):
 
 
 @njit(cache=True)
-def _inside(src, n, nx, ny, c):
-    """True when every vertex of src[:n] is in {q : nx·qx + ny·qy ≤ c} (the test
-    _clip_halfplane makes, vertex by vertex): the clip would hand back src[:n] as it is."""
-    for k in range(n):
-        if not nx * src[k, 0] + ny * src[k, 1] - c <= 0.0:  # (a NaN is not inside)
-            return False
-    return True
-
-
-@njit(cache=True)
 def _reach2(a, n, zx, zy, slack):
     """(max distance from z to the vertices a[:n], times 1 + 1e-6, plus ``slack``)², or inf."""
     r2 = 0.0
@@ -182,8 +172,7 @@ def _cells_kernel(pos, dom, tol, prune=True):
     ``prune``, a bisector farther from z_i than twice the cell's farthest vertex is skipped:
     every vertex is then inside by a margin far beyond the rounding of the half-plane test,
     so the clip would return the polygon unchanged, vertex for vertex (the cells are the same
-    bits either way, tested); a cell then costs its neighbours, not N. A nearer bisector that
-    still has every vertex on the cell's side (the clip's own test, _inside) is skipped too."""
+    bits either way, tested); a cell then costs its neighbours, not N."""
     n_rob = pos.shape[0]
     k = dom.shape[0]
     cap = k + n_rob + 1
@@ -222,10 +211,7 @@ def _cells_kernel(pos, dom, tol, prune=True):
                 continue  # |z_j - z_i| / 2 beyond every vertex: the clip changes nothing
             else:
                 # Bisector: (q − (z_i + z_j)/2)·(z_j − z_i) ≤ 0.
-                c = dx * (zx + 0.5 * dx) + dy * (zy + 0.5 * dy)
-                if prune and _inside(a, n, dx, dy, c):
-                    continue  # it passes beyond the cell: the clip would copy it unchanged
-                n = _clip_halfplane(a, n, b, dx, dy, c)
+                n = _clip_halfplane(a, n, b, dx, dy, dx * (zx + 0.5 * dx) + dy * (zy + 0.5 * dy))
             a, b = b, a
             if prune:
                 reach2 = _reach2(a, n, zx, zy, slack)
