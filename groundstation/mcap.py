@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import json
 import math
+import operator
 import pathlib
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
@@ -187,7 +188,9 @@ class _Decoder:
             spec += ["%s"] * len(self.enums)
             self._template = "{" + ", ".join(f"{json.dumps(k).replace('%', '%%')}: {v}"
                                              for k, v in zip(keys, spec)) + "}"  # fmt: skip
-        self._float_at = [self.index[n] for n in self.names if n in self.floats]
+        at = [self.index[n] for n in self.names if n in self.floats]
+        # the float fields of a wire tuple as a tuple (the first twice: one place would give a value)
+        self._floats_of = operator.itemgetter(*at, *at[:1]) if at else None
         self._enum_json = [(self.index[name], {v: json.dumps(entry.name.removeprefix(prefix))
                                                for v, entry in mavlink.enums.get(enum, {}).items()})
                            for name, enum, prefix in self.enums]  # fmt: skip
@@ -235,9 +238,9 @@ class _Decoder:
         """``json.dumps(self.fields(fr, vals)).encode()``, the same bytes."""
         tmpl = self._template
         if tmpl is not None:
-            at = self._float_at
+            floats = self._floats_of
             # sum: NaN or infinite when any float is; those are written as null by fields()
-            if not at or math.isfinite(sum([vals[i] for i in at])):
+            if floats is None or math.isfinite(sum(floats(vals))):
                 names = [m.get(vals[i]) or json.dumps(str(vals[i])) for i, m in self._enum_json]
                 return (tmpl % (fr.sysid, fr.compid, *vals, *names)).encode()
         return json.dumps(self.fields(fr, vals)).encode()

@@ -152,6 +152,8 @@ class SceneWriter:
         self._trails: dict[tuple[str, int], list] = {}  # key -> [deque of (t_s, size), points]
         self._ids: dict[tuple[str, int], bytes] = {}  # entity id fields
         self._keys: dict[str, bytes] = {}  # metadata keys
+        # A pose with an 18-byte position: Pose (tag 1) of Vector3 (tag 1, 18 bytes), Quaternion
+        self._pose_head = b"\x0a" + _BYTE[2 + 18 + len(_IDENTITY)] + b"\x0a\x12"
 
     def _id(self, kind: str, n: int) -> bytes:
         b = self._ids.get((kind, n))
@@ -167,8 +169,20 @@ class SceneWriter:
             kb = keys.get(k)
             if kb is None:
                 kb = keys[k] = _str(1, k)
-            out.append(_ld(6, kb + _str(2, v)))
+            vb = v.encode()
+            n = len(vb)
+            if 0 < n and len(kb) + n < 0x7E:  # one-byte lengths: key, size, key field, value
+                out.append(b"\x32" + _BYTE[len(kb) + 2 + n] + kb + b"\x12" + _BYTE[n] + vb)
+            else:
+                out.append(_ld(6, kb + _str(2, v)))
         return b"".join(out)
+
+    def _at(self, x: float, y: float) -> bytes | None:
+        """Pose (tag 1) at (x, y) as a primitive's first field, when neither is 0 (18 bytes of
+        position: the fixed layout); else None."""
+        if x != 0.0 and y != 0.0:
+            return self._pose_head + _XY(0x09, x, 0x11, y) + _IDENTITY
+        return None
 
     def _trail(self, key: tuple[str, int], t_s: float, x: float, y: float) -> bytes:
         """The last ``trail_s`` seconds of positions as LinePrimitive points (tag 5): each
@@ -217,8 +231,10 @@ class SceneWriter:
                 look = "fault"
                 text = f"{text} [{' '.join(kinds)}]"
                 meta = [*meta, ("faults", " ".join(kinds))]
-            sphere = _ld(9, _ld(1, pose(x, y)) + self._sphere[look])
-            label = _ld(13, _ld(1, pose(x, y + lift)) + self._label[look] + _str(6, text))
+            at = self._at(x, y) or _ld(1, pose(x, y))
+            sphere = _ld(9, at + self._sphere[look])
+            at = self._at(x, y + lift) or _ld(1, pose(x, y + lift))
+            label = _ld(13, at + self._label[look] + _str(6, text))
             out.append(_ld(2, head + self._id("robot", sysid) + self._meta(meta) + sphere + lines
                            + label))  # fmt: skip
         t_head, t_tail = self._trail_line["intruder"]
@@ -228,6 +244,6 @@ class SceneWriter:
             if not fin[j]:
                 continue
             trail = _ld(11, t_head + self._trail(("intruder", j + 1), t_s, x, y) + t_tail)
-            sphere = _ld(9, _ld(1, pose(x, y)) + self._sphere["intruder"])
+            sphere = _ld(9, (self._at(x, y) or _ld(1, pose(x, y))) + self._sphere["intruder"])
             out.append(_ld(2, head + self._id("intruder", j + 1) + sphere + trail))
         return b"".join(out)
