@@ -189,7 +189,7 @@ class _Decoder:
             self._template = "{" + ", ".join(f"{json.dumps(k).replace('%', '%%')}: {v}"
                                              for k, v in zip(keys, spec)) + "}"  # fmt: skip
         at = [self.index[n] for n in self.names if n in self.floats]
-        # the float fields of a wire tuple as a tuple (the first twice: one place would give a value)
+        # the float fields of a wire tuple as a tuple (the first twice: one alone gives a value)
         self._floats_of = operator.itemgetter(*at, *at[:1]) if at else None
         self._enum_json = [(self.index[name], {v: json.dumps(entry.name.removeprefix(prefix))
                                                for v, entry in mavlink.enums.get(enum, {}).items()})
