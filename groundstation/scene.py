@@ -9,7 +9,7 @@ outline, each trail point) are encoded once, a sample only joins them around the
 cells and labels it changes.
 
 The bytes are those the SDK's own encoder (``SceneUpdate.encode()``, prost) writes for the
-same objects, so ``run.mcap`` does not change (tests/groundstation/test_scene.py compares
+same objects, so ``run.mcap`` does not change (tests/groundstation/test_recording_bytes.py compares
 them). The proto3 wire rules this relies on: fields in tag order; a scalar equal to its
 default (0, 0.0 or -0.0, false, the first enum value, "") left out; an embedded message
 (present) as its key, length and bytes, even when empty; repeated messages one after the
