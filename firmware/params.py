@@ -9,6 +9,7 @@ built once from ``feeds`` (:func:`param_feeds`), never by name inside the step.
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 from dataclasses import dataclass
@@ -164,9 +165,11 @@ assert all(p.kind != INT or 0 <= p.lo <= p.hi < 0x7F800000 for p in PARAMS), "IN
 FEED_GROUPS = ("ctl", "fd")  # the configuration targets a parameter may feed
 
 
+@functools.cache
 def param_feeds() -> tuple[tuple[int, str, str], ...]:
     """(parameter index, group, field) of every parameter that feeds a configuration field,
-    in table order: what the node's generated copy is built from."""
+    in table order: what the node's generated copy is built from (the table is fixed: built
+    once, not at every node's construction)."""
     return tuple((i, *p.feeds.split(".")) for i, p in enumerate(PARAMS) if p.feeds)
 
 
