@@ -261,3 +261,27 @@ def test_a_run_after_other_runs_in_one_worker_matches_the_run_alone(tmp_path):
     assert float(alone["row"]["frames_received"]) > 0
     assert set(alone["files"]) >= {"telemetry.tlog", "coverage.csv", "truth.csv"}
     assert alone["files"] == after["files"]
+
+
+def test_a_local_worker_runs_with_the_collector_paused_then_restores_it(monkeypatch):
+    import gc
+
+    from sitl.app import sweep
+
+    # Given a run that records whether the cyclic collector is on, and one that fails
+    seen = []
+    monkeypatch.setattr(sweep, "run_one", lambda t: seen.append(gc.isenabled()) or {"t": t["k"]})
+    assert gc.isenabled()
+    # When a local worker runs them
+    assert sweep._run_paused({"k": "1"}) == {"t": "1"}
+    with pytest.raises(KeyError):
+        sweep._run_paused({})
+    # Then each ran with it paused, and it is on again after each (and stays off if it was)
+    assert seen == [False, False]
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        sweep._run_paused({"k": "2"})
+        assert not gc.isenabled()
+    finally:
+        gc.enable()
