@@ -369,6 +369,26 @@ def _gather_near(srcs, off, idx, rk, x, y, sure, sure_off, near, near_r, near_of
     return m
 
 
+@njit(cache=True)
+def _moved_within(p, ref, lim):  # pragma: no cover - compiled
+    """Whether every robot's squared float64 displacement from ``ref`` is at most ``lim`` (a
+    NaN or infinite one is not): the positions setter's test of the neighbour lists."""
+    for i in range(p.shape[0]):
+        dx = p[i, 0] - ref[i, 0]
+        dy = p[i, 1] - ref[i, 1]
+        if not dx * dx + dy * dy <= lim:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _split_xy(p, x, y):  # pragma: no cover - compiled
+    """The columns of the (N, 2) positions ``p`` into ``x`` and ``y``."""
+    for i in range(p.shape[0]):
+        x[i] = p[i, 0]
+        y[i] = p[i, 1]
+
+
 def _loss_banks(links: dict[tuple[int, int], LinkModel]) -> list[LossBank]:
     """Links that draw only in their loss stage run it in batches: one LossBank per
     configuration (each link keeps its own generator and stream)."""
@@ -510,6 +530,7 @@ class RadioNetwork:
         self._xy_at = -1  # the positions version of _xy_xy (_xy_now)
         self._solo_at = self._solo_n = -1  # groups measured alone at positions version _solo_at
         self._xy_xy = (np.zeros(0), np.zeros(0))
+        self._xy_buf = (np.zeros(n), np.zeros(n))
         self.rebuilds = 0  # neighbour-list rebuilds so far
         self.pairs_measured = 0  # (sender, receiver) distances the rebuilds measured (the grid's)
 
@@ -647,15 +668,27 @@ class RadioNetwork:
         self._version += 1
         ref = self._ref
         if ref is not None:
+            lim = 0.25 * self._skin * self._skin
+            if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == ref.shape:
+                if not _moved_within(value, ref, lim):  # one compiled pass, the same test
+                    self._ref = None
+                return
             d = value - ref
             moved = float((d * d).sum(axis=1).max()) if len(d) else 0.0
-            if not moved <= 0.25 * self._skin * self._skin:  # also when non-finite
+            if not moved <= lim:  # also when non-finite
                 self._ref = None
 
     def _xy_now(self) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`_xy_arrays`, made once per positions version."""
+        """:meth:`_xy_arrays`, made once per positions version (float64 positions: copied into
+        two arrays made once, in one compiled pass)."""
         if self._xy_at != self._version:
-            self._xy_xy = self._xy_arrays()
+            p = self._positions
+            if type(p) is np.ndarray and p.dtype == np.float64 and p.shape == (self.n, 2):
+                x, y = self._xy_buf
+                _split_xy(p, x, y)
+                self._xy_xy = (x, y)
+            else:
+                self._xy_xy = self._xy_arrays()
             self._xy_at = self._version
         return self._xy_xy
 
