@@ -504,3 +504,22 @@ def test_a_rebuild_measures_the_neighbours_not_every_pair():
     assert heard == _in_range(pos, lambda s, d: 5.0)
     assert net.rebuilds == 1
     assert net.pairs_measured < n * 10
+
+
+@pytest.mark.parametrize("moved", ["within_half_skin", "beyond", "nan", "inf"])
+def test_the_neighbour_lists_are_rebuilt_when_a_robot_moves_half_the_skin_or_is_lost(moved):
+    # Given 12 robots on 4-m radios (skin 0.5 m ... range/4 = 1 m: 0.5 m) whose lists are built
+    rng = np.random.default_rng(2)
+    pos = rng.uniform(0.0, 10.0, (12, 2))
+    net = _ranged_net(12, lambda s, d: 4.0)
+    _heard(net, pos, 0)
+    assert net.rebuilds == 1
+    # When robot 5 moves 0.2 m (under half the skin, 0.25 m), 0.3 m, or to NaN or infinity
+    new = pos.copy()
+    step = {"within_half_skin": 0.2, "beyond": 0.3, "nan": np.nan, "inf": np.inf}[moved]
+    new[5] += step / np.sqrt(2)
+    heard = _heard(net, new, 10_000)
+    # Then the lists are kept only in the first case, and every robot hears exactly its
+    # neighbours in range either way
+    assert net.rebuilds == (1 if moved == "within_half_skin" else 2)
+    assert heard == _in_range(new, lambda s, d: 4.0)
