@@ -50,34 +50,52 @@ assert _COV_CLS.unpacker.format[1 + list(_COV_CLS.ordered_fieldnames).index("err
 HEADER_LEN = 10
 
 
+MAX_SENDERS = 1 << 16  # sender keys: sysid << 8 | compid
+
+
 class HearState:
     """The arrays :func:`hear` updates (module docstring) and its scratch.
 
-    ``st`` and ``miss`` have a row for every possible sender: zeroed memory the system
-    hands out on first touch, so only the senders heard cost memory, and the compiled
-    walk never runs out of rows."""
+    ``st`` and ``miss`` have a row per sender heard, and room for the new senders the next
+    datagram may bring: :meth:`reserve` grows them (and the scratch) before each datagram
+    that could need more than there is. A datagram of ``n`` bytes holds at most
+    ``n // 12 + 1`` frames (a MAVLink 2 frame is 12 bytes or more), so at most that many
+    new senders, and the compiled walk never runs out of rows."""
 
     def __init__(self) -> None:
-        self.slot = np.full(1 << 16, -1, dtype=np.int64)
-        self.st = np.zeros((1 << 16, 7), dtype=np.int64)
-        self.miss = np.zeros((1 << 16, 256), dtype=np.uint8)
+        self.slot = np.full(MAX_SENDERS, -1, dtype=np.int64)
+        self.st = np.zeros((0, 7), dtype=np.int64)
+        self.miss = np.zeros((0, 256), dtype=np.uint8)
         self.cov = np.zeros((256, 3), dtype=np.float64)
         self.ctl = np.zeros(2, dtype=np.int64)
         self.u4 = np.zeros(1, dtype=np.uint32)
-        self.max_n = -1  # the longest datagram the scratch below fits
-        self.reserve(2048)
+        self.scratch_n = -1  # the longest datagram the scratch below fits
+        self.max_n = -1  # ... that the scratch and the free rows fit (``reserve``)
+        self.reserve(2048)  # 171 rows: 53 kB
 
     def reserve(self, n_bytes: int) -> None:
-        """Scratch for a datagram of ``n_bytes`` (at most one frame per 12 bytes)."""
-        if n_bytes <= self.max_n:
-            return
+        """Scratch and free rows for a datagram of ``n_bytes`` (at most one frame, hence one
+        new sender, per 12 bytes); sets ``max_n``, the longest datagram that fits now."""
         nf = n_bytes // (HEADER_LEN + 2) + 1
-        self.rows = np.zeros((nf, 3), dtype=np.int64)
-        self.pre = np.zeros(n_bytes + 1, dtype=np.int64)
-        self.events = np.zeros((nf, 2), dtype=np.int64)
-        self.tlog = np.zeros(n_bytes + 8 * nf, dtype=np.uint8)
-        self.tlog_view = memoryview(self.tlog)
-        self.max_n = n_bytes
+        if n_bytes > self.scratch_n:
+            self.rows = np.zeros((nf, 3), dtype=np.int64)
+            self.pre = np.zeros(n_bytes + 1, dtype=np.int64)
+            self.events = np.zeros((nf, 2), dtype=np.int64)
+            self.tlog = np.zeros(n_bytes + 8 * nf, dtype=np.uint8)
+            self.tlog_view = memoryview(self.tlog)
+            self.scratch_n = n_bytes
+        self.senders = senders = int(self.ctl[CTL_SENDERS])
+        cap = self.st.shape[0]
+        if cap < MAX_SENDERS and senders + nf > cap:
+            cap = min(MAX_SENDERS, max(2 * cap, senders + nf))
+            st = np.zeros((cap, 7), dtype=np.int64)
+            miss = np.zeros((cap, 256), dtype=np.uint8)
+            st[:senders] = self.st[:senders]
+            miss[:senders] = self.miss[:senders]
+            self.st, self.miss = st, miss
+        # n // 12 + 1 <= free  <=>  n <= 12 * free - 1; every key has a row at MAX_SENDERS
+        fits = self.scratch_n if cap == MAX_SENDERS else (HEADER_LEN + 2) * (cap - senders) - 1
+        self.max_n = min(self.scratch_n, fits)
 
 
 @njit(cache=True)
@@ -127,7 +145,9 @@ def hear(buf, extra, rows, counts, pre, shift, ts, slot, st, miss, cov, ctl, eve
     ``u4``: (1,) uint32 scratch. ``rows``, ``counts``, ``pre``, ``shift``: as
     :func:`protocol.scan.scan` (``counts`` gains the damage). ``ts``: the tlog stamp of
     these frames. Writes ``tlog[:w]`` (8-byte big-endian stamp, then the frame, per frame)
-    and ``events[:e]`` ((sysid, flight_state) at each change, in order). Returns (frames, w, e).
+    and ``events[:e]`` ((sysid, flight_state) at each change, in order). Returns (frames, w,
+    e, senders heard so far). ``st`` and ``miss`` need a free row per possible new sender
+    (:meth:`HearState.reserve`).
     """
     found = scan(buf, extra, False, rows, counts, pre, shift)[0]
     w = 0
@@ -147,6 +167,8 @@ def hear(buf, extra, rows, counts, pre, shift, ts, slot, st, miss, cov, ctl, eve
         s = slot[key]
         if s < 0:
             s = ctl[CTL_SENDERS]
+            if s >= st.shape[0]:
+                raise IndexError("hear: no free sender row (HearState.reserve first)")
             ctl[CTL_SENDERS] += 1
             slot[key] = s
             st[s, LAST_SEQ] = -1
@@ -182,4 +204,4 @@ def hear(buf, extra, rows, counts, pre, shift, ts, slot, st, miss, cov, ctl, eve
             events[n_ev, 0] = sysid
             events[n_ev, 1] = fs
             n_ev += 1
-    return found, w, n_ev
+    return found, w, n_ev, ctl[CTL_SENDERS]

@@ -303,10 +303,12 @@ class GroundStation:
         hs = self._hs
         if n > hs.max_n:
             hs.reserve(n)
-        found, w, n_ev = _hear.hear(np.frombuffer(data, dtype=np.uint8), _EXTRA_TABLE, hs.rows, counts,
-                                    hs.pre, _SHIFT, (self.tlog_epoch_us + t_us) & ~3, hs.slot, hs.st,
-                                    hs.miss, hs.cov, hs.ctl, hs.events, hs.tlog, hs.u4,
-                                    self._E_max)  # fmt: skip
+        found, w, n_ev, senders = _hear.hear(
+            np.frombuffer(data, dtype=np.uint8), _EXTRA_TABLE, hs.rows, counts, hs.pre, _SHIFT,
+            (self.tlog_epoch_us + t_us) & ~3, hs.slot, hs.st, hs.miss, hs.cov, hs.ctl, hs.events,
+            hs.tlog, hs.u4, self._E_max)  # fmt: skip
+        if senders != hs.senders:  # new senders: fewer free rows for the next datagram
+            hs.reserve(0)
         if w and self._tlog is not None:
             # tlog records: 8-byte big-endian microseconds (tlog_time_us), then the raw frame.
             self._tlog.write(hs.tlog_view[:w])

@@ -162,3 +162,66 @@ def test_hear_returns_the_accepted_frames_count_and_a_long_datagram_fits():
     # When it is heard, Then every frame is accepted and counted
     assert len(data) > 4096 and gcs.hear(0, data) == len(frames) == gcs.reader.frames_ok
     assert sum(st.received for st in gcs.stats.values()) == len(frames)
+
+
+def _senders_frames(keys: list[tuple[int, int]], rng: np.random.Generator) -> list[bytes]:
+    """A HEARTBEAT from each (sysid, compid) of ``keys``, in order, with sequence numbers
+    that jump now and then (gaps, duplicates, late frames)."""
+    out: list[bytes] = []
+    mav = endpoint(1, 1, out.append)
+    for sysid, compid in keys:
+        mav.srcSystem, mav.srcComponent = sysid, compid
+        if rng.random() < 0.2:
+            mav.seq = (mav.seq + int(rng.integers(-3, 130))) & 0xFF
+        mav.heartbeat_send(18, 8, 0, 0, 4)
+    return out
+
+
+def test_the_per_sender_tables_grow_with_the_senders_heard_and_keep_every_count(tmp_path):
+    # Given 700 sender components (more than a station's first rows), each heard again and
+    # again in datagrams of one to three frames, and a station that has heard only 9
+    rng = np.random.default_rng(7)
+    keys = [(s, c) for s in range(1, 255) for c in (1, 191, 25)][:700]
+    few = GroundStation(Mission(SQUARE))
+    for k, data in enumerate(_senders_frames(keys[:9] * 20, rng)):
+        few.hear(10_000 * k, data)
+    frames = _senders_frames([keys[int(i)] for i in rng.integers(len(keys), size=6000)]
+                             + keys, rng)  # fmt: skip
+    gcs = GroundStation(Mission(SQUARE), out_dir=tmp_path)
+    first_rows = gcs._hs.st.shape[0]
+    ref = Reference(gcs._E_max)
+    # When the stations hear them
+    i = k = 0
+    while i < len(frames):
+        n = int(rng.integers(1, 4))
+        data = b"".join(frames[i : i + n])
+        (gcs.hear if k % 2 else gcs.receive)(10_000 * k, data)
+        ref.receive(10_000 * k, data)
+        i, k = i + n, k + 1
+    # Then every sender's counts are the per-frame rules' counts, with rows grown past the
+    # first ones, and the station of 9 senders holds kilobytes, not a row per possible sender
+    assert len(ref.stats) == 700 and gcs._hs.st.shape[0] > first_rows
+    _check(gcs, ref, tmp_path / "telemetry.tlog")
+    assert len(few.stats) == 9 and few._hs.st.nbytes + few._hs.miss.nbytes < 100_000
+    gcs.close()
+
+
+def test_a_datagram_of_every_possible_sender_is_counted_whole(tmp_path):
+    # Given datagrams that bring every one of the 65536 (sysid, compid) pairs, the first
+    # datagram alone 5000 of them
+    keys = [(s, c) for s in range(256) for c in range(256)]
+    np.random.default_rng(1).shuffle(keys)
+    frames = _senders_frames(keys + keys[:300], np.random.default_rng(2))
+    cuts = [0, 5000, 5001, 40_000, len(frames)]
+    for method in ("hear", "receive"):
+        gcs = GroundStation(Mission(SQUARE), out_dir=tmp_path / method)
+        ref = Reference(gcs._E_max)
+        # When the station hears them
+        for k, (a, b) in enumerate(zip(cuts, cuts[1:])):
+            data = b"".join(frames[a:b])
+            assert getattr(gcs, method)(10_000 * k, data) is not None
+            ref.receive(10_000 * k, data)
+        # Then each pair has its row and its counts, as the per-frame rules count them
+        assert len(gcs.stats) == 65536 and gcs._hs.st.shape[0] == 65536
+        _check(gcs, ref, tmp_path / method / "telemetry.tlog")
+        gcs.close()
