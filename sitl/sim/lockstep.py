@@ -56,6 +56,9 @@ __all__ = ["Simulation", "links_on", "load_kernels"]
 #: every compiled path of the loop is taken by then (a sample, the batched tick, deliveries to
 #: the robots and the ground station over a link up to this slow).
 LOAD_S = 0.25
+#: The scratch run's robots at most (its first ones): a kernel's signature does not depend on
+#: the swarm's size, and building a 250-robot Simulation again took longer than its loop.
+LOAD_ROBOTS = 25
 _LOADED: set[tuple] = set()  # the kinds of run whose kernels this process has loaded
 
 _LIMIT = float(POS_LIMIT_M)  # what set_position and set_detections accept (firmware/companion.py)
@@ -157,11 +160,24 @@ def _kernel_kind(sc: Scenario, opt: RunOptions) -> tuple | None:
             opt.batch, opt.record_dir is not None, tuple(sc.autopilots or ()), clocks)  # fmt: skip
 
 
+def _fewer_robots(sc: Scenario, opt: RunOptions) -> Scenario:
+    """``sc`` with its first :data:`LOAD_ROBOTS` robots, for a scratch run; ``sc`` itself when
+    it has no more, or when something names robots by sysid (faults, link overrides,
+    partitions) or gives each its own vehicle."""
+    plan = sc.link_plan
+    if (len(sc.robots) <= LOAD_ROBOTS or sc.faults or opt.faults or sc.autopilots or plan.overrides
+            or plan.partitions.windows):  # fmt: skip
+        return sc
+    k = LOAD_ROBOTS
+    return replace(sc, robots=sc.robots[:k], link_plan=replace(plan, n_robots=k, _cache={}))
+
+
 def load_kernels(sc: Scenario, opt: RunOptions | None = None) -> float:
     """Load (or compile) every kernel the loop of a run of ``sc`` with ``opt`` calls, so that its
     loop's wall time is the loop's; returns the wall seconds it took (0.0: loaded already). A
-    scratch run does it: another Simulation of the same scenario and options, without files,
-    over the first :data:`LOAD_S` simulated seconds; nothing of it reaches the run (its state,
+    scratch run does it: another Simulation of the same scenario (its first
+    :data:`LOAD_ROBOTS` robots: :func:`_fewer_robots`) and options, without files, over the
+    first :data:`LOAD_S` simulated seconds; nothing of it reaches the run (its state,
     streams and files are its own). Once per kind of run (:func:`_kernel_kind`) and process;
     never with a link factory (its links may count their uses) or without JIT (nothing to load)."""
     opt = opt or RunOptions()
@@ -171,7 +187,9 @@ def load_kernels(sc: Scenario, opt: RunOptions | None = None) -> float:
     t0 = time.perf_counter()
     dur = min(opt.duration_s if opt.duration_s is not None else sc.duration_s, LOAD_S)
     batch = opt.batch and opt.record_dir is None  # a recording node runs on its own path
-    scratch = Simulation(sc, replace(opt, out_dir=None, record_dir=None, duration_s=dur, batch=batch))
+    scratch = Simulation(_fewer_robots(sc, opt), replace(opt, out_dir=None, record_dir=None, duration_s=dur,
+                                                         batch=batch))  # fmt: skip
+    scratch.net.expand_max = 0  # its deliveries by the compiled fan-out, as a big swarm's are
     scratch._run()  # the loop alone: it loads what it calls
     _LOADED.add(kind)
     return time.perf_counter() - t0

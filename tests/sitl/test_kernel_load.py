@@ -57,6 +57,9 @@ KINDS = {
     "ranged": ("9r3i", {"links": {"range_m": 3.0}}),
     "fault": ("9r3i", {"faults": ["death:2@0.1"]}),  # robot 2 on the per-robot path
     "autopilots": ("9r3i-px4", {}),
+    # a scratch run of fewer robots than the run's (sitl.sim.lockstep.LOAD_ROBOTS)
+    "100-lossy-ranged": ("100r2i", {"links": {"loss": 0.05, "range_m": 5.0}}),
+    "250-delayed": ("250r4i", {"links": {"delay_ms": 30.0, "jitter_ms": 5.0}}),
 }
 
 
