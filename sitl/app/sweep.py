@@ -224,20 +224,6 @@ def run_one(task: dict[str, Any]) -> dict[str, str]:
     return {c: row[c] for c in task["columns"]}
 
 
-def _run_paused(task: dict[str, Any]) -> dict[str, str]:
-    """:func:`run_one` in a local worker: the cyclic collector paused for the run, then back
-    as it was. A run frees almost everything it makes by reference counting; its cycles (the
-    Simulation and its nodes) wait for a later collection. Measured: about 38 instead of 45 ms
-    of CPU per 5-s 9R3I run. A run's numbers and bytes do not depend on when memory is freed."""
-    was = gc.isenabled()
-    gc.disable()
-    try:
-        return run_one(task)
-    finally:
-        if was:
-            gc.enable()
-
-
 def warm_up(tasks: Sequence[dict[str, Any]]) -> None:
     """Get this process ready to run ``tasks``: import what :func:`run_one` needs, parse the
     scenario, and load the compiled kernels of every kind of run among them
@@ -261,37 +247,10 @@ def _one_per_kind(tasks: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return list(first.values())
 
 
-#: A local worker's allocator hands out blocks of this many bytes or more as fresh pages
-#: (glibc ``M_MMAP_THRESHOLD``; see :func:`_fresh_pages_for_large_blocks`).
-MMAP_THRESHOLD = 2 << 20
-
-
-def _fresh_pages_for_large_blocks() -> bool:
-    """Make glibc's malloc serve every block of :data:`MMAP_THRESHOLD` bytes or more from fresh
-    pages (mmap), as it does for a process's first such blocks; True if set.
-
-    glibc raises its mmap threshold to the size of the largest block freed so far (up to
-    32 MB), so in a worker that has run once, the next run's large zeroed arrays (the ground
-    station's per-sender tables, about 20 MB, mostly never touched) come from recycled heap
-    that ``calloc`` must clear byte by byte: 2.2 ms of a 40-ms 9R3I run. Fixed, they are
-    zero pages the system maps on first touch. Only the arrays' memory, never their
-    contents, changes: nothing reaches a run's numbers."""
-    if not sys.platform.startswith("linux"):
-        return False
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL("libc.so.6")
-        return bool(libc.mallopt(-3, MMAP_THRESHOLD))  # M_MMAP_THRESHOLD (malloc.h)
-    except (OSError, AttributeError):  # not glibc
-        return False
-
-
 def _worker_init(warm: Sequence[dict[str, Any]] | None = None) -> None:
     # Ctrl-C goes to the whole process group: the parent handles it (keeps the rows,
     # stops the pool); a worker dying mid-task would only add a traceback.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _fresh_pages_for_large_blocks()
     if warm:  # a worker not forked from a warm parent (spawn, forkserver) warms itself
         warm_up(warm)
 
@@ -434,7 +393,7 @@ def _local(tasks: Sequence[dict], workers: int) -> Iterable[dict[str, str]]:
     try:  # with fork, the pool starts every worker at the first submit
         warm = None if forked else _one_per_kind(tasks)
         ex = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init, initargs=(warm,))
-        pending = {ex.submit(_run_paused, t) for t in tasks}
+        pending = {ex.submit(run_one, t) for t in tasks}
     finally:
         if forked:
             gc.unfreeze()  # the workers have their copy of the frozen heap; here it thaws

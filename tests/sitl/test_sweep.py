@@ -209,9 +209,9 @@ def test_progress_bar_is_plain_text():
     assert "4/4 runs" in lines[-1] and "runs/min" in lines[-1]
 
 
-# One worker process runs many grid points in turn (warm-up first, its allocator tuned as a local
-# worker's); whatever it keeps from run to run (parsed scenario, loaded kernels, reused
-# construction, recycled memory) must not reach a run's numbers or bytes. The script runs the given tasks in one process and prints the last one's
+# One worker process runs many grid points in turn (warm-up first); whatever it keeps from
+# run to run (parsed scenario, loaded kernels, reused construction) must not reach a run's
+# numbers or bytes. The script runs the given tasks in one process and prints the last one's
 # sweep row and, for the same point written as ``swarmcov run`` writes it, its files' digests.
 _WORKER_SCRIPT = r"""
 import hashlib, json, pathlib, sys
@@ -221,7 +221,6 @@ from sitl.sim.scenario import load
 from sitl.sim.world import RunOptions
 tasks, out = json.loads(sys.argv[1]), pathlib.Path(sys.argv[2])
 if len(tasks) > 1:
-    assert sweep._fresh_pages_for_large_blocks() == sys.platform.startswith("linux")
     sweep.warm_up(tasks)
 for t in tasks[:-1]:
     sweep.run_one(t)
@@ -262,26 +261,3 @@ def test_a_run_after_other_runs_in_one_worker_matches_the_run_alone(tmp_path):
     assert set(alone["files"]) >= {"telemetry.tlog", "coverage.csv", "truth.csv"}
     assert alone["files"] == after["files"]
 
-
-def test_a_local_worker_runs_with_the_collector_paused_then_restores_it(monkeypatch):
-    import gc
-
-    from sitl.app import sweep
-
-    # Given a run that records whether the cyclic collector is on, and one that fails
-    seen = []
-    monkeypatch.setattr(sweep, "run_one", lambda t: seen.append(gc.isenabled()) or {"t": t["k"]})
-    assert gc.isenabled()
-    # When a local worker runs them
-    assert sweep._run_paused({"k": "1"}) == {"t": "1"}
-    with pytest.raises(KeyError):
-        sweep._run_paused({})
-    # Then each ran with it paused, and it is on again after each (and stays off if it was)
-    assert seen == [False, False]
-    assert gc.isenabled()
-    gc.disable()
-    try:
-        sweep._run_paused({"k": "2"})
-        assert not gc.isenabled()
-    finally:
-        gc.enable()
