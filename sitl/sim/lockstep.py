@@ -177,17 +177,17 @@ def load_kernels(sc: Scenario, opt: RunOptions | None = None) -> float:
     loop's wall time is the loop's; returns the wall seconds it took (0.0: loaded already). A
     scratch run does it: another Simulation of the same scenario (its first
     :data:`LOAD_ROBOTS` robots: :func:`_fewer_robots`) and options, without files, over the
-    first :data:`LOAD_S` simulated seconds; nothing of it reaches the run (its state,
-    streams and files are its own). Once per kind of run (:func:`_kernel_kind`) and process;
+    first :data:`LOAD_S` simulated seconds, however short the run (a later, longer run of its
+    kind loads nothing); nothing of it reaches the run (its state, streams and files are its
+    own). Once per kind of run (:func:`_kernel_kind`) and process;
     never with a link factory (its links may count their uses) or without JIT (nothing to load)."""
     opt = opt or RunOptions()
     kind = _kernel_kind(sc, opt)
     if kind is None or kind in _LOADED or numba.config.DISABLE_JIT:
         return 0.0
     t0 = time.perf_counter()
-    dur = min(opt.duration_s if opt.duration_s is not None else sc.duration_s, LOAD_S)
     batch = opt.batch and opt.record_dir is None  # a recording node runs on its own path
-    scratch = Simulation(_fewer_robots(sc, opt), replace(opt, out_dir=None, record_dir=None, duration_s=dur,
+    scratch = Simulation(_fewer_robots(sc, opt), replace(opt, out_dir=None, record_dir=None, duration_s=LOAD_S,
                                                          batch=batch))  # fmt: skip
     scratch.net.expand_max = 0  # its deliveries by the compiled fan-out, as a big swarm's are
     scratch._run()  # the loop alone: it loads what it calls

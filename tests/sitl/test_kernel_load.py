@@ -94,6 +94,20 @@ def test_negative_control_without_the_scratch_run_the_loop_loads_kernels(kind: s
         assert after > before, skip
 
 
+@pytest.mark.parametrize("kind", ["scat-delayed", "fault"])
+def test_a_short_first_run_loads_what_a_long_run_of_its_kind_calls(kind: str) -> None:
+    # Given a fresh process whose first run of a kind is shorter than the first deliveries
+    name, kw = KINDS[kind]
+    first = (f"_kw = {kw!r}\n"
+             "if 'faults' in _kw: _kw['faults'] = [parse_spec(s) for s in _kw['faults']]\n"
+             f"lockstep.Simulation(load({name!r}), RunOptions(duration_s=0.02, **_kw)).run()")  # fmt: skip
+    # When a longer run of the same kind runs after it
+    before, after, load_s = _counts(name, kw, skip=first)
+    # Then the first run's scratch run loaded everything: the longer loop loads nothing
+    assert load_s == 0.0
+    assert after == before, f"{kind}: {after - before} kernels loaded inside the loop"
+
+
 def test_run_reports_its_kernel_load_once_per_kind_of_run() -> None:
     # Given a kind of run this process has not loaded (forgotten)
     sc = load("9r3i")
