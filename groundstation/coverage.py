@@ -349,6 +349,8 @@ def _gauss_nodes(cells, cnt, intr, sigma, lam, w, off, hmax):
     wt = np.empty(total)
     arg = np.empty((n_int, total))
     inv2s2 = 1.0 / (2.0 * sigma * sigma)
+    l1 = lam[1]
+    l2 = lam[2]
     # Pass 2: the nodes, on pass 1's (m, r) choices.
     t = 0
     tri = 0
@@ -401,19 +403,21 @@ def _gauss_nodes(cells, cnt, intr, sigma, lam, w, off, hmax):
                         d1y = p1y - p0y
                         d2x = p2x - p0x
                         d2y = p2y - p0y
-                        t0 = t
                         for q in range(lo, hi):
-                            xs[t] = p0x + lam[1, q] * d1x + lam[2, q] * d2x
-                            ys[t] = p0y + lam[1, q] * d1y + lam[2, q] * d2y
+                            xs[t] = p0x + l1[q] * d1x + l2[q] * d2x
+                            ys[t] = p0y + l1[q] * d1y + l2[q] * d2y
                             wt[t] = w[q] * wscale
                             t += 1
-                        for p in range(n_int):
-                            qx = intr[p, 0]
-                            qy = intr[p, 1]
-                            for u in range(t0, t):
-                                dx = xs[u] - qx
-                                dy = ys[u] - qy
-                                arg[p, u] = -(dx * dx + dy * dy) * inv2s2
+    # The exponents over all nodes at once, intruder by intruder: one long loop each (the same
+    # expression per node and intruder as within each sub-triangle, so the same bits).
+    for p in range(n_int):
+        qx = intr[p, 0]
+        qy = intr[p, 1]
+        ap = arg[p]
+        for u in range(total):
+            dx = xs[u] - qx
+            dy = ys[u] - qy
+            ap[u] = -(dx * dx + dy * dy) * inv2s2
     return const, starts, xs, ys, wt, arg
 
 
@@ -421,20 +425,28 @@ def _gauss_nodes(cells, cnt, intr, sigma, lam, w, off, hmax):
 def _reduce(const, starts, xs, ys, wt, g, amp, base, pos):
     """Moments M, L (eqs. (4)–(5)), centroids (eq. (6)) and E_i (eq. (9)).
 
-    g (m, P) holds exp(arg): the intruders' Gaussians at the nodes.
+    g (m, P) holds exp(arg): the intruders' Gaussians at the nodes. Per node, its Gaussians
+    are summed from 0.0 in intruder order, times the node's weight; per cell these are summed
+    in node order. The first part runs intruder by intruder over all nodes (long loops over
+    contiguous rows, each node's additions still in intruder order: the same bits).
     """
     n_cell = const.shape[0]
     n_int = g.shape[0]
+    total = xs.shape[0]
+    fw = np.zeros(total)
+    for p in range(n_int):
+        gp = g[p]
+        for t in range(total):
+            fw[t] += gp[t]
+    for t in range(total):
+        fw[t] *= wt[t]
     mom = np.empty((n_cell, 3))
     for c in range(n_cell):
         s0 = 0.0
         s1 = 0.0
         s2 = 0.0
         for t in range(starts[c], starts[c + 1]):
-            f = 0.0
-            for p in range(n_int):
-                f += g[p, t]
-            f *= wt[t]
+            f = fw[t]
             s0 += f
             s1 += f * xs[t]
             s2 += f * ys[t]

@@ -40,3 +40,36 @@ def test_sampler_rejects_what_coverage_error_rejects() -> None:
         ErrorSampler(SQUARE[::-1])
     with pytest.raises(ValueError):
         ErrorSampler(SQUARE, sigma=0.0)
+
+
+def test_exponents_and_moments_keep_the_per_node_order_of_operations() -> None:
+    # Given the quadrature nodes of random configurations with one to four intruders
+    from groundstation.coverage import (COINCIDENT_TOL, _cells_kernel, _gauss_nodes, _reduce,
+                                        _rule_table)  # fmt: skip
+
+    lam, w, off, hmax = _rule_table()
+    rng = np.random.default_rng(5)
+    for _ in range(6):
+        pos = rng.uniform(-2.5, 2.5, (int(rng.integers(2, 12)), 2))
+        intr = rng.uniform(-3.0, 3.0, (int(rng.integers(1, 5)), 2))
+        cells, cnt = _cells_kernel(pos, SQUARE, COINCIDENT_TOL)
+        const, starts, xs, ys, wt, arg = _gauss_nodes(cells, cnt, intr, 0.5, lam, w, off, hmax)
+        # When the exponents and moments are computed, Then each has the bits of the plain
+        # per-node order: -(dx² + dy²) / (2σ²) per intruder; per node its Gaussians summed from
+        # 0.0 in intruder order times its weight; per cell those summed in node order
+        inv = 1.0 / (2.0 * 0.5 * 0.5)
+        want = [[-((x - qx) * (x - qx) + (y - qy) * (y - qy)) * inv for x, y in zip(xs, ys)]
+                for qx, qy in intr.tolist()]  # fmt: skip
+        assert arg.tobytes() == np.array(want).reshape(arg.shape).tobytes()
+        g = np.exp(arg)
+        mom = _reduce(const, starts, xs, ys, wt, g, 0.64, 1.0, pos)[0]
+        for c in range(len(cnt)):
+            s = [0.0, 0.0, 0.0]
+            for t in range(starts[c], starts[c + 1]):
+                f = 0.0
+                for p in range(len(intr)):
+                    f += float(g[p, t])
+                f *= float(wt[t])
+                s = [s[0] + f, s[1] + f * float(xs[t]), s[2] + f * float(ys[t])]
+            ref = [1.0 * const[c, k] + 0.64 * s[k] for k in range(3)]
+            assert mom[c].tobytes() == np.array(ref).tobytes()
