@@ -9,7 +9,8 @@ LOCAL_POSITION_NED, GLOBAL_POSITION_INT, COVERAGE_STATE, HEARTBEAT), written int
 preallocated transmit buffer, and its velocity command into the caller's array. The caller
 hands the frames of the robots that wrote some (:attr:`TxBuffer.act`) to the radio, and runs the
 rest of the task table (FirmwareNode.tick_after_control: COVERAGE_TIMING, the params task) of
-those with a Python task due; the others' tick needs nothing of Python but its counter. Every
+those with a Python task due; the others' tick needs nothing of Python (their tick count is
+the caller's one :class:`TickClock`). Every
 task of the table that writes frames runs after the hot streams within a tick, so the frames and
 their sequence numbers are those of the robot's own tick (tests/sitl/test_batch.py).
 
@@ -43,6 +44,18 @@ class TxBuffer:
         self.ends = np.zeros(max(1, n) * FRAMES_PER_ROBOT, dtype=np.int64)
         self.first = np.zeros(n + 1, dtype=np.int64)
         self.act = np.zeros(max(1, n), dtype=np.int64)
+
+
+class TickClock:
+    """The base ticks run so far of every robot a batched caller steps on one clock, in one
+    counter its robots read as their own (FirmwareNode.follow_clock): the caller sets
+    :attr:`ticks` to the tick running during a base tick and to the ticks run after it, once
+    for all its robots instead of once for each."""
+
+    __slots__ = ("ticks",)
+
+    def __init__(self, ticks: int = 0) -> None:
+        self.ticks = ticks
 
 
 @njit(cache=True)

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -80,6 +81,9 @@ from .state import (
     robot_dtype,
 )
 from .telemetry import TX_COVERAGE, TX_OWN, TX_VEHICLE, Telemetry
+
+if TYPE_CHECKING:
+    from .batch import TickClock
 
 F32 = np.float32
 _POS_LIMIT_M = POS_LIMIT_M  # inputs farther than this from the origin are rejected as out of domain
@@ -145,8 +149,23 @@ class Mission:
     origin: tuple[float, float, float] = (47.397742, 8.545594, 488.0)
 
 
+class _BatchTicks:
+    """:attr:`FirmwareNode.ticks` of a node that counts its base ticks by a batch's clock
+    (:meth:`FirmwareNode.follow_clock`). A non-data descriptor: a node with its own counter
+    (the instance attribute its :meth:`~FirmwareNode.tick` sets) shadows it at no cost."""
+
+    def __get__(self, node: FirmwareNode | None, owner: type | None = None) -> object:
+        if node is None:
+            return self
+        return node._clock.ticks
+
+
 class FirmwareNode:
     """One robot. Construct once, then call :meth:`tick` at the base rate."""
+
+    #: The base ticks run so far: the node's own counter, or its batch's (:meth:`follow_clock`).
+    ticks = _BatchTicks()
+    _clock: TickClock | None = None
 
     def __init__(
         self,
@@ -634,7 +653,20 @@ class FirmwareNode:
         py = self._py_schedule
         for task in py[k % len(py)]:
             task.run(t_us)
-        self.ticks = k + 1
+        if self._clock is None:  # a clock's owner advances it (follow_clock)
+            self.ticks = k + 1
+
+    def follow_clock(self, clock: TickClock) -> None:
+        """Count this robot's base ticks by ``clock`` from now on: :attr:`ticks` reads
+        ``clock.ticks``, which the clock's owner (a batched caller, sitl/sim/lockstep.py) sets
+        once per base tick for all its robots, to the tick running during the tick (what
+        :meth:`tick_after_control` and the timing stream read) and to the ticks run after it.
+        Such a node is ticked by that caller only (:meth:`tick` would set a counter of its own)."""
+        if clock.ticks != self.ticks:
+            msg = f"robot {self.sysid} has run {self.ticks} ticks, the clock {clock.ticks}"
+            raise ValueError(msg)
+        del self.__dict__["ticks"]  # reads fall through to _BatchTicks
+        self._clock = clock
 
     @property
     def batchable(self) -> bool:

@@ -39,7 +39,7 @@ import numpy as np
 from numba import njit
 
 from firmware.companion import POS_LIMIT_M
-from firmware.batch import TxBuffer, tick_batch
+from firmware.batch import TickClock, TxBuffer, tick_batch
 from firmware.node import FirmwareNode
 from firmware.record import RecordingNode
 from firmware.rxbatch import BatchReceiver
@@ -199,6 +199,7 @@ class Simulation(World):
     """A scenario instantiated for lockstep: the world and N firmware nodes on its radio network."""
 
     _tx: list[TxBuffer] | None = None  # each batch's transmit buffer (made at the first tick)
+    _clock: TickClock | None = None  # the batched robots' tick count (made at the first tick)
     _rx_for: object = None  # the batches the batched receive was planned for (_rx_plan)
     _batched_all = False  # every robot is in a batch (set with _tx)
 
@@ -490,11 +491,13 @@ class Simulation(World):
             self._rob = [robots.tolist() for _, robots in self.batches]
             self._z32 = np.zeros((self.n, 2), dtype=np.float32)
             self._z_ok = np.zeros(self.n, dtype=np.bool_)
-        nodes, k1 = self.nodes, t_us // self.period_us + 1
+            self._clock = TickClock(t_us // self.period_us)  # every batched robot's tick count
+            for i in np.flatnonzero(self.batched).tolist():
+                self.nodes[i].follow_clock(self._clock)
+        nodes, k1, clock = self.nodes, t_us // self.period_us + 1, self._clock
         if self._batched_all and len(self.batches) == 1:
             self._tick_all(t_us, zm, det, u)
-            for node in nodes:
-                node.ticks = k1  # the idle ones' counter (tick_after_control set the others')
+            clock.ticks = k1
             return u.astype(np.float64)
         work = self._tick_batches(t_us, zm, det, u) if self.batches else []
         send = self.net.transmit_frames  # a batched robot's radio: the network (_sender, no fault)
@@ -504,8 +507,7 @@ class Simulation(World):
                     send(i, data, start, ends)
                 if py:
                     nodes[i].tick_after_control(t_us)
-            for node in nodes:
-                node.ticks = k1
+            clock.ticks = k1
             return u.astype(np.float64)
         fp, batched = self.faults, self._batched
         zm, det = self._per_robot(zm, det)
@@ -518,7 +520,6 @@ class Simulation(World):
                         send(i, w[1], w[2], w[3])
                     if w[4]:
                         node.tick_after_control(t_us)
-                node.ticks = k1
                 continue
             x, y = zm[i]
             if fp is not None and fp.touches_robot(i):
@@ -535,6 +536,8 @@ class Simulation(World):
                     node.set_detections(t_loc, det[i])
                     node.tick(t_loc)
             u[i] = node.setpoint
+        if clock is not None:
+            clock.ticks = k1
         return u.astype(np.float64)
 
     def _sensed(self, zm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -91,6 +91,34 @@ def test_a_robot_a_fault_touches_stays_on_its_own_path_with_the_same_bytes(tmp_p
         assert batched[name] == per_robot[name], name
 
 
+@pytest.mark.skipif(JIT_OFF, reason="2-s runs of nine robots need the compiled kernels")
+@pytest.mark.parametrize("faults", [[], [Fault("death", 5, 1.0)]], ids=["all-batched", "mixed"])
+def test_every_node_counts_the_ticks_it_ran_during_and_after_a_batched_run(tmp_path, faults):
+    # Given 9R3I run batched (all robots, or all but one a fault keeps on its own path) and
+    # robot by robot, reading every node's tick count each time the run reports progress
+    def seen(log):
+        def hook(sim, frac):
+            log.append([round(frac * 2.0 / period_s)] + [n.ticks for n in sim.nodes])
+
+        return hook
+
+    period_s = 0.01  # 9R3I's base period
+    log_b: list[list[int]] = []
+    log_p: list[list[int]] = []
+    sim_b, _ = _run(tmp_path, f"ticks{len(faults)}", True, seen(log_b), faults=faults)
+    sim_p, _ = _run(tmp_path, f"ticks{len(faults)}", False, seen(log_p), faults=faults)
+    assert sim_b.batched.sum() == 9 - len(faults)
+    # Then at each report a batched robot has run one tick per base period so far, and every
+    # node's count is the one it has robot by robot, during the run and after it
+    assert sim_b.period_us * 1e-6 == period_s
+    assert len(log_b) > 10 and log_b[-1][0] > log_b[1][0] > 0
+    for k, *counts in log_b:
+        assert set(np.array(counts)[sim_b.batched]) == {k}
+    assert log_b == log_p
+    assert [n.ticks for n in sim_b.nodes] == [n.ticks for n in sim_p.nodes]
+    assert sim_b.nodes[0].ticks == round(2.0 / period_s)
+
+
 def _counting(calls: list[int]):
     """A task wrapper that appends each run's time to ``calls``, then runs the task."""
 
