@@ -5,11 +5,12 @@ records in one array and calls :func:`tick_batch` once per base tick. For each r
 order, it does what that robot's node does in its own tick up to its Python-only tasks: the
 position and detections input and the control task (:func:`firmware.control.control_row`),
 then the hot streams due on this tick (:func:`firmware.telemetry.tx_streams`:
-LOCAL_POSITION_NED, GLOBAL_POSITION_INT, COVERAGE_STATE, HEARTBEAT), written into one
-preallocated transmit buffer, and its velocity command into the caller's array. The caller
-hands the frames of the robots that wrote some (:attr:`TxBuffer.act`) to the radio, and runs the
-rest of the task table (FirmwareNode.tick_after_control: COVERAGE_TIMING, the params task) of
-those with a Python task due; the others' tick needs nothing of Python (their tick count is
+LOCAL_POSITION_NED, GLOBAL_POSITION_INT, COVERAGE_STATE, HEARTBEAT) and COVERAGE_TIMING
+(:func:`firmware.telemetry.tx_timing`; in Python instead when a Python task is wrapped),
+written into one preallocated transmit buffer, and its velocity command into the caller's
+array. The caller hands the frames of the robots that wrote some (:attr:`TxBuffer.act`) to the
+radio, and runs the rest of the task table (FirmwareNode.tick_after_control: the params task)
+of those with a Python task due; the others' tick needs nothing of Python (their tick count is
 the caller's one :class:`TickClock`). Every
 task of the table that writes frames runs after the hot streams within a tick, so the frames and
 their sequence numbers are those of the robot's own tick (tests/sitl/test_batch.py).
@@ -24,11 +25,11 @@ from numba import njit
 
 from .control import control_row
 from .state import HOT_STREAMS, PY_TIMING
-from .telemetry import tx_streams
+from .telemetry import tx_streams, tx_timing
 from .txframe import FRAME_MAX
 
-#: Frames one robot can write in a base tick: one of each hot stream.
-FRAMES_PER_ROBOT = len(HOT_STREAMS)
+#: Frames one robot can write in a base tick: one of each hot stream and COVERAGE_TIMING.
+FRAMES_PER_ROBOT = len(HOT_STREAMS) + 1
 
 
 class TxBuffer:
@@ -36,8 +37,8 @@ class TxBuffer:
     ``ends`` (each frame's end offset in ``buf``, in order), ``first`` (robot row j's frames
     are ``ends[first[j]:first[j + 1]]``; a frame starts where the one before ends) and ``act``
     (the rows with work for Python this tick, in row order: ``j`` for a row whose only work is
-    frames to hand to the radio, ``~j`` (-j - 1) for a row with a Python task due: the timing
-    stream, a parameter list under way, or a wrapped Python task, every tick)."""
+    frames to hand to the radio, ``~j`` (-j - 1) for a row with a Python task due: a parameter
+    list under way, or a wrapped Python task, every tick)."""
 
     def __init__(self, n: int) -> None:
         self.buf = np.zeros(max(1, n) * FRAMES_PER_ROBOT * FRAME_MAX, dtype=np.uint8)
@@ -83,9 +84,11 @@ def tick_batch(records, robots, t_us, tick, z, z_ok, det, n_det, limit, u, buf, 
         u[i, 0] = r.ctl.u[0]
         u[i, 1] = r.ctl.u[1]
         off, nf = tx_streams(records, j, t_us, tick, buf, off, ends, nf)
-        first[j + 1] = nf
         dt = r.tx_div[PY_TIMING]
-        if r.param_list != 0 or r.py_every != 0 or (dt > 0 and tick % dt == r.tx_phase[PY_TIMING]):
+        if r.py_every == 0 and dt > 0 and tick % dt == r.tx_phase[PY_TIMING]:
+            off, nf = tx_timing(records, j, t_us, tick, buf, off, ends, nf)
+        first[j + 1] = nf
+        if r.param_list != 0 or r.py_every != 0:
             act[na] = ~j
             na += 1
             npy += 1

@@ -647,12 +647,15 @@ class FirmwareNode:
     def tick_after_control(self, t_us: int) -> None:
         """:meth:`tick` without the tasks the caller ran already for this tick in compiled code
         (firmware.batch.tick_batch: this robot's position and detections, its control task and
-        its hot streams, :data:`state.HOT_STREAMS`): the rest of the table (the timing stream,
-        the params task), in table order."""
+        its hot streams, :data:`state.HOT_STREAMS`, and the timing stream unless a Python task
+        is wrapped): the rest of the table (the params task; the timing stream when a Python
+        task is wrapped), in table order."""
         k = self.ticks
         py = self._py_schedule
+        every = self.rec["py_every"]  # else tick_batch wrote COVERAGE_TIMING (telemetry.tx_timing)
         for task in py[k % len(py)]:
-            task.run(t_us)
+            if every or task.name != "timing":
+                task.run(t_us)
         if self._clock is None:  # a clock's owner advances it (follow_clock)
             self.ticks = k + 1
 
@@ -674,8 +677,12 @@ class FirmwareNode:
         base tick needs: no signing, no vehicle link (an ideal vehicle moved by its setpoint),
         hence no companion, the compiled telemetry on, the control task and the hot streams'
         tasks as built (not wrapped), and its Python tasks the timing stream and the params task,
-        as built or wrapped with :meth:`wrap_task` (then the batched tick visits it every tick)."""
+        as built or wrapped with :meth:`wrap_task` (then the batched tick visits it every tick),
+        and no slips or overruns (a real-time loop's counters; the batched COVERAGE_TIMING
+        sends 0)."""
         if self.signer is not None or self.vehicle_out is not None or self.comp is not None:
+            return False
+        if self.slips or self.overruns:
             return False
         tasks = self.telemetry.tasks()
         sched = self.scheduler

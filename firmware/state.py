@@ -48,8 +48,8 @@ TX_SLOTS = 3  # sequence numbers of the node's sending identities (firmware.tele
 # the task table runs them within a tick: the scheduler keeps their divider and phase here.
 HOT_STREAMS = ("position", "global_position", "coverage", "heartbeat")
 HOT_LPN, HOT_GPI, HOT_COV, HOT_HB = range(len(HOT_STREAMS))
-# The schedule the record keeps: the hot streams, then the one stream that stays in Python
-# (COVERAGE_TIMING), so a batched tick knows which robots have Python work this tick.
+# The schedule the record keeps: the hot streams, then COVERAGE_TIMING (written by the batched
+# tick too, unless a Python task is wrapped: then Python sends it).
 SCHEDULED = (*HOT_STREAMS, "timing")
 PY_TIMING = len(HOT_STREAMS)
 # GLOBAL_POSITION_INT's geodetic origin, float64 like PX4's MapProjection (docs/telemetry.md):

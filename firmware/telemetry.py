@@ -194,6 +194,21 @@ def tx_streams(records, j, t_us, tick, buf, off, ends, nf):  # pragma: no cover 
     return off, nf
 
 
+@njit(cache=True)
+def tx_timing(records, j, t_us, tick, buf, off, ends, nf):  # pragma: no cover - compiled
+    """COVERAGE_TIMING of ``records[j]`` at base tick ``tick`` (its tick count during the tick),
+    written at ``buf[off:]``, its end appended to ``ends`` at ``nf``: the frame
+    :meth:`Telemetry.timing` sends for an unsigned robot stepped by a lockstep caller, whose
+    real-time counters (slips, overruns) stay 0. Returns (offset after the frame, frames)."""
+    r = records[j]
+    ms = ((t_us - r.boot_us) // 1000) & 0xFFFFFFFF
+    off = T.put_coverage_timing(buf, off, r.tx_seq, TX_COVERAGE, r.sysid, COVERAGE_COMPID, ms,
+                                tick & 0xFFFFFFFF, 0, 0, r.rx_counts[RX_BAD] & 0xFFFF,
+                                r.rx_counts[RX_OK] & 0xFFFF)  # fmt: skip
+    ends[nf] = off
+    return off, nf + 1
+
+
 class Telemetry:
     """The stream tasks of ``node``; the encoders send through its endpoints (``node.mav``,
     and ``node.cmav`` for the dialect's messages, each with its own sequence)."""

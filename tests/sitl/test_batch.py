@@ -119,6 +119,41 @@ def test_every_node_counts_the_ticks_it_ran_during_and_after_a_batched_run(tmp_p
     assert sim_b.nodes[0].ticks == round(2.0 / period_s)
 
 
+@pytest.mark.skipif(JIT_OFF, reason="2-s runs of nine robots need the compiled kernels")
+def test_a_tick_whose_only_python_work_was_coverage_timing_stays_compiled(tmp_path, monkeypatch):
+    # Given 9R3I run batched, counting the robots' visits to Python and the network calls, and
+    # robot by robot
+    from sitl.sim.network import RadioNetwork
+
+    visits, blocks = [], []
+    after, block = FirmwareNode.tick_after_control, RadioNetwork.transmit_block
+
+    def visited(node, t_us):
+        visits.append(t_us)
+        after(node, t_us)
+
+    def counted(net, srcs, *args):
+        blocks.append((net, net.now_us))
+        block(net, srcs, *args)
+
+    monkeypatch.setattr(FirmwareNode, "tick_after_control", visited)
+    monkeypatch.setattr(RadioNetwork, "transmit_block", counted)
+    sim_b, batched = _run(tmp_path, "timing", True)
+    monkeypatch.undo()
+    _, per_robot = _run(tmp_path, "timing", False)
+    # Then every robot sent its COVERAGE_TIMING at 1 Hz, yet none visited Python, and each base
+    # tick's frames went to the network in one call
+    reader = FrameReader(wanted=(mavlink.MAVLINK_MSG_ID_COVERAGE_TIMING,))
+    timing = [f for f in reader.feed(batched["telemetry.tlog"]) if f.fields is not None]
+    assert sorted({f.sysid for f in timing}) == list(range(1, 10)) and len(timing) >= 18
+    assert sim_b.batched.all() and visits == []
+    ticks = [t for net, t in blocks if net is sim_b.net]  # (not the kernels' warm-up run's)
+    assert len(ticks) == len(set(ticks)) > 150
+    # And the bytes are those of the robot-by-robot run (same frames, order, sequence numbers)
+    for name in FILES:
+        assert batched[name] == per_robot[name], name
+
+
 def _counting(calls: list[int]):
     """A task wrapper that appends each run's time to ``calls``, then runs the task."""
 
