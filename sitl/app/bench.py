@@ -21,7 +21,8 @@
   network, ground station, the rest of the world), from timers around the phases.
 * sweep throughput: a ``swarmcov sweep`` of 9R3I, 5 simulated seconds per run,
   over a 16-run grid (lloyd, loss 0 and 0.1, eight seeds) with the default worker
-  count, runs per wall-clock minute, worker start-up included.
+  count, runs per wall-clock minute, worker start-up included; and the same grid with
+  32 seeds (64 runs), where the start-up weighs a quarter as much.
 
 Timings are wall-clock on a shared machine: compare numbers from one run.
 """
@@ -149,7 +150,9 @@ def scaling_markdown(res: dict) -> str:
                      "the machine is shared, so the numbers move with its load.")  # fmt: skip
         lines.append("")
     lines.append(f"Sweep throughput (9R3I, {res['sweep_run_s']:g} s runs, {res['sweep_workers']} workers): "
-                 f"{res['sweep_runs_per_min']:.0f} runs/min.")  # fmt: skip
+                 f"{res['sweep_runs_per_min']:.0f} runs/min over {res.get('sweep_runs', '?')} runs"
+                 + (f", {res['sweep_steady_runs_per_min']:.0f} runs/min over {res['sweep_steady_runs']}."
+                    if "sweep_steady_runs_per_min" in res else "."))  # fmt: skip
     return "\n".join(lines)
 
 
@@ -207,6 +210,9 @@ def control_step_markdown(res: dict) -> str:
         f"| {res['sweep_runs_per_min']:.0f} runs/min "
         f"| ≥ {T['sweep_runs_per_min']:g} runs/min ({_verdict(res['sweep_runs_per_min'] >= T['sweep_runs_per_min'])}) |",
     ]
+    if "sweep_steady_runs_per_min" in res:  # judged above on the short sweep; this one is context
+        lines.append(f"| the same sweep with {res['sweep_steady_runs']} runs (start-up and warm-up spread over "
+                     f"more runs) | {res['sweep_steady_runs_per_min']:.0f} runs/min | |")  # fmt: skip
     return "\n".join(lines)
 
 
@@ -262,6 +268,8 @@ def bench(steps: int = 5000, duration_s: float = 10.0) -> dict:
     receive = {k: round(v, 3) for k, v in receive_us().items()}
     rows = scaling(duration_s)
     rate, runs, workers = sweep_runs_per_min("9r3i", 5.0, seeds=8)
+    # The same grid with 4x the seeds: the pool's start-up and warm-up spread over more runs.
+    steady, steady_runs, _ = sweep_runs_per_min("9r3i", 5.0, seeds=32)
     ratio = {}
     if "rafc" in ctl and "scat" in ctl:
         ratio = {"rafc_scat_step": round(ctl["rafc"] / ctl["scat"], 3),
@@ -283,4 +291,6 @@ def bench(steps: int = 5000, duration_s: float = 10.0) -> dict:
         "sweep_runs": runs,
         "sweep_run_s": 5.0,
         "sweep_workers": workers,
+        "sweep_steady_runs_per_min": round(steady, 1),
+        "sweep_steady_runs": steady_runs,
     }

@@ -107,6 +107,10 @@ def test_the_control_step_table_shows_the_measured_figures_and_judges_them():
     assert rows["| 100R2I / 250R4I lockstep"].endswith("| 15.0× / 6.0× | ≥ 20× / ≥ 5× (not met / met) |")
     sweep = next(v for k, v in rows.items() if k.startswith("| sweep throughput"))
     assert f"| {res['sweep_runs_per_min']:.0f} runs/min |" in sweep
+    # and the longer sweep, when measured, is a row of its own with its figure and no verdict
+    res["sweep_steady_runs_per_min"], res["sweep_steady_runs"] = 2750.4, 64
+    longer = [ln for ln in control_step_markdown(res).splitlines() if "with 64 runs" in ln]
+    assert len(longer) == 1 and longer[0].endswith("| 2750 runs/min | |")
 
 
 def test_markdown_from_into_rewrites_both_tables(tmp_path):
