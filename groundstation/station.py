@@ -35,7 +35,6 @@ import numpy as np
 
 from protocol import mavlink_swarmcov as mavlink
 from protocol.codec import _EXTRA_TABLE, COVERAGE_COMPID, GCS_SYSID, Frame, FrameReader, endpoint
-from protocol.codec import HEADER_LEN as _HEADER_LEN
 from protocol.scan import SHIFT as _SHIFT
 from protocol.signing import Signer, SigningConfig, Verifier
 
@@ -274,24 +273,11 @@ class GroundStation:
     def _frames(self, data: bytes, found: int, wanted) -> list[Frame]:
         """The frames :meth:`_account` just found in ``data`` (its rows), those of ``wanted``
         ids only (None: all), each as :meth:`protocol.codec.FrameReader.feed` returns it."""
-        rows = self._hs.rows[:found]
-        unpack = self.reader._unpack
+        frame_of = self.reader.frame_of  # as FrameReader.feed makes them
         frames: list[Frame] = []
-        new = tuple.__new__  # Frame(...) without its Python __new__, as the reader makes them
-        for start, flen, msgid in rows.tolist():
-            if wanted is not None and msgid not in wanted:
-                continue
-            raw = data[start : start + flen]
-            fields = None
-            up = unpack.get(msgid)
-            if up is not None:  # as FrameReader.feed unpacks
-                unpack_from, size = up
-                plen = raw[1]
-                if plen >= size:
-                    fields = unpack_from(raw, _HEADER_LEN)
-                else:
-                    fields = unpack_from(raw[_HEADER_LEN : _HEADER_LEN + plen] + bytes(size - plen))
-            frames.append(new(Frame, (msgid, raw[5], raw[6], raw[4], fields, raw)))
+        for start, flen, msgid in self._hs.rows[:found].tolist():
+            if wanted is None or msgid in wanted:
+                frames.append(frame_of(data[start : start + flen], msgid))
         return frames
 
     def _account(self, t_us: int, data: bytes, counts: np.ndarray) -> int:

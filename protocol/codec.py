@@ -272,7 +272,7 @@ class FrameReader:
         elif self._buf:
             self._buf = bytearray()
         frames: list[Frame] = []
-        unpack = self._unpack
+        unpack, frame_of = self._unpack, self.frame_of
         skip, verifier = self._skip, self.verifier
         for start, flen, msgid in rows[:found].tolist():
             if skip and msgid not in unpack:
@@ -282,30 +282,27 @@ class FrameReader:
             if verifier is not None and not verifier.check(raw, self._now):
                 self.rejected += 1
                 continue
-            fields = None
-            up = unpack.get(msgid)
-            if up is not None:  # as _accept unpacks
-                unpack_from, size = up
-                plen = raw[1]
-                if plen >= size:
-                    fields = unpack_from(raw, HEADER_LEN)
-                else:
-                    fields = unpack_from(raw[HEADER_LEN : HEADER_LEN + plen] + bytes(size - plen))
-            frames.append(_new_frame(Frame, (msgid, raw[5], raw[6], raw[4], fields, raw)))
+            frames.append(frame_of(raw, msgid))
         self.frames_ok += len(frames)
         return frames
 
-    def _accept(self, raw: bytes, msgid: int, plen: int) -> Frame:
+    def frame_of(self, raw: bytes, msgid: int) -> Frame:
+        """The :class:`Frame` of the valid frame ``raw`` (message ``msgid``), its fields unpacked
+        if this reader's dialect knows the message (None otherwise); counts nothing."""
         fields = None
         up = self._unpack.get(msgid)
         if up is not None:
             unpack_from, size = up
+            plen = raw[1]
             if plen >= size:
                 fields = unpack_from(raw, HEADER_LEN)  # longer: extensions this dialect does not know
             else:  # MAVLink 2 trims trailing zero bytes of the payload
                 fields = unpack_from(raw[HEADER_LEN : HEADER_LEN + plen] + bytes(size - plen))
-        self.frames_ok += 1
         return _new_frame(Frame, (msgid, raw[5], raw[6], raw[4], fields, raw))  # Frame(...), without its Python __new__
+
+    def _accept(self, raw: bytes, msgid: int) -> Frame:
+        self.frames_ok += 1
+        return self.frame_of(raw, msgid)
 
     def _single(self, data: bytes) -> Frame | None:
         """Fast path: ``data`` is exactly one valid frame (one datagram, one frame)."""
@@ -328,4 +325,4 @@ class FrameReader:
         if self.verifier is not None and not self.verifier.check(raw, self._now):
             self.rejected += 1
             return _SKIPPED
-        return self._accept(raw, msgid, plen)
+        return self._accept(raw, msgid)
