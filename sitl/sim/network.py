@@ -311,15 +311,20 @@ def _gather(srcs, off, idx, rk, r_off, r_mem, ranged, out, mlen):  # pragma: no 
     for k in range(srcs.shape[0]):
         a = srcs[k]
         c = m
-        for q in range(off[a], off[a + 1]):
-            out[m] = idx[q]
-            m += 1
+        m = _copy_into(idx, off[a], off[a + 1], out, m)
         g = rk[a]
         if ranged and g >= 0:
-            for q in range(r_off[g], r_off[g + 1]):
-                out[m] = r_mem[q]
-                m += 1
+            m = _copy_into(r_mem, r_off[g], r_off[g + 1], out, m)
         mlen[k] = m - c
+    return m
+
+
+@njit(cache=True)
+def _copy_into(src, lo, hi, out, m):  # pragma: no cover - compiled
+    """``src[lo:hi]`` into ``out`` from ``m`` on; returns the new end."""
+    for q in range(lo, hi):
+        out[m] = src[q]
+        m += 1
     return m
 
 
@@ -330,9 +335,7 @@ def _members_into(x, y, a, g, sure, sure_off, near, near_r, near_off, out,
     decides them (its sure ones, then those near the edge within their range), into ``out``
     from ``m`` on. Returns the new end, or -1 if a distance is within 1e-12 of its range (the
     caller decides those pairs with math.hypot)."""
-    for q in range(sure_off[g], sure_off[g + 1]):
-        out[m] = sure[q]
-        m += 1
+    m = _copy_into(sure, sure_off[g], sure_off[g + 1], out, m)
     xa, ya = x[a], y[a]
     for q in range(near_off[g], near_off[g + 1]):
         b = near[q]
@@ -357,9 +360,7 @@ def _gather_near(srcs, off, idx, rk, x, y, sure, sure_off, near, near_r, near_of
     for k in range(srcs.shape[0]):
         a = srcs[k]
         c = m
-        for q in range(off[a], off[a + 1]):
-            out[m] = idx[q]
-            m += 1
+        m = _copy_into(idx, off[a], off[a + 1], out, m)
         g = rk[a]
         if g >= 0:
             m = _members_into(x, y, a, g, sure, sure_off, near, near_r, near_off, out, m)
