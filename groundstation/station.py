@@ -28,6 +28,7 @@ import csv
 import functools
 import pathlib
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -259,16 +260,30 @@ class GroundStation:
         compiled pass when there is no verifier and no stream remainder; returns the number of
         frames accepted. A sink gets the frames of the ids it wants (its ``wanted``, when it
         has one), as :meth:`receive` would give them."""
-        reader = self.reader
-        if reader.verifier is not None or reader._buf or not reader.datagram:
+        if not self.hears_compiled:
             return len(self.receive(t_us, data))
-        found = self._account(t_us, data, reader._counts)
-        reader.frames_ok += found
+        found = self._account(t_us, data, self.reader._counts)
+        self.heard(t_us, data, found)
+        return found
+
+    @property
+    def hears_compiled(self) -> bool:
+        """Whether :meth:`hear` takes a datagram in its compiled pass: no signature verifier
+        and no stream remainder (a datagram reader)."""
+        reader = self.reader
+        return reader.verifier is None and not reader._buf and reader.datagram
+
+    def heard(self, t_us: int, data: bytes | Callable[[], bytes], found: int) -> None:
+        """What :meth:`hear` does after its compiled pass found ``found`` frames in ``data``
+        (or in what ``data()`` returns, asked for only when a sink wants frames): the reader's
+        count and the sink's frames."""
+        self.reader.frames_ok += found
         if found and self.sink is not None:
+            if callable(data):
+                data = data()
             frames = self._frames(data, found, getattr(self.sink, "wanted", None))
             if frames:
                 self.sink.frames(self.tlog_time_us(t_us), frames)
-        return found
 
     def _frames(self, data: bytes, found: int, wanted) -> list[Frame]:
         """The frames :meth:`_account` just found in ``data`` (its rows), those of ``wanted``
@@ -293,6 +308,22 @@ class GroundStation:
             np.frombuffer(data, dtype=np.uint8), _EXTRA_TABLE, hs.rows, counts, hs.pre, _SHIFT,
             (self.tlog_epoch_us + t_us) & ~3, hs.slot, hs.st, hs.miss, hs.cov, hs.ctl, hs.events,
             hs.tlog, hs.u4, self._E_max)  # fmt: skip
+        self.accounted(t_us, w, n_ev, senders)
+        return found
+
+    @property
+    def hear_state(self) -> tuple[_hear.HearState, np.ndarray, float]:
+        """What the compiled pass (:func:`groundstation.hear.hear`) of :meth:`hear` works on:
+        its state and scratch, the reader's per-message counts and the bound on a report's
+        error, for a caller that runs the pass itself (on a datagram of at most
+        ``HearState.max_n`` bytes), then :meth:`accounted` and :meth:`heard`."""
+        return self._hs, self.reader._counts, self._E_max
+
+    def accounted(self, t_us: int, w: int, n_ev: int, senders: int) -> None:
+        """After a compiled pass at ``t_us`` (:meth:`hear_state`) that wrote ``w`` tlog bytes,
+        found ``n_ev`` flight-state changes and left ``senders`` senders: room for the next
+        datagram's new senders, the tlog records, the changes."""
+        hs = self._hs
         if senders != hs.senders:  # new senders: fewer free rows for the next datagram
             hs.reserve(0)
         if w and self._tlog is not None:
@@ -301,7 +332,6 @@ class GroundStation:
         if n_ev:
             for sysid, state in hs.events[:n_ev].tolist():
                 self._flight_change(t_us, sysid, state)
-        return found
 
     @property
     def stats(self) -> dict[tuple[int, int], SenderStats]:

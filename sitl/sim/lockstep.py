@@ -36,7 +36,6 @@ from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
-from numba import njit
 
 from firmware.companion import POS_LIMIT_M
 from firmware.batch import TickClock, TxBuffer, tick_batch
@@ -45,7 +44,10 @@ from firmware.record import RecordingNode
 from firmware.rxbatch import BatchReceiver
 from firmware.state import new_records
 
+from .fused import DELIVER, DONE, NEED_ROOM, OVERFLOW, R_FOUND, R_N, R_NA, R_NEED, R_NEV, R_NPY
+from .fused import R_SENDERS, R_STATUS, R_W, RX_SPECIAL, TICK, FusedTick, fused_tick
 from .network import GCS
+from .worldkernels import integrate, sense32
 from .scenario import Scenario
 from .world import RunOptions, RunResult, SampleLog, World
 
@@ -82,39 +84,6 @@ def _frames_of(tx: TxBuffer, n: int, na: int,
     return out
 
 
-@njit(cache=True)
-def _integrate(z, u, d, vmax, dt):  # pragma: no cover - compiled
-    """z + (u + d) dt (eq. (1)), each robot's u scaled down to speed vmax if faster; d is
-    (N, 2) or one (1, 2) for all. The float64 operations of the numpy expression, in its
-    order, robot by robot (numba contracts nothing into an FMA without fastmath)."""
-    n = z.shape[0]
-    out = np.empty((n, 2))
-    per_robot = d.shape[0] != 1
-    for i in range(n):
-        ux, uy = u[i, 0], u[i, 1]
-        sp = np.hypot(ux, uy)
-        if sp > vmax:
-            f = vmax / sp
-            ux *= f
-            uy *= f
-        k = i if per_robot else 0
-        out[i, 0] = z[i, 0] + (ux + d[k, 0]) * dt  # eq. (1)
-        out[i, 1] = z[i, 1] + (uy + d[k, 1]) * dt
-    return out
-
-
-@njit(cache=True)
-def _sense32(zm, limit, z32, z_ok):  # pragma: no cover - compiled
-    """The batched tick's positions: ``zm`` (float64) as float32 into ``z32``, and into
-    ``z_ok`` whether both coordinates are within ``limit`` in float64 (as set_position checks;
-    NaN: not), robot by robot."""
-    for i in range(zm.shape[0]):
-        x, y = zm[i, 0], zm[i, 1]
-        z_ok[i] = abs(x) < limit and abs(y) < limit
-        z32[i, 0] = np.float32(x)
-        z32[i, 1] = np.float32(y)
-
-
 def _discard(data: bytes) -> None:
     """A vehicle link nobody listens to (lockstep moves the vehicle from ``setpoint``)."""
 
@@ -128,6 +97,12 @@ class _Phases:
     gcs: int = 0  # E_true samples
     rx: int = 0  # the ground station's receive, inside the delivery span
     fw: int = 0  # radio_in, sensor hand-over, ticks
+
+    def charge(self, ns: dict[str, int]) -> None:
+        """Wall nanoseconds spent per phase in one-call ticks (sitl/sim/fused.py)."""
+        self.fw += ns["firmware"]
+        self.net += ns["network"]
+        self.gcs += ns["groundstation"]  # the world's share: what the phases leave
 
     def seconds(self, transmit_ns: int, wall: float) -> dict[str, float]:
         """``RunResult.phases_s``. The ground station's receive timer ran inside the delivery
@@ -202,6 +177,7 @@ class Simulation(World):
     _clock: TickClock | None = None  # the batched robots' tick count (made at the first tick)
     _rx_for: object = None  # the batches the batched receive was planned for (_rx_plan)
     _batched_all = False  # every robot is in a batch (set with _tx)
+    one_call = True  # the base tick in one compiled call where the run allows it (sitl/sim/fused.py)
 
     def __init__(self, sc: Scenario, opt: RunOptions | None = None) -> None:
         opt = opt or RunOptions()
@@ -337,13 +313,19 @@ class Simulation(World):
         self._batched = self.batched.tolist()
         period_us, div, intruders, deliver = self.period_us, self.sample_div, self.intruder_list, self._deliver
         self._wind2 = self.wind[None]
+        fz = self._fused() if fp is None and local is None and not aps_any else None
+        step = self._fused_step
         wall0 = time.perf_counter()
         for k in range(n_ticks + 1):
             t_us = k * period_us
             t_s = t_us * 1e-6
             net.now_us = t_us
-            deliver(t_us, local, ph)
-            xy = intruders(t_s)
+            if fz is None:
+                deliver(t_us, local, ph)
+                xy = intruders(t_s)
+            else:  # the tick in one call: deliver, tick and move (the sample still sees z)
+                xy = intruders(t_s)
+                z_next = step(fz, t_us, k, z, xy, k < n_ticks, ph)
             if k % div == 0 and (fp is None or fp.gcs_ok(t_us)):
                 g0 = clock()
                 intr = np.array(xy, dtype=float).reshape(-1, 2)  # intruders_at(t_s)
@@ -353,6 +335,9 @@ class Simulation(World):
                     progress(t_s / self.duration_s)
             if k == n_ticks:
                 break
+            if fz is not None:
+                z = net.positions = z_next
+                continue
             zm, det = self._sense(z, xy)
             c0 = clock()
             if aps_any:
@@ -367,7 +352,94 @@ class Simulation(World):
             net.positions = z
         wall = time.perf_counter() - wall0
         self.z = z
+        if fz is not None:
+            ph.charge(fz.charge())
         return self._finish(rec, n_ticks * self.dt, wall, ph)
+
+    def _fused(self) -> FusedTick | None:
+        """The one-call tick of this run (sitl/sim/fused.py), or None when its tick needs more:
+        the run has one batch of every robot, links that pass frames through
+        (RadioNetwork.passes_through) and a ground station that hears in its compiled pass;
+        faults, clocks and autopilots were ruled out by the caller. Off without JIT (nothing to
+        compile) or when :attr:`one_call` is False."""
+        if (not self.one_call or numba.config.DISABLE_JIT or len(self.batches) != 1
+                or not self.batched.all() or not self.net.passes_through
+                or not self.gcs.hears_compiled):  # fmt: skip
+            return None
+        self._tick_setup(0)
+        self._rx_plan()
+        if len(self._rx) != 1 or self._rx_rest != [self.n]:  # a robot takes datagrams in Python
+            return None
+        records, robots = self.batches[0]
+        return FusedTick(records, robots, self._tx[0], self._rx[0], self.net, self.gcs,  # type: ignore[index]
+                         _LIMIT, _LIMIT32, self.vmax, self.dt)  # fmt: skip
+
+    def _fused_step(self, fz: FusedTick, t_us: int, k: int, z: np.ndarray, xy: list[float],
+                    tick: bool, ph: _Phases) -> np.ndarray:  # fmt: skip
+        """Base tick ``k`` (time ``t_us``) in :func:`~sitl.sim.fused.fused_tick`: the
+        deliveries (the frames ``fz`` holds, else the network's on the per-step path), and with
+        ``tick`` the robots' tick and the vehicles' move from ``z``; returns the positions moved
+        to (``z`` without ``tick``). What the call hands back is finished here as the per-step
+        path does it (module docstring of sitl/sim/fused.py)."""
+        clock, net, gcs = time.perf_counter_ns, self.net, self.gcs
+        stage = TICK if tick else 0
+        if fz.held:
+            stage |= DELIVER
+        else:
+            self._deliver(t_us, None, ph)  # what the network holds (nothing, or Python's frames)
+        if tick:
+            zm, det = self._sense(z, xy)
+            d = self._wind2 if self.disturbance_mps == 0.0 else np.ascontiguousarray(self.disturbance())
+            z_next = np.empty_like(z)
+        else:
+            zm, det, d, z_next = z, fz.det0, self._wind2, z
+        res, n = fz.res, self.n
+        fz.refresh()
+        while stage:
+            c0 = clock()
+            fused_tick(stage, t_us, k, fz.held, (gcs.tlog_epoch_us + t_us) & ~3, zm, det, z, d,
+                       z_next, *fz.args)  # fmt: skip
+            fz.wall_ns += clock() - c0
+            st = int(res[R_STATUS])
+            if st == NEED_ROOM:
+                fz.grow(int(res[R_NEED]))
+                continue
+            if st == OVERFLOW:
+                raise RuntimeError("transmit buffer too small for the batch's frames")
+            if stage & DELIVER:
+                fz.held = 0
+                c0 = clock()
+                starts = fz.fo_starts
+                a, b = int(starts[n]), int(starts[n + 1])
+                if st == DONE:
+                    if b > a:
+                        gcs.accounted(t_us, int(res[R_W]), int(res[R_NEV]), int(res[R_SENDERS]))
+                        gcs.heard(t_us, lambda: fz.fo_out[a:b].tobytes(), int(res[R_FOUND]))
+                    ph.gcs += clock() - c0
+                else:  # the rest of the deliveries on the per-step path, then the tick alone
+                    data = fz.fo_out[: int(starts[-1])].tobytes()
+                    if st == RX_SPECIAL:
+                        self._hand_backs(t_us, data, starts.tolist(), None, ph)
+                    else:  # GCS_LATER: longer than the station's scratch
+                        self._deliver_one(t_us, GCS, data[a:b], None, ph)
+                    ph.fw += clock() - c0
+                    fz.refresh()
+                    stage &= ~DELIVER
+                    continue
+            if stage & TICK:
+                na = int(res[R_NA])
+                if na:
+                    npy = int(res[R_NPY])
+                    if npy or not net.idle:  # after what is on the air, or Python's turn
+                        c0 = clock()
+                        self._hand_on(t_us, int(res[R_N]), na, npy)
+                        ph.fw += clock() - c0
+                    else:
+                        fz.held = na
+                        net.count_block()
+                self._clock.ticks = k + 1  # type: ignore[union-attr]
+            break
+        return z_next
 
     def _deliver(self, t_us: int, local: Callable[[int, int], int] | None, ph: _Phases) -> None:
         """Step 1: each receiver takes the datagrams due this tick in one pass, in arrival order.
@@ -441,6 +513,15 @@ class Simulation(World):
             special += rx.deliver_spans(t_us, data, starts, robots)
         if not special:
             return False
+        self._hand_backs(t_us, data, st, local, ph)
+        return True
+
+    def _hand_backs(self, t_us: int, data: bytes, st: list[int],
+                    local: Callable[[int, int], int] | None, ph: _Phases) -> None:  # fmt: skip
+        """The rest of a tick's deliveries (:meth:`_deliver_batched`) after a batched receive
+        handed frames back: in arrival order, each datagram's frames handed on (and a robot's
+        later datagrams delivered) at the place of their datagram, the other receivers'
+        datagrams delivered on their path."""
         slots, rxs, addrs = self._rx_slot, self._rx, self.net.addrs
         seen = [0] * len(rxs)
         for k in range(len(st) - 1):
@@ -455,7 +536,6 @@ class Simulation(World):
             e = seen[s[0]]
             seen[s[0]] = e + 1
             rxs[s[0]].hand_back(t_us, e, data[a:b])  # nothing owed unless n_pend[e] != 0
-        return True
 
     def _sense(self, z: np.ndarray, xy: list[float]) -> tuple[np.ndarray, np.ndarray]:
         """Step 2: each robot's noisy own position ((N, 2) float64) and its detections
@@ -486,14 +566,7 @@ class Simulation(World):
         u = np.empty((self.n, 2), dtype=np.float32)  # the firmware's commands, float32 as they are
         txs = self._tx
         if self.batches and (txs is None or len(txs) != len(self.batches)):
-            self._tx = [TxBuffer(len(records)) for records, _ in self.batches]
-            self._batched_all = bool(self.batched.all())
-            self._rob = [robots.tolist() for _, robots in self.batches]
-            self._z32 = np.zeros((self.n, 2), dtype=np.float32)
-            self._z_ok = np.zeros(self.n, dtype=np.bool_)
-            self._clock = TickClock(t_us // self.period_us)  # every batched robot's tick count
-            for i in np.flatnonzero(self.batched).tolist():
-                self.nodes[i].follow_clock(self._clock)
+            self._tick_setup(t_us)
         nodes, k1, clock = self.nodes, t_us // self.period_us + 1, self._clock
         if self._batched_all and len(self.batches) == 1:
             self._tick_all(t_us, zm, det, u)
@@ -540,10 +613,22 @@ class Simulation(World):
             clock.ticks = k1
         return u.astype(np.float64)
 
+    def _tick_setup(self, t_us: int) -> None:
+        """At the first batched tick (time ``t_us``): each batch's transmit buffer, the sensor
+        arrays, the batched robots' one tick clock."""
+        self._tx = [TxBuffer(len(records)) for records, _ in self.batches]
+        self._batched_all = bool(self.batched.all())
+        self._rob = [robots.tolist() for _, robots in self.batches]
+        self._z32 = np.zeros((self.n, 2), dtype=np.float32)
+        self._z_ok = np.zeros(self.n, dtype=np.bool_)
+        self._clock = TickClock(t_us // self.period_us)  # every batched robot's tick count
+        for i in np.flatnonzero(self.batched).tolist():
+            self.nodes[i].follow_clock(self._clock)
+
     def _sensed(self, zm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The batched tick's positions: float32, and whether each passes set_position's check
         (in float64; NaN: not), in arrays made once."""
-        _sense32(zm, _LIMIT, self._z32, self._z_ok)
+        sense32(zm, _LIMIT, self._z32, self._z_ok)
         return self._z32, self._z_ok
 
     def _tick_all(self, t_us: int, zm: np.ndarray, det: np.ndarray, u: np.ndarray) -> None:
@@ -558,8 +643,15 @@ class Simulation(World):
                                 tx.act)  # fmt: skip
         if n < 0:
             raise RuntimeError("transmit buffer too small for the batch's frames")
-        if not na:
-            return
+        if na:
+            self._hand_on(t_us, n, na, npy)
+
+    def _hand_on(self, t_us: int, n: int, na: int, npy: int) -> None:
+        """After the one batch's tick (:meth:`_tick_all`) wrote ``n`` bytes and ``na`` rows of
+        work, ``npy`` of them with a Python task due: in row order, the frames of each run of
+        robots in one network call, a run ending with the hot frames of a robot with a Python
+        task due, whose table's rest then runs."""
+        tx = self._tx[0]  # type: ignore[index]
         act = tx.act[:na].tolist()
         first = tx.first.tolist()
         ends = tx.ends[: first[-1]].tolist()
@@ -614,7 +706,7 @@ class Simulation(World):
     def _move(self, z: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Step 4, ideal vehicles: single integrator (eq. (1)) with the vehicle's own speed limit."""
         d = self._wind2 if self.disturbance_mps == 0.0 else self.disturbance()  # (1, 2): the wind alone
-        return _integrate(z, u, d, self.vmax, self.dt)
+        return integrate(z, u, d, self.vmax, self.dt)
 
     def _finish(self, rec: SampleLog, duration_s: float, wall: float, ph: _Phases) -> RunResult:
         """Close the ground station's files and the recordings; the run's result."""

@@ -882,6 +882,32 @@ class RadioNetwork:
             k += 1
         self.transmit_ns += _clock() - t0
 
+    @property
+    def passes_through(self) -> bool:
+        """Whether every robot's frames reach receivers fixed for the run, unchanged and at no
+        delay: every robot's links whole (:meth:`transmit_block`), none ranged, no partition.
+        Then :attr:`receivers_at0` are every robot's receivers, and a caller may fan a tick's
+        frames out itself (sitl/sim/fused.py) while :attr:`idle`, counting each tick's frames
+        as one queue entry (:meth:`count_block`)."""
+        return (self.partitions is None and all(self._whole) and self._bdelay == [0]
+                and not self._branged)  # fmt: skip
+
+    @property
+    def receivers_at0(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(off, idx, ranged row) of the whole senders' receivers at delay 0, as the gather of
+        :meth:`transmit_block` reads them: sender a's are ``idx[off[a]:off[a + 1]]``."""
+        return self._boff[0], self._bidx[0], self._brk
+
+    @property
+    def idle(self) -> bool:
+        """Nothing is on the air: no delivery is queued."""
+        return not self._heap and not self._instant
+
+    def count_block(self) -> None:
+        """A block of frames a caller delivers itself went on the air: the queue's send count
+        moves as :meth:`transmit_block` would move it (it orders deliveries of one time)."""
+        self._count += 1
+
     def _block(self, srcs: Sequence[int], data: bytes, bnd: list[int]) -> None:
         """The frames of whole senders ``srcs`` (sender k's at ``data[bnd[k]:bnd[k + 1]]``), one
         :class:`_Block` per delivery time; each sender's receivers at each delay gathered in one
@@ -1247,7 +1273,17 @@ def _fan_out(codes, lens, whole, mem, mlen, starts):  # pragma: no cover - compi
     or (code -1) to the next ``mlen[j]`` receivers of ``mem``. Returns each receiver's frames
     in order, receiver k's at ``starts[k]:starts[k + 1]`` (``starts``: receivers + 1 long)."""
     nr = starts.shape[0] - 1
-    size = np.zeros(nr, dtype=np.int64)
+    acc = fan_sizes(codes, lens, mem, mlen, starts, np.zeros(nr, dtype=np.int64))
+    out = np.empty(acc, dtype=np.uint8)
+    fan_copy(codes, lens, whole, mem, mlen, starts, out, np.empty(nr, dtype=np.int64))
+    return out
+
+
+@njit(cache=True)
+def fan_sizes(codes, lens, mem, mlen, starts, size):  # pragma: no cover - compiled
+    """The first pass of :func:`_fan_out`: each receiver's offset into ``starts`` (``size``: a
+    zeroed scratch, one per receiver); returns the bytes of all receivers."""
+    nr = starts.shape[0] - 1
     m = 0
     j = 0
     for e in range(codes.shape[0]):
@@ -1264,8 +1300,16 @@ def _fan_out(codes, lens, whole, mem, mlen, starts):  # pragma: no cover - compi
         starts[k] = acc
         acc += size[k]
     starts[nr] = acc
-    out = np.empty(acc, dtype=np.uint8)
-    pos = starts[:nr].copy()
+    return acc
+
+
+@njit(cache=True)
+def fan_copy(codes, lens, whole, mem, mlen, starts, out, pos):  # pragma: no cover - compiled
+    """The second pass of :func:`_fan_out`: the frames into ``out`` at the offsets
+    :func:`fan_sizes` put in ``starts`` (``pos``: a scratch, one per receiver)."""
+    nr = starts.shape[0] - 1
+    for k in range(nr):
+        pos[k] = starts[k]
     m = 0
     j = 0
     off = 0
@@ -1290,7 +1334,6 @@ def _fan_out(codes, lens, whole, mem, mlen, starts):  # pragma: no cover - compi
             m += mlen[j]
             j += 1
         off += ln
-    return out
 
 
 def build_network(

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from sitl.sim.lockstep import _integrate
+from sitl.sim.worldkernels import integrate as _integrate
 from sitl.sim.trajectories import Circle
 
 
