@@ -5,8 +5,9 @@ on the calling function's own file only: a control step compiled against an old
 version of a law in another file would be reused, and so would a receive task whose
 field offsets (module-level constants, frozen into the machine code) came from an
 older generated dialect. The cache therefore lives in a directory named after a hash
-of everything that can be compiled in: every firmware source file, every ``protocol``
-module the firmware imports (directly or through other protocol modules: the
+of everything that can be compiled in: every firmware source file, the kernel files of
+the ground station and the simulator (their kernels call the firmware's), every
+``protocol`` module those import (directly or through other protocol modules: the
 generated dialect among them), and the numba, numpy and Python versions. Any change
 to one of them starts a clean cache. Set ``NUMBA_CACHE_DIR`` to choose the place
 yourself.
@@ -58,11 +59,26 @@ def _protocol_imports(path: pathlib.Path) -> set[str]:
     return out
 
 
+#: Packages next to the firmware whose compiled kernels may call the firmware's (or each
+#: other's across files): numba compiles a callee into its caller without keying the caller's
+#: cache on it, so their kernel files are inputs too.
+CALLER_PACKAGES = ("groundstation", "sitl")
+
+
+def _kernel_files(root: pathlib.Path) -> list[pathlib.Path]:
+    """The source files under ``root`` that define a compiled kernel (name ``njit``)."""
+    return sorted(p for p in root.rglob("*.py") if "__pycache__" not in p.parts
+                  and "njit" in p.read_text(encoding="utf-8", errors="replace"))  # fmt: skip
+
+
 def compiled_inputs(
     firmware_dir: pathlib.Path = _HERE, protocol_dir: pathlib.Path = _PROTOCOL
 ) -> list[pathlib.Path]:
     """The source files whose contents can end up in a compiled firmware kernel, sorted:
-    the firmware's own files and the protocol modules reachable from their imports."""
+    the firmware's own files, the kernel files of the packages beside it that may call them
+    (:data:`CALLER_PACKAGES`), and the protocol modules reachable from the firmware's imports
+    (what those kernels bake in of the protocol, its dialect's offsets, the firmware's
+    imports reach too)."""
     files = sorted(firmware_dir.glob("*.py"))
     todo = list(files)
     seen: set[str] = set()
@@ -74,7 +90,9 @@ def compiled_inputs(
                 seen.add(name)
                 extra.append(p)
                 todo.append(p)
-    return files + sorted(extra)
+    callers = [p for pkg in CALLER_PACKAGES if (firmware_dir.parent / pkg).is_dir()
+               for p in _kernel_files(firmware_dir.parent / pkg)]  # fmt: skip
+    return files + callers + sorted(extra)
 
 
 def cache_key(firmware_dir: pathlib.Path = _HERE, protocol_dir: pathlib.Path = _PROTOCOL) -> str:
@@ -85,7 +103,8 @@ def cache_key(firmware_dir: pathlib.Path = _HERE, protocol_dir: pathlib.Path = _
         h.update(v.encode())
         h.update(b"\0")
     for p in compiled_inputs(firmware_dir, protocol_dir):
-        h.update(f"{p.parent.name}/{p.name}".encode())
+        h.update(p.relative_to(firmware_dir.parent if p.is_relative_to(firmware_dir.parent)
+                               else protocol_dir.parent).as_posix().encode())  # fmt: skip
         h.update(b"\0")
         h.update(p.read_bytes())
     return h.hexdigest()[:16]

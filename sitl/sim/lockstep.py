@@ -178,6 +178,7 @@ class Simulation(World):
     _rx_for: object = None  # the batches the batched receive was planned for (_rx_plan)
     _batched_all = False  # every robot is in a batch (set with _tx)
     one_call = True  # the base tick in one compiled call where the run allows it (sitl/sim/fused.py)
+    fused: FusedTick | None = None  # the run's one-call tick (None: the tick in steps)
 
     def __init__(self, sc: Scenario, opt: RunOptions | None = None) -> None:
         opt = opt or RunOptions()
@@ -313,7 +314,7 @@ class Simulation(World):
         self._batched = self.batched.tolist()
         period_us, div, intruders, deliver = self.period_us, self.sample_div, self.intruder_list, self._deliver
         self._wind2 = self.wind[None]
-        fz = self._fused() if fp is None and local is None and not aps_any else None
+        fz = self.fused = self._fused() if fp is None and local is None and not aps_any else None
         step = self._fused_step
         wall0 = time.perf_counter()
         for k in range(n_ticks + 1):
@@ -323,9 +324,9 @@ class Simulation(World):
             if fz is None:
                 deliver(t_us, local, ph)
                 xy = intruders(t_s)
-            else:  # the tick in one call: deliver, tick and move (the sample still sees z)
+            else:  # deliver, tick and move in one call, but around a sample (it sees before the tick)
                 xy = intruders(t_s)
-                z_next = step(fz, t_us, k, z, xy, k < n_ticks, ph)
+                z_next = step(fz, t_us, k, z, xy, True, k < n_ticks and k % div != 0, ph)
             if k % div == 0 and (fp is None or fp.gcs_ok(t_us)):
                 g0 = clock()
                 intr = np.array(xy, dtype=float).reshape(-1, 2)  # intruders_at(t_s)
@@ -336,6 +337,8 @@ class Simulation(World):
             if k == n_ticks:
                 break
             if fz is not None:
+                if k % div == 0:
+                    z_next = step(fz, t_us, k, z, xy, False, True, ph)
                 z = net.positions = z_next
                 continue
             zm, det = self._sense(z, xy)
@@ -375,18 +378,19 @@ class Simulation(World):
                          _LIMIT, _LIMIT32, self.vmax, self.dt)  # fmt: skip
 
     def _fused_step(self, fz: FusedTick, t_us: int, k: int, z: np.ndarray, xy: list[float],
-                    tick: bool, ph: _Phases) -> np.ndarray:  # fmt: skip
-        """Base tick ``k`` (time ``t_us``) in :func:`~sitl.sim.fused.fused_tick`: the
-        deliveries (the frames ``fz`` holds, else the network's on the per-step path), and with
-        ``tick`` the robots' tick and the vehicles' move from ``z``; returns the positions moved
-        to (``z`` without ``tick``). What the call hands back is finished here as the per-step
-        path does it (module docstring of sitl/sim/fused.py)."""
+                    deliver: bool, tick: bool, ph: _Phases) -> np.ndarray:  # fmt: skip
+        """Base tick ``k`` (time ``t_us``) in :func:`~sitl.sim.fused.fused_tick`: with
+        ``deliver`` the deliveries (the frames ``fz`` holds, else the network's on the per-step
+        path), with ``tick`` the robots' tick and the vehicles' move from ``z``; returns the
+        positions moved to (``z`` without ``tick``). What the call hands back is finished here
+        as the per-step path does it (module docstring of sitl/sim/fused.py)."""
         clock, net, gcs = time.perf_counter_ns, self.net, self.gcs
         stage = TICK if tick else 0
-        if fz.held:
-            stage |= DELIVER
-        else:
-            self._deliver(t_us, None, ph)  # what the network holds (nothing, or Python's frames)
+        if deliver:
+            if fz.held:
+                stage |= DELIVER
+            else:
+                self._deliver(t_us, None, ph)  # what the network holds (nothing, or Python's)
         if tick:
             zm, det = self._sense(z, xy)
             d = self._wind2 if self.disturbance_mps == 0.0 else np.ascontiguousarray(self.disturbance())

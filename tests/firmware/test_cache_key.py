@@ -19,6 +19,8 @@ def _tree(tmp_path: pathlib.Path) -> tuple[pathlib.Path, pathlib.Path]:
     pr = tmp_path / "protocol"
     shutil.copytree(ROOT / "firmware", fw, ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copytree(ROOT / "protocol", pr, ignore=shutil.ignore_patterns("__pycache__"))
+    for pkg in firmware.CALLER_PACKAGES:
+        shutil.copytree(ROOT / pkg, tmp_path / pkg, ignore=shutil.ignore_patterns("__pycache__"))
     return fw, pr
 
 
@@ -70,3 +72,20 @@ def test_numba_uses_the_key() -> None:
         pytest.skip("NUMBA_CACHE_DIR is set")
     # Then numba's cache directory is named after the key of the real sources
     assert pathlib.Path(numba.config.CACHE_DIR).name == f"numba-{firmware.cache_key()}"
+
+
+def test_kernels_beside_the_firmware_that_call_its_kernels_change_the_key(tmp_path: pathlib.Path) -> None:
+    # Given a copy of the sources, the ground station's and the simulator's among them
+    fw, pr = _tree(tmp_path)
+    before = firmware.cache_key(fw, pr)
+    inputs = {p.relative_to(tmp_path).as_posix() for p in firmware.compiled_inputs(fw, pr)}
+    # Then the files with kernels that compile the firmware's in are inputs, the others not
+    assert {"sitl/sim/fused.py", "sitl/sim/network.py", "groundstation/hear.py"} <= inputs
+    assert "sitl/app/cli.py" not in inputs and "groundstation/station.py" not in inputs
+    # When a file without kernels changes, the key stays; when the one-call tick changes, not
+    cli = tmp_path / "sitl" / "app" / "cli.py"
+    cli.write_text(cli.read_text() + "\n# edited\n")
+    assert firmware.cache_key(fw, pr) == before
+    one = tmp_path / "sitl" / "sim" / "fused.py"
+    one.write_text(one.read_text() + "\n# edited\n")
+    assert firmware.cache_key(fw, pr) != before

@@ -24,10 +24,12 @@ FILES = ("telemetry.tlog", "coverage.csv", "truth.csv")
 JIT_OFF = os.environ.get("NUMBA_DISABLE_JIT") == "1"
 
 
-def _run(tmp_path, name: str, batch: bool, hook=None, **kw) -> tuple[Simulation, dict[str, bytes]]:
-    out = tmp_path / f"{name}-{'batched' if batch else 'per-robot'}"
+def _run(tmp_path, name: str, batch: bool, hook=None, one_call: bool = True,
+         **kw) -> tuple[Simulation, dict[str, bytes]]:  # fmt: skip
+    out = tmp_path / f"{name}-{'batched' if batch else 'per-robot'}-{one_call}"
     sim = Simulation(load("9r3i"), RunOptions(duration_s=2.0, seed=7, noise_m=0.01, detect_noise_m=0.02,
                                               out_dir=out, batch=batch, **kw))  # fmt: skip
+    sim.one_call = one_call  # the batched tick in one call where it can (sitl/sim/fused.py)
     sim.run(None if hook is None else lambda frac: hook(sim, frac))
     return sim, {f: (out / f).read_bytes() for f in FILES}
 
@@ -120,13 +122,16 @@ def test_every_node_counts_the_ticks_it_ran_during_and_after_a_batched_run(tmp_p
 
 
 @pytest.mark.skipif(JIT_OFF, reason="2-s runs of nine robots need the compiled kernels")
-def test_a_tick_whose_only_python_work_was_coverage_timing_stays_compiled(tmp_path, monkeypatch):
-    # Given 9R3I run batched, counting the robots' visits to Python and the network calls, and
+@pytest.mark.parametrize("one_call", [False, True], ids=["per-step", "one-call"])
+def test_a_tick_whose_only_python_work_was_coverage_timing_stays_compiled(tmp_path, monkeypatch, one_call):
+    # Given 9R3I run batched (its base tick in steps, or in one call: sitl/sim/fused.py),
+    # counting the robots' visits to Python, the network calls and the one-call ticks, and
     # robot by robot
+    import sitl.sim.lockstep as lockstep
     from sitl.sim.network import RadioNetwork
 
-    visits, blocks = [], []
-    after, block = FirmwareNode.tick_after_control, RadioNetwork.transmit_block
+    visits, blocks, calls = [], [], []
+    after, block, fused = FirmwareNode.tick_after_control, RadioNetwork.transmit_block, lockstep.fused_tick
 
     def visited(node, t_us):
         visits.append(t_us)
@@ -136,19 +141,27 @@ def test_a_tick_whose_only_python_work_was_coverage_timing_stays_compiled(tmp_pa
         blocks.append((net, net.now_us))
         block(net, srcs, *args)
 
+    def one(stage, t_us, *args):
+        calls.append((stage, t_us))
+        fused(stage, t_us, *args)
+
     monkeypatch.setattr(FirmwareNode, "tick_after_control", visited)
     monkeypatch.setattr(RadioNetwork, "transmit_block", counted)
-    sim_b, batched = _run(tmp_path, "timing", True)
+    monkeypatch.setattr(lockstep, "fused_tick", one)
+    sim_b, batched = _run(tmp_path, "timing", True, one_call=one_call)
     monkeypatch.undo()
     _, per_robot = _run(tmp_path, "timing", False)
-    # Then every robot sent its COVERAGE_TIMING at 1 Hz, yet none visited Python, and each base
-    # tick's frames went to the network in one call
+    # Then every robot sent its COVERAGE_TIMING at 1 Hz, yet none visited Python
     reader = FrameReader(wanted=(mavlink.MAVLINK_MSG_ID_COVERAGE_TIMING,))
     timing = [f for f in reader.feed(batched["telemetry.tlog"]) if f.fields is not None]
     assert sorted({f.sysid for f in timing}) == list(range(1, 10)) and len(timing) >= 18
     assert sim_b.batched.all() and visits == []
     ticks = [t for net, t in blocks if net is sim_b.net]  # (not the kernels' warm-up run's)
-    assert len(ticks) == len(set(ticks)) > 150
+    if not one_call:  # each base tick's frames went to the network in one call
+        assert len(ticks) == len(set(ticks)) > 150 and calls == []
+    else:  # every base tick ran in the one call (a sample's tick in two), no frame went by Python
+        ticked = [t for stage, t in calls if stage & lockstep.TICK]
+        assert ticked == list(range(0, 2_000_000, 10_000)) and ticks == []
     # And the bytes are those of the robot-by-robot run (same frames, order, sequence numbers)
     for name in FILES:
         assert batched[name] == per_robot[name], name

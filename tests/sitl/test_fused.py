@@ -1,0 +1,251 @@
+"""The batched lockstep's base tick in one compiled call (sitl/sim/fused.py): taken where the run
+allows it, the same bytes as the tick in steps, whatever a call hands back to Python, and
+nothing allocated in it."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import sitl.sim.lockstep as lockstep
+from sitl.sim import fused
+from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.scenario import load
+
+FILES = ("telemetry.tlog", "coverage.csv", "truth.csv")
+pytestmark = pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT") == "1",
+                                reason="the one-call tick is compiled only")  # fmt: skip
+
+
+class _Sink:
+    """A ground-station sink that logs what it is handed, in order."""
+
+    def __init__(self) -> None:
+        self.log: list[tuple] = []
+
+    def frames(self, t_us, frames) -> None:
+        self.log.append(("frames", t_us, [(f.sysid, f.msgid, f.seq, f.raw) for f in frames]))
+
+    def sample(self, station, t_us, s, robots, intruders, ids) -> None:
+        self.log.append(("sample", t_us, s.E_true, s.E_reported, robots.tobytes()))
+
+    def close(self) -> None:
+        self.log.append(("close",))
+
+
+def _run(tmp_path, scenario: str, one_call: bool, monkeypatch, prepare=None, **kw):
+    """A run of ``scenario`` with its tick in one call or in steps; its files, the sink's log,
+    and the status of every one-call tick (stage, status)."""
+    out = tmp_path / f"{scenario}-{one_call}"
+    sim = Simulation(load(scenario), RunOptions(out_dir=out, **kw))
+    sim.one_call = one_call
+    sim.gcs.sink = sink = _Sink()
+    if prepare is not None:
+        prepare(sim)
+    calls: list[tuple[int, int]] = []
+    real = fused.fused_tick
+
+    def spy(stage, *args):
+        real(stage, *args)
+        if sim.fused is not None:  # not the kernels' warm-up run
+            calls.append((stage, int(sim.fused.res[fused.R_STATUS])))
+
+    monkeypatch.setattr(lockstep, "fused_tick", spy)
+    res = sim.run()
+    monkeypatch.undo()
+    return sim, res, {f: (out / f).read_bytes() for f in FILES}, sink.log, calls
+
+
+@pytest.mark.parametrize(("scenario", "kw"), [
+    ("9r3i", {"controller": "lloyd", "noise_m": 0.01, "detect_noise_m": 0.02, "duration_s": 2.0}),
+    ("9r3i", {"controller": "scat", "duration_s": 2.0, "disturbance_mps": 0.05}),
+    ("9r3i", {"controller": "rafc", "duration_s": 2.0}),
+    ("25r4i", {"duration_s": 0.5}),
+], ids=["lloyd-noise", "scat-gusts", "rafc", "25r4i"])  # fmt: skip
+def test_the_one_call_tick_writes_the_bytes_of_the_tick_in_steps(tmp_path, monkeypatch, scenario, kw):
+    # Given a swarm on ideal links run with its base tick in one call, and in steps
+    sim_a, res_a, files_a, sink_a, calls = _run(tmp_path, scenario, True, monkeypatch, **kw)
+    sim_b, res_b, files_b, sink_b, none = _run(tmp_path, scenario, False, monkeypatch, **kw)
+    # Then the one-call run took every base tick in it (a sample's tick in two calls)
+    ticks = round(res_a.duration_s / sim_a.dt)
+    assert sim_a.fused is not None and sim_b.fused is None and none == []
+    assert sum(1 for stage, _ in calls if stage & fused.TICK) == ticks
+    # And the tlog, both CSVs, what the sink was handed, the positions and every record are
+    # those of the tick in steps
+    for name in FILES:
+        assert len(files_a[name]) > 200 and files_a[name] == files_b[name], name
+    assert sink_a == sink_b and len(sink_a) > ticks
+    assert np.array_equal(res_a.robot_xy, res_b.robot_xy) and np.array_equal(sim_a.z, sim_b.z)
+    for a, b in zip(sim_a.nodes, sim_b.nodes, strict=True):
+        assert a.rec.tobytes() == b.rec.tobytes() and a.ticks == b.ticks
+
+
+def test_a_fan_out_or_a_datagram_too_long_for_the_scratch_is_grown_or_heard_in_python(tmp_path, monkeypatch):
+    # Given 9R3I in one call with a fan-out buffer of 64 bytes and a ground station whose
+    # scratch takes datagrams of 64 bytes (both grow when a tick needs more), and in steps
+    init = fused.FusedTick.__init__
+
+    def small(self, *args):
+        init(self, *args)
+        self.fo_out = np.zeros(64, dtype=np.uint8)
+        self._args()
+
+    def prepare(sim):
+        hs = sim.gcs._hs
+        hs.scratch_n = -1  # its scratch made again, for 64-byte datagrams
+        hs.reserve(64)
+
+    monkeypatch.setattr(fused.FusedTick, "__init__", small)
+    sim_a, _, files_a, sink_a, calls = _run(tmp_path, "9r3i", True, monkeypatch, prepare, duration_s=1.0)
+    sim_b, _, files_b, sink_b, _ = _run(tmp_path, "9r3i", False, monkeypatch, prepare, duration_s=1.0)
+    # Then a delivery that found the buffer too small (nothing done) was called again once it
+    # had grown; a station's datagram too long for its scratch went to its own hear (which grew
+    # the scratch), the tick then in a call of its own; each a few times at most
+    both = fused.DELIVER | fused.TICK
+    room = [k for k, c in enumerate(calls) if c == (both, fused.NEED_ROOM)]
+    later = [k for k, c in enumerate(calls) if c == (both, fused.GCS_LATER)]
+    assert 1 <= len(room) <= 4 and 1 <= len(later) <= 4, calls[:20]
+    assert all(calls[k + 1][0] == both and calls[k + 1][1] != fused.NEED_ROOM for k in room)
+    assert all(calls[k + 1] == (fused.TICK, fused.DONE) for k in later)
+    assert len(sim_a.fused.fo_out) > 64 and sim_a.gcs._hs.max_n > 64
+    # And the bytes, the sink's log and the records are those of the tick in steps
+    for name in FILES:
+        assert files_a[name] == files_b[name], name
+    assert sink_a == sink_b
+    for a, b in zip(sim_a.nodes, sim_b.nodes, strict=True):
+        assert a.rec.tobytes() == b.rec.tobytes()
+
+
+def test_frames_the_receive_hands_back_are_finished_on_the_per_step_path(tmp_path, monkeypatch):
+    # Given 9R3I in which robot 3's receive hands every HEARTBEAT back to Python (a companion's
+    # want table), in one call and in steps
+    def prepare(sim):
+        sim.nodes[2].rec["rx_want"] = 2  # firmware.node: _WANT_COMPANION
+
+    kw = {"duration_s": 1.5, "seed": 3}
+    sim_a, _, files_a, sink_a, calls = _run(tmp_path, "9r3i", True, monkeypatch, prepare, **kw)
+    sim_b, _, files_b, sink_b, _ = _run(tmp_path, "9r3i", False, monkeypatch, prepare, **kw)
+    # Then the one call stopped after the receive at the heartbeats' ticks, and Python handed
+    # them on, heard the station's datagram and ran the tick in a call of its own
+    both = fused.DELIVER | fused.TICK
+    special = [k for k, c in enumerate(calls) if c == (both, fused.RX_SPECIAL)]
+    assert len(special) >= 2 and all(calls[k + 1] == (fused.TICK, fused.DONE) for k in special)
+    # And the bytes, the sink's log and the records are those of the tick in steps
+    for name in FILES:
+        assert files_a[name] == files_b[name], name
+    assert sink_a == sink_b
+    for a, b in zip(sim_a.nodes, sim_b.nodes, strict=True):
+        assert a.rec.tobytes() == b.rec.tobytes(), a.sysid
+
+
+def test_python_tasks_and_ground_traffic_keep_the_frames_in_the_network_queue(tmp_path, monkeypatch):
+    # Given 9R3I whose ground station reads, lists and sets parameters and sends a command
+    # during the run (robot 1's params task wrapped: a Python task due every tick), in one call
+    # and in steps
+    from tests.sitl.test_batch import _with_ground_traffic
+
+    kw = {"duration_s": 1.5, "seed": 3}
+    sim_a, _, files_a, sink_a, calls = _run(tmp_path, "9r3i", True, monkeypatch, _with_ground_traffic, **kw)
+    sim_b, _, files_b, sink_b, _ = _run(tmp_path, "9r3i", False, monkeypatch, _with_ground_traffic, **kw)
+    # Then every tick's frames went to the network (a robot ran Python each tick), which
+    # delivered them on the per-step path: the one call only ticked
+    assert sim_a.fused is not None and calls and all(c == (fused.TICK, fused.DONE) for c in calls)
+    # And the bytes, the sink's log and the records are those of the tick in steps
+    for name in FILES:
+        assert files_a[name] == files_b[name], name
+    assert sink_a == sink_b
+    for a, b in zip(sim_a.nodes, sim_b.nodes, strict=True):
+        assert a.rec.tobytes() == b.rec.tobytes(), a.sysid
+    assert sim_a.nodes[6].mode == 1  # the law switch took effect
+
+
+@pytest.mark.parametrize("links", [{"loss": 0.1}, {"delay_ms": 20.0}, {"range_m": 3.0}],
+                         ids=["loss", "latency", "range"])  # fmt: skip
+def test_links_that_draw_delay_or_range_keep_the_tick_in_steps(tmp_path, links):
+    # Given 9R3I on lossy, delayed or ranged links
+    sim = Simulation(load("9r3i"), RunOptions(duration_s=0.1, links=links, out_dir=tmp_path))
+    sim.run()
+    # Then its tick ran in steps: the one call does not model what such links do
+    assert not sim.net.passes_through and sim.fused is None
+
+
+def test_the_phase_shares_of_one_call_ticks_split_their_wall_time_by_cycles():
+    # Given a one-call tick's wall time and cycles counted per phase
+    class _Fz:
+        wall_ns = 1_000_000
+        cyc = np.array([600, 200, 150, 50], dtype=np.int64)
+
+    # Then each phase gets its share of the wall time, and the shares add up to it
+    ns = fused.FusedTick.charge(_Fz())  # type: ignore[arg-type]
+    assert ns == {"firmware": 600_000, "network": 200_000, "groundstation": 150_000, "world": 50_000}
+    # And a run's phases are measured: positive, within its wall time
+    sim = Simulation(load("9r3i"), RunOptions(duration_s=0.5))
+    res = sim.run()
+    assert sim.fused is not None and sim.fused.cyc.min() > 0
+    assert all(v > 0 for v in res.phases_s.values()) and sum(res.phases_s.values()) <= res.wall_s * 1.001
+
+
+_ALLOC_SCRIPT = """
+import json, sys
+sys.path.insert(0, {root!r})
+import numpy as np
+from numba import njit
+from numba.core.runtime import rtsys
+import sitl.sim.lockstep as lockstep
+from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.scenario import load
+
+got = []
+real = lockstep.fused_tick
+def keep(stage, *args):
+    real(stage, *args)
+    if stage == 3 and len(got) < 40:
+        got.append((stage, *args))
+lockstep.fused_tick = keep
+Simulation(load("9r3i"), RunOptions(duration_s=0.6)).run()
+args = got[-1]  # a tick of both stages, 40 ticks in
+
+@njit(cache=False)
+def loop(n, a):
+    for _ in range(n):
+        real(*a)
+
+@njit(cache=False)
+def allocating(n, a):  # the negative control: the same call plus one new array
+    s = 0
+    for _ in range(n):
+        real(*a)
+        s += np.empty(4, dtype=np.int64).shape[0]
+    return s
+
+def allocs(fn, n):
+    s0 = rtsys.get_allocation_stats()
+    fn(n, args)
+    return rtsys.get_allocation_stats().alloc - s0.alloc
+
+out = {{}}
+for name, fn in (("one_call", loop), ("negative_control", allocating)):
+    fn(1, args)
+    out[name] = allocs(fn, 1000) - allocs(fn, 1)  # the boundary's allocations cancel out
+print(json.dumps(out))
+"""
+
+
+def test_the_one_call_tick_allocates_nothing():
+    # Given a process with numba's allocation counters on, and the arguments of a one-call tick
+    # (both stages) of 9R3I
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    env = dict(os.environ, NUMBA_NRT_STATS="1")
+    p = subprocess.run([sys.executable, "-c", _ALLOC_SCRIPT.format(root=root)], capture_output=True,
+                       text=True, env=env, timeout=600, check=False)  # fmt: skip
+    assert p.returncode == 0, p.stderr[-2000:]
+    res = json.loads(p.stdout.strip().splitlines()[-1])
+    # Then the counters see the negative control allocate once per call, and 1000 one-call
+    # ticks (deliver, receive, hear, tick, move) allocate nothing
+    assert res["negative_control"] >= 999, res
+    assert res["one_call"] == 0, res
