@@ -239,6 +239,7 @@ def receive_us(scenario: str = "25r4i", duration_s: float = 2.0, passes: int = 2
     FirmwareNode.radio_in, one call each; ``batched_us``, every batched robot's, one
     firmware.rxbatch call per base tick (Python hand-over included), per datagram."""
     sim = Simulation(load(scenario), RunOptions(duration_s=duration_s))
+    sim.one_call = False  # every tick's deliveries through due_spans, where they are recorded
     ticks: list[tuple[int, list[tuple[int, bytes]]]] = []
     due_spans, addrs = sim.net.due_spans, sim.net.addrs
 

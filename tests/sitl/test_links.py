@@ -177,13 +177,13 @@ def test_measured_loss_matches_configured_loss():
 def _gcs_delivery_times(sc, **links) -> list[int]:
     sim = Simulation(sc, RunOptions(duration_s=1.0, links=links))
     times: list[int] = []
-    recv = sim.gcs.hear  # what lockstep hands each ground-station datagram to
+    heard = sim.gcs.heard  # what each ground-station datagram ends in, on either path of the tick
 
-    def spy(t_us: int, data: bytes) -> int:
+    def spy(t_us: int, data, found: int) -> None:
         times.append(t_us)
-        return recv(t_us, data)
+        heard(t_us, data, found)
 
-    sim.gcs.hear = spy  # type: ignore[method-assign]
+    sim.gcs.heard = spy  # type: ignore[method-assign]
     sim.run()
     return times
 
