@@ -62,9 +62,10 @@ RX_SPECIAL = 2  # receive handed frames back: Python hands them on, then the gro
 GCS_LATER = 3  # the ground station's datagram is longer than its scratch: Python's hear takes it
 OVERFLOW = 4  # the transmit buffer was too small
 
-#: Slots of ``res``.
-R_STATUS, R_NEED, R_RX, R_FOUND, R_W, R_NEV, R_SENDERS, R_N, R_NA, R_NPY = range(10)
-RES_LEN = 10
+#: Slots of ``res``: the status, then what the call did (R_GA:R_GB: the ground station's
+#: datagram in the fan-out's buffer, R_END: that buffer's bytes).
+R_STATUS, R_NEED, R_RX, R_FOUND, R_W, R_NEV, R_SENDERS, R_N, R_NA, R_NPY, R_GA, R_GB, R_END = range(13)
+RES_LEN = 13
 
 #: Slots of ``cyc``: cycles spent per phase of RunResult.phases_s.
 C_FW, C_NET, C_GCS, C_WORLD = range(4)
@@ -122,6 +123,7 @@ def fused_tick(stage, t_us, tick, na_prev, g_time, zm, det, z, d, z_next,
             res[R_NEED] = acc
             return
         fan_copy(neg[:na_prev], lens, buf, mem, mlen, fo_starts, fo_out, fo_pos)
+        res[R_END] = acc
         c1 = cycles()
         cyc[C_NET] += c1 - c0
         m, special = rx_spans(records, take, robots, fo_starts, fo_out, rows, t_us, extra, wants,
@@ -133,6 +135,8 @@ def fused_tick(stage, t_us, tick, na_prev, g_time, zm, det, z, d, z_next,
             res[R_STATUS] = RX_SPECIAL
             return
         a, b = fo_starts[nr], fo_starts[nr + 1]
+        res[R_GA] = a
+        res[R_GB] = b
         if b > a:
             if b - a > g_max_n:
                 res[R_STATUS] = GCS_LATER
@@ -186,6 +190,7 @@ class FusedTick:
         self.u = np.zeros((n, 2), dtype=np.float32)
         self.det0 = np.zeros((1, 0, 2), dtype=np.float32)  # a tick without the TICK stage
         self.n, self.rx, self.gcs = n, rx, gcs
+        self._hs = gcs.hear_state[0]
         boff, bidx, brk = net.receivers_at0
         self._net = (robots, tx.buf, tx.ends, tx.first, tx.act, np.zeros(n, dtype=np.int64),
                      np.zeros(n, dtype=np.int64), np.zeros(max(1, len(bidx)), dtype=np.int64),
@@ -212,11 +217,10 @@ class FusedTick:
 
     def refresh(self) -> None:
         """Take the receive's and the ground station's arrays again if either grew them."""
-        hs = self.gcs.hear_state[0]
-        rx = self.rx
+        hs, rx = self._hs, self.rx
         rows, pending, g_rows, g_st, max_n = self._rx_arrays
-        if (rx.rows is not rows or rx.pending is not pending or hs.rows is not g_rows
-                or hs.st is not g_st or hs.max_n != max_n):  # fmt: skip
+        if (hs.max_n != max_n or hs.rows is not g_rows or hs.st is not g_st or rx.rows is not rows
+                or rx.pending is not pending):  # fmt: skip
             self._args()
 
     def grow(self, need: int) -> None:

@@ -44,8 +44,9 @@ from firmware.record import RecordingNode
 from firmware.rxbatch import BatchReceiver
 from firmware.state import new_records
 
-from .fused import DELIVER, DONE, NEED_ROOM, OVERFLOW, R_FOUND, R_N, R_NA, R_NEED, R_NEV, R_NPY
-from .fused import R_SENDERS, R_STATUS, R_W, RX_SPECIAL, TICK, FusedTick, fused_tick
+from .fused import DELIVER, DONE, NEED_ROOM, OVERFLOW, R_END, R_FOUND, R_GA, R_GB, R_N, R_NA
+from .fused import R_NEED, R_NEV, R_NPY, R_SENDERS, R_STATUS, R_W, RX_SPECIAL, TICK, FusedTick
+from .fused import fused_tick
 from .network import GCS
 from .worldkernels import integrate, sense32
 from .scenario import Scenario
@@ -397,46 +398,47 @@ class Simulation(World):
             z_next = np.empty_like(z)
         else:
             zm, det, d, z_next = z, fz.det0, self._wind2, z
-        res, n = fz.res, self.n
+        res = fz.res
         fz.refresh()
         while stage:
             c0 = clock()
             fused_tick(stage, t_us, k, fz.held, (gcs.tlog_epoch_us + t_us) & ~3, zm, det, z, d,
                        z_next, *fz.args)  # fmt: skip
             fz.wall_ns += clock() - c0
-            st = int(res[R_STATUS])
+            r = res.tolist()
+            st = r[R_STATUS]
             if st == NEED_ROOM:
-                fz.grow(int(res[R_NEED]))
+                fz.grow(r[R_NEED])
                 continue
             if st == OVERFLOW:
                 raise RuntimeError("transmit buffer too small for the batch's frames")
             if stage & DELIVER:
                 fz.held = 0
                 c0 = clock()
-                starts = fz.fo_starts
-                a, b = int(starts[n]), int(starts[n + 1])
+                a, b = r[R_GA], r[R_GB]
                 if st == DONE:
                     if b > a:
-                        gcs.accounted(t_us, int(res[R_W]), int(res[R_NEV]), int(res[R_SENDERS]))
-                        gcs.heard(t_us, lambda: fz.fo_out[a:b].tobytes(), int(res[R_FOUND]))
+                        gcs.accounted(t_us, r[R_W], r[R_NEV], r[R_SENDERS])
+                        gcs.heard(t_us, lambda: fz.fo_out[a:b].tobytes(), r[R_FOUND])
                     ph.gcs += clock() - c0
                 else:  # the rest of the deliveries on the per-step path, then the tick alone
-                    data = fz.fo_out[: int(starts[-1])].tobytes()
+                    data = fz.fo_out[: r[R_END]].tobytes()
+                    starts = fz.fo_starts.tolist()
                     if st == RX_SPECIAL:
-                        self._hand_backs(t_us, data, starts.tolist(), None, ph)
+                        self._hand_backs(t_us, data, starts, None, ph)
                     else:  # GCS_LATER: longer than the station's scratch
-                        self._deliver_one(t_us, GCS, data[a:b], None, ph)
+                        self._deliver_one(t_us, GCS, data[starts[-2] : starts[-1]], None, ph)
                     ph.fw += clock() - c0
                     fz.refresh()
                     stage &= ~DELIVER
                     continue
             if stage & TICK:
-                na = int(res[R_NA])
+                na = r[R_NA]
                 if na:
-                    npy = int(res[R_NPY])
+                    npy = r[R_NPY]
                     if npy or not net.idle:  # after what is on the air, or Python's turn
                         c0 = clock()
-                        self._hand_on(t_us, int(res[R_N]), na, npy)
+                        self._hand_on(t_us, r[R_N], na, npy)
                         ph.fw += clock() - c0
                     else:
                         fz.held = na
