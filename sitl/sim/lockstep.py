@@ -148,26 +148,28 @@ def _fewer_robots(sc: Scenario, opt: RunOptions) -> Scenario:
     return replace(sc, robots=sc.robots[:k], link_plan=replace(plan, n_robots=k, _cache={}))
 
 
-def load_kernels(sc: Scenario, opt: RunOptions | None = None) -> float:
+def load_kernels(sc: Scenario, opt: RunOptions | None = None, one_call: bool = True) -> float:
     """Load (or compile) every kernel the loop of a run of ``sc`` with ``opt`` calls, so that its
     loop's wall time is the loop's; returns the wall seconds it took (0.0: loaded already). A
     scratch run does it: another Simulation of the same scenario (its first
     :data:`LOAD_ROBOTS` robots: :func:`_fewer_robots`) and options, without files, over the
     first :data:`LOAD_S` simulated seconds, however short the run (a later, longer run of its
     kind loads nothing); nothing of it reaches the run (its state, streams and files are its
-    own). Once per kind of run (:func:`_kernel_kind`) and process;
+    own). Once per kind of run (:func:`_kernel_kind`, and whether its tick may be one call:
+    ``Simulation.one_call``) and process;
     never with a link factory (its links may count their uses) or without JIT (nothing to load)."""
     opt = opt or RunOptions()
     kind = _kernel_kind(sc, opt)
-    if kind is None or kind in _LOADED or numba.config.DISABLE_JIT:
+    if kind is None or (kind, one_call) in _LOADED or numba.config.DISABLE_JIT:
         return 0.0
     t0 = time.perf_counter()
     batch = opt.batch and opt.record_dir is None  # a recording node runs on its own path
     scratch = Simulation(_fewer_robots(sc, opt), replace(opt, out_dir=None, record_dir=None, duration_s=LOAD_S,
                                                          batch=batch))  # fmt: skip
     scratch.net.expand_max = 0  # its deliveries by the compiled fan-out, as a big swarm's are
+    scratch.one_call = one_call
     scratch._run()  # the loop alone: it loads what it calls
-    _LOADED.add(kind)
+    _LOADED.add((kind, one_call))
     return time.perf_counter() - t0
 
 
@@ -218,7 +220,7 @@ class Simulation(World):
 
     def load_kernels(self) -> float:
         """:func:`load_kernels` of this run (its scenario and options)."""
-        return load_kernels(self.sc, self._opt)
+        return load_kernels(self.sc, self._opt, self.one_call)
 
     def _batch(self) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray]:
         """Move the state records of the robots the batched step can take into one array per

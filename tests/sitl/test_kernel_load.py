@@ -38,9 +38,11 @@ def overloads():
     return n
 
 kw = {kw}
+one_call = kw.pop("one_call", True)  # Simulation.one_call: the batched tick in one call or steps
 if "faults" in kw:
     kw["faults"] = [parse_spec(s) for s in kw["faults"]]
 sim = lockstep.Simulation(load({name!r}), RunOptions(duration_s=0.5, **kw))
+sim.one_call = one_call
 sim.load_kernels()
 before = overloads()
 res = sim.run()
@@ -49,6 +51,7 @@ print(json.dumps([before, overloads(), res.kernel_load_s]))
 
 KINDS = {
     "lloyd": ("9r3i", {"controller": "lloyd"}),
+    "lloyd-in-steps": ("9r3i", {"controller": "lloyd", "one_call": False}),
     "rafc-lossy": ("9r3i", {"controller": "rafc", "links": {"loss": 0.1}}),
     "scat-delayed": (
         "9r3i",
@@ -87,7 +90,7 @@ def test_no_kernel_is_loaded_inside_the_loop_of_a_run(kind: str) -> None:
 def test_negative_control_without_the_scratch_run_the_loop_loads_kernels(kind: str) -> None:
     # Given the same, with load_kernels doing nothing, or a scratch run too short to see the
     # first deliveries and the faulted robot's first ticks
-    for skip in ("lockstep.load_kernels = lambda sc, opt=None: 0.0", "lockstep.LOAD_S = 0.02"):
+    for skip in ("lockstep.load_kernels = lambda sc, opt=None, one_call=True: 0.0", "lockstep.LOAD_S = 0.02"):
         # When it runs
         before, after, _ = _counts(*KINDS[kind], skip=skip)
         # Then the loop loaded kernels: the count sees them
