@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
+from numba import njit
 
 from protocol import mavlink_swarmcov as mavlink
 from protocol.codec import _EXTRA_TABLE, COVERAGE_COMPID, GCS_SYSID, Frame, FrameReader, endpoint
@@ -68,6 +69,27 @@ TRUTH_COLUMNS = ("t_s", "kind", "id", "x_m", "y_m")
 def _rows_template(n: int, kind: str) -> str:
     """truth.csv rows of ``n`` positions of ``kind``: ``\0`` for t_s, ``%.6f`` for x and y."""
     return "".join(f"\0,{kind},{i + 1},%.6f,%.6f\n" for i in range(n))
+
+
+@functools.lru_cache(maxsize=8)
+def _truth_template(n_robots: int, n_intruders: int) -> tuple[str, str]:
+    """One sample's truth.csv rows (robots, then intruders) split at t_s: its text is
+    ``ts.join(parts)`` % (x, y, ...), what csv.writer writes (nothing to quote)."""
+    rows = _rows_template(n_robots, "robot") + _rows_template(n_intruders, "intruder")
+    return tuple(rows.split("\0"))  # type: ignore[return-value]
+
+
+@njit(cache=True)
+def _reported_sum(cov: np.ndarray) -> tuple[float, int]:
+    """(Σ E_i, count) over the sysids whose report holds (cov[:, 1] != 0), in sysid order from
+    0.0: the bits of ``float(sum(reported_E.values()))``, without building the dict."""
+    total = 0.0
+    n = 0
+    for i in range(cov.shape[0]):
+        if cov[i, 1] != 0.0:
+            total += cov[i, 0]
+            n += 1
+    return total, n
 
 
 @dataclass
@@ -386,17 +408,16 @@ class GroundStation:
 
         ``robot_ids``: the sysid of each row of ``robots`` (default 1..N)."""
         E = self._E_true.E(robots, intruders.reshape(-1, 2))  # coverage_error(...).E
-        rep = self.reported_E
-        s = Sample(t_s, E, float(sum(rep.values())), len(rep))  # E_reported()
+        E_rep, n_rep = _reported_sum(self._hs.cov)  # E_reported(), len(reported_E)
+        s = Sample(t_s, E, E_rep, n_rep)
         self.samples.append(s)
-        if self._cov_w is not None:
+        if self._cov is not None:
             ts = f"{t_s:.3f}"
-            self._cov_w.writerow((ts, f"{s.E_true:.9g}", f"{s.E_reported:.9g}", s.robots_reporting))
-            # The rows csv.writer would write (nothing to quote), formatted in one call.
-            self._truth.write(_rows_template(len(robots), "robot").replace("\0", ts)
-                              % tuple(np.asarray(robots, dtype=float).ravel().tolist()))
-            self._truth.write(_rows_template(len(intruders), "intruder").replace("\0", ts)
-                              % tuple(np.asarray(intruders, dtype=float).ravel().tolist()))  # fmt: skip
+            # The rows csv.writer would write (nothing to quote), each file's in one call.
+            self._cov.write(f"{ts},{E:.9g},{E_rep:.9g},{n_rep}\n")
+            xy = np.asarray(robots, dtype=float).ravel().tolist()
+            xy += np.asarray(intruders, dtype=float).ravel().tolist()
+            self._truth.write(ts.join(_truth_template(len(robots), len(intruders))) % tuple(xy))
         if self.sink is not None:
             ids = list(range(1, len(robots) + 1)) if robot_ids is None else list(robot_ids)
             self.sink.sample(self, self.tlog_time_us(round(t_s * 1e6)), s, robots, intruders, ids)
