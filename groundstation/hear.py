@@ -205,3 +205,16 @@ def hear(buf, extra, rows, counts, pre, shift, ts, slot, st, miss, cov, ctl, eve
             events[n_ev, 1] = fs
             n_ev += 1
     return found, w, n_ev, ctl[CTL_SENDERS]
+
+
+@njit(cache=True)
+def reported_sum(cov: np.ndarray) -> tuple[float, int]:
+    """(Σ E_i, count) over the sysids whose report holds (cov[:, 1] != 0), in sysid order from
+    0.0: the bits of ``float(sum(GroundStation.reported_E.values()))``, without its dict."""
+    total = 0.0
+    n = 0
+    for i in range(cov.shape[0]):
+        if cov[i, 1] != 0.0:
+            total += cov[i, 0]
+            n += 1
+    return total, n

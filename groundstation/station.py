@@ -33,7 +33,6 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
-from numba import njit
 
 from protocol import mavlink_swarmcov as mavlink
 from protocol.codec import _EXTRA_TABLE, COVERAGE_COMPID, GCS_SYSID, Frame, FrameReader, endpoint
@@ -77,19 +76,6 @@ def _truth_template(n_robots: int, n_intruders: int) -> tuple[str, str]:
     ``ts.join(parts)`` % (x, y, ...), what csv.writer writes (nothing to quote)."""
     rows = _rows_template(n_robots, "robot") + _rows_template(n_intruders, "intruder")
     return tuple(rows.split("\0"))  # type: ignore[return-value]
-
-
-@njit(cache=True)
-def _reported_sum(cov: np.ndarray) -> tuple[float, int]:
-    """(Σ E_i, count) over the sysids whose report holds (cov[:, 1] != 0), in sysid order from
-    0.0: the bits of ``float(sum(reported_E.values()))``, without building the dict."""
-    total = 0.0
-    n = 0
-    for i in range(cov.shape[0]):
-        if cov[i, 1] != 0.0:
-            total += cov[i, 0]
-            n += 1
-    return total, n
 
 
 @dataclass
@@ -408,7 +394,7 @@ class GroundStation:
 
         ``robot_ids``: the sysid of each row of ``robots`` (default 1..N)."""
         E = self._E_true.E(robots, intruders.reshape(-1, 2))  # coverage_error(...).E
-        E_rep, n_rep = _reported_sum(self._hs.cov)  # E_reported(), len(reported_E)
+        E_rep, n_rep = _hear.reported_sum(self._hs.cov)  # E_reported(), len(reported_E)
         s = Sample(t_s, E, E_rep, n_rep)
         self.samples.append(s)
         if self._cov is not None:

@@ -10,8 +10,8 @@ import pathlib
 import numpy as np
 import pytest
 
-from groundstation.station import (COVERAGE_COLUMNS, TRUTH_COLUMNS, GroundStation, Mission,
-                                   _reported_sum)  # fmt: skip
+from groundstation.hear import reported_sum
+from groundstation.station import COVERAGE_COLUMNS, TRUTH_COLUMNS, GroundStation, Mission
 
 SQUARE = np.array([(-2.5, -2.5), (2.5, -2.5), (2.5, 2.5), (-2.5, 2.5)])
 
@@ -34,7 +34,7 @@ def test_reported_sum_is_the_dicts_sum_and_length_bit_for_bit() -> None:
         _reports(rng, gs._hs.cov)
         # When the sample path sums them, Then it has the bits of sum() over reported_E, and its size
         rep = gs.reported_E
-        total, n = _reported_sum(gs._hs.cov)
+        total, n = reported_sum(gs._hs.cov)
         assert np.float64(total).tobytes() == np.float64(float(sum(rep.values()))).tobytes()
         assert n == len(rep)
         assert np.float64(gs.E_reported()).tobytes() == np.float64(total).tobytes()
