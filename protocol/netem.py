@@ -856,6 +856,12 @@ class LossBank:
         self.keep(self._one, self._one_keep)
         return not self._one_keep[0]
 
+    def refill(self, rows: np.ndarray) -> None:
+        """Fresh uniforms for the links of ``rows`` (their unused ones first): for a caller that
+        runs the loss stage itself and found them short (``need``)."""
+        for k in rows.tolist():
+            self._refill(k)
+
     def _refill(self, k: int) -> None:
         """Row k's unused draws to the front, then the next ones from its generator."""
         u, c = self._u[k], int(self._cur[k])

@@ -46,6 +46,7 @@ from firmware.rxbatch import BatchReceiver
 from groundstation.hear import hear
 from groundstation.station import GroundStation
 from protocol.codec import _EXTRA_TABLE
+from protocol.netem import LossBank, _loss_stage
 from protocol.scan import SHIFT
 
 from .worldkernels import integrate_into, sense32
@@ -61,11 +62,13 @@ NEED_ROOM = 1  # the fan-out needs res[R_NEED] bytes of room: nothing was change
 RX_SPECIAL = 2  # receive handed frames back: Python hands them on, then the ground station's
 GCS_LATER = 3  # the ground station's datagram is longer than its scratch: Python's hear takes it
 OVERFLOW = 4  # the transmit buffer was too small
+NEED_DRAWS = 5  # res[R_NEED] LossBank rows (in its need) want more uniforms: nothing was drawn
 
 #: Slots of ``res``: the status, then what the call did (R_GA:R_GB: the ground station's
 #: datagram in the fan-out's buffer, R_END: that buffer's bytes).
 R_STATUS, R_NEED, R_RX, R_FOUND, R_W, R_NEV, R_SENDERS, R_N, R_NA, R_NPY, R_GA, R_GB, R_END = range(13)
-RES_LEN = 13
+R_EVENTS = 13  # the queue entries a lossy tick's frames would have been (fan_banked)
+RES_LEN = 14
 
 #: Slots of ``cyc``: cycles spent per phase of RunResult.phases_s.
 C_FW, C_NET, C_GCS, C_WORLD = range(4)
@@ -89,24 +92,25 @@ def cycles():  # pragma: no cover - compiled
 
 @njit(cache=True)
 def fused_tick(stage, t_us, tick, na_prev, g_time, zm, det, z, d, z_next,
-               robots, buf, ends, first, act, srcs, lens, mem, mlen, neg, boff, bidx, brk, fo_out,
-               fo_starts, fo_size, fo_pos, records, take, rows, extra, wants, pending, n_pend,
-               blocked, pay, u32, f32, pre, shift, limit, z32, z_ok, limit32, u, vmax, dt, u64,
-               res, cyc, g_extra, g_rows, g_counts, g_pre, g_slot, g_st, g_miss, g_cov, g_ctl,
-               g_events, g_tlog, g_u4, g_emax, g_max_n):  # pragma: no cover - compiled  # fmt: skip
-    """One base tick (time ``t_us``, tick ``tick``) of the module's steps: with ``stage`` &
-    DELIVER, steps 1-2 for the ``na_prev`` senders of the previous tick (rows ``act[:na_prev]``
-    of the transmit buffer ``buf``/``ends``/``first``, firmware.batch.TxBuffer; each sender's
-    receivers at delay 0 ``bidx[boff[a]:boff[a + 1]]``, RadioNetwork's); with ``stage`` & TICK,
-    steps 3-4 (the batch's tick into the same transmit buffer, the velocity commands into ``u``,
-    the vehicles moved from ``z`` into ``z_next``). The other arrays are the scratch and state
-    of the kernels called, as their own callers pass them (``srcs`` ... ``fo_pos``: the
-    fan-out's; ``records`` ... ``shift``: the receive's, firmware.rxbatch.BatchReceiver;
-    ``g_*``: the ground station's, groundstation.hear.HearState; ``g_max_n``: the longest
-    datagram its scratch takes). Writes what it did into ``res`` (``R_*``) and adds its cycles
-    per phase into ``cyc``."""
+               srcs, lens, mem, mlen, neg, boff, bidx, brk,
+               robots, buf, ends, first, act, fo_out, fo_starts, fo_size, fo_pos, records, take,
+               rows, extra, wants, pending, n_pend, blocked, pay, u32, f32, pre, shift, limit,
+               z32, z_ok, limit32, u, vmax, dt, u64, res, cyc, g_extra, g_rows, g_counts, g_pre,
+               g_slot, g_st, g_miss, g_cov, g_ctl, g_events, g_tlog, g_u4, g_emax,
+               g_max_n):  # pragma: no cover - compiled  # fmt: skip
+    """One base tick (time ``t_us``, tick ``tick``) of the module's steps, on links that pass
+    frames through (``RadioNetwork.passes_through``): with ``stage`` & DELIVER, steps 1-2 for
+    the ``na_prev`` senders of the previous tick (rows ``act[:na_prev]`` of the transmit buffer
+    ``buf``/``ends``/``first``, firmware.batch.TxBuffer; each sender's receivers at delay 0
+    ``bidx[boff[a]:boff[a + 1]]``, RadioNetwork's); with ``stage`` & TICK, steps 3-4 (the
+    batch's tick into the same transmit buffer, the velocity commands into ``u``, the vehicles
+    moved from ``z`` into ``z_next``). The other arrays are the scratch and state of the kernels
+    called, as their own callers pass them (``srcs`` ... ``brk``, ``fo_*``: the fan-out's;
+    ``records`` ... ``shift``: the receive's, firmware.rxbatch.BatchReceiver; ``g_*``: the
+    ground station's, groundstation.hear.HearState; ``g_max_n``: the longest datagram its
+    scratch takes). Writes what it did into ``res`` (``R_*``) and adds its cycles per phase
+    into ``cyc``."""
     c0 = cycles()
-    nr = robots.shape[0]  # receivers 0 .. nr - 1 the robots, nr the ground station
     res[R_STATUS] = DONE
     if stage & DELIVER and na_prev > 0:
         for q in range(na_prev):  # the senders and each one's bytes
@@ -123,63 +127,219 @@ def fused_tick(stage, t_us, tick, na_prev, g_time, zm, det, z, d, z_next,
             res[R_NEED] = acc
             return
         fan_copy(neg[:na_prev], lens, buf, mem, mlen, fo_starts, fo_out, fo_pos)
-        res[R_END] = acc
-        c1 = cycles()
-        cyc[C_NET] += c1 - c0
-        m, special = rx_spans(records, take, robots, fo_starts, fo_out, rows, t_us, extra, wants,
-                              pending, n_pend, blocked, pay, u32, f32, pre, shift)  # fmt: skip
-        res[R_RX] = m
-        c0 = cycles()
-        cyc[C_FW] += c0 - c1
-        if special:
-            res[R_STATUS] = RX_SPECIAL
+        c0 = _received(t_us, acc, c0, robots, fo_out, fo_starts, records, take, rows, extra,
+                       wants, pending, n_pend, blocked, pay, u32, f32, pre, shift, g_time,
+                       g_extra, g_rows, g_counts, g_pre, g_slot, g_st, g_miss, g_cov, g_ctl,
+                       g_events, g_tlog, g_u4, g_emax, g_max_n, res, cyc)  # fmt: skip
+        if res[R_STATUS] != DONE:
             return
-        a, b = fo_starts[nr], fo_starts[nr + 1]
-        res[R_GA] = a
-        res[R_GB] = b
-        if b > a:
-            if b - a > g_max_n:
-                res[R_STATUS] = GCS_LATER
-                return
-            found, w, n_ev, senders = hear(fo_out[a:b], g_extra, g_rows, g_counts, g_pre, shift,
-                                           g_time, g_slot, g_st, g_miss, g_cov, g_ctl, g_events,
-                                           g_tlog, g_u4, g_emax)  # fmt: skip
-            res[R_FOUND] = found
-            res[R_W] = w
-            res[R_NEV] = n_ev
-            res[R_SENDERS] = senders
-            c1 = cycles()
-            cyc[C_GCS] += c1 - c0
-            c0 = c1
     if stage & TICK:
-        sense32(zm, limit, z32, z_ok)
-        n, na, npy = tick_batch(records, robots, t_us, tick, z32, z_ok, det, det.shape[1], limit32,
-                                u, buf, ends, first, act)  # fmt: skip
-        res[R_N] = n
-        res[R_NA] = na
-        res[R_NPY] = npy
-        c1 = cycles()
-        cyc[C_FW] += c1 - c0
-        if n < 0:
-            res[R_STATUS] = OVERFLOW
+        _tick_move(t_us, tick, zm, det, z, d, z_next, c0, records, robots, buf, ends, first, act,
+                   limit, z32, z_ok, limit32, u, vmax, dt, u64, res, cyc)  # fmt: skip
+
+
+@njit(cache=True)
+def fused_tick_banked(stage, t_us, tick, na_prev, g_time, zm, det, z, d, z_next,
+                      s_off, s_idx, s_nent, b_off, b_rows, b_dsts, b_u, b_cur, b_bad, b_par, b_ge,
+                      b_need, keep,
+                      robots, buf, ends, first, act, fo_out, fo_starts, fo_size, fo_pos, records,
+                      take, rows, extra, wants, pending, n_pend, blocked, pay, u32, f32, pre,
+                      shift, limit, z32, z_ok, limit32, u, vmax, dt, u64, res, cyc, g_extra,
+                      g_rows, g_counts, g_pre, g_slot, g_st, g_miss, g_cov, g_ctl, g_events,
+                      g_tlog, g_u4, g_emax, g_max_n):  # pragma: no cover - compiled  # fmt: skip
+    """:func:`fused_tick` on links whose only draw is their loss stage, in one LossBank
+    (``RadioNetwork.banked_through``): each frame of the previous tick through its sender's
+    links as RadioNetwork.transmit would put it (:func:`fan_banked`), the rest as there."""
+    c0 = cycles()
+    res[R_STATUS] = DONE
+    if stage & DELIVER and na_prev > 0:
+        acc = fan_banked(na_prev, act, robots, ends, first, buf, s_off, s_idx, s_nent, b_off,
+                         b_rows, b_dsts, b_u, b_cur, b_bad, b_par, b_ge, b_need, keep, fo_out,
+                         fo_starts, fo_size, fo_pos, res)  # fmt: skip
+        if acc < 0:
             return
-        for i in range(u.shape[0]):
-            u64[i, 0] = np.float64(u[i, 0])  # as u.astype(np.float64)
-            u64[i, 1] = np.float64(u[i, 1])
-        integrate_into(z, u64, d, vmax, dt, z_next)
-        cyc[C_WORLD] += cycles() - c1
+        c0 = _received(t_us, acc, c0, robots, fo_out, fo_starts, records, take, rows, extra,
+                       wants, pending, n_pend, blocked, pay, u32, f32, pre, shift, g_time,
+                       g_extra, g_rows, g_counts, g_pre, g_slot, g_st, g_miss, g_cov, g_ctl,
+                       g_events, g_tlog, g_u4, g_emax, g_max_n, res, cyc)  # fmt: skip
+        if res[R_STATUS] != DONE:
+            return
+    if stage & TICK:
+        _tick_move(t_us, tick, zm, det, z, d, z_next, c0, records, robots, buf, ends, first, act,
+                   limit, z32, z_ok, limit32, u, vmax, dt, u64, res, cyc)  # fmt: skip
+
+
+@njit(cache=True)
+def fan_banked(na, act, robots, ends, first, buf, s_off, s_idx, s_nent, b_off, b_rows, b_dsts,
+               u, cur, bad, par, ge, need, keep, fo_out, fo_starts, fo_size, fo_pos,
+               res):  # pragma: no cover - compiled  # fmt: skip
+    """The frames of the ``na`` senders (rows ``act[:na]``) of the transmit buffer, each frame
+    in order to sender a's receivers as RadioNetwork.transmit hands it on: to its perfect ones
+    at delay 0, ``s_idx[s_off[a]:s_off[a + 1]]`` (``s_nent[a]`` queue entries), and to those of
+    the rows ``b_rows[b_off[a]:b_off[a + 1]]`` of the LossBank (``u`` ... ``need``: its arrays,
+    protocol.netem._loss_stage) whose loss stage keeps it, ``b_dsts`` the same slice; each
+    receiver's frames in arrival order in ``fo_out`` at ``fo_starts``. Returns the bytes, or -1
+    with res[R_STATUS] NEED_DRAWS (res[R_NEED] rows in ``need`` hold too few uniforms for this
+    tick's frames) or NEED_ROOM (res[R_NEED] bytes of room at most): then nothing was drawn.
+    res[R_EVENTS]: the queue entries the network would have made."""
+    nr = fo_size.shape[0]
+    per = 2 if ge else 1
+    m = 0
+    worst = 0  # the bytes if every link kept every frame
+    for q in range(na):
+        j = act[q]
+        a = robots[j]
+        nf = first[j + 1] - first[j]
+        for p in range(b_off[a], b_off[a + 1]):
+            k = b_rows[p]
+            if cur[k] + nf * per > u.shape[1]:
+                need[m] = k
+                m += 1
+        nb = ends[first[j + 1] - 1] - (ends[first[j] - 1] if first[j] else 0)
+        worst += nb * (s_off[a + 1] - s_off[a] + b_off[a + 1] - b_off[a])
+    if m:
+        res[R_STATUS] = NEED_DRAWS
+        res[R_NEED] = m
+        return -1
+    if worst > fo_out.shape[0]:
+        res[R_STATUS] = NEED_ROOM
+        res[R_NEED] = worst
+        return -1
+    for k in range(nr):
+        fo_size[k] = 0
+    kp = 0
+    events = 0
+    for q in range(na):  # the loss stages, frame by frame in send order, and the sizes
+        j = act[q]
+        a = robots[j]
+        lo, hi = b_off[a], b_off[a + 1]
+        for f in range(first[j], first[j + 1]):
+            ln = ends[f] - (ends[f - 1] if f else 0)
+            for p in range(s_off[a], s_off[a + 1]):
+                fo_size[s_idx[p]] += ln
+            events += s_nent[a]
+            if hi > lo:
+                kk = keep[kp : kp + hi - lo]
+                _loss_stage(b_rows[lo:hi], u, cur, bad, par, ge, kk, need)  # enough draws: 0
+                kept = 0
+                for p in range(hi - lo):
+                    if kk[p]:
+                        fo_size[b_dsts[lo + p]] += ln
+                        kept += 1
+                if kept:
+                    events += 1
+                kp += hi - lo
+    acc = 0
+    for k in range(nr):
+        fo_starts[k] = acc
+        fo_pos[k] = acc
+        acc += fo_size[k]
+    fo_starts[nr] = acc
+    kp = 0
+    for q in range(na):  # the copies, in the same order
+        j = act[q]
+        a = robots[j]
+        lo, hi = b_off[a], b_off[a + 1]
+        for f in range(first[j], first[j + 1]):
+            f0 = ends[f - 1] if f else 0
+            ln = ends[f] - f0
+            src = buf[f0 : f0 + ln]
+            for p in range(s_off[a], s_off[a + 1]):
+                _copy_to(src, ln, s_idx[p], fo_out, fo_pos)
+            for p in range(hi - lo):
+                if keep[kp + p]:
+                    _copy_to(src, ln, b_dsts[lo + p], fo_out, fo_pos)
+            kp += hi - lo
+    res[R_EVENTS] = events
+    return acc
+
+
+@njit(cache=True, inline="always")
+def _copy_to(src, ln, k, out, pos):  # pragma: no cover - compiled
+    """``src`` (``ln`` bytes) onto receiver k's bytes in ``out`` at ``pos[k]``."""
+    p = pos[k]
+    dst = out[p : p + ln]
+    for i in range(ln):  # element by element through views, as fan_copy
+        dst[i] = src[i]
+    pos[k] = p + ln
+
+
+@njit(cache=True)
+def _received(t_us, acc, c0, robots, fo_out, fo_starts, records, take, rows, extra, wants,
+              pending, n_pend, blocked, pay, u32, f32, pre, shift, g_time, g_extra, g_rows,
+              g_counts, g_pre, g_slot, g_st, g_miss, g_cov, g_ctl, g_events, g_tlog, g_u4,
+              g_emax, g_max_n, res, cyc):  # pragma: no cover - compiled  # fmt: skip
+    """Step 2 after a fan-out of ``acc`` bytes into ``fo_out`` (begun at cycle ``c0``): the
+    robots' receive, then the ground station's (receiver ``len(robots)``); res[R_STATUS] says
+    where it stopped. Returns the cycle counter at its end."""
+    nr = robots.shape[0]
+    res[R_END] = acc
+    c1 = cycles()
+    cyc[C_NET] += c1 - c0
+    m, special = rx_spans(records, take, robots, fo_starts, fo_out, rows, t_us, extra, wants,
+                          pending, n_pend, blocked, pay, u32, f32, pre, shift)  # fmt: skip
+    res[R_RX] = m
+    c0 = cycles()
+    cyc[C_FW] += c0 - c1
+    if special:
+        res[R_STATUS] = RX_SPECIAL
+        return c0
+    a, b = fo_starts[nr], fo_starts[nr + 1]
+    res[R_GA] = a
+    res[R_GB] = b
+    if b > a:
+        if b - a > g_max_n:
+            res[R_STATUS] = GCS_LATER
+            return c0
+        found, w, n_ev, senders = hear(fo_out[a:b], g_extra, g_rows, g_counts, g_pre, shift,
+                                       g_time, g_slot, g_st, g_miss, g_cov, g_ctl, g_events,
+                                       g_tlog, g_u4, g_emax)  # fmt: skip
+        res[R_FOUND] = found
+        res[R_W] = w
+        res[R_NEV] = n_ev
+        res[R_SENDERS] = senders
+        c1 = cycles()
+        cyc[C_GCS] += c1 - c0
+        c0 = c1
+    return c0
+
+
+@njit(cache=True)
+def _tick_move(t_us, tick, zm, det, z, d, z_next, c0, records, robots, buf, ends, first, act,
+               limit, z32, z_ok, limit32, u, vmax, dt, u64, res, cyc):  # pragma: no cover - compiled  # fmt: skip
+    """Steps 3-4 (begun at cycle ``c0``): the batch's tick, then the move."""
+    sense32(zm, limit, z32, z_ok)
+    n, na, npy = tick_batch(records, robots, t_us, tick, z32, z_ok, det, det.shape[1], limit32,
+                            u, buf, ends, first, act)  # fmt: skip
+    res[R_N] = n
+    res[R_NA] = na
+    res[R_NPY] = npy
+    c1 = cycles()
+    cyc[C_FW] += c1 - c0
+    if n < 0:
+        res[R_STATUS] = OVERFLOW
+        return
+    for i in range(u.shape[0]):
+        u64[i, 0] = np.float64(u[i, 0])  # as u.astype(np.float64)
+        u64[i, 1] = np.float64(u[i, 1])
+    integrate_into(z, u64, d, vmax, dt, z_next)
+    cyc[C_WORLD] += cycles() - c1
 
 
 class FusedTick:
-    """What :func:`fused_tick` works in for one lockstep run, and what is left between calls:
+    """What the one-call kernel works in for one lockstep run, and what is left between calls:
     :attr:`held`, the senders whose frames of the last tick are still in the transmit buffer
     (0: none). Built when the run starts, from its one batch (``records``, ``robots``), its
-    transmit buffer ``tx``, its batched receive ``rx``, its network ``net``
-    (``net.passes_through``) and its ground station ``gcs`` (``gcs.hears_compiled``)."""
+    transmit buffer ``tx``, its batched receive ``rx``, its network ``net`` (links that pass
+    frames through, ``net.passes_through``: :func:`fused_tick`; or that only lose them in one
+    LossBank, ``banked``, ``net.banked_through``: :func:`fused_tick_banked`) and its ground
+    station ``gcs`` (``gcs.hears_compiled``). :attr:`kernel` and :attr:`args` are the call's,
+    after its per-tick arguments."""
 
     def __init__(self, records: np.ndarray, robots: np.ndarray, tx: TxBuffer, rx: BatchReceiver,
                  net: RadioNetwork, gcs: GroundStation, limit: float, limit32: np.float32,
-                 vmax: float, dt: float) -> None:  # fmt: skip
+                 vmax: float, dt: float,
+                 banked: tuple[tuple[np.ndarray, ...], LossBank] | None = None) -> None:  # fmt: skip
         n = len(robots)
         self.held = 0
         self.wall_ns = 0  # the calls' wall time, split over the phases by ``cyc`` (charge)
@@ -191,14 +351,24 @@ class FusedTick:
         self.det0 = np.zeros((1, 0, 2), dtype=np.float32)  # a tick without the TICK stage
         self.n, self.rx, self.gcs = n, rx, gcs
         self._hs = gcs.hear_state[0]
-        boff, bidx, brk = net.receivers_at0
-        self._net = (robots, tx.buf, tx.ends, tx.first, tx.act, np.zeros(n, dtype=np.int64),
-                     np.zeros(n, dtype=np.int64), np.zeros(max(1, len(bidx)), dtype=np.int64),
-                     np.zeros(n, dtype=np.int64), np.full(n, -1, dtype=np.int64), boff, bidx, brk)
-        self._tail = (np.zeros(n + 1, dtype=np.int64), np.zeros(n + 1, dtype=np.int64), records,
-                      rx.take, limit, np.zeros((n, 2), dtype=np.float32),
-                      np.zeros(n, dtype=np.bool_), limit32, self.u, vmax, dt,
-                      np.zeros((n, 2)), self.res, self.cyc)  # fmt: skip
+        self.bank: LossBank | None = None
+        if banked is None:
+            self.kernel = fused_tick
+            boff, bidx, brk = net.receivers_at0
+            self._fan = (np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64),
+                         np.zeros(max(1, len(bidx)), dtype=np.int64), np.zeros(n, dtype=np.int64),
+                         np.full(n, -1, dtype=np.int64), boff, bidx, brk)  # fmt: skip
+        else:
+            self.kernel = fused_tick_banked
+            (s_off, s_idx, s_nent, b_off, b_rows, b_dsts), bank = banked
+            self.bank = bank
+            keep = np.zeros(max(1, len(tx.ends) * (n + 1)), dtype=np.bool_)  # every frame's rows
+            self._fan = (s_off, s_idx, s_nent, b_off, b_rows, b_dsts, bank._u, bank._cur,
+                         bank._bad, bank._par, bank._ge, bank._need, keep)  # fmt: skip
+        self._tail = (robots, tx.buf, tx.ends, tx.first, tx.act, np.zeros(n + 1, dtype=np.int64),
+                      np.zeros(n + 1, dtype=np.int64), records, rx.take, limit,
+                      np.zeros((n, 2), dtype=np.float32), np.zeros(n, dtype=np.bool_), limit32,
+                      self.u, vmax, dt, np.zeros((n, 2)), self.res, self.cyc)  # fmt: skip
         self._args()
 
     def _args(self) -> None:
@@ -207,13 +377,14 @@ class FusedTick:
         rx = self.rx
         hs, counts, e_max = self.gcs.hear_state
         self._rx_arrays = (rx.rows, rx.pending, hs.rows, hs.st, hs.max_n)
-        (fs, fp, records, take, limit, z32, z_ok, limit32, u, vmax, dt, u64, res,
-         cyc) = self._tail  # fmt: skip
-        self.args = (*self._net, self.fo_out, self.fo_starts, fs, fp, records, take, rx.rows,
-                     CRC_EXTRA, RX_WANTS, rx.pending, rx.n_pend, rx.blocked, rx.pay, rx.u32,
-                     rx.f32, rx.pre, SHIFT, limit, z32, z_ok, limit32, u, vmax, dt, u64, res, cyc,
-                     _EXTRA_TABLE, hs.rows, counts, hs.pre, hs.slot, hs.st, hs.miss, hs.cov,
-                     hs.ctl, hs.events, hs.tlog, hs.u4, e_max, hs.max_n)  # fmt: skip
+        (robots, buf, ends, first, act, fs, fp, records, take, limit, z32, z_ok, limit32, u,
+         vmax, dt, u64, res, cyc) = self._tail  # fmt: skip
+        self.args = (*self._fan, robots, buf, ends, first, act, self.fo_out, self.fo_starts, fs,
+                     fp, records, take, rx.rows, CRC_EXTRA, RX_WANTS, rx.pending, rx.n_pend,
+                     rx.blocked, rx.pay, rx.u32, rx.f32, rx.pre, SHIFT, limit, z32, z_ok, limit32,
+                     u, vmax, dt, u64, res, cyc, _EXTRA_TABLE, hs.rows, counts, hs.pre, hs.slot,
+                     hs.st, hs.miss, hs.cov, hs.ctl, hs.events, hs.tlog, hs.u4, e_max,
+                     hs.max_n)  # fmt: skip
 
     def refresh(self) -> None:
         """Take the receive's and the ground station's arrays again if either grew them."""

@@ -44,9 +44,9 @@ from firmware.record import RecordingNode
 from firmware.rxbatch import BatchReceiver
 from firmware.state import new_records
 
-from .fused import DELIVER, DONE, NEED_ROOM, OVERFLOW, R_END, R_FOUND, R_GA, R_GB, R_N, R_NA
-from .fused import R_NEED, R_NEV, R_NPY, R_SENDERS, R_STATUS, R_W, RX_SPECIAL, TICK, FusedTick
-from .fused import fused_tick
+from .fused import DELIVER, DONE, NEED_DRAWS, NEED_ROOM, OVERFLOW, R_END, R_EVENTS, R_FOUND
+from .fused import R_GA, R_GB, R_N, R_NA, R_NEED, R_NEV, R_NPY, R_SENDERS, R_STATUS, R_W
+from .fused import RX_SPECIAL, TICK, FusedTick
 from .network import GCS
 from .worldkernels import integrate, sense32
 from .scenario import Scenario
@@ -369,8 +369,10 @@ class Simulation(World):
         faults, clocks and autopilots were ruled out by the caller. Off without JIT (nothing to
         compile) or when :attr:`one_call` is False."""
         if (not self.one_call or numba.config.DISABLE_JIT or len(self.batches) != 1
-                or not self.batched.all() or not self.net.passes_through
-                or not self.gcs.hears_compiled):  # fmt: skip
+                or not self.batched.all() or not self.gcs.hears_compiled):  # fmt: skip
+            return None
+        banked = None if self.net.passes_through else self.net.banked_through
+        if banked is None and not self.net.passes_through:
             return None
         self._tick_setup(0)
         self._rx_plan()
@@ -378,7 +380,7 @@ class Simulation(World):
             return None
         records, robots = self.batches[0]
         return FusedTick(records, robots, self._tx[0], self._rx[0], self.net, self.gcs,  # type: ignore[index]
-                         _LIMIT, _LIMIT32, self.vmax, self.dt)  # fmt: skip
+                         _LIMIT, _LIMIT32, self.vmax, self.dt, banked)  # fmt: skip
 
     def _fused_step(self, fz: FusedTick, t_us: int, k: int, z: np.ndarray, xy: list[float],
                     deliver: bool, tick: bool, ph: _Phases) -> np.ndarray:  # fmt: skip
@@ -400,17 +402,20 @@ class Simulation(World):
             z_next = np.empty_like(z)
         else:
             zm, det, d, z_next = z, fz.det0, self._wind2, z
-        res = fz.res
+        res, kernel = fz.res, fz.kernel
         fz.refresh()
         while stage:
             c0 = clock()
-            fused_tick(stage, t_us, k, fz.held, (gcs.tlog_epoch_us + t_us) & ~3, zm, det, z, d,
-                       z_next, *fz.args)  # fmt: skip
+            kernel(stage, t_us, k, fz.held, (gcs.tlog_epoch_us + t_us) & ~3, zm, det, z, d,
+                   z_next, *fz.args)  # fmt: skip
             fz.wall_ns += clock() - c0
             r = res.tolist()
             st = r[R_STATUS]
             if st == NEED_ROOM:
                 fz.grow(r[R_NEED])
+                continue
+            if st == NEED_DRAWS:  # the lossy links' next uniforms, from their own generators
+                fz.bank.refill(fz.bank._need[: r[R_NEED]])  # type: ignore[union-attr]
                 continue
             if st == OVERFLOW:
                 raise RuntimeError("transmit buffer too small for the batch's frames")
@@ -418,6 +423,8 @@ class Simulation(World):
                 fz.held = 0
                 c0 = clock()
                 a, b = r[R_GA], r[R_GB]
+                if fz.bank is not None:  # the queue entries the lossy frames made
+                    net.count_block(r[R_EVENTS])
                 if st == DONE:
                     if b > a:
                         gcs.accounted(t_us, r[R_W], r[R_NEV], r[R_SENDERS])
@@ -444,7 +451,8 @@ class Simulation(World):
                         ph.fw += clock() - c0
                     else:
                         fz.held = na
-                        net.count_block()
+                        if fz.bank is None:  # one block's entry (lossy ones: on delivery)
+                            net.count_block()
                 self._clock.ticks = k + 1  # type: ignore[union-attr]
             break
         return z_next

@@ -899,14 +899,56 @@ class RadioNetwork:
         return self._boff[0], self._bidx[0], self._brk
 
     @property
+    def banked_through(self) -> tuple[tuple[np.ndarray, ...], LossBank] | None:
+        """When every robot's links hand frames on at no delay, unchanged, to receivers fixed for
+        the run, but for a loss stage that one LossBank runs (no radio serialiser, range,
+        partition or other stage): per robot a, its perfect receivers ``s_idx[s_off[a]:s_off[a +
+        1]]`` in ``s_nent[a]`` queue entries and its rows of the bank ``b_rows[b_off[a]:b_off[a +
+        1]]`` with their receivers ``b_dsts`` (the same slice), as :meth:`_transmit` serves them:
+        ((s_off, s_idx, s_nent, b_off, b_rows, b_dsts), bank). None otherwise (and when no link
+        is lossy: :attr:`passes_through`)."""
+        if self.partitions is not None:
+            return None
+        bank = None
+        s_idx: list[int] = []
+        b_rows: list[int] = []
+        b_dsts: list[int] = []
+        s_off, s_nent, b_off = [0], [], [0]
+        for a in range(self.n):
+            groups = self._groups[a]
+            if len(groups) != 1:
+                return None
+            g = groups[0]
+            if g.radio is not None or g.others or g.ranged or g.ranged_perfect or len(g.banked) > 1:
+                return None
+            for delay, _, members, idx in g.shared:
+                if delay != 0:
+                    return None
+                s_idx += (self._index_of(members) if idx is None else idx).tolist()
+            s_off.append(len(s_idx))
+            s_nent.append(len(g.shared))
+            for bk, rows, dsts, _ in g.banked:
+                bank = bk if bank is None else bank
+                if bk is not bank or bk.delay_us != 0:
+                    return None
+                b_rows += rows.tolist()
+                b_dsts += dsts.tolist()
+            b_off.append(len(b_rows))
+        if bank is None:
+            return None
+        arrays = (s_off, s_idx, s_nent, b_off, b_rows, b_dsts)
+        return tuple(np.array(x, dtype=np.int64) for x in arrays), bank
+
+    @property
     def idle(self) -> bool:
         """Nothing is on the air: no delivery is queued."""
         return not self._heap and not self._instant
 
-    def count_block(self) -> None:
+    def count_block(self, entries: int = 1) -> None:
         """A block of frames a caller delivers itself went on the air: the queue's send count
-        moves as :meth:`transmit_block` would move it (it orders deliveries of one time)."""
-        self._count += 1
+        moves as :meth:`transmit_block` (or :meth:`_transmit`, ``entries`` queue entries) would
+        move it (it orders deliveries of one time)."""
+        self._count += entries
 
     def _block(self, srcs: Sequence[int], data: bytes, bnd: list[int]) -> None:
         """The frames of whole senders ``srcs`` (sender k's at ``data[bnd[k]:bnd[k + 1]]``), one

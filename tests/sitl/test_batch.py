@@ -58,8 +58,9 @@ def test_batched_and_per_robot_lockstep_write_identical_bytes(tmp_path, controll
 def test_batched_senders_on_ranged_delayed_and_lossy_links_write_the_per_robot_bytes(
     tmp_path, links, monkeypatch
 ):
-    # Given 9R3I on 3-m radios, 20-ms links or lossy links, run batched (counting the network
-    # calls that carry several robots' frames) and robot by robot
+    # Given 9R3I on 3-m radios, 20-ms links or lossy links, run batched with the tick in steps
+    # (counting the network calls that carry several robots' frames; lossy links in one call:
+    # tests/sitl/test_fused.py) and robot by robot
     from sitl.sim.network import RadioNetwork
 
     blocks = []
@@ -70,7 +71,7 @@ def test_batched_senders_on_ranged_delayed_and_lossy_links_write_the_per_robot_b
         block(net, srcs, *args)
 
     monkeypatch.setattr(RadioNetwork, "transmit_block", counted)
-    _, batched = _run(tmp_path, "links", True, links=links)
+    _, batched = _run(tmp_path, "links", True, one_call=False, links=links)
     _, per_robot = _run(tmp_path, "links", False, links=links)
     # Then the tlog and both CSVs are byte for byte the same
     for name in FILES:
@@ -127,11 +128,11 @@ def test_a_tick_whose_only_python_work_was_coverage_timing_stays_compiled(tmp_pa
     # Given 9R3I run batched (its base tick in steps, or in one call: sitl/sim/fused.py),
     # counting the robots' visits to Python, the network calls and the one-call ticks, and
     # robot by robot
-    import sitl.sim.lockstep as lockstep
+    from sitl.sim import fused as one_call_tick
     from sitl.sim.network import RadioNetwork
 
     visits, blocks, calls = [], [], []
-    after, block, fused = FirmwareNode.tick_after_control, RadioNetwork.transmit_block, lockstep.fused_tick
+    after, block, fused = FirmwareNode.tick_after_control, RadioNetwork.transmit_block, one_call_tick.fused_tick
 
     def visited(node, t_us):
         visits.append(t_us)
@@ -147,7 +148,7 @@ def test_a_tick_whose_only_python_work_was_coverage_timing_stays_compiled(tmp_pa
 
     monkeypatch.setattr(FirmwareNode, "tick_after_control", visited)
     monkeypatch.setattr(RadioNetwork, "transmit_block", counted)
-    monkeypatch.setattr(lockstep, "fused_tick", one)
+    monkeypatch.setattr(one_call_tick, "fused_tick", one)
     sim_b, batched = _run(tmp_path, "timing", True, one_call=one_call)
     monkeypatch.undo()
     _, per_robot = _run(tmp_path, "timing", False)
@@ -160,7 +161,7 @@ def test_a_tick_whose_only_python_work_was_coverage_timing_stays_compiled(tmp_pa
     if not one_call:  # each base tick's frames went to the network in one call
         assert len(ticks) == len(set(ticks)) > 150 and calls == []
     else:  # every base tick ran in the one call (a sample's tick in two), no frame went by Python
-        ticked = [t for stage, t in calls if stage & lockstep.TICK]
+        ticked = [t for stage, t in calls if stage & one_call_tick.TICK]
         assert ticked == list(range(0, 2_000_000, 10_000)) and ticks == []
     # And the bytes are those of the robot-by-robot run (same frames, order, sequence numbers)
     for name in FILES:

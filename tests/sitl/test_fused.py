@@ -12,7 +12,6 @@ import sys
 import numpy as np
 import pytest
 
-import sitl.sim.lockstep as lockstep
 from sitl.sim import fused
 from sitl.sim.lockstep import RunOptions, Simulation
 from sitl.sim.scenario import load
@@ -48,14 +47,17 @@ def _run(tmp_path, scenario: str, one_call: bool, monkeypatch, prepare=None, **k
     if prepare is not None:
         prepare(sim)
     calls: list[tuple[int, int]] = []
-    real = fused.fused_tick
 
-    def spy(stage, *args):
-        real(stage, *args)
-        if sim.fused is not None:  # not the kernels' warm-up run
-            calls.append((stage, int(sim.fused.res[fused.R_STATUS])))
+    def spying(real):
+        def spy(stage, *args):
+            real(stage, *args)
+            if sim.fused is not None:  # not the kernels' warm-up run
+                calls.append((stage, int(sim.fused.res[fused.R_STATUS])))
 
-    monkeypatch.setattr(lockstep, "fused_tick", spy)
+        return spy
+
+    for name in ("fused_tick", "fused_tick_banked"):  # what FusedTick calls (its .kernel)
+        monkeypatch.setattr(fused, name, spying(getattr(fused, name)))
     res = sim.run()
     monkeypatch.undo()
     return sim, res, {f: (out / f).read_bytes() for f in FILES}, sink.log, calls
@@ -164,14 +166,70 @@ def test_python_tasks_and_ground_traffic_keep_the_frames_in_the_network_queue(tm
     assert sim_a.nodes[6].mode == 1  # the law switch took effect
 
 
-@pytest.mark.parametrize("links", [{"loss": 0.1}, {"delay_ms": 20.0}, {"range_m": 3.0}],
-                         ids=["loss", "latency", "range"])  # fmt: skip
-def test_links_that_draw_delay_or_range_keep_the_tick_in_steps(tmp_path, links):
-    # Given 9R3I on lossy, delayed or ranged links
+@pytest.mark.parametrize("links", [{"delay_ms": 20.0}, {"range_m": 3.0}, {"loss": 0.1, "jitter_ms": 2.0},
+                                   {"loss": 0.1, "delay_ms": 5.0}, {"duplicate": 0.1}],
+                         ids=["latency", "range", "lossy-jitter", "lossy-delayed", "duplicate"])  # fmt: skip
+def test_links_that_delay_range_or_draw_beyond_loss_keep_the_tick_in_steps(tmp_path, links):
+    # Given 9R3I on delayed or ranged links, or links that draw more than a loss stage
     sim = Simulation(load("9r3i"), RunOptions(duration_s=0.1, links=links, out_dir=tmp_path))
     sim.run()
     # Then its tick ran in steps: the one call does not model what such links do
-    assert not sim.net.passes_through and sim.fused is None
+    assert not sim.net.passes_through and sim.net.banked_through is None and sim.fused is None
+
+
+@pytest.mark.parametrize("links", [{"loss": 0.1}, {"loss": 0.6}, {"ge": [0.05, 0.3, 0.1, 0.9]}],
+                         ids=["loss-0.1", "loss-0.6", "gilbert-elliott"])  # fmt: skip
+def test_lossy_links_in_one_call_draw_and_write_what_the_tick_in_steps_does(tmp_path, monkeypatch, links):
+    # Given 9R3I with position noise on links that lose frames (each its own stream, in one
+    # LossBank), in one call and in steps
+    kw = {"duration_s": 2.0, "seed": 5, "noise_m": 0.01, "links": links}
+    sim_a, res_a, files_a, sink_a, calls = _run(tmp_path, "9r3i", True, monkeypatch, **kw)
+    sim_b, res_b, files_b, sink_b, _ = _run(tmp_path, "9r3i", False, monkeypatch, **kw)
+    # Then the one-call run took the lossy path, asked Python for fresh uniforms now and then,
+    # and did every tick in it
+    both = fused.DELIVER | fused.TICK
+    assert sim_a.fused is not None and sim_a.fused.bank is not None
+    assert calls.count((both, fused.NEED_DRAWS)) >= 2
+    assert sum(1 for stage, st in calls if stage & fused.TICK and st == fused.DONE) == 200
+    # And every byte, the sink's log, the records, the link counts at the station and each
+    # link's loss state are those of the tick in steps
+    for name in FILES:
+        assert files_a[name] == files_b[name], name
+    assert sink_a == sink_b and res_a.link == res_b.link
+    for a, b in zip(sim_a.nodes, sim_b.nodes, strict=True):
+        assert a.rec.tobytes() == b.rec.tobytes(), a.sysid
+    (bank_a,), (bank_b,) = sim_a.net.banks, sim_b.net.banks
+    assert np.array_equal(bank_a._bad, bank_b._bad)
+    lost = sum(s.lost for s in sim_a.gcs.stats.values())
+    assert lost > 50  # the station missed frames: the links did lose some
+
+
+def test_a_lossy_robot_link_and_a_perfect_station_link_share_the_call(tmp_path, monkeypatch):
+    # Given 9R3I whose robots lose a fifth of each other's frames while the ground station
+    # hears every frame (a scenario's [links] table), in one call and in steps
+    def scenario(sc):
+        from dataclasses import replace
+
+        from sitl.sim.links import parse_links
+
+        return replace(sc, link_plan=parse_links({"robot_to_robot": {"loss": 0.2}}, "test", len(sc.robots)))
+
+    sc = scenario(load("9r3i"))
+    runs = {}
+    for one in (True, False):
+        out = tmp_path / str(one)
+        sim = Simulation(sc, RunOptions(duration_s=1.0, out_dir=out))
+        sim.one_call = one
+        sim.run()
+        runs[one] = (sim, {f: (out / f).read_bytes() for f in FILES})
+    (sim_a, files_a), (sim_b, files_b) = runs[True], runs[False]
+    # Then the call took the lossy path with perfect receivers beside the bank's
+    plan = sim_a.net.banked_through
+    assert sim_a.fused is not None and sim_a.fused.bank is not None and len(plan[0][1]) == 9
+    # And the bytes are those of the tick in steps; the station lost nothing
+    for name in FILES:
+        assert files_a[name] == files_b[name], name
+    assert sum(s.lost for s in sim_a.gcs.stats.values()) == 0
 
 
 def test_the_phase_shares_of_one_call_ticks_split_their_wall_time_by_cycles():
@@ -196,17 +254,17 @@ sys.path.insert(0, {root!r})
 import numpy as np
 from numba import njit
 from numba.core.runtime import rtsys
-import sitl.sim.lockstep as lockstep
+from sitl.sim import fused
 from sitl.sim.lockstep import RunOptions, Simulation
 from sitl.sim.scenario import load
 
 got = []
-real = lockstep.fused_tick
+real = fused.fused_tick
 def keep(stage, *args):
     real(stage, *args)
     if stage == 3 and len(got) < 40:
         got.append((stage, *args))
-lockstep.fused_tick = keep
+fused.fused_tick = keep
 Simulation(load("9r3i"), RunOptions(duration_s=0.6)).run()
 args = got[-1]  # a tick of both stages, 40 ticks in
 
