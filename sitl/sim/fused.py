@@ -182,29 +182,10 @@ def fan_banked(na, act, robots, ends, first, buf, s_off, s_idx, s_nent, b_off, b
     with res[R_STATUS] NEED_DRAWS (res[R_NEED] rows in ``need`` hold too few uniforms for this
     tick's frames) or NEED_ROOM (res[R_NEED] bytes of room at most): then nothing was drawn.
     res[R_EVENTS]: the queue entries the network would have made."""
+    if not _banked_ready(na, act, robots, ends, first, s_off, b_off, b_rows, u, cur, ge, need,
+                         fo_out.shape[0], res):  # fmt: skip
+        return -1
     nr = fo_size.shape[0]
-    per = 2 if ge else 1
-    m = 0
-    worst = 0  # the bytes if every link kept every frame
-    for q in range(na):
-        j = act[q]
-        a = robots[j]
-        nf = first[j + 1] - first[j]
-        for p in range(b_off[a], b_off[a + 1]):
-            k = b_rows[p]
-            if cur[k] + nf * per > u.shape[1]:
-                need[m] = k
-                m += 1
-        nb = ends[first[j + 1] - 1] - (ends[first[j] - 1] if first[j] else 0)
-        worst += nb * (s_off[a + 1] - s_off[a] + b_off[a + 1] - b_off[a])
-    if m:
-        res[R_STATUS] = NEED_DRAWS
-        res[R_NEED] = m
-        return -1
-    if worst > fo_out.shape[0]:
-        res[R_STATUS] = NEED_ROOM
-        res[R_NEED] = worst
-        return -1
     for k in range(nr):
         fo_size[k] = 0
     kp = 0
@@ -252,6 +233,38 @@ def fan_banked(na, act, robots, ends, first, buf, s_off, s_idx, s_nent, b_off, b
             kp += hi - lo
     res[R_EVENTS] = events
     return acc
+
+
+@njit(cache=True)
+def _banked_ready(na, act, robots, ends, first, s_off, b_off, b_rows, u, cur, ge, need, room,
+                  res):  # pragma: no cover - compiled  # fmt: skip
+    """Whether :func:`fan_banked` can run its tick before drawing anything: every bank row of
+    its senders holds the uniforms this tick's frames may need (else res[R_STATUS] NEED_DRAWS,
+    the rows in ``need``), and ``room`` bytes hold the worst case, every frame kept (else
+    NEED_ROOM with that size)."""
+    per = 2 if ge else 1
+    m = 0
+    worst = 0
+    for q in range(na):
+        j = act[q]
+        a = robots[j]
+        nf = first[j + 1] - first[j]
+        for p in range(b_off[a], b_off[a + 1]):
+            k = b_rows[p]
+            if cur[k] + nf * per > u.shape[1]:
+                need[m] = k
+                m += 1
+        nb = ends[first[j + 1] - 1] - (ends[first[j] - 1] if first[j] else 0)
+        worst += nb * (s_off[a + 1] - s_off[a] + b_off[a + 1] - b_off[a])
+    if m:
+        res[R_STATUS] = NEED_DRAWS
+        res[R_NEED] = m
+        return False
+    if worst > room:
+        res[R_STATUS] = NEED_ROOM
+        res[R_NEED] = worst
+        return False
+    return True
 
 
 @njit(cache=True, inline="always")

@@ -81,11 +81,16 @@ def test_kernels_beside_the_firmware_that_call_its_kernels_change_the_key(tmp_pa
     inputs = {p.relative_to(tmp_path).as_posix() for p in firmware.compiled_inputs(fw, pr)}
     # Then the files with kernels that compile the firmware's in are inputs, the others not
     assert {"sitl/sim/fused.py", "sitl/sim/network.py", "groundstation/hear.py"} <= inputs
-    assert "sitl/app/cli.py" not in inputs and "groundstation/station.py" not in inputs
-    # When a file without kernels changes, the key stays; when the one-call tick changes, not
+    assert "sitl/app/cli.py" not in inputs
+    # When a file without kernels changes or comes, the key stays
     cli = tmp_path / "sitl" / "app" / "cli.py"
     cli.write_text(cli.read_text() + "\n# edited\n")
+    (tmp_path / "groundstation" / "plain.py").write_text("X = 1\n")
     assert firmware.cache_key(fw, pr) == before
+    # When one with a kernel comes, or the one-call tick changes, it does not
+    (tmp_path / "groundstation" / "kern.py").write_text("from numba import njit\n")
+    after_new = firmware.cache_key(fw, pr)
+    assert after_new != before
     one = tmp_path / "sitl" / "sim" / "fused.py"
     one.write_text(one.read_text() + "\n# edited\n")
-    assert firmware.cache_key(fw, pr) != before
+    assert firmware.cache_key(fw, pr) not in (before, after_new)
