@@ -1,37 +1,44 @@
-"""The batched lockstep's base tick in one compiled call, for a swarm on pass-through links.
+"""The batched lockstep's base tick in one compiled call, for a swarm on pass-through or lossy
+links.
 
 When one state-record array holds every robot (sitl/sim/lockstep.py's batched step), there is
 no fault, no second clock and no simulated autopilot, every link hands frames on unchanged at
-no delay to receivers fixed for the run (``RadioNetwork.passes_through``), and the ground
-station takes datagrams in its compiled pass (``GroundStation.hears_compiled``), a base tick
-between the world's steps is the same work every tick. :func:`fused_tick` does it in one
-call, each part by the kernel its own path calls:
+no delay to receivers fixed for the run (``RadioNetwork.passes_through``), or does so but for
+a loss stage one LossBank runs (``RadioNetwork.banked_through``), and the ground station takes
+datagrams in its compiled pass (``GroundStation.hears_compiled``), a base tick between the
+world's steps is the same work every tick. :func:`fused_tick` (:func:`fused_tick_banked` on
+lossy links) does it in one call, each part by the kernel its own path calls:
 
 1. the frames the robots sent in the previous base tick, still in their transmit buffer,
    fanned out to each sender's receivers (``RadioNetwork.transmit_block`` then
    ``RadioNetwork.due_spans``: the same receivers, :func:`sitl.sim.network._gather`, and the
    same bytes in the same order, :func:`~sitl.sim.network.fan_sizes` and
-   :func:`~sitl.sim.network.fan_copy`);
+   :func:`~sitl.sim.network.fan_copy`; on lossy links each frame through each of its links'
+   loss stage in send order, as ``RadioNetwork._transmit`` puts it, :func:`fan_banked`);
 2. each robot's datagram through its receive task (:func:`firmware.comms.rx_spans`), then the
    ground station's through its compiled pass (:func:`groundstation.hear.hear`);
 3. every robot's control-rate work and hot telemetry (:func:`firmware.batch.tick_batch`);
-4. the vehicles' move (eq. (1): :func:`sitl.sim.lockstep.integrate_into`).
+4. the vehicles' move (eq. (1): :func:`sitl.sim.worldkernels.integrate_into`).
 
 Python keeps what it keeps on the per-step path: the intruders, the sensor noise, the
 E_true sample, the tlog write and the sink's frames (``GroundStation.accounted`` and
 ``GroundStation.heard``). Whatever else a tick needs of Python stops the call where it needs
 it and Python finishes that step on the per-step path: frames a robot's receive hands back
-(PARAM, commands), a ground-station datagram longer than its scratch, a robot with a Python
-task due (its frames then go to the network as ``Simulation._tick_all`` hands them on). The
+(PARAM, commands), a ground-station datagram longer than its scratch, a fan-out that needs
+more room, lossy links whose rows of uniforms run short, a robot with a Python task due (its frames then go to the network as ``Simulation._tick_all`` hands them on). The
 frames a tick sends stay in the transmit buffer for the next call only while nothing else is
 on the air; otherwise they go to the network too, after what is there (the queue's order).
 Both paths give the same bytes (tests/sitl/test_fused.py).
 
-The call counts CPU cycles per part (:func:`cycles`, LLVM's ``readcyclecounter``), so the
-loop's phase shares (``RunResult.phases_s``) split its wall time as measured.
+The call counts CPU cycles per part (:func:`cycles`, LLVM's ``readcyclecounter``: the TSC on
+x86), so the loop's phase shares (``RunResult.phases_s``) split its wall time as measured.
+Elsewhere (an ARM companion computer: its cycle counter may trap in user space) nothing is
+counted, and the whole call counts as firmware (:meth:`FusedTick.charge`).
 """
 
 from __future__ import annotations
+
+import platform
 
 import numpy as np
 from llvmlite import ir
@@ -49,8 +56,11 @@ from protocol.codec import _EXTRA_TABLE
 from protocol.netem import LossBank, _loss_stage
 from protocol.scan import SHIFT
 
-from .worldkernels import integrate_into, sense32
 from .network import RadioNetwork, _gather, fan_copy, fan_sizes
+from .worldkernels import integrate_into, sense32
+
+#: Whether the CPU's cycle counter is there to read (x86's TSC).
+HAS_CYCLES = platform.machine().lower() in ("x86_64", "amd64", "i386", "i686")
 
 #: ``stage`` bits of :func:`fused_tick`.
 DELIVER = 1
@@ -84,10 +94,19 @@ def _readcyclecounter(typingctx):  # pragma: no cover - compiled
     return types.int64(), codegen
 
 
-@njit(cache=True)
-def cycles():  # pragma: no cover - compiled
-    """The CPU's cycle counter (x86: the TSC), for shares of one call's time."""
-    return _readcyclecounter()
+if HAS_CYCLES:
+
+    @njit(cache=True)
+    def cycles():  # pragma: no cover - compiled
+        """The CPU's cycle counter (x86: the TSC), for shares of one call's time."""
+        return _readcyclecounter()
+
+else:
+
+    @njit(cache=True)
+    def cycles():  # pragma: no cover - compiled
+        """No cycle counter to read: 0."""
+        return 0
 
 
 @njit(cache=True)
@@ -416,6 +435,8 @@ class FusedTick:
         """The calls' wall nanoseconds per phase (``firmware``, ``network``, ``groundstation``,
         ``world``), split as their cycles were."""
         cyc = self.cyc.tolist()
-        tot = sum(cyc) or 1
+        tot = sum(cyc)
         names = ("firmware", "network", "groundstation", "world")
+        if not tot:  # no cycle counter (HAS_CYCLES): the call's bulk is the firmware's
+            return dict.fromkeys(names, 0) | {"firmware": self.wall_ns}
         return {p: self.wall_ns * cyc[q] // tot for p, q in zip(names, (C_FW, C_NET, C_GCS, C_WORLD))}

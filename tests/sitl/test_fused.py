@@ -241,10 +241,14 @@ def test_the_phase_shares_of_one_call_ticks_split_their_wall_time_by_cycles():
     # Then each phase gets its share of the wall time, and the shares add up to it
     ns = fused.FusedTick.charge(_Fz())  # type: ignore[arg-type]
     assert ns == {"firmware": 600_000, "network": 200_000, "groundstation": 150_000, "world": 50_000}
+    # (without a cycle counter, the whole call is the firmware's)
+    _Fz.cyc = np.zeros(4, dtype=np.int64)
+    ns = fused.FusedTick.charge(_Fz())  # type: ignore[arg-type]
+    assert ns == {"firmware": 1_000_000, "network": 0, "groundstation": 0, "world": 0}
     # And a run's phases are measured: positive, within its wall time
     sim = Simulation(load("9r3i"), RunOptions(duration_s=0.5))
     res = sim.run()
-    assert sim.fused is not None and sim.fused.cyc.min() > 0
+    assert sim.fused is not None and (sim.fused.cyc.min() > 0 or not fused.HAS_CYCLES)
     assert all(v > 0 for v in res.phases_s.values()) and sum(res.phases_s.values()) <= res.wall_s * 1.001
 
 
