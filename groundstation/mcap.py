@@ -159,8 +159,73 @@ def _named_enums(msg_class: type) -> dict[str, str]:
             if shown.get(f) != "bitmask"}  # fmt: skip
 
 
+def _log_of(channel: Any) -> Callable[[bytes, int], None]:
+    """``channel.log(data, log_time=t)`` for bytes ``data``, as ``log(data, t)``: the SDK's
+    ``BaseChannel.log`` (what ``Channel.log`` calls for bytes) where there is one."""
+    base = getattr(channel, "base", None)
+    if base is not None and callable(getattr(base, "log", None)):
+        return base.log
+    return lambda data, t: channel.log(data, log_time=t)
+
+
 def _finite(v: float) -> float | None:
     return v if math.isfinite(v) else None
+
+
+def _error_json(s: Sample, exact: bool) -> bytes:
+    """``/coverage/error`` of sample ``s``: json.dumps of its dict (in one %-format when every
+    number is a finite float or an int, as %r and %d write them as json.dumps does)."""
+    e, rep, n = s.E_true, s.E_reported, s.robots_reporting
+    if exact and type(e) is float and type(rep) is float and type(n) is int and math.isfinite(rep):
+        if math.isfinite(e):
+            return b'{"t_s": %r, "E_true": %r, "E_reported": %r, "robots_reporting": %d}' % (
+                s.t_s, e, rep, n)
+        return b'{"t_s": %r, "E_true": null, "E_reported": %r, "robots_reporting": %d}' % (
+            s.t_s, rep, n)
+    err = {"t_s": s.t_s, "E_true": _finite(s.E_true), "E_reported": rep, "robots_reporting": n}
+    return json.dumps(err).encode()
+
+
+_SENDER_JSON = {  # a /link/stats sender: (with a compid, forwarded) -> its %-format
+    (False, False): b'{"sysid": %d, "received": %d, "lost": %d, "duplicates": %d, '
+                    b'"reordered": %d, "loss": %r}',
+    (True, False): b'{"sysid": %d, "compid": %d, "received": %d, "lost": %d, "duplicates": %d, '
+                   b'"reordered": %d, "loss": %r}',
+    (False, True): b'{"sysid": %d, "received": %d, "lost": null, "duplicates": %d, '
+                   b'"reordered": null, "loss": null, "forwarded": true}',
+    (True, True): b'{"sysid": %d, "compid": %d, "received": %d, "lost": null, "duplicates": %d, '
+                  b'"reordered": null, "loss": null, "forwarded": true}',
+}  # fmt: skip
+_LINK_JSON = (b'{"t_s": %r, "senders": [%s], "all": {"received": %d, "lost": %d, "loss": %r, '
+              b'"crc_bad": %d, "unknown": %d, "rejected_reports": %d}}')  # fmt: skip
+
+
+def _link_json(station: GroundStation, t_s: float, exact: bool) -> bytes:
+    """``/link/stats``: json.dumps of the station's link summary with each sender's sysid (and
+    compid, when it is listed per component) in front, written from
+    :meth:`~groundstation.station.GroundStation.link_counts` (``exact``: ``t_s`` is a finite
+    float)."""
+    senders, (rx, lost) = station.link_counts()
+    bad, unknown = station.reader.frames_bad, station.reader.unknown
+    if not (exact and type(bad) is int and type(unknown) is int):
+        link = station.link_summary()
+        out = [{"sysid": int(k.split(":")[0]),
+                **({"compid": int(k.split(":")[1])} if ":" in k else {}), **v}
+               for k, v in link.items() if k != "all"]  # "3", or "3:191" / "3:1"  # fmt: skip
+        return json.dumps({"t_s": t_s, "senders": out, "all": link["all"]}).encode()
+    parts = []
+    for sysid, compid, received, n_lost, duplicates, reordered, forwarded in senders:
+        head = (sysid,) if compid is None else (sysid, compid)
+        fmt = _SENDER_JSON[compid is not None, forwarded]
+        if forwarded:
+            parts.append(fmt % (*head, received, duplicates))
+        else:
+            n = received + n_lost
+            parts.append(fmt % (*head, received, n_lost, duplicates, reordered,
+                                n_lost / n if n else 0.0))  # fmt: skip
+    loss = lost / (rx + lost) if rx + lost else 0.0
+    return _LINK_JSON % (t_s, b", ".join(parts), rx, lost, loss, bad, unknown,
+                         station.rejected_reports)  # fmt: skip
 
 
 class _Decoder:
@@ -273,6 +338,10 @@ class SwarmChannels:
         self.link = foxglove.Channel(TOPIC_LINK, schema=_LINK_SCHEMA, context=ctx)
         self.events = LogChannel(TOPIC_EVENTS, context=ctx)
         self.faults = foxglove.Channel(TOPIC_FAULTS, schema=_FAULTS_SCHEMA, context=ctx)
+        # Bytes go to the SDK's channel itself (what Channel.log does with bytes, without its
+        # checks of the message's type): log(data, log_time)
+        self._log_scene, self._log_error, self._log_link, self._log_faults = (
+            _log_of(c) for c in (self.scene, self.error, self.link, self.faults))
         self._faults: list[dict[str, Any]] = []  # scheduled: spec, kind, sysid, start_s, end_s
         self._fault_phase: list[int] = []  # per fault: 0 not begun, 1 active, 2 over
         self.robot: dict[int, tuple[Any, _Decoder]] = {}
@@ -281,6 +350,8 @@ class SwarmChannels:
             cls = mavlink.mavlink_map[mid]
             self.robot[mid] = (foxglove.Channel(topic, schema=message_schema(cls), context=ctx),
                                _Decoder(cls))  # fmt: skip
+        # msgid -> (the log of its channel, its decoder)
+        self._robot_log = {mid: (_log_of(c), dec) for mid, (c, dec) in self.robot.items()}
         self.trail_s = trail_s
         self._scene = SceneWriter(self.domain, trail_s, FRAME_ID, ROBOT_RGBA, INTRUDER_RGBA,
                                   CELL_RGBA, DOMAIN_RGBA, FAULT_RGBA)  # fmt: skip
@@ -290,9 +361,14 @@ class SwarmChannels:
         # flight_state, where the dialect names it: its place in COVERAGE_STATE's wire tuple
         named = {f for f, _, _ in self._cov.enums}
         self._flight_at = self._cov.index["flight_state"] if "flight_state" in named else None
-        # the COVERAGE_STATE fields of a robot's metadata: (key, place or None, float)
-        self._meta_fields = [(k, self._cov.index.get(k), k in self._cov.floats)
-                             for k in ("error", "mass", "neighbours", "flags")]  # fmt: skip
+        # the COVERAGE_STATE fields of a robot's metadata, in order: (key, place or None, how:
+        # 0 an integer, 1 a float, 2 an enum by name), and their encoded pairs by value
+        named = ["flight_state"] if self._flight_at is not None else []
+        keys = (*named, "controller", "error", "mass", "neighbours", "flags")
+        self._label_fields = [(k, self._cov.index.get(k), 2 if k in (*named, "controller") else
+                               1 if k in self._cov.floats else 0) for k in keys]  # fmt: skip
+        self._pairs: dict[tuple[str, Any], tuple[str, bytes]] = {}
+        self._sysid_pairs: dict[int, tuple[str, bytes]] = {}
         self._sinks: list[Any] = []  # closed with the channels (writers, servers)
         self.pacer: Callable[[float], None] | None = None  # called with t_s before each sample
         self.clock: Callable[[int], None] | None = None  # told each sample's tlog time (a live server)
@@ -342,7 +418,7 @@ class SwarmChannels:
     # ------------------------------------------------- GroundStation sink API
     def frames(self, t_us: int, frames: list[Frame]) -> None:
         """Frames the station accepted, at tlog time ``t_us`` (µs)."""
-        robot = self.robot
+        robot = self._robot_log
         ns = t_us * 1000
         for fr in frames:
             ch = robot.get(fr.msgid)
@@ -352,8 +428,10 @@ class SwarmChannels:
             if sysid not in self._heard:
                 self._heard.add(sysid)
                 self.event(t_us, f"robot {sysid} heard (component {fr.compid})")
-            channel, dec = ch
-            vals = dec.values(fr)
+            log, dec = ch
+            vals = fr.fields
+            if vals is None:  # not unpacked by the station's reader
+                vals = dec.values(fr)
             if fr.msgid == _COV:
                 last = self._state.get(sysid)
                 at = self._flight_at
@@ -362,7 +440,7 @@ class SwarmChannels:
                     was = "" if last is None else f"{dec.name_of('flight_state', last)} -> "
                     self.event(t_us, f"robot {sysid} flight state {was}{now}")
                 self._state[sysid] = vals
-            channel.log(dec.encode(fr, vals), log_time=ns)
+            log(dec.encode(fr, vals), ns)
 
     def sample(self, station: GroundStation, t_us: int, s: Sample, robots: np.ndarray,
                intruders: np.ndarray, robot_ids: list[int]) -> None:  # fmt: skip
@@ -372,22 +450,21 @@ class SwarmChannels:
         if self.clock is not None:
             self.clock(t_us)
         ns = t_us * 1000
-        active = self._active_faults(t_us, s.t_s)
-        self.faults.log(json.dumps({"t_s": s.t_s, "n_active": len(active), "active": active}).encode(),
-                        log_time=ns)  # fmt: skip
+        t_s = s.t_s
+        exact = type(t_s) is float and math.isfinite(t_s)  # %r writes it as json.dumps does
+        active = self._active_faults(t_us, t_s) if self._faults else []
         faulty = {}
-        for f in active:
-            if f["sysid"] is not None:
-                faulty.setdefault(f["sysid"], []).append(f["kind"])
-        self.scene.log(self.scene_update(t_us, robots, intruders, robot_ids, faulty), log_time=ns)
-        err = {"t_s": s.t_s, "E_true": _finite(s.E_true), "E_reported": s.E_reported,
-               "robots_reporting": s.robots_reporting}  # fmt: skip
-        self.error.log(json.dumps(err).encode(), log_time=ns)
-        link = station.link_summary()
-        senders = [{"sysid": int(k.split(":")[0]), **({"compid": int(k.split(":")[1])} if ":" in k else {}), **v}
-                   for k, v in link.items() if k != "all"]  # "3", or "3:191" / "3:1": per component
-        self.link.log(json.dumps({"t_s": s.t_s, "senders": senders, "all": link["all"]}).encode(),
-                      log_time=ns)  # fmt: skip
+        if active or not exact:
+            text = json.dumps({"t_s": t_s, "n_active": len(active), "active": active})
+            self._log_faults(text.encode(), ns)
+            for f in active:
+                if f["sysid"] is not None:
+                    faulty.setdefault(f["sysid"], []).append(f["kind"])
+        else:
+            self._log_faults(b'{"t_s": %r, "n_active": 0, "active": []}' % t_s, ns)
+        self._log_scene(self.scene_update(t_us, robots, intruders, robot_ids, faulty), ns)
+        self._log_error(_error_json(s, exact), ns)
+        self._log_link(_link_json(station, t_s, exact), ns)
         self.samples += 1
 
     def event(self, t_us: int, text: str, level: str = "Info") -> None:
@@ -401,26 +478,36 @@ class SwarmChannels:
     def _stamp(self, t_us: int):
         return self._fm.Timestamp(sec=t_us // 1_000_000, nsec=(t_us % 1_000_000) * 1000)
 
-    def _robot_label(self, sysid: int) -> tuple[str, list[tuple[str, str]]]:
+    def _robot_label(self, sysid: int) -> tuple[str, bytes]:
         """A robot's label (its sysid, and its flight state when it has a flight manager) and the
         entity's metadata, (key, value) pairs from its last COVERAGE_STATE (shown when the
-        entity is selected)."""
-        meta = [("sysid", str(sysid))]
+        entity is selected), as their bytes (``SceneWriter.meta``): ``sysid``, then, once it
+        reported, ``flight_state`` (where the dialect has it), ``controller``, ``error``,
+        ``mass``, ``neighbours`` and ``flags``; the pairs of enum and integer values are
+        encoded once per value."""
+        pair = self._scene.pair
+        first = self._sysid_pairs.get(sysid)
+        if first is None:
+            first = self._sysid_pairs[sysid] = (str(sysid), pair("sysid", str(sysid)))
+        text, meta = first
         st = self._state.get(sysid)
         if st is None:
-            return str(sysid), meta
-        text = str(sysid)
-        dec = self._cov
-        if self._flight_at is not None:
-            name = dec.name_of("flight_state", st)
-            meta.append(("flight_state", name))
-            if st[self._flight_at] != 0:  # 0: no flight manager (an ideal vehicle)
-                text = f"{sysid} {name}"
-        meta.append(("controller", dec.name_of("controller", st)))
-        for key, at, real in self._meta_fields:
+            return text, meta
+        dec, cached = self._cov, self._pairs
+        parts = [meta]
+        for key, at, how in self._label_fields:
             v = None if at is None else st[at]
-            meta.append((key, str(_finite(float(v)) if real else v)))
-        return text, meta
+            if how == 1:  # a float: str() of it, or None when not finite
+                parts.append(pair(key, str(_finite(float(v)))))
+                continue
+            b = cached.get((key, v))
+            if b is None:
+                name = dec.name_of(key, st) if how == 2 else str(v)
+                b = cached[key, v] = (name, pair(key, name))
+            parts.append(b[1])
+            if key == "flight_state" and v != 0:  # 0: no flight manager (an ideal vehicle)
+                text = f"{sysid} {b[0]}"
+        return text, b"".join(parts)
 
     def scene_update(self, t_us: int, robots: np.ndarray, intruders: np.ndarray,
                      robot_ids: list[int],

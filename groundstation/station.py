@@ -78,6 +78,36 @@ def _truth_template(n_robots: int, n_intruders: int) -> tuple[str, str]:
     return tuple(rows.split("\0"))  # type: ignore[return-value]
 
 
+def _link_plan(keys: list[int]) -> list[tuple[int, int | None, tuple[int, ...], bool]]:
+    """How :meth:`GroundStation.link_summary` reports the sender components ``keys`` (sysid << 8
+    | compid, in the order of their rows): per entry, in its order, ``(sysid, compid or None,
+    the rows it sums, forwarded)``. A robot's coverage component (the dialect's messages, own
+    sequence) counts with the component it belongs to: its companion, or its only other
+    component; a component other than the companion of a system that has one is forwarded."""
+    row = {k: i for i, k in enumerate(keys)}
+    merged: dict[int, list[int]] = {}
+    first: dict[int, int] = {}  # sysid -> its first key in merged
+    for key in sorted(row, key=lambda k: (k >> 8, k & 0xFF == COVERAGE_COMPID, k & 0xFF)):
+        sysid, compid = key >> 8, key & 0xFF
+        if compid == COVERAGE_COMPID:
+            host = sysid << 8 | _COMPANION
+            host = host if host in merged else first.get(sysid)
+            if host is not None:
+                merged[host].append(row[key])
+                continue
+        merged[key] = [row[key]]
+        first.setdefault(sysid, key)
+    comps: dict[int, int] = {}
+    for key in merged:
+        comps[key >> 8] = comps.get(key >> 8, 0) + 1
+    plan = []
+    for key in sorted(merged):
+        sysid, compid = key >> 8, key & 0xFF
+        forwarded = compid != _COMPANION and (sysid << 8 | _COMPANION) in row
+        plan.append((sysid, None if comps[sysid] == 1 else compid, tuple(merged[key]), forwarded))
+    return plan
+
+
 @dataclass
 class SenderStats:
     """Frames heard from one MAVLink system, and those its sequence numbers say were lost.
@@ -213,6 +243,7 @@ class GroundStation:
         # Per sender component and per robot, in arrays the compiled receive updates (stats,
         # reported_E and rejected_reports read them).
         self._hs = _hear.HearState()
+        self._link_plan: tuple[bytes, list] | None = None  # link_counts: its plan, by the keys
         self._no_damage = np.zeros_like(self.reader._counts)  # receive() re-walks valid frames
         self._E_max = _E_bound(self.mission)
         # Load the compiled geometry now, so the first sample costs what every sample costs.
@@ -418,46 +449,47 @@ class GroundStation:
         gaps in the autopilot's sequence are not loss: its entry has ``lost`` and ``loss``
         None (not measurable) and stays out of the total."""
         out: dict[str, dict[str, float]] = {}
-        rx = lost = 0
-        hs = self._hs
-        # key (sysid << 8 | compid) -> [received, lost, duplicates, reordered] (HearState.st)
-        rows = hs.st[: int(hs.ctl[_hear.CTL_SENDERS])].tolist()
-        counts = {row[_hear.KEY]: row[:4] for row in rows}
-        # A robot's coverage component (the dialect's messages, own sequence) counts with the
-        # component it belongs to: its companion, or its only other component.
-        merged: dict[int, list[int]] = {}
-        first: dict[int, int] = {}  # sysid -> its first key in merged
-        for key in sorted(counts, key=lambda k: (k >> 8, k & 0xFF == COVERAGE_COMPID, k & 0xFF)):
-            sysid, compid = key >> 8, key & 0xFF
-            if compid == COVERAGE_COMPID:
-                host = sysid << 8 | _COMPANION
-                host = host if host in merged else first.get(sysid)
-                if host is not None:
-                    merged[host] = [a + b for a, b in zip(merged[host], counts[key])]
-                    continue
-            merged[key] = counts[key]
-            first.setdefault(sysid, key)
-        comps: dict[int, int] = {}
-        for key in merged:
-            comps[key >> 8] = comps.get(key >> 8, 0) + 1
-        for key in sorted(merged):
-            received, n_lost, duplicates, reordered = merged[key]
-            sysid, compid = key >> 8, key & 0xFF
-            name = str(sysid) if comps[sysid] == 1 else f"{sysid}:{compid}"  # "3", or "3:191" and "3:1"
-            if compid != _COMPANION and (sysid << 8 | _COMPANION) in counts:
+        senders, total = self.link_counts()
+        for sysid, compid, received, n_lost, duplicates, reordered, forwarded in senders:
+            name = str(sysid) if compid is None else f"{sysid}:{compid}"  # "3", or "3:191", "3:1"
+            if forwarded:
                 out[name] = {"received": received, "lost": None, "duplicates": duplicates,
                              "reordered": None, "loss": None, "forwarded": True}  # fmt: skip
                 continue
-            rx += received
-            lost += n_lost
-            total = received + n_lost
+            n = received + n_lost
             out[name] = {"received": received, "lost": n_lost, "duplicates": duplicates,
-                         "reordered": reordered,
-                         "loss": n_lost / total if total else 0.0}  # fmt: skip
+                         "reordered": reordered, "loss": n_lost / n if n else 0.0}  # fmt: skip
+        rx, lost = total
         out["all"] = {"received": rx, "lost": lost, "loss": lost / (rx + lost) if rx + lost else 0.0,
                       "crc_bad": self.reader.frames_bad, "unknown": self.reader.unknown,
                       "rejected_reports": self.rejected_reports}  # fmt: skip
         return out
+
+    def link_counts(self) -> tuple[list[tuple[int, int | None, int, int, int, int, bool]],
+                                   tuple[int, int]]:  # fmt: skip
+        """What :meth:`link_summary` says, as numbers: per sender, in its order, ``(sysid,
+        compid, received, lost, duplicates, reordered, forwarded)`` (``compid`` None when the
+        sender is the system's only entry, named by its sysid alone), and the total
+        ``(received, lost)`` over the senders that are not forwarded."""
+        hs = self._hs
+        n = int(hs.ctl[_hear.CTL_SENDERS])
+        keys = hs.st[:n, _hear.KEY]
+        plan = self._link_plan
+        if plan is None or plan[0] != keys.tobytes():
+            plan = self._link_plan = (keys.tobytes(), _link_plan(keys.tolist()))
+        # [received, lost, duplicates, reordered] per row (HearState.st)
+        rows = hs.st[:n, :4].tolist()
+        out = []
+        rx = lost = 0
+        for sysid, compid, at, forwarded in plan[1]:
+            c = rows[at[0]]
+            for k in at[1:]:
+                c = [a + b for a, b in zip(c, rows[k])]
+            out.append((sysid, compid, c[0], c[1], c[2], c[3], forwarded))
+            if not forwarded:
+                rx += c[0]
+                lost += c[1]
+        return out, (rx, lost)
 
     def _flight_change(self, t_us: int, sysid: int, state: int) -> None:
         """A robot's flight manager changed state: logged, and in ``flight.csv`` (written only

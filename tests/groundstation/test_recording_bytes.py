@@ -328,3 +328,119 @@ def test_a_recording_through_the_compiled_receive_is_the_one_receive_writes(tmp_
 
     a, b = messages(paths[0]), messages(paths[1])
     assert a == b and len(a) > 100
+
+
+def _link_json_reference(gs: GroundStation, t_s) -> bytes:
+    """/link/stats as json.dumps of the link summary, each sender's sysid (and compid) in front."""
+    link = gs.link_summary()
+    senders = [{"sysid": int(k.split(":")[0]), **({"compid": int(k.split(":")[1])} if ":" in k else {}),
+                **v} for k, v in link.items() if k != "all"]  # fmt: skip
+    return json.dumps({"t_s": t_s, "senders": senders, "all": link["all"]}).encode()
+
+
+def test_the_link_stats_message_is_json_dumps_of_the_link_summary():
+    # Given a station that heard damaged datagrams, then systems with every mix of components
+    # (a companion and its autopilot: forwarded; coverage components merged) and lost frames
+    gs = GroundStation(Mission(SQUARE))
+    assert gm._link_json(gs, 0.0, True) == _link_json_reference(gs, 0.0)  # nothing heard yet
+    for k, d in enumerate(_datagrams(9, 300)):
+        gs.hear(10_000 * k, d)
+    out: list[bytes] = []
+    for sysid, comps in ((20, (1, 25)), (21, (25,)), (22, (191, 25)), (23, (2, 25)), (24, (191, 1))):
+        for c in comps:
+            mav = endpoint(sysid, c, out.append)
+            for _ in range(3):
+                mav.heartbeat_send(18, 8, 0, 0, 4)
+            mav.seq += 3
+            mav.heartbeat_send(18, 8, 0, 0, 4)
+    for k, d in enumerate(out):
+        gs.hear(5_000_000 + 10_000 * k, d)
+        # When /link/stats is written after each datagram, at a float time and at a numpy one
+        # (which takes json.dumps itself)
+        for t_s in (0.1 * k, 1e-7 * k, np.float64(0.3)):
+            exact = type(t_s) is float
+            # Then it is json.dumps of the summary's dict, byte for byte
+            assert gm._link_json(gs, t_s, exact) == _link_json_reference(gs, t_s), (k, t_s)
+    summary = gs.link_summary()
+    assert summary["24:1"]["forwarded"] and summary["21"]["lost"] == 3 and summary["all"]["crc_bad"] > 0
+
+
+def test_the_coverage_error_message_is_json_dumps_of_the_sample():
+    # Given samples with finite, NaN and infinite errors, at float and numpy times
+    from groundstation.station import Sample
+
+    cases = [Sample(0.1, 8.082506150006393, 0.0, 0), Sample(10.0, float("nan"), 1e-300, 9),
+             Sample(0.3, 2.5, float("inf"), 2), Sample(np.float64(0.2), 1.0, 2.0, 3),
+             Sample(1.25, np.float64(0.5), 0.25, 1)]  # fmt: skip
+    for s in cases:
+        exact = type(s.t_s) is float and math.isfinite(s.t_s)
+        # When /coverage/error is written
+        ref = {"t_s": s.t_s, "E_true": gm._finite(s.E_true), "E_reported": s.E_reported,
+               "robots_reporting": s.robots_reporting}  # fmt: skip
+        # Then it is json.dumps of its fields (a non-finite E_true as null)
+        assert gm._error_json(s, exact) == json.dumps(ref).encode(), s
+
+
+def _label_reference(ch: gm.SwarmChannels, sysid: int) -> tuple[str, list[tuple[str, str]]]:
+    """A robot's label text and metadata pairs, by the rules of SwarmChannels._robot_label."""
+    pairs = [("sysid", str(sysid))]
+    st = ch._state.get(sysid)
+    if st is None:
+        return str(sysid), pairs
+    dec, text = ch._cov, str(sysid)
+    if ch._flight_at is not None:
+        name = dec.name_of("flight_state", st)
+        pairs.append(("flight_state", name))
+        if st[ch._flight_at] != 0:
+            text = f"{sysid} {name}"
+    pairs.append(("controller", dec.name_of("controller", st)))
+    for key in ("error", "mass", "neighbours", "flags"):
+        v = st[dec.index[key]]
+        pairs.append((key, str(gm._finite(float(v))) if key in dec.floats else str(v)))
+    return text, pairs
+
+
+def test_a_robots_label_and_metadata_bytes_are_those_of_its_pairs(tmp_path):
+    # Given channels that heard COVERAGE_STATEs with random and odd values (NaN, infinities,
+    # unknown controllers and flight states) from several robots, and a robot not heard
+    ch = gm.open_channels(SQUARE, tmp_path / "run.mcap")
+    frames = [fr for fr in _robot_frames(5) if fr.msgid == mavlink.MAVLINK_MSG_ID_COVERAGE_STATE]
+    for k, fr in enumerate(frames):
+        fr = fr._replace(sysid=1 + k % 7)
+        ch.frames(1000 * k, [fr])
+        for sysid in (1 + k % 7, 99):
+            # When its label is made
+            text, meta = ch._robot_label(sysid)
+            # Then its text is the reference's and its metadata the bytes of the reference's pairs
+            want_text, pairs = _label_reference(ch, sysid)
+            assert (text, meta) == (want_text, ch._scene.meta(pairs)), (k, pairs)
+    ch.close()
+
+
+def test_trails_longer_than_the_writers_first_room_are_the_sdks_encoding():
+    # Given a scene with a long trail (more points than the writer first keeps room for: it
+    # grows), robots that come and go, and labels given as metadata bytes
+    rng = np.random.default_rng(11)
+    mine = SceneWriter(SQUARE, 2.0, gm.FRAME_ID, *COLOURS)
+    ref = SdkScene(SQUARE, 2.0)
+    for k in range(400):
+        n = 3 + (k // 50) % 3
+        rob = rng.uniform(-2.4, 2.4, (n, 2))
+        ids = list(range(1, n + 1))
+        intr = rng.uniform(-3.0, 3.0, (1 + k % 2, 2))
+
+        def pairs(sysid):
+            return str(sysid), [("sysid", str(sysid)), ("k", "x" * (k % 200))]
+
+        def as_bytes(sysid):
+            text, p = pairs(sysid)
+            return text, mine.meta(p)
+
+        t_us = SITL_EPOCH_US + k * 10_000
+        if k == 100:
+            mine._out = mine._out[:64]  # and its output buffer too short: it grows and writes again
+        # When both encode the sample
+        got = mine.update(t_us, rob, intr, ids, as_bytes, {2: ["gps"]} if k % 9 == 0 else {})
+        # Then the bytes are the same
+        assert got == ref.update(t_us, rob, intr, ids, pairs, {2: ["gps"]} if k % 9 == 0 else {}), k
+    assert mine._tt.shape[1] > 128 and mine._out.shape[0] > 64  # the trails' room grew
