@@ -224,6 +224,102 @@ def _pose(buf, p, x, y, const, coff):  # pragma: no cover - compiled
     return _copy(buf, p, const, ia, ib)
 
 
+@njit(inline="always")
+def _take_points(ent, rob, intr, tb, tt, tn, tc, need, t_s, trail_s):  # pragma: no cover - compiled
+    """Each entity's trail takes its position at ``t_s`` and drops the points older than
+    ``trail_s``; False (nothing changed) when a trail has no room for its new points."""
+    n_e = ent.shape[0]
+    for e in range(n_e):
+        need[ent[e, _E_SLOT]] += 1
+    room = True
+    for e in range(n_e):
+        s = ent[e, _E_SLOT]
+        k = need[s]
+        if k > 0:
+            if (tc[s, _T_END] - tc[s, _T_START] + _POINT_MAX * k > tb.shape[1]
+                    or tc[s, _P_END] - tc[s, _P_START] + k > tt.shape[1]):  # fmt: skip
+                room = False
+            need[s] = 0
+    if not room:
+        return False
+    for e in range(n_e):
+        s = ent[e, _E_SLOT]
+        src = rob if ent[e, _E_KIND] == 0 else intr
+        x, y = src[ent[e, _E_ROW], 0], src[ent[e, _E_ROW], 1]
+        bs, be, ps, pe = tc[s, _T_START], tc[s, _T_END], tc[s, _P_START], tc[s, _P_END]
+        if be + _POINT_MAX > tb.shape[1] or pe + 1 > tt.shape[1]:  # to the front of its row
+            _copy(tb[s], 0, tb[s], bs, be)
+            _copy(tt[s], 0, tt[s], ps, pe)
+            _copy(tn[s], 0, tn[s], ps, pe)
+            be -= bs
+            pe -= ps
+            bs = ps = 0
+        q = _point(tb[s], be, x, y)
+        tt[s, pe] = t_s
+        tn[s, pe] = q - be
+        be = q
+        pe += 1
+        while ps < pe and tt[s, ps] < t_s - trail_s:
+            bs += tn[s, ps]
+            ps += 1
+        tc[s, _T_START], tc[s, _T_END], tc[s, _P_START], tc[s, _P_END] = bs, be, ps, pe
+    return True
+
+
+@njit(inline="always")
+def _entity(out, p, e, head, const, coff, var, ent, rob, intr, cells, cnt, lift, tb,
+            tc):  # pragma: no cover - compiled
+    """Entity ``e`` of ``ent`` (a SceneUpdate's entities field) at ``p``; returns its end."""
+    nh = head.shape[0]
+    ident = coff[_C_IDENTITY + 1] - coff[_C_IDENTITY]
+    kind, look, s, c = ent[e, _E_KIND], ent[e, _E_LOOK], ent[e, _E_SLOT], ent[e, _E_CELL]
+    src = rob if kind == 0 else intr
+    x, y = src[ent[e, _E_ROW], 0], src[ent[e, _E_ROW], 1]
+    v0 = 0 if e == 0 else ent[e - 1, _E_TEXT]
+    v1, v2 = ent[e, _E_PRE], ent[e, _E_TEXT]
+    # sizes: sphere, trail, cell, label, the entity
+    sa, sb = coff[_C_SPHERE + look], coff[_C_SPHERE + look + 1]
+    sphere = _pose_size(x, y, ident) + sb - sa
+    ha, hb = coff[_C_TRAIL_HEAD + kind], coff[_C_TRAIL_HEAD + kind + 1]
+    ta, tz = coff[_C_TRAIL_TAIL + kind], coff[_C_TRAIL_TAIL + kind + 1]
+    bs, be = tc[s, _T_START], tc[s, _T_END]
+    trail = hb - ha + be - bs + tz - ta
+    body = nh + v1 - v0 + _ldsize(sphere) + _ldsize(trail)
+    cell = 0
+    if c >= 0 and cnt[c] > 0:
+        cell = coff[_C_CELL_TAIL + 1] - coff[_C_CELL_HEAD]
+        for k in range(cnt[c]):
+            cell += 2 + _xylen(cells[c, k, 0], cells[c, k, 1])
+        body += _ldsize(cell)
+    la, lb = coff[_C_LABEL + look], coff[_C_LABEL + look + 1]
+    label = 0
+    if kind == 0:
+        label = _pose_size(x, y + lift, ident) + lb - la + v2 - v1
+        body += _ldsize(label)
+    p = _ld_head(out, p, 2, body)
+    p = _copy(out, p, head, 0, nh)
+    p = _copy(out, p, var, v0, v1)  # id (and metadata)
+    p = _ld_head(out, p, 9, sphere)
+    p = _pose(out, p, x, y, const, coff)
+    p = _copy(out, p, const, sa, sb)
+    p = _ld_head(out, p, 11, trail)
+    p = _copy(out, p, const, ha, hb)
+    p = _copy(out, p, tb[s], bs, be)
+    p = _copy(out, p, const, ta, tz)
+    if cell:
+        p = _ld_head(out, p, 11, cell)
+        p = _copy(out, p, const, coff[_C_CELL_HEAD], coff[_C_CELL_HEAD + 1])
+        for k in range(cnt[c]):
+            p = _point(out, p, cells[c, k, 0], cells[c, k, 1])
+        p = _copy(out, p, const, coff[_C_CELL_TAIL], coff[_C_CELL_TAIL + 1])
+    if kind == 0:
+        p = _ld_head(out, p, 13, label)
+        p = _pose(out, p, x, y + lift, const, coff)
+        p = _copy(out, p, const, la, lb)
+        p = _copy(out, p, var, v1, v2)  # the text field
+    return p
+
+
 @njit(cache=True)
 def _write(out, head, const, coff, var, ent, rob, intr, cells, cnt, lift, tb, tt, tn, tc,
            need, t_s, trail_s, update):  # pragma: no cover - compiled
@@ -235,107 +331,22 @@ def _write(out, head, const, coff, var, ent, rob, intr, cells, cnt, lift, tb, tt
     bytes written; -1 when a trail has no room (nothing changed: grow ``tb``, ``tt``, ``tn``
     and call again); or -n when ``out`` is shorter than the n bytes it may need (the trails
     updated: call again, without ``update``, with a longer ``out``)."""
-    n_e = ent.shape[0]
-    if update:
-        for e in range(n_e):
-            need[ent[e, _E_SLOT]] += 1
-        room = True
-        for e in range(n_e):
-            s = ent[e, _E_SLOT]
-            k = need[s]
-            if k > 0:
-                if (tc[s, _T_END] - tc[s, _T_START] + _POINT_MAX * k > tb.shape[1]
-                        or tc[s, _P_END] - tc[s, _P_START] + k > tt.shape[1]):
-                    room = False
-                need[s] = 0
-        if not room:
-            return _GROW
-        for e in range(n_e):
-            s = ent[e, _E_SLOT]
-            src = rob if ent[e, _E_KIND] == 0 else intr
-            x, y = src[ent[e, _E_ROW], 0], src[ent[e, _E_ROW], 1]
-            bs, be, ps, pe = tc[s, _T_START], tc[s, _T_END], tc[s, _P_START], tc[s, _P_END]
-            if be + _POINT_MAX > tb.shape[1] or pe + 1 > tt.shape[1]:  # to the front
-                for k in range(be - bs):
-                    tb[s, k] = tb[s, bs + k]
-                for k in range(pe - ps):
-                    tt[s, k] = tt[s, ps + k]
-                    tn[s, k] = tn[s, ps + k]
-                be -= bs
-                pe -= ps
-                bs = ps = 0
-            row = tb[s]
-            q = _point(row, be, x, y)
-            tt[s, pe] = t_s
-            tn[s, pe] = q - be
-            be = q
-            pe += 1
-            while ps < pe and tt[s, ps] < t_s - trail_s:
-                bs += tn[s, ps]
-                ps += 1
-            tc[s, _T_START], tc[s, _T_END], tc[s, _P_START], tc[s, _P_END] = bs, be, ps, pe
+    if update and not _take_points(ent, rob, intr, tb, tt, tn, tc, need, t_s, trail_s):
+        return _GROW
     # The bound: every entity's parts, with room for its fields' keys and lengths.
     nh = head.shape[0]
-    bound = 16 + nh + coff[_C_DOMAIN + 1] - coff[_C_DOMAIN]
-    for e in range(n_e):
-        s = ent[e, _E_SLOT]
+    bound = 16 + nh + coff[_C_DOMAIN + 1] - coff[_C_DOMAIN] + var.shape[0]
+    for e in range(ent.shape[0]):
         c = ent[e, _E_CELL]
-        bound += 160 + nh + tc[s, _T_END] - tc[s, _T_START] + (0 if c < 0 else _POINT_MAX * cnt[c])
-    bound += var.shape[0] + const.shape[0] * n_e
+        bound += 160 + nh + const.shape[0] + tc[ent[e, _E_SLOT], _T_END]
+        bound += -tc[ent[e, _E_SLOT], _T_START] + (0 if c < 0 else _POINT_MAX * cnt[c])
     if bound > out.shape[0]:
         return -bound
-    ident = coff[_C_IDENTITY + 1] - coff[_C_IDENTITY]
-    # the domain's entity
-    p = _ld_head(out, 0, 2, nh + coff[_C_DOMAIN + 1] - coff[_C_DOMAIN])
+    p = _ld_head(out, 0, 2, nh + coff[_C_DOMAIN + 1] - coff[_C_DOMAIN])  # the domain's entity
     p = _copy(out, p, head, 0, nh)
     p = _copy(out, p, const, coff[_C_DOMAIN], coff[_C_DOMAIN + 1])
-    v0 = 0
-    for e in range(n_e):
-        kind, look, s, c = ent[e, _E_KIND], ent[e, _E_LOOK], ent[e, _E_SLOT], ent[e, _E_CELL]
-        src = rob if kind == 0 else intr
-        x, y = src[ent[e, _E_ROW], 0], src[ent[e, _E_ROW], 1]
-        v1, v2 = ent[e, _E_PRE], ent[e, _E_TEXT]
-        # sizes: sphere, trail, cell, label, the entity
-        sa, sb = coff[_C_SPHERE + look], coff[_C_SPHERE + look + 1]
-        sphere = _pose_size(x, y, ident) + sb - sa
-        ha, hb = coff[_C_TRAIL_HEAD + kind], coff[_C_TRAIL_HEAD + kind + 1]
-        ta, tz = coff[_C_TRAIL_TAIL + kind], coff[_C_TRAIL_TAIL + kind + 1]
-        bs, be = tc[s, _T_START], tc[s, _T_END]
-        trail = hb - ha + be - bs + tz - ta
-        body = nh + v1 - v0 + _ldsize(sphere) + _ldsize(trail)
-        cell = 0
-        if c >= 0 and cnt[c] > 0:
-            cell = coff[_C_CELL_TAIL + 1] - coff[_C_CELL_HEAD]
-            for k in range(cnt[c]):
-                cell += 2 + _xylen(cells[c, k, 0], cells[c, k, 1])
-            body += _ldsize(cell)
-        label = 0
-        if kind == 0:
-            la, lb = coff[_C_LABEL + look], coff[_C_LABEL + look + 1]
-            label = _pose_size(x, y + lift, ident) + lb - la + v2 - v1
-            body += _ldsize(label)
-        p = _ld_head(out, p, 2, body)
-        p = _copy(out, p, head, 0, nh)
-        p = _copy(out, p, var, v0, v1)  # id (and metadata)
-        p = _ld_head(out, p, 9, sphere)
-        p = _pose(out, p, x, y, const, coff)
-        p = _copy(out, p, const, sa, sb)
-        p = _ld_head(out, p, 11, trail)
-        p = _copy(out, p, const, ha, hb)
-        p = _copy(out, p, tb[s], bs, be)
-        p = _copy(out, p, const, ta, tz)
-        if cell:
-            p = _ld_head(out, p, 11, cell)
-            p = _copy(out, p, const, coff[_C_CELL_HEAD], coff[_C_CELL_HEAD + 1])
-            for k in range(cnt[c]):
-                p = _point(out, p, cells[c, k, 0], cells[c, k, 1])
-            p = _copy(out, p, const, coff[_C_CELL_TAIL], coff[_C_CELL_TAIL + 1])
-        if kind == 0:
-            p = _ld_head(out, p, 13, label)
-            p = _pose(out, p, x, y + lift, const, coff)
-            p = _copy(out, p, const, la, lb)
-            p = _copy(out, p, var, v1, v2)  # the text field
-        v0 = v2
+    for e in range(ent.shape[0]):
+        p = _entity(out, p, e, head, const, coff, var, ent, rob, intr, cells, cnt, lift, tb, tc)
     return p
 
 

@@ -429,10 +429,10 @@ def test_trails_longer_than_the_writers_first_room_are_the_sdks_encoding():
         ids = list(range(1, n + 1))
         intr = rng.uniform(-3.0, 3.0, (1 + k % 2, 2))
 
-        def pairs(sysid):
+        def pairs(sysid, k=k):
             return str(sysid), [("sysid", str(sysid)), ("k", "x" * (k % 200))]
 
-        def as_bytes(sysid):
+        def as_bytes(sysid, pairs=pairs):
             text, p = pairs(sysid)
             return text, mine.meta(p)
 
