@@ -361,13 +361,16 @@ class SwarmChannels:
         # flight_state, where the dialect names it: its place in COVERAGE_STATE's wire tuple
         named = {f for f, _, _ in self._cov.enums}
         self._flight_at = self._cov.index["flight_state"] if "flight_state" in named else None
-        # the COVERAGE_STATE fields of a robot's metadata, in order: (key, place or None, how:
-        # 0 an integer, 1 a float, 2 an enum by name), and their encoded pairs by value
-        named = ["flight_state"] if self._flight_at is not None else []
-        keys = (*named, "controller", "error", "mass", "neighbours", "flags")
-        self._label_fields = [(k, self._cov.index.get(k), 2 if k in (*named, "controller") else
-                               1 if k in self._cov.floats else 0) for k in keys]  # fmt: skip
-        self._pairs: dict[tuple[str, Any], tuple[str, bytes]] = {}
+        # the COVERAGE_STATE fields of a robot's metadata: error and mass (floats), neighbours and
+        # flags (integers), and the values its label and other pairs are made from
+        idx = self._cov.index
+        self._label_floats = operator.itemgetter(idx["error"], idx["mass"])
+        self._label_ints = [(k, idx.get(k)) for k in ("neighbours", "flags")]
+        named = [idx[k] for k in ("controller", "neighbours", "flags") if k in idx]
+        if self._flight_at is not None:
+            named.append(self._flight_at)
+        self._label_key = operator.itemgetter(*named, *named[:1])
+        self._labels: dict[tuple, tuple[str, bytes, bytes, bytes]] = {}
         self._sysid_pairs: dict[int, tuple[str, bytes]] = {}
         self._sinks: list[Any] = []  # closed with the channels (writers, servers)
         self.pacer: Callable[[float], None] | None = None  # called with t_s before each sample
@@ -483,31 +486,44 @@ class SwarmChannels:
         entity's metadata, (key, value) pairs from its last COVERAGE_STATE (shown when the
         entity is selected), as their bytes (``SceneWriter.meta``): ``sysid``, then, once it
         reported, ``flight_state`` (where the dialect has it), ``controller``, ``error``,
-        ``mass``, ``neighbours`` and ``flags``; the pairs of enum and integer values are
-        encoded once per value."""
-        pair = self._scene.pair
-        first = self._sysid_pairs.get(sysid)
-        if first is None:
-            first = self._sysid_pairs[sysid] = (str(sysid), pair("sysid", str(sysid)))
-        text, meta = first
+        ``mass``, ``neighbours`` and ``flags``. The text and the pairs around the two floats
+        are made once per robot and set of values; the floats' pairs, one %-format."""
         st = self._state.get(sysid)
         if st is None:
-            return text, meta
-        dec, cached = self._cov, self._pairs
-        parts = [meta]
-        for key, at, how in self._label_fields:
-            v = None if at is None else st[at]
-            if how == 1:  # a float: str() of it, or None when not finite
-                parts.append(pair(key, str(_finite(float(v)))))
-                continue
-            b = cached.get((key, v))
-            if b is None:
-                name = dec.name_of(key, st) if how == 2 else str(v)
-                b = cached[key, v] = (name, pair(key, name))
-            parts.append(b[1])
-            if key == "flight_state" and v != 0:  # 0: no flight manager (an ideal vehicle)
-                text = f"{sysid} {b[0]}"
-        return text, b"".join(parts)
+            got = self._sysid_pairs.get(sysid)
+            if got is None:
+                got = self._sysid_pairs[sysid] = (str(sysid), self._scene.pair("sysid", str(sysid)))
+            return got
+        key = (sysid, self._label_key(st))
+        got = self._labels.get(key)
+        if got is None:
+            if len(self._labels) > 4096:  # a few per robot in a run; never unbounded
+                self._labels.clear()
+            got = self._labels[key] = self._label_parts(sysid, st)
+        text, fmt, before, after = got
+        e, m = self._label_floats(st)
+        e = repr(e) if e - e == 0.0 else "None"  # str(_finite(float(v))): None when not finite
+        m = repr(m) if m - m == 0.0 else "None"
+        e, m = e.encode(), m.encode()  # at most 24 bytes: one-byte lengths
+        return text, fmt % (before, 9 + len(e), len(e), e, 8 + len(m), len(m), m, after)
+
+    def _label_parts(self, sysid: int, st: tuple) -> tuple[str, bytes, bytes, bytes]:
+        """A robot's label text, a %-format of its metadata around the error and mass pairs, and
+        the pairs before and after them (:meth:`_robot_label`, whose values st has)."""
+        pair, dec = self._scene.pair, self._cov
+        text, pairs = str(sysid), [pair("sysid", str(sysid))]
+        if self._flight_at is not None:
+            name = dec.name_of("flight_state", st)
+            pairs.append(pair("flight_state", name))
+            if st[self._flight_at] != 0:  # 0: no flight manager (an ideal vehicle)
+                text = f"{sysid} {name}"
+        pairs.append(pair("controller", dec.name_of("controller", st)))
+        before = b"".join(pairs)
+        after = b"".join(pair(k, str(None if at is None else st[at])) for k, at in self._label_ints)
+        # KeyValuePair(key, value) as metadata (tag 6) with one-byte lengths: 0x32, its size,
+        # the key field (0x0a, 5 or 4, key), the value field (0x12, its size, value)
+        fmt = b"%s2%c\x0a\x05error\x12%c%s2%c\x0a\x04mass\x12%c%s%s"
+        return text, fmt, before, after
 
     def scene_update(self, t_us: int, robots: np.ndarray, intruders: np.ndarray,
                      robot_ids: list[int],

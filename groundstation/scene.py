@@ -391,6 +391,8 @@ class SceneWriter:
         self._keys: dict[str, bytes] = {}  # metadata keys
         self._texts: dict[str, bytes] = {}  # label text fields
         self._slots: dict[tuple[str, int], int] = {}  # entity -> its trail's row
+        self._robot: dict[int, tuple[bytes, int]] = {}  # sysid -> (id field, trail's row)
+        self._intruder: dict[int, tuple[bytes, int]] = {}  # row -> (id field, trail's row)
         self._tb = np.zeros((0, 2048), dtype=np.uint8)
         self._tt = np.zeros((0, 128), dtype=np.float64)
         self._tn = np.zeros((0, 128), dtype=np.int64)
@@ -487,41 +489,39 @@ class SceneWriter:
         ok = np.isfinite(rob).all(axis=1)
         cells = self._cells(rob[ok], self._dom, self._tol) if ok.any() else self._no_cells
         cell_row = (np.cumsum(ok) - 1).tolist()
-        faulty = faulty or {}
         var: list[bytes] = []
-        ent: list[tuple[int, ...]] = []
+        ent: list[int] = []  # the rows of ent, one after the other
         end = 0
-        slots = self._slots
+        robot, texts = self._robot, self._texts
         for i, (sysid, good) in enumerate(zip(robot_ids, ok.tolist())):
             if not good:
                 continue
             text, meta = labels(sysid)
-            look = 0
-            kinds = faulty.get(sysid)
             if type(meta) is not bytes:
                 meta = self.meta(meta)
+            look = 0
+            kinds = faulty.get(sysid) if faulty else None
             if kinds:
                 look = 1
                 text = f"{text} [{' '.join(kinds)}]"
-                meta += self.meta([("faults", " ".join(kinds))])
-            pre = self._id("robot", sysid) + meta
-            txt = self._text(text)
-            s = slots.get(("robot", sysid))
-            if s is None:
-                s = self._slot(("robot", sysid))
-            ent.append((0, look, i, s, cell_row[i], end + len(pre), end + len(pre) + len(txt)))
-            end += len(pre) + len(txt)
-            var += (pre, txt)
+                meta += self.pair("faults", " ".join(kinds))
+            r = robot.get(sysid)
+            if r is None:
+                r = robot[sysid] = (self._id("robot", sysid), self._slot(("robot", sysid)))
+            txt = texts.get(text) or self._text(text)
+            pre = end + len(r[0]) + len(meta)
+            end = pre + len(txt)
+            ent += (0, look, i, r[1], cell_row[i], pre, end)
+            var += (r[0], meta, txt)
         intr = np.ascontiguousarray(intruders, dtype=float).reshape(-1, 2)
         for j, good in enumerate(np.isfinite(intr).all(axis=1).tolist()):
             if not good:
                 continue
-            pre = self._id("intruder", j + 1)
-            s = slots.get(("intruder", j + 1))
-            if s is None:
-                s = self._slot(("intruder", j + 1))
-            end += len(pre)
-            ent.append((1, 2, j, s, -1, end, end))
-            var.append(pre)
+            r = self._intruder.get(j)
+            if r is None:
+                r = self._intruder[j] = (self._id("intruder", j + 1), self._slot(("intruder", j + 1)))
+            end += len(r[0])
+            ent += (1, 2, j, r[1], -1, end, end)
+            var.append(r[0])
         e = np.array(ent, dtype=np.int64).reshape(-1, 7)
         return self._call(head, e, b"".join(var), rob, intr, cells, t_us * 1e-6)
