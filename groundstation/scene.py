@@ -519,7 +519,8 @@ class SceneWriter:
                 continue
             r = self._intruder.get(j)
             if r is None:
-                r = self._intruder[j] = (self._id("intruder", j + 1), self._slot(("intruder", j + 1)))
+                key = ("intruder", j + 1)
+                r = self._intruder[j] = (self._id(*key), self._slot(key))
             end += len(r[0])
             ent += (1, 2, j, r[1], -1, end, end)
             var.append(r[0])
