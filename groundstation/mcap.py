@@ -245,17 +245,22 @@ class _Decoder:
         # enums' names JSON-encoded once). Messages with arrays or strings take the dict.
         arrays = any(getattr(msg_class, "array_lengths", ()))
         scalar = not arrays and "char" not in msg_class.fieldtypes
-        self._template: str | None = None
+        # (bytes: %r of a float is its ascii(), float.__repr__; %s takes the names' bytes)
+        self._template: bytes | None = None
         if scalar:
             keys = ["sysid", "compid", *self.names]
             spec = ["%d", "%d", *("%r" if n in self.floats else "%d" for n in self.names)]
             keys += [f"{name}_name" for name, _, _ in self.enums]
             spec += ["%s"] * len(self.enums)
-            self._template = "{" + ", ".join(f"{json.dumps(k).replace('%', '%%')}: {v}"
-                                             for k, v in zip(keys, spec)) + "}"  # fmt: skip
+            self._template = ("{" + ", ".join(f"{json.dumps(k).replace('%', '%%')}: {v}"
+                                              for k, v in zip(keys, spec)) + "}").encode()  # fmt: skip
         at = [self.index[n] for n in self.names if n in self.floats]
         # the float fields of a wire tuple as a tuple (the first twice: one alone gives a value)
         self._floats_of = operator.itemgetter(*at, *at[:1]) if at else None
+        # the enum fields' values, and their JSON-encoded names by those values
+        at = [self.index[name] for name, _, _ in self.enums]
+        self._enums_of = operator.itemgetter(*at, *at[:1]) if at else None
+        self._names_by: dict[tuple, tuple[bytes, ...]] = {}
         self._enum_json = [(self.index[name], {v: json.dumps(entry.name.removeprefix(prefix))
                                                for v, entry in mavlink.enums.get(enum, {}).items()})
                            for name, enum, prefix in self.enums]  # fmt: skip
@@ -306,8 +311,16 @@ class _Decoder:
             floats = self._floats_of
             # sum: NaN or infinite when any float is; those are written as null by fields()
             if floats is None or math.isfinite(sum(floats(vals))):
-                names = [m.get(vals[i]) or json.dumps(str(vals[i])) for i, m in self._enum_json]
-                return (tmpl % (fr.sysid, fr.compid, *vals, *names)).encode()
+                if self._enums_of is None:
+                    return tmpl % (fr.sysid, fr.compid, *vals)
+                key = self._enums_of(vals)
+                names = self._names_by.get(key)
+                if names is None:
+                    if len(self._names_by) > 4096:  # a few sets of values in a run; never unbounded
+                        self._names_by.clear()
+                    names = self._names_by[key] = tuple(
+                        (m.get(vals[i]) or json.dumps(str(vals[i]))).encode() for i, m in self._enum_json)
+                return tmpl % (fr.sysid, fr.compid, *vals, *names)
         return json.dumps(self.fields(fr, vals)).encode()
 
 
