@@ -22,6 +22,7 @@ KERNELS = {
     "firmware/comms.py:rx_frames",
     "firmware/flight.py:flight_step",
     "groundstation/coverage.py:_gauss_nodes",
+    "groundstation/coverage.py:_sample_nodes",
 }
 # Long functions still to be split (docs/architecture.md, "Layers").
 LONG_TODAY: set[str] = set()
