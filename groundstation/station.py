@@ -243,7 +243,8 @@ class GroundStation:
         # Per sender component and per robot, in arrays the compiled receive updates (stats,
         # reported_E and rejected_reports read them).
         self._hs = _hear.HearState()
-        self._link_plan: tuple[bytes, list] | None = None  # link_counts: its plan, by the keys
+        self._link_plan: tuple | None = None  # link_counts: its plan, by the keys heard
+        self._wanted_ids: tuple[frozenset, np.ndarray] | None = None  # _frames: a sink's ids
         self._no_damage = np.zeros_like(self.reader._counts)  # receive() re-walks valid frames
         self._E_max = _E_bound(self.mission)
         # Load the compiled geometry now, so the first sample costs what every sample costs.
@@ -328,8 +329,15 @@ class GroundStation:
         """The frames :meth:`_account` just found in ``data`` (its rows), those of ``wanted``
         ids only (None: all), each as :meth:`protocol.codec.FrameReader.feed` returns it."""
         frame_of = self.reader.frame_of  # as FrameReader.feed makes them
+        rows = self._hs.rows[:found]
+        if wanted is not None and found > 4:  # a long datagram: its wanted rows picked at once
+            ids = self._wanted_ids
+            if ids is None or ids[0] is not wanted:
+                ids = self._wanted_ids = (wanted, np.array(sorted(wanted), dtype=np.int64))
+            rows = rows[np.isin(rows[:, 2], ids[1])]
+            wanted = None
         frames: list[Frame] = []
-        for start, flen, msgid in self._hs.rows[:found].tolist():
+        for start, flen, msgid in rows.tolist():
             if wanted is None or msgid in wanted:
                 frames.append(frame_of(data[start : start + flen], msgid))
         return frames
@@ -476,19 +484,18 @@ class GroundStation:
         keys = hs.st[:n, _hear.KEY]
         plan = self._link_plan
         if plan is None or plan[0] != keys.tobytes():
-            plan = self._link_plan = (keys.tobytes(), _link_plan(keys.tolist()))
-        # [received, lost, duplicates, reordered] per row (HearState.st)
-        rows = hs.st[:n, :4].tolist()
-        out = []
-        rx = lost = 0
-        for sysid, compid, at, forwarded in plan[1]:
-            c = rows[at[0]]
-            for k in at[1:]:
-                c = [a + b for a, b in zip(c, rows[k])]
-            out.append((sysid, compid, c[0], c[1], c[2], c[3], forwarded))
-            if not forwarded:
-                rx += c[0]
-                lost += c[1]
+            entries = _link_plan(keys.tolist())
+            sums = np.zeros((len(entries), n), dtype=np.int64)  # entry -> the rows it sums
+            for e, (_, _, at, _) in enumerate(entries):
+                sums[e, list(at)] = 1
+            kept = np.array([not fwd for *_, fwd in entries], dtype=np.int64)
+            plan = self._link_plan = (keys.tobytes(), entries, sums, kept)
+        _, entries, sums, kept = plan
+        # [received, lost, duplicates, reordered] per entry: its rows of HearState.st summed
+        counts = sums @ hs.st[:n, :4]
+        rx, lost = (kept @ counts[:, :2]).tolist() if n else (0, 0)
+        out = [(sysid, compid, *c, forwarded)
+               for (sysid, compid, _, forwarded), c in zip(entries, counts.tolist())]  # fmt: skip
         return out, (rx, lost)
 
     def _flight_change(self, t_us: int, sysid: int, state: int) -> None:
