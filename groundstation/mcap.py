@@ -228,6 +228,12 @@ def _link_json(station: GroundStation, t_s: float, exact: bool) -> bytes:
                          station.rejected_reports)  # fmt: skip
 
 
+# A robot's metadata from its error on: the pairs before it, then KeyValuePair(key, value) (tag
+# 6) of error and of mass with one-byte lengths (0x32, its size, the key field: 0x0a, 5 or 4,
+# the key; the value field: 0x12, its size, the value), then the pairs after them.
+_LABEL_META = b"%s2%c\x0a\x05error\x12%c%s2%c\x0a\x04mass\x12%c%s%s"
+
+
 class _Decoder:
     """Payload of one message id as a dict of named fields (from the codec's wire tuple), and
     as the JSON text of that dict (:meth:`encode`)."""
@@ -379,11 +385,17 @@ class SwarmChannels:
         idx = self._cov.index
         self._label_floats = operator.itemgetter(idx["error"], idx["mass"])
         self._label_ints = [(k, idx.get(k)) for k in ("neighbours", "flags")]
-        named = [idx[k] for k in ("controller", "neighbours", "flags") if k in idx]
+        named = [idx["controller"]]
         if self._flight_at is not None:
             named.append(self._flight_at)
-        self._label_key = operator.itemgetter(*named, *named[:1])
-        self._labels: dict[tuple, tuple[str, bytes, bytes, bytes]] = {}
+        ints = [at for _, at in self._label_ints if at is not None]
+        self._head_key = operator.itemgetter(*named, *named[:1])
+        self._after_key = operator.itemgetter(*ints, *named[:1])  # (and the controller: a tuple)
+        self._label_key = operator.itemgetter(*named, *ints)
+        # (sysid, values) -> text and the pairs around the floats; their parts, by values
+        self._labels: dict[tuple, tuple[str, bytes, bytes]] = {}
+        self._heads: dict[tuple, tuple[str, bytes]] = {}
+        self._after: dict[tuple, bytes] = {}
         self._sysid_pairs: dict[int, tuple[str, bytes]] = {}
         self._sinks: list[Any] = []  # closed with the channels (writers, servers)
         self.pacer: Callable[[float], None] | None = None  # called with t_s before each sample
@@ -512,31 +524,38 @@ class SwarmChannels:
         if got is None:
             if len(self._labels) > 4096:  # a few per robot in a run; never unbounded
                 self._labels.clear()
+                self._heads.clear()
+                self._after.clear()
             got = self._labels[key] = self._label_parts(sysid, st)
-        text, fmt, before, after = got
+        text, before, after = got
         e, m = self._label_floats(st)
-        e = repr(e) if e - e == 0.0 else "None"  # str(_finite(float(v))): None when not finite
-        m = repr(m) if m - m == 0.0 else "None"
-        e, m = e.encode(), m.encode()  # at most 24 bytes: one-byte lengths
-        return text, fmt % (before, 9 + len(e), len(e), e, 8 + len(m), len(m), m, after)
+        e = repr(e).encode() if e - e == 0.0 else b"None"  # str(_finite(float(v))): None when
+        m = repr(m).encode() if m - m == 0.0 else b"None"  # not finite
+        # at most 24 bytes each: one-byte lengths
+        return text, _LABEL_META % (before, 9 + len(e), len(e), e, 8 + len(m), len(m), m, after)
 
-    def _label_parts(self, sysid: int, st: tuple) -> tuple[str, bytes, bytes, bytes]:
-        """A robot's label text, a %-format of its metadata around the error and mass pairs, and
-        the pairs before and after them (:meth:`_robot_label`, whose values st has)."""
+    def _label_parts(self, sysid: int, st: tuple) -> tuple[str, bytes, bytes]:
+        """A robot's label text and its metadata pairs before the error's (sysid, flight state
+        where the dialect has it, controller) and after the mass's (neighbours, flags), for
+        :meth:`_robot_label`, from the values ``st`` has; each part made once per value."""
         pair, dec = self._scene.pair, self._cov
-        text, pairs = str(sysid), [pair("sysid", str(sysid))]
-        if self._flight_at is not None:
-            name = dec.name_of("flight_state", st)
-            pairs.append(pair("flight_state", name))
-            if st[self._flight_at] != 0:  # 0: no flight manager (an ideal vehicle)
-                text = f"{sysid} {name}"
-        pairs.append(pair("controller", dec.name_of("controller", st)))
-        before = b"".join(pairs)
-        after = b"".join(pair(k, str(None if at is None else st[at])) for k, at in self._label_ints)
-        # KeyValuePair(key, value) as metadata (tag 6) with one-byte lengths: 0x32, its size,
-        # the key field (0x0a, 5 or 4, key), the value field (0x12, its size, value)
-        fmt = b"%s2%c\x0a\x05error\x12%c%s2%c\x0a\x04mass\x12%c%s%s"
-        return text, fmt, before, after
+        key = (sysid, self._head_key(st))
+        head = self._heads.get(key)
+        if head is None:
+            text, pairs = str(sysid), [pair("sysid", str(sysid))]
+            if self._flight_at is not None:
+                name = dec.name_of("flight_state", st)
+                pairs.append(pair("flight_state", name))
+                if st[self._flight_at] != 0:  # 0: no flight manager (an ideal vehicle)
+                    text = f"{sysid} {name}"
+            pairs.append(pair("controller", dec.name_of("controller", st)))
+            head = self._heads[key] = (text, b"".join(pairs))
+        key = self._after_key(st)
+        after = self._after.get(key)
+        if after is None:
+            after = self._after[key] = b"".join(
+                pair(k, str(None if at is None else st[at])) for k, at in self._label_ints)
+        return (*head, after)
 
     def scene_update(self, t_us: int, robots: np.ndarray, intruders: np.ndarray,
                      robot_ids: list[int],
