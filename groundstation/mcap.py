@@ -297,9 +297,12 @@ class _Decoder:
         return vals
 
     def fields(self, fr: Frame, vals: tuple | None = None) -> dict[str, Any]:
-        if vals is None:
-            vals = self.values(fr)
-        out: dict[str, Any] = {"sysid": fr.sysid, "compid": fr.compid}
+        """The payload of ``fr`` as named fields (``vals``: its wire tuple, if unpacked), with
+        ``sysid``, ``compid`` and each enum field's name; NaN and infinities as None."""
+        return self._fields(fr.sysid, fr.compid, self.values(fr) if vals is None else vals)
+
+    def _fields(self, sysid: int, compid: int, vals: tuple) -> dict[str, Any]:
+        out: dict[str, Any] = {"sysid": sysid, "compid": compid}
         for name, v in zip(self.names, vals):
             if isinstance(v, bytes):  # char arrays
                 v = v.rstrip(b"\0").decode("ascii", "replace")
@@ -312,13 +315,17 @@ class _Decoder:
 
     def encode(self, fr: Frame, vals: tuple) -> bytes:
         """``json.dumps(self.fields(fr, vals)).encode()``, the same bytes."""
+        return self.text(fr.sysid, fr.compid, vals)
+
+    def text(self, sysid: int, compid: int, vals: tuple) -> bytes:
+        """:meth:`encode` of a frame from ``sysid``, ``compid`` with the wire tuple ``vals``."""
         tmpl = self._template
         if tmpl is not None:
             floats = self._floats_of
             # sum: NaN or infinite when any float is; those are written as null by fields()
             if floats is None or math.isfinite(sum(floats(vals))):
                 if self._enums_of is None:
-                    return tmpl % (fr.sysid, fr.compid, *vals)
+                    return tmpl % (sysid, compid, *vals)
                 key = self._enums_of(vals)
                 names = self._names_by.get(key)
                 if names is None:
@@ -326,8 +333,8 @@ class _Decoder:
                         self._names_by.clear()
                     names = self._names_by[key] = tuple(
                         (m.get(vals[i]) or json.dumps(str(vals[i]))).encode() for i, m in self._enum_json)
-                return tmpl % (fr.sysid, fr.compid, *vals, *names)
-        return json.dumps(self.fields(fr, vals)).encode()
+                return tmpl % (sysid, compid, *vals, *names)
+        return json.dumps(self._fields(sysid, compid, vals)).encode()
 
 
 class SwarmChannels:
@@ -449,18 +456,17 @@ class SwarmChannels:
         robot = self._robot_log
         ns = t_us * 1000
         for fr in frames:
-            ch = robot.get(fr.msgid)
-            if ch is None or fr.sysid > _MAX_SYSID:
+            msgid, sysid, compid, _, vals, _ = fr
+            ch = robot.get(msgid)
+            if ch is None or sysid > _MAX_SYSID:
                 continue
-            sysid = fr.sysid
             if sysid not in self._heard:
                 self._heard.add(sysid)
-                self.event(t_us, f"robot {sysid} heard (component {fr.compid})")
+                self.event(t_us, f"robot {sysid} heard (component {compid})")
             log, dec = ch
-            vals = fr.fields
             if vals is None:  # not unpacked by the station's reader
                 vals = dec.values(fr)
-            if fr.msgid == _COV:
+            if msgid == _COV:
                 last = self._state.get(sysid)
                 at = self._flight_at
                 if at is not None and (last is None or last[at] != vals[at]):
@@ -468,7 +474,7 @@ class SwarmChannels:
                     was = "" if last is None else f"{dec.name_of('flight_state', last)} -> "
                     self.event(t_us, f"robot {sysid} flight state {was}{now}")
                 self._state[sysid] = vals
-            log(dec.encode(fr, vals), ns)
+            log(dec.text(sysid, compid, vals), ns)
 
     def sample(self, station: GroundStation, t_us: int, s: Sample, robots: np.ndarray,
                intruders: np.ndarray, robot_ids: list[int]) -> None:  # fmt: skip
