@@ -444,3 +444,28 @@ def test_trails_longer_than_the_writers_first_room_are_the_sdks_encoding():
         # Then the bytes are the same
         assert got == ref.update(t_us, rob, intr, ids, pairs, {2: ["gps"]} if k % 9 == 0 else {}), k
     assert mine._tt.shape[1] > 128 and mine._out.shape[0] > 64  # the trails' room grew
+
+
+def test_the_faults_and_error_messages_of_a_recording_are_json_dumps_of_their_fields(tmp_path):
+    # Given channels recording samples at float times, with no fault, then with one in force
+    path = tmp_path / "run.mcap"
+    gs = GroundStation(Mission(SQUARE), sink=gm.open_channels(SQUARE, path))
+    rob, intr = np.array([[0.5, -1.0], [1.0, 0.5]]), np.array([[0.0, 0.2]])
+    for k in range(6):
+        if k == 3:
+            gs.sink.schedule_faults([{"spec": "radio:2@0.3", "kind": "radio", "sysid": 2,
+                                      "start_s": 0.3, "end_s": None}])  # fmt: skip
+        # When each sample is recorded
+        gs.sample(0.1 * k, rob, intr, [1, 2])
+    gs.close()
+    with open(path, "rb") as f:
+        got = {(c.topic, m.log_time): m.data for _, c, m in make_reader(f).iter_messages()}
+    # Then /faults and /coverage/error hold json.dumps of their fields, byte for byte
+    for k, s in enumerate(gs.samples):
+        ns = gs.tlog_time_us(round(s.t_s * 1e6)) * 1000
+        active = [{"spec": "radio:2@0.3", "kind": "radio", "sysid": 2}] if k >= 3 else []
+        faults = {"t_s": s.t_s, "n_active": len(active), "active": active}
+        assert got["/faults", ns] == json.dumps(faults).encode(), k
+        err = {"t_s": s.t_s, "E_true": gm._finite(s.E_true), "E_reported": s.E_reported,
+               "robots_reporting": s.robots_reporting}  # fmt: skip
+        assert got["/coverage/error", ns] == json.dumps(err).encode(), k
