@@ -366,8 +366,10 @@ class GroundStation:
         ``HearState.max_n`` bytes), then :meth:`accounted` and :meth:`heard`."""
         return self._hs, self.reader._counts, self._E_max
 
-    def accounted(self, t_us: int, w: int, n_ev: int, senders: int) -> None:
-        """After a compiled pass at ``t_us`` (:meth:`hear_state`) that wrote ``w`` tlog bytes,
+    def accounted(self, t_us: int, w: int, n_ev: int, senders: int,
+                  tlog: memoryview | None = None) -> None:  # fmt: skip
+        """After a compiled pass at ``t_us`` (:meth:`hear_state`) that wrote ``w`` tlog bytes
+        (into the state's scratch, or ``tlog``: a caller's buffer of several passes' records),
         found ``n_ev`` flight-state changes and left ``senders`` senders: room for the next
         datagram's new senders, the tlog records, the changes."""
         hs = self._hs
@@ -375,7 +377,7 @@ class GroundStation:
             hs.reserve(0)
         if w and self._tlog is not None:
             # tlog records: 8-byte big-endian microseconds (tlog_time_us), then the raw frame.
-            self._tlog.write(hs.tlog_view[:w])
+            self._tlog.write((hs.tlog_view if tlog is None else tlog)[:w])
         if n_ev:
             for sysid, state in hs.events[:n_ev].tolist():
                 self._flight_change(t_us, sysid, state)

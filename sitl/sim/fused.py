@@ -110,7 +110,7 @@ else:
 
 
 @njit(cache=True)
-def fused_tick(stage, t_us, tick, na_prev, g_time, zm, det, z, d, z_next,
+def fused_tick(stage, t_us, tick, na_prev, g_time, tlog_off, zm, det, z, d, z_next,
                srcs, lens, mem, mlen, neg, boff, bidx, brk,
                robots, buf, ends, first, act, fo_out, fo_starts, fo_size, fo_pos, records, take,
                rows, extra, wants, pending, n_pend, blocked, pay, u32, f32, pre, shift, limit,
@@ -126,9 +126,9 @@ def fused_tick(stage, t_us, tick, na_prev, g_time, zm, det, z, d, z_next,
     moved from ``z`` into ``z_next``). The other arrays are the scratch and state of the kernels
     called, as their own callers pass them (``srcs`` ... ``brk``, ``fo_*``: the fan-out's;
     ``records`` ... ``shift``: the receive's, firmware.rxbatch.BatchReceiver; ``g_*``: the
-    ground station's, groundstation.hear.HearState; ``g_max_n``: the longest datagram its
-    scratch takes). Writes what it did into ``res`` (``R_*``) and adds its cycles per phase
-    into ``cyc``."""
+    ground station's, groundstation.hear.HearState, its tlog records written from
+    ``g_tlog[tlog_off]`` on; ``g_max_n``: the longest datagram its scratch takes). Writes what
+    it did into ``res`` (``R_*``) and adds its cycles per phase into ``cyc``."""
     c0 = cycles()
     res[R_STATUS] = DONE
     if stage & DELIVER and na_prev > 0:
@@ -149,7 +149,7 @@ def fused_tick(stage, t_us, tick, na_prev, g_time, zm, det, z, d, z_next,
         c0 = _received(t_us, acc, c0, robots, fo_out, fo_starts, records, take, rows, extra,
                        wants, pending, n_pend, blocked, pay, u32, f32, pre, shift, g_time,
                        g_extra, g_rows, g_counts, g_pre, g_slot, g_st, g_miss, g_cov, g_ctl,
-                       g_events, g_tlog, g_u4, g_emax, g_max_n, res, cyc)  # fmt: skip
+                       g_events, g_tlog[tlog_off:], g_u4, g_emax, g_max_n, res, cyc)  # fmt: skip
         if res[R_STATUS] != DONE:
             return
     if stage & TICK:
@@ -158,7 +158,7 @@ def fused_tick(stage, t_us, tick, na_prev, g_time, zm, det, z, d, z_next,
 
 
 @njit(cache=True)
-def fused_tick_banked(stage, t_us, tick, na_prev, g_time, zm, det, z, d, z_next,
+def fused_tick_banked(stage, t_us, tick, na_prev, g_time, tlog_off, zm, det, z, d, z_next,
                       s_off, s_idx, s_nent, b_off, b_rows, b_dsts, b_u, b_cur, b_bad, b_par, b_ge,
                       b_need, keep,
                       robots, buf, ends, first, act, fo_out, fo_starts, fo_size, fo_pos, records,
@@ -180,12 +180,98 @@ def fused_tick_banked(stage, t_us, tick, na_prev, g_time, zm, det, z, d, z_next,
         c0 = _received(t_us, acc, c0, robots, fo_out, fo_starts, records, take, rows, extra,
                        wants, pending, n_pend, blocked, pay, u32, f32, pre, shift, g_time,
                        g_extra, g_rows, g_counts, g_pre, g_slot, g_st, g_miss, g_cov, g_ctl,
-                       g_events, g_tlog, g_u4, g_emax, g_max_n, res, cyc)  # fmt: skip
+                       g_events, g_tlog[tlog_off:], g_u4, g_emax, g_max_n, res, cyc)  # fmt: skip
         if res[R_STATUS] != DONE:
             return
     if stage & TICK:
         _tick_move(t_us, tick, zm, det, z, d, z_next, c0, records, robots, buf, ends, first, act,
                    limit, z32, z_ok, limit32, u, vmax, dt, u64, res, cyc)  # fmt: skip
+
+
+#: ``out`` slots of :func:`fused_ticks`: the last tick called (from 0), how the run of ticks
+#: ended (O_ALL: every tick done; O_STATUS: that tick's call ended with res[R_STATUS] != DONE,
+#: nothing of its ground station heard; O_AFTER: that tick's call is done, what follows it is
+#: Python's: a Python task due, flight-state changes or new senders at the station), the tlog
+#: bytes before that tick and after it, the frames the station accepted, the senders held
+#: (before that tick; at the end when every tick was done), and the queue entries the ticks'
+#: frames made (RadioNetwork.count_block), that tick's own left to Python.
+O_LAST, O_END, O_W0, O_W1, O_FOUND, O_HELD, O_ENTRIES = range(7)
+O_ALL, O_STATUS, O_AFTER = 0, 1, 2
+
+
+@njit(cache=True)
+def fused_ticks(n, k0, deliver0, period, epoch, held, senders, zs, dets, d, out, res,
+                *rest):  # pragma: no cover - compiled  # fmt: skip
+    """Base ticks ``k0`` ... ``k0 + n - 1`` in :func:`fused_tick` (the first one's deliveries
+    too if ``deliver0``; ``held`` senders' frames in the transmit buffer at the start), while
+    none needs Python: positions ``zs[i]`` at tick k0 + i (``zs[0]`` given, the rest written),
+    detections ``dets[i]``, disturbance ``d``; ``res`` is the ticks' results (in ``rest``:
+    :class:`FusedTick`'s arguments), ``senders`` the station's senders at the start. The ground
+    station's tlog records of the ticks go one after the other; ``out`` says how far it got
+    (``O_*``)."""
+    _start(out, held)
+    for i in range(n):
+        k = k0 + i
+        t = k * period
+        stage = _stage(out, i, deliver0)
+        fused_tick(stage, t, k, out[O_HELD], (epoch + t) & ~3, out[O_W1], zs[i], dets[i], zs[i], d,
+                   zs[i + 1], *rest)  # fmt: skip
+        if _after(out, res, stage, False, senders):
+            return
+
+
+@njit(cache=True)
+def fused_ticks_banked(n, k0, deliver0, period, epoch, held, senders, zs, dets, d, out, res,
+                       *rest):  # pragma: no cover - compiled  # fmt: skip
+    """:func:`fused_ticks` on lossy links (:func:`fused_tick_banked`)."""
+    _start(out, held)
+    for i in range(n):
+        k = k0 + i
+        t = k * period
+        stage = _stage(out, i, deliver0)
+        fused_tick_banked(stage, t, k, out[O_HELD], (epoch + t) & ~3, out[O_W1], zs[i], dets[i],
+                          zs[i], d, zs[i + 1], *rest)  # fmt: skip
+        if _after(out, res, stage, True, senders):
+            return
+
+
+@njit(cache=True)
+def _start(out, held):  # pragma: no cover - compiled
+    """``out`` at the start of a run of ticks, ``held`` senders' frames held."""
+    for q in range(out.shape[0]):
+        out[q] = 0
+    out[O_END] = O_ALL
+    out[O_HELD] = held
+
+
+@njit(cache=True)
+def _stage(out, i, deliver0):  # pragma: no cover - compiled
+    """The stages of a run's tick i; marks it the last called, its tlog records from O_W1 on."""
+    out[O_LAST] = i
+    out[O_W0] = out[O_W1]
+    return TICK | (DELIVER if out[O_HELD] and (i or deliver0) else 0)
+
+
+@njit(cache=True)
+def _after(out, res, stage, banked, senders):  # pragma: no cover - compiled
+    """After a run's tick (``res``): its counts into ``out``; True when the run stops there
+    (``out[O_END]``: what Python finishes), its held senders (O_HELD) then those before it."""
+    if res[R_STATUS] != DONE:
+        out[O_END] = O_STATUS
+        return True
+    heard = stage & DELIVER and res[R_GB] > res[R_GA]
+    if heard:
+        out[O_W1] += res[R_W]
+        out[O_FOUND] += res[R_FOUND]
+    if (heard and (res[R_NEV] != 0 or res[R_SENDERS] != senders)) or (res[R_NA] and res[R_NPY]):
+        out[O_END] = O_AFTER
+        return True
+    if stage & DELIVER and banked:
+        out[O_ENTRIES] += res[R_EVENTS]
+    out[O_HELD] = res[R_NA]
+    if res[R_NA] and not banked:
+        out[O_ENTRIES] += 1
+    return False
 
 
 @njit(cache=True)
@@ -370,10 +456,13 @@ class FusedTick:
 
     def __init__(self, records: np.ndarray, robots: np.ndarray, tx: TxBuffer, rx: BatchReceiver,
                  net: RadioNetwork, gcs: GroundStation, limit: float, limit32: np.float32,
-                 vmax: float, dt: float,
-                 banked: tuple[tuple[np.ndarray, ...], LossBank] | None = None) -> None:  # fmt: skip
+                 vmax: float, dt: float, banked: tuple[tuple[np.ndarray, ...], LossBank] | None = None,
+                 run_len: int = 1) -> None:  # fmt: skip
         n = len(robots)
         self.held = 0
+        self.run_len = max(1, run_len)  # the most base ticks of one fused_ticks call
+        self.zs = np.zeros((self.run_len + 1, n, 2))  # their positions
+        self.out = np.zeros(7, dtype=np.int64)  # fused_ticks' O_* slots
         self.wall_ns = 0  # the calls' wall time, split over the phases by ``cyc`` (charge)
         self.res = np.zeros(RES_LEN, dtype=np.int64)
         self.cyc = np.zeros(4, dtype=np.int64)
@@ -385,13 +474,13 @@ class FusedTick:
         self._hs = gcs.hear_state[0]
         self.bank: LossBank | None = None
         if banked is None:
-            self.kernel = fused_tick
+            self.kernel, self.run_kernel = fused_tick, fused_ticks
             boff, bidx, brk = net.receivers_at0
             self._fan = (np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64),
                          np.zeros(max(1, len(bidx)), dtype=np.int64), np.zeros(n, dtype=np.int64),
                          np.full(n, -1, dtype=np.int64), boff, bidx, brk)  # fmt: skip
         else:
-            self.kernel = fused_tick_banked
+            self.kernel, self.run_kernel = fused_tick_banked, fused_ticks_banked
             (s_off, s_idx, s_nent, b_off, b_rows, b_dsts), bank = banked
             self.bank = bank
             keep = np.zeros(max(1, len(tx.ends) * (n + 1)), dtype=np.bool_)  # every frame's rows
@@ -408,22 +497,31 @@ class FusedTick:
         station hold now (they grow theirs outside the kernel)."""
         rx = self.rx
         hs, counts, e_max = self.gcs.hear_state
-        self._rx_arrays = (rx.rows, rx.pending, hs.rows, hs.st, hs.max_n)
+        self._rx_arrays = (rx.rows, rx.pending, hs.rows, hs.st, hs.max_n, hs.tlog)
         (robots, buf, ends, first, act, fs, fp, records, take, limit, z32, z_ok, limit32, u,
          vmax, dt, u64, res, cyc) = self._tail  # fmt: skip
-        self.args = (*self._fan, robots, buf, ends, first, act, self.fo_out, self.fo_starts, fs,
-                     fp, records, take, rx.rows, CRC_EXTRA, RX_WANTS, rx.pending, rx.n_pend,
-                     rx.blocked, rx.pay, rx.u32, rx.f32, rx.pre, SHIFT, limit, z32, z_ok, limit32,
-                     u, vmax, dt, u64, res, cyc, _EXTRA_TABLE, hs.rows, counts, hs.pre, hs.slot,
-                     hs.st, hs.miss, hs.cov, hs.ctl, hs.events, hs.tlog, hs.u4, e_max,
-                     hs.max_n)  # fmt: skip
+        head = (*self._fan, robots, buf, ends, first, act, self.fo_out, self.fo_starts, fs, fp,
+                records, take, rx.rows, CRC_EXTRA, RX_WANTS, rx.pending, rx.n_pend, rx.blocked,
+                rx.pay, rx.u32, rx.f32, rx.pre, SHIFT, limit, z32, z_ok, limit32, u, vmax, dt, u64,
+                res, cyc, _EXTRA_TABLE, hs.rows, counts, hs.pre, hs.slot, hs.st, hs.miss, hs.cov,
+                hs.ctl, hs.events)  # fmt: skip
+        tail = (hs.u4, e_max, hs.max_n)
+        self.args = (*head, hs.tlog, *tail)
+        # fused_ticks' tlog: the records of its ticks, one after the other
+        self.tlog_run = np.zeros(self.run_len * len(hs.tlog), dtype=np.uint8)
+        self.tlog_run_view = memoryview(self.tlog_run)
+        self.run_args = (*head, self.tlog_run, *tail)
+
+    def senders(self) -> int:
+        """The senders the ground station has heard (its HearState's count)."""
+        return self._hs.senders
 
     def refresh(self) -> None:
         """Take the receive's and the ground station's arrays again if either grew them."""
         hs, rx = self._hs, self.rx
-        rows, pending, g_rows, g_st, max_n = self._rx_arrays
+        rows, pending, g_rows, g_st, max_n, g_tlog = self._rx_arrays
         if (hs.max_n != max_n or hs.rows is not g_rows or hs.st is not g_st or rx.rows is not rows
-                or rx.pending is not pending):  # fmt: skip
+                or rx.pending is not pending or hs.tlog is not g_tlog):  # fmt: skip
             self._args()
 
     def grow(self, need: int) -> None:

@@ -44,9 +44,10 @@ from firmware.record import RecordingNode
 from firmware.rxbatch import BatchReceiver
 from firmware.state import new_records
 
-from .fused import DELIVER, DONE, NEED_DRAWS, NEED_ROOM, OVERFLOW, R_END, R_EVENTS, R_FOUND
-from .fused import R_GA, R_GB, R_N, R_NA, R_NEED, R_NEV, R_NPY, R_SENDERS, R_STATUS, R_W
-from .fused import RX_SPECIAL, TICK, FusedTick
+from .fused import DELIVER, DONE, NEED_DRAWS, NEED_ROOM, O_ALL, O_END, O_ENTRIES, O_FOUND, O_HELD
+from .fused import O_LAST, O_STATUS, O_W0, O_W1, OVERFLOW, R_END, R_EVENTS, R_FOUND, R_GA, R_GB
+from .fused import R_N, R_NA, R_NEED, R_NEV, R_NPY, R_SENDERS, R_STATUS, R_W, RX_SPECIAL, TICK
+from .fused import FusedTick
 from .network import GCS
 from .worldkernels import integrate, sense32
 from .scenario import Scenario
@@ -319,8 +320,16 @@ class Simulation(World):
         self._wind2 = self.wind[None]
         fz = self.fused = self._fused() if fp is None and local is None and not aps_any else None
         step = self._fused_step
+        # Runs of base ticks between two samples in one call, where no input of theirs is drawn
+        # (noise, gusts) and no sink takes each tick's frames
+        runs = fz is not None and self.noise_m == 0.0 and self.detect_noise_m == 0.0 \
+            and self.disturbance_mps == 0.0  # fmt: skip
+        xys: dict[int, list[float]] = {}  # intruders computed ahead by a run (_fused_run)
+        skip_to = 0
         wall0 = time.perf_counter()
         for k in range(n_ticks + 1):
+            if k < skip_to:
+                continue
             t_us = k * period_us
             t_s = t_us * 1e-6
             net.now_us = t_us
@@ -328,7 +337,7 @@ class Simulation(World):
                 deliver(t_us, local, ph)
                 xy = intruders(t_s)
             else:  # deliver, tick and move in one call, but around a sample (it sees before the tick)
-                xy = intruders(t_s)
+                xy = xys.pop(k) if k in xys else intruders(t_s)
                 z_next = step(fz, t_us, k, z, xy, True, k < n_ticks and k % div != 0, ph)
             if k % div == 0 and (fp is None or fp.gcs_ok(t_us)):
                 g0 = clock()
@@ -341,6 +350,10 @@ class Simulation(World):
                 break
             if fz is not None:
                 if k % div == 0:
+                    if runs and self.gcs.sink is None:  # up to the next sample, in one call
+                        z, skip_to = self._fused_run(fz, k, min(k + div, n_ticks), z, xy, xys, ph)
+                        net.positions = z
+                        continue
                     z_next = step(fz, t_us, k, z, xy, False, True, ph)
                 z = net.positions = z_next
                 continue
@@ -380,7 +393,7 @@ class Simulation(World):
             return None
         records, robots = self.batches[0]
         return FusedTick(records, robots, self._tx[0], self._rx[0], self.net, self.gcs,  # type: ignore[index]
-                         _LIMIT, _LIMIT32, self.vmax, self.dt, banked)  # fmt: skip
+                         _LIMIT, _LIMIT32, self.vmax, self.dt, banked, self.sample_div)  # fmt: skip
 
     def _fused_step(self, fz: FusedTick, t_us: int, k: int, z: np.ndarray, xy: list[float],
                     deliver: bool, tick: bool, ph: _Phases) -> np.ndarray:  # fmt: skip
@@ -389,7 +402,6 @@ class Simulation(World):
         path), with ``tick`` the robots' tick and the vehicles' move from ``z``; returns the
         positions moved to (``z`` without ``tick``). What the call hands back is finished here
         as the per-step path does it (module docstring of sitl/sim/fused.py)."""
-        clock, net, gcs = time.perf_counter_ns, self.net, self.gcs
         stage = TICK if tick else 0
         if deliver:
             if fz.held:
@@ -402,35 +414,41 @@ class Simulation(World):
             z_next = np.empty_like(z)
         else:
             zm, det, d, z_next = z, fz.det0, self._wind2, z
+        self._fused_calls(fz, stage, t_us, k, zm, det, z, d, z_next, ph)
+        return z_next
+
+    def _fused_calls(self, fz: FusedTick, stage: int, t_us: int, k: int, zm: np.ndarray,
+                     det: np.ndarray, z: np.ndarray, d: np.ndarray, z_next: np.ndarray, ph: _Phases,
+                     r: list[int] | None = None) -> None:  # fmt: skip
+        """The calls of base tick ``k``'s ``stage`` (:meth:`_fused_step`), and what each hands
+        back; ``r``: the results of a first call made already (by :func:`~sitl.sim.fused.fused_ticks`)."""
+        clock, gcs = time.perf_counter_ns, self.gcs
         res, kernel = fz.res, fz.kernel
         fz.refresh()
         while stage:
-            c0 = clock()
-            kernel(stage, t_us, k, fz.held, (gcs.tlog_epoch_us + t_us) & ~3, zm, det, z, d,
-                   z_next, *fz.args)  # fmt: skip
-            fz.wall_ns += clock() - c0
-            r = res.tolist()
+            if r is None:
+                c0 = clock()
+                kernel(stage, t_us, k, fz.held, (gcs.tlog_epoch_us + t_us) & ~3, 0, zm, det, z, d,
+                       z_next, *fz.args)  # fmt: skip
+                fz.wall_ns += clock() - c0
+                r = res.tolist()
             st = r[R_STATUS]
             if st == NEED_ROOM:
                 fz.grow(r[R_NEED])
+                r = None
                 continue
             if st == NEED_DRAWS:  # the lossy links' next uniforms, from their own generators
                 fz.bank.refill(fz.bank._need[: r[R_NEED]])  # type: ignore[union-attr]
+                r = None
                 continue
             if st == OVERFLOW:
                 raise RuntimeError("transmit buffer too small for the batch's frames")
             if stage & DELIVER:
                 fz.held = 0
                 c0 = clock()
-                a, b = r[R_GA], r[R_GB]
                 if fz.bank is not None:  # the queue entries the lossy frames made
-                    net.count_block(r[R_EVENTS])
-                if st == DONE:
-                    if b > a:
-                        gcs.accounted(t_us, r[R_W], r[R_NEV], r[R_SENDERS])
-                        gcs.heard(t_us, lambda: fz.fo_out[a:b].tobytes(), r[R_FOUND])
-                    ph.gcs += clock() - c0
-                else:  # the rest of the deliveries on the per-step path, then the tick alone
+                    self.net.count_block(r[R_EVENTS])
+                if st != DONE:  # the rest of the deliveries on the per-step path, then the tick
                     data = fz.fo_out[: r[R_END]].tobytes()
                     starts = fz.fo_starts.tolist()
                     if st == RX_SPECIAL:
@@ -440,22 +458,83 @@ class Simulation(World):
                     ph.fw += clock() - c0
                     fz.refresh()
                     stage &= ~DELIVER
+                    r = None
                     continue
+                a, b = r[R_GA], r[R_GB]
+                if b > a:
+                    gcs.accounted(t_us, r[R_W], r[R_NEV], r[R_SENDERS])
+                    gcs.heard(t_us, lambda: fz.fo_out[a:b].tobytes(), r[R_FOUND])
+                ph.gcs += clock() - c0
             if stage & TICK:
-                na = r[R_NA]
-                if na:
-                    npy = r[R_NPY]
-                    if npy or not net.idle:  # after what is on the air, or Python's turn
-                        c0 = clock()
-                        self._hand_on(t_us, r[R_N], na, npy)
-                        ph.fw += clock() - c0
-                    else:
-                        fz.held = na
-                        if fz.bank is None:  # one block's entry (lossy ones: on delivery)
-                            net.count_block()
-                self._clock.ticks = k + 1  # type: ignore[union-attr]
+                self._ticked(fz, r, t_us, k, ph)
             break
-        return z_next
+
+    def _ticked(self, fz: FusedTick, r: list[int], t_us: int, k: int, ph: _Phases) -> None:
+        """After base tick ``k``'s one-call tick (results ``r``): its frames held for the next
+        call, or handed to the network (a Python task due, something on the air already)."""
+        na = r[R_NA]
+        if na:
+            npy = r[R_NPY]
+            if npy or not self.net.idle:  # after what is on the air, or Python's turn
+                c0 = time.perf_counter_ns()
+                self._hand_on(t_us, r[R_N], na, npy)
+                ph.fw += time.perf_counter_ns() - c0
+            else:
+                fz.held = na
+                if fz.bank is None:  # one block's entry (lossy ones: on delivery)
+                    self.net.count_block()
+        self._clock.ticks = k + 1  # type: ignore[union-attr]
+
+    def _fused_run(self, fz: FusedTick, k0: int, kend: int, z: np.ndarray, xy: list[float],
+                   xys: dict[int, list[float]], ph: _Phases) -> tuple[np.ndarray, int]:  # fmt: skip
+        """Base ticks ``k0`` (its deliveries and sample done; intruders at ``xy``) to ``kend``
+        - 1 in one call (:func:`~sitl.sim.fused.fused_ticks`), on a run without noise,
+        disturbance or sink; the intruders of the later ticks go into ``xys`` (by tick) for the
+        loop, should the call stop early. A tick the call stopped at is finished as
+        :meth:`_fused_calls` finishes its own. Returns the positions at the first tick not
+        run, and that tick."""
+        clock, gcs, period, n_t = time.perf_counter_ns, self.gcs, self.period_us, kend - k0
+        intruders = self.intruder_list
+        rows = [xy]
+        for k in range(k0 + 1, kend):
+            rows.append(xys.setdefault(k, intruders(k * period * 1e-6)))
+        dets = np.array(rows, dtype=np.float32).reshape(n_t, 1, len(xy) // 2, 2)  # as _sense
+        zs, out, res = fz.zs, fz.out, fz.res
+        zs[0] = z
+        fz.refresh()
+        c0 = clock()
+        fz.run_kernel(n_t, k0, False, period, gcs.tlog_epoch_us, fz.held, fz.senders(), zs, dets,
+                      self._wind2, out, res, *fz.run_args)  # fmt: skip
+        fz.wall_ns += clock() - c0
+        o = out.tolist()
+        end, i = o[O_END], o[O_LAST]
+        g0 = clock()
+        w = o[O_W1] if end != O_STATUS else o[O_W0]
+        gcs.accounted(kend, w, 0, fz.senders(), fz.tlog_run_view)  # the ticks' tlog records
+        gcs.heard(kend, b"", o[O_FOUND])
+        ph.gcs += clock() - g0
+        self.net.count_block(o[O_ENTRIES])
+        if end == O_ALL:
+            fz.held = o[O_HELD]
+            self._clock.ticks = kend  # type: ignore[union-attr]
+            return zs[n_t].copy(), kend
+        k = k0 + i  # the tick it stopped at, finished here
+        t_us = k * period
+        r = res.tolist()
+        fz.held = o[O_HELD]
+        self._clock.ticks = k  # type: ignore[union-attr]
+        stage = TICK | (DELIVER if fz.held and i else 0)
+        z_next = zs[i + 1].copy()
+        if end == O_STATUS:
+            self._fused_calls(fz, stage, t_us, k, zs[i], dets[i], zs[i], self._wind2, z_next, ph, r)
+            return z_next, k + 1
+        if stage & DELIVER:  # its ground station's changes (its tlog records are written)
+            fz.held = 0
+            gcs.accounted(t_us, 0, r[R_NEV], r[R_SENDERS])
+            if fz.bank is not None:
+                self.net.count_block(r[R_EVENTS])
+        self._ticked(fz, r, t_us, k, ph)
+        return z_next, k + 1
 
     def _deliver(self, t_us: int, local: Callable[[int, int], int] | None, ph: _Phases) -> None:
         """Step 1: each receiver takes the datagrams due this tick in one pass, in arrival order.

@@ -37,13 +37,15 @@ class _Sink:
         self.log.append(("close",))
 
 
-def _run(tmp_path, scenario: str, one_call: bool, monkeypatch, prepare=None, **kw):
-    """A run of ``scenario`` with its tick in one call or in steps; its files, the sink's log,
-    and the status of every one-call tick (stage, status)."""
-    out = tmp_path / f"{scenario}-{one_call}"
+def _run(tmp_path, scenario: str, one_call: bool, monkeypatch, prepare=None, sink: bool = True,
+         **kw):  # fmt: skip
+    """A run of ``scenario`` with its tick in one call or in steps; its files, the sink's log
+    (with ``sink``; without one, ticks between samples run in one call, fused_ticks), and the
+    status of every one-call tick (stage, status; a run of ticks: ("run", its out slots))."""
+    out = tmp_path / f"{scenario}-{one_call}-{sink}"
     sim = Simulation(load(scenario), RunOptions(out_dir=out, **kw))
     sim.one_call = one_call
-    sim.gcs.sink = sink = _Sink()
+    sim.gcs.sink = kept = _Sink() if sink else None
     if prepare is not None:
         prepare(sim)
     calls: list[tuple[int, int]] = []
@@ -56,11 +58,22 @@ def _run(tmp_path, scenario: str, one_call: bool, monkeypatch, prepare=None, **k
 
         return spy
 
+    def run_spying(real):
+        def spy(n, k0, *args):
+            real(n, k0, *args)
+            if sim.fused is not None:
+                calls.append(("run", k0, n, *sim.fused.out.tolist()))
+
+        return spy
+
     for name in ("fused_tick", "fused_tick_banked"):  # what FusedTick calls (its .kernel)
         monkeypatch.setattr(fused, name, spying(getattr(fused, name)))
+    for name in ("fused_ticks", "fused_ticks_banked"):  # ... and its .run_kernel
+        monkeypatch.setattr(fused, name, run_spying(getattr(fused, name)))
     res = sim.run()
     monkeypatch.undo()
-    return sim, res, {f: (out / f).read_bytes() for f in FILES}, sink.log, calls
+    log = kept.log if kept is not None else None
+    return sim, res, {f: (out / f).read_bytes() for f in FILES}, log, calls
 
 
 @pytest.mark.parametrize(("scenario", "kw"), [
@@ -250,6 +263,81 @@ def test_the_phase_shares_of_one_call_ticks_split_their_wall_time_by_cycles():
     res = sim.run()
     assert sim.fused is not None and (sim.fused.cyc.min() > 0 or not fused.HAS_CYCLES)
     assert all(v > 0 for v in res.phases_s.values()) and sum(res.phases_s.values()) <= res.wall_s * 1.001
+
+
+def _with_heartbeats_back(sim):
+    sim.nodes[2].rec["rx_want"] = 2  # robot 3's receive hands every HEARTBEAT back to Python
+
+
+def _grown(monkeypatch):
+    """A fan-out buffer of 64 bytes and a ground station scratch for 64-byte datagrams."""
+    init = fused.FusedTick.__init__
+
+    def small(self, *args, **kw):
+        init(self, *args, **kw)
+        self.fo_out = np.zeros(64, dtype=np.uint8)
+        self._args()
+
+    monkeypatch.setattr(fused.FusedTick, "__init__", small)
+
+    def prepare(sim):
+        sim.gcs._hs.scratch_n = -1
+        sim.gcs._hs.reserve(64)
+
+    return prepare
+
+
+@pytest.mark.parametrize("case", ["lloyd", "rafc", "25r4i", "lossy", "gilbert-elliott", "handed-back",
+                                  "ground-traffic", "grown"])  # fmt: skip
+def test_runs_of_ticks_between_samples_in_one_call_write_the_bytes_of_the_tick_in_steps(
+    tmp_path, monkeypatch, case
+):
+    # Given a run without noise, gusts or sink (its ticks between two samples in one call:
+    # fused_ticks), in one call and in steps: two laws, 25 robots, lossy links, a receive that
+    # hands frames back, ground-station traffic with a Python task due every tick, and buffers
+    # too small at first
+    from tests.sitl.test_batch import _with_ground_traffic
+
+    scenario, prepare, kw = "9r3i", None, {"duration_s": 1.5, "seed": 4}
+    if case in ("lloyd", "rafc"):
+        kw["controller"] = case
+    elif case == "25r4i":
+        scenario, kw = "25r4i", {"duration_s": 0.5}
+    elif case == "lossy":
+        kw["links"] = {"loss": 0.3}
+    elif case == "gilbert-elliott":
+        kw["links"] = {"ge": [0.05, 0.3, 0.1, 0.9]}
+    elif case == "handed-back":
+        prepare = _with_heartbeats_back
+    elif case == "ground-traffic":
+        prepare = _with_ground_traffic
+    else:
+        prepare = _grown(monkeypatch)
+    sim_a, res_a, files_a, _, calls = _run(tmp_path, scenario, True, monkeypatch, prepare, sink=False, **kw)
+    if case == "grown":
+        monkeypatch.undo()
+        prepare = _grown(monkeypatch)  # the same small buffers for the tick in steps
+    sim_b, res_b, files_b, _, _ = _run(tmp_path, scenario, False, monkeypatch, prepare, sink=False, **kw)
+    # Then the runs of ticks took the ticks between samples (or stopped where Python had work
+    # and went on tick by tick)
+    runs = [c for c in calls if c[0] == "run"]
+    ticks = round(res_a.duration_s / sim_a.dt)
+    assert sim_a.fused is not None and len(runs) == ticks // 10
+    ends = {c[3 + fused.O_END] for c in runs}
+    if case in ("lloyd", "rafc"):  # (new senders heard at first)
+        assert [c[3 + fused.O_END] for c in runs[1:]] == [fused.O_ALL] * (len(runs) - 1)
+    if case in ("lossy", "gilbert-elliott"):  # (uniforms fetched, senders first heard late)
+        assert fused.O_STATUS in ends and [c[3 + fused.O_END] for c in runs].count(fused.O_ALL) >= 3
+    if case == "handed-back":
+        assert fused.O_STATUS in ends
+    if case == "ground-traffic":
+        assert ends == {fused.O_AFTER}
+    # And every byte and record is that of the tick in steps
+    for name in FILES:
+        assert files_a[name] == files_b[name], name
+    assert res_a.link == res_b.link and np.array_equal(sim_a.z, sim_b.z)
+    for a, b in zip(sim_a.nodes, sim_b.nodes, strict=True):
+        assert a.rec.tobytes() == b.rec.tobytes() and a.ticks == b.ticks, a.sysid
 
 
 _ALLOC_SCRIPT = """

@@ -174,25 +174,27 @@ def test_measured_loss_matches_configured_loss():
     assert clean.link["all"]["lost"] == 0 and clean.link["all"]["received"] > 0
 
 
-def _gcs_delivery_times(sc, **links) -> list[int]:
-    sim = Simulation(sc, RunOptions(duration_s=1.0, links=links))
+def _gcs_delivery_times(sc, out, **links) -> list[int]:
+    """The station times (µs) at which the ground station received frames, in order: its tlog
+    records' stamps (from 0), each once."""
+    Simulation(sc, RunOptions(duration_s=1.0, links=links, out_dir=out, tlog_zero_time=True)).run()
+    tlog = (out / "telemetry.tlog").read_bytes()
     times: list[int] = []
-    heard = sim.gcs.heard  # what each ground-station datagram ends in, on either path of the tick
-
-    def spy(t_us: int, data, found: int) -> None:
-        times.append(t_us)
-        heard(t_us, data, found)
-
-    sim.gcs.heard = spy  # type: ignore[method-assign]
-    sim.run()
+    i = 0
+    while i + 8 < len(tlog):
+        t = int.from_bytes(tlog[i : i + 8], "big")
+        if not times or times[-1] != t:
+            times.append(t)
+        f = tlog[i + 8 :]
+        i += 8 + 12 + f[1] + (13 if f[2] & 1 else 0)  # a MAVLink 2 frame (signed: 13 more)
     return times
 
 
-def test_latency_shifts_every_delivery_by_the_configured_delay():
-    base = _gcs_delivery_times(FIVE)
+def test_latency_shifts_every_delivery_by_the_configured_delay(tmp_path):
+    base = _gcs_delivery_times(FIVE, tmp_path / "base")
     period = 10_000  # a zero-latency frame is delivered at the next base tick
     for ms in (50, 200):
-        shifted = _gcs_delivery_times(FIVE, delay_ms=ms)
+        shifted = _gcs_delivery_times(FIVE, tmp_path / str(ms), delay_ms=ms)
         # first delivery: the first send time plus the delay
         assert shifted[0] == base[0] - period + ms * 1000
         # every later one too (send times do not depend on the link), up to the run's end
