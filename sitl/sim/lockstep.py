@@ -350,7 +350,7 @@ class Simulation(World):
                 break
             if fz is not None:
                 if k % div == 0:
-                    if runs and self.gcs.sink is None:  # up to the next sample, in one call
+                    if runs and self.gcs.sink is None and net.idle:  # to the next sample, in one call
                         z, skip_to = self._fused_run(fz, k, min(k + div, n_ticks), z, xy, xys, ph)
                         net.positions = z
                         continue

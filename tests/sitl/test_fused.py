@@ -12,8 +12,11 @@ import sys
 import numpy as np
 import pytest
 
+from protocol import mavlink_swarmcov as mavlink
+from protocol.codec import endpoint
 from sitl.sim import fused
 from sitl.sim.lockstep import RunOptions, Simulation
+from sitl.sim.network import GCS
 from sitl.sim.scenario import load
 
 FILES = ("telemetry.tlog", "coverage.csv", "truth.csv")
@@ -38,7 +41,7 @@ class _Sink:
 
 
 def _run(tmp_path, scenario: str, one_call: bool, monkeypatch, prepare=None, sink: bool = True,
-         **kw):  # fmt: skip
+         hook=None, **kw):  # fmt: skip
     """A run of ``scenario`` with its tick in one call or in steps; its files, the sink's log
     (with ``sink``; without one, ticks between samples run in one call, fused_ticks), and the
     status of every one-call tick (stage, status; a run of ticks: ("run", its out slots))."""
@@ -70,7 +73,7 @@ def _run(tmp_path, scenario: str, one_call: bool, monkeypatch, prepare=None, sin
         monkeypatch.setattr(fused, name, spying(getattr(fused, name)))
     for name in ("fused_ticks", "fused_ticks_banked"):  # ... and its .run_kernel
         monkeypatch.setattr(fused, name, run_spying(getattr(fused, name)))
-    res = sim.run()
+    res = sim.run(None if hook is None else lambda frac: hook(sim, frac))
     monkeypatch.undo()
     log = kept.log if kept is not None else None
     return sim, res, {f: (out / f).read_bytes() for f in FILES}, log, calls
@@ -288,17 +291,18 @@ def _grown(monkeypatch):
 
 
 @pytest.mark.parametrize("case", ["lloyd", "rafc", "25r4i", "lossy", "gilbert-elliott", "handed-back",
-                                  "ground-traffic", "grown"])  # fmt: skip
+                                  "ground-traffic", "grown", "hook"])  # fmt: skip
 def test_runs_of_ticks_between_samples_in_one_call_write_the_bytes_of_the_tick_in_steps(
     tmp_path, monkeypatch, case
 ):
     # Given a run without noise, gusts or sink (its ticks between two samples in one call:
     # fused_ticks), in one call and in steps: two laws, 25 robots, lossy links, a receive that
-    # hands frames back, ground-station traffic with a Python task due every tick, and buffers
-    # too small at first
-    from tests.sitl.test_batch import _with_ground_traffic
+    # hands frames back, ground-station traffic with a Python task due every tick, buffers
+    # too small at first, and a progress hook that changes stream rates and asks for a
+    # parameter list at a sample (frames on the air before the run of ticks)
+    from tests.sitl.test_batch import _ground_station_requests, _with_ground_traffic
 
-    scenario, prepare, kw = "9r3i", None, {"duration_s": 1.5, "seed": 4}
+    scenario, prepare, kw, hook = "9r3i", None, {"duration_s": 1.5, "seed": 4}, None
     if case in ("lloyd", "rafc"):
         kw["controller"] = case
     elif case == "25r4i":
@@ -311,18 +315,29 @@ def test_runs_of_ticks_between_samples_in_one_call_write_the_bytes_of_the_tick_i
         prepare = _with_heartbeats_back
     elif case == "ground-traffic":
         prepare = _with_ground_traffic
+    elif case == "hook":
+        def hook(sim, frac):  # the requests, and a parameter read on the air from the station
+            _ground_station_requests(sim, frac)
+            if sim.net.now_us in (300_000, 1_400_000):
+                out: list[bytes] = []
+                endpoint(255, mavlink.MAV_COMP_ID_MISSIONPLANNER, out.append).param_request_read_send(
+                    3, 1, b"CTL_VMAX", -1)  # fmt: skip
+                sim.net.transmit(GCS, out[0])
+
     else:
         prepare = _grown(monkeypatch)
-    sim_a, res_a, files_a, _, calls = _run(tmp_path, scenario, True, monkeypatch, prepare, sink=False, **kw)
+    sim_a, res_a, files_a, _, calls = _run(tmp_path, scenario, True, monkeypatch, prepare, sink=False,
+                                           hook=hook, **kw)  # fmt: skip
     if case == "grown":
         monkeypatch.undo()
         prepare = _grown(monkeypatch)  # the same small buffers for the tick in steps
-    sim_b, res_b, files_b, _, _ = _run(tmp_path, scenario, False, monkeypatch, prepare, sink=False, **kw)
+    sim_b, res_b, files_b, _, _ = _run(tmp_path, scenario, False, monkeypatch, prepare, sink=False,
+                                       hook=hook, **kw)  # fmt: skip
     # Then the runs of ticks took the ticks between samples (or stopped where Python had work
     # and went on tick by tick)
     runs = [c for c in calls if c[0] == "run"]
     ticks = round(res_a.duration_s / sim_a.dt)
-    assert sim_a.fused is not None and len(runs) == ticks // 10
+    assert sim_a.fused is not None and len(runs) == ticks // 10 - 2 * (case == "hook")
     ends = {c[3 + fused.O_END] for c in runs}
     if case in ("lloyd", "rafc"):  # (new senders heard at first)
         assert [c[3 + fused.O_END] for c in runs[1:]] == [fused.O_ALL] * (len(runs) - 1)
