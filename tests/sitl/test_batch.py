@@ -132,7 +132,7 @@ def test_a_tick_whose_only_python_work_was_coverage_timing_stays_compiled(tmp_pa
     from sitl.sim.network import RadioNetwork
 
     visits, blocks, calls = [], [], []
-    after, block, fused = FirmwareNode.tick_after_control, RadioNetwork.transmit_block, one_call_tick.fused_tick
+    after, block, made = FirmwareNode.tick_after_control, RadioNetwork.transmit_block, Simulation._fused
 
     def visited(node, t_us):
         visits.append(t_us)
@@ -142,13 +142,21 @@ def test_a_tick_whose_only_python_work_was_coverage_timing_stays_compiled(tmp_pa
         blocks.append((net, net.now_us))
         block(net, srcs, *args)
 
-    def one(stage, t_us, *args):
-        calls.append((stage, t_us))
-        fused(stage, t_us, *args)
+    def spied(sim):  # the one-call tick's calls from Python, counted
+        fz = made(sim)
+        if fz is not None and sim.gcs.out_dir is not None:  # (not the kernels' warm-up run's)
+            kernel = fz.kernel
+
+            def one(stage, t_us, *args):
+                calls.append((stage, t_us))
+                kernel(stage, t_us, *args)
+
+            fz.kernel = one
+        return fz
 
     monkeypatch.setattr(FirmwareNode, "tick_after_control", visited)
     monkeypatch.setattr(RadioNetwork, "transmit_block", counted)
-    monkeypatch.setattr(one_call_tick, "fused_tick", one)
+    monkeypatch.setattr(Simulation, "_fused", spied)
     sim_b, batched = _run(tmp_path, "timing", True, one_call=one_call)
     monkeypatch.undo()
     _, per_robot = _run(tmp_path, "timing", False)

@@ -56,23 +56,26 @@ def _run(tmp_path, scenario: str, one_call: bool, monkeypatch, prepare=None, sin
     def spying(real):
         def spy(stage, *args):
             real(stage, *args)
-            if sim.fused is not None:  # not the kernels' warm-up run
-                calls.append((stage, int(sim.fused.res[fused.R_STATUS])))
+            calls.append((stage, int(sim.fused.res[fused.R_STATUS])))
 
         return spy
 
     def run_spying(real):
         def spy(n, k0, *args):
             real(n, k0, *args)
-            if sim.fused is not None:
-                calls.append(("run", k0, n, *sim.fused.out.tolist()))
+            calls.append(("run", k0, n, *sim.fused.out.tolist()))
 
         return spy
 
-    for name in ("fused_tick", "fused_tick_banked"):  # what FusedTick calls (its .kernel)
-        monkeypatch.setattr(fused, name, spying(getattr(fused, name)))
-    for name in ("fused_ticks", "fused_ticks_banked"):  # ... and its .run_kernel
-        monkeypatch.setattr(fused, name, run_spying(getattr(fused, name)))
+    made = Simulation._fused
+
+    def spied(self):  # the run's one-call kernels, seen from Python (not the warm-up run's)
+        fz = made(self)
+        if fz is not None and self is sim:
+            fz.kernel, fz.run_kernel = spying(fz.kernel), run_spying(fz.run_kernel)
+        return fz
+
+    monkeypatch.setattr(Simulation, "_fused", spied)
     res = sim.run(None if hook is None else lambda frac: hook(sim, frac))
     monkeypatch.undo()
     log = kept.log if kept is not None else None
@@ -365,45 +368,63 @@ from sitl.sim import fused
 from sitl.sim.lockstep import RunOptions, Simulation
 from sitl.sim.scenario import load
 
-got = []
-real = fused.fused_tick
-def keep(stage, *args):
-    real(stage, *args)
-    if stage == 3 and len(got) < 40:
-        got.append((stage, *args))
-fused.fused_tick = keep
-Simulation(load("9r3i"), RunOptions(duration_s=0.6)).run()
-args = got[-1]  # a tick of both stages, 40 ticks in
+got = {{}}
+made = Simulation._fused
+def keeping(self):  # the arguments of the run's first calls of each kind, as the loop makes them
+    fz = made(self)
+    if fz is None:
+        return fz
+    one, run = fz.kernel, fz.run_kernel
+    def kernel(stage, *a):
+        one(stage, *a)
+        if stage == 3:
+            got.setdefault("one_call", (stage, *a))
+    def run_kernel(*a):
+        run(*a)
+        got.setdefault("run_of_ticks", a)
+    fz.kernel, fz.run_kernel = kernel, run_kernel
+    got.setdefault("kernels", (fz.kernel, one, run))
+    return fz
+Simulation._fused = keeping
+Simulation(load("9r3i"), RunOptions(duration_s=0.6, noise_m=0.001)).run()  # ticks one by one
+Simulation(load("9r3i"), RunOptions(duration_s=0.6)).run()  # runs of ticks between samples
+_, one, run = got["kernels"]
 
 @njit(cache=False)
 def loop(n, a):
     for _ in range(n):
-        real(*a)
+        one(*a)
+
+@njit(cache=False)
+def loop_runs(n, a):
+    for _ in range(n):
+        run(*a)
 
 @njit(cache=False)
 def allocating(n, a):  # the negative control: the same call plus one new array
     s = 0
     for _ in range(n):
-        real(*a)
+        one(*a)
         s += np.empty(4, dtype=np.int64).shape[0]
     return s
 
-def allocs(fn, n):
+def allocs(fn, n, args):
     s0 = rtsys.get_allocation_stats()
     fn(n, args)
     return rtsys.get_allocation_stats().alloc - s0.alloc
 
 out = {{}}
-for name, fn in (("one_call", loop), ("negative_control", allocating)):
+for name, fn, args in (("one_call", loop, got["one_call"]), ("negative_control", allocating, got["one_call"]),
+                       ("run_of_ticks", loop_runs, got["run_of_ticks"])):
     fn(1, args)
-    out[name] = allocs(fn, 1000) - allocs(fn, 1)  # the boundary's allocations cancel out
+    out[name] = allocs(fn, 1000, args) - allocs(fn, 1, args)  # the boundary's allocations cancel out
 print(json.dumps(out))
 """
 
 
 def test_the_one_call_tick_allocates_nothing():
     # Given a process with numba's allocation counters on, and the arguments of a one-call tick
-    # (both stages) of 9R3I
+    # (both stages) of 9R3I and of a run of its ticks between two samples
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     env = dict(os.environ, NUMBA_NRT_STATS="1")
     p = subprocess.run([sys.executable, "-c", _ALLOC_SCRIPT.format(root=root)], capture_output=True,
@@ -411,6 +432,6 @@ def test_the_one_call_tick_allocates_nothing():
     assert p.returncode == 0, p.stderr[-2000:]
     res = json.loads(p.stdout.strip().splitlines()[-1])
     # Then the counters see the negative control allocate once per call, and 1000 one-call
-    # ticks (deliver, receive, hear, tick, move) allocate nothing
+    # ticks (deliver, receive, hear, tick, move) allocate nothing, nor 1000 runs of ticks
     assert res["negative_control"] >= 999, res
-    assert res["one_call"] == 0, res
+    assert res["one_call"] == 0 and res["run_of_ticks"] == 0, res
