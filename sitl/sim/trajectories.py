@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 
 class ScenarioError(ValueError):
@@ -159,3 +160,92 @@ def density_at(q: np.ndarray, intruders: np.ndarray, d: Density) -> np.ndarray:
         r2 = np.sum((q - p) ** 2, axis=-1)
         out += d.amp * np.exp(-r2 / (2.0 * d.sigma**2))  # eq. (47)
     return out
+
+
+# --------------------------------------------------------------------------- compiled paths
+_STATIC, _CIRCLE, _WAYPOINTS = 0.0, 1.0, 2.0
+
+
+@njit(cache=True)
+def _positions(t, prog, out64, out32):
+    """Each intruder's position at ``t`` into out64 (m, 2) and out32 (1, m, 2), by the same
+    operations as its ``position(t)`` (libm's cos and sin, Python's float ``%``, bisect_right).
+
+    ``prog`` (:func:`_program`): row i < m is intruder i (kind, then its parameters); a
+    waypoint path's rows lo .. lo + n are (distance to waypoint k, its x, y, direction x, y)."""
+    for i in range(out64.shape[0]):
+        kind = prog[i, 0]
+        if kind == _STATIC:
+            x = prog[i, 1]
+            y = prog[i, 2]
+        elif kind == _CIRCLE:  # cx, cy, radius, phase, signed rate
+            a = prog[i, 4] + prog[i, 5] * t
+            x = prog[i, 1] + prog[i, 3] * math.cos(a)
+            y = prog[i, 2] + prog[i, 3] * math.sin(a)
+        else:  # speed, loop length, first row, segments
+            s = (prog[i, 1] * t) % prog[i, 2]
+            lo = int(prog[i, 3])
+            n = int(prog[i, 4])
+            k0 = 0
+            k1 = n + 1
+            while k0 < k1:  # bisect.bisect_right over the n + 1 distances
+                mid = (k0 + k1) // 2
+                if s < prog[lo + mid, 0]:
+                    k1 = mid
+                else:
+                    k0 = mid + 1
+            k = k0 - 1
+            k = 0 if k < 0 else (n - 1 if k > n - 1 else k)
+            s -= prog[lo + k, 0]
+            x = prog[lo + k, 1] + s * prog[lo + k, 3]
+            y = prog[lo + k, 2] + s * prog[lo + k, 4]
+        out64[i, 0] = x
+        out64[i, 1] = y
+        out32[0, i, 0] = x
+        out32[0, i, 1] = y
+
+
+def _program(paths: list[Trajectory]) -> np.ndarray | None:
+    """:func:`_positions`' table of ``paths``, or None if one is not a Static, Circle or
+    Waypoints with finite parameters (and a waypoint loop of positive length): those stay on
+    their own ``position``, whose errors the table could not repeat."""
+    rows: list[list[float]] = []
+    extra: list[list[float]] = []
+    for tr in paths:
+        if type(tr) is Static:
+            row = [_STATIC, tr.x, tr.y, 0.0, 0.0, 0.0]
+        elif type(tr) is Circle:
+            row = [_CIRCLE, tr.cx, tr.cy, tr.radius, tr.phase, tr._w]  # type: ignore[attr-defined]
+        elif type(tr) is Waypoints and tr.loop_m > 0.0:
+            row = [_WAYPOINTS, tr.speed, tr.loop_m, len(paths) + len(extra), len(tr._dir), 0.0]
+            for k, cum in enumerate(tr._cum):  # the last row: the loop's length alone
+                seg = (*tr._start[k], *tr._dir[k]) if k < len(tr._dir) else (0.0,) * 4
+                extra.append([cum, *seg, 0.0])
+        else:
+            return None
+        rows.append(row)
+    prog = np.array(rows + extra, dtype=float).reshape(-1, 6)
+    return prog if np.isfinite(prog).all() else None
+
+
+class IntruderPaths:
+    """Every intruder's position at a time, in one compiled call (:func:`_positions`): the bits
+    of each trajectory's ``position`` (tested), as the float64 truth and the sensors' float32."""
+
+    def __init__(self, paths: list[Trajectory]) -> None:
+        self._paths = [tr.position for tr in paths]
+        self._prog = _program(paths)
+        self.m = len(paths)
+
+    def at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """The positions at ``t_s``: (m, 2) float64 and (1, m, 2) float32, new arrays."""
+        if self._prog is None:
+            xy: list[float] = []
+            for position in self._paths:
+                xy += position(t_s)
+            return (np.array(xy, dtype=float).reshape(-1, 2),
+                    np.array(xy, dtype=np.float32).reshape(1, -1, 2))  # fmt: skip
+        out64 = np.empty((self.m, 2))
+        out32 = np.empty((1, self.m, 2), dtype=np.float32)
+        _positions(t_s, self._prog, out64, out32)
+        return out64, out32

@@ -32,7 +32,7 @@ from protocol.signing import AUTOPILOT_LINK_ID, GCS_LINK_ID, SigningConfig, Sign
 from .autopilot import SimAutopilot
 from .faults import Fault, FaultPlan
 from .network import build_network
-from .trajectories import ScenarioError
+from .trajectories import IntruderPaths, ScenarioError
 
 if TYPE_CHECKING:
     from firmware.node import FirmwareNode
@@ -222,6 +222,7 @@ class World:
         self.net.positions = self.z  # ranged links see the robots where they start, from t = 0
         self.wind = np.array(sc.wind_mps, dtype=float)
         self._intruder_paths = [tr.position for tr in sc.intruders]
+        self._intruders = IntruderPaths(sc.intruders)
         self._dist_state = np.zeros((n, 2))
         self._autopilot_setup(sc, n)
 
@@ -286,7 +287,13 @@ class World:
 
     def intruders_at(self, t_s: float) -> np.ndarray:
         """The intruders' true positions at ``t_s``, (m, 2) float64."""
-        return np.array(self.intruder_list(t_s), dtype=float).reshape(-1, 2)
+        return self._intruders.at(t_s)[0]
+
+    def intruder_arrays(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`intruders_at` and the sensors' float32 copy of it, (1, m, 2) (what
+        ``np.array(intruder_list(t_s), dtype=np.float32).reshape(1, -1, 2)`` holds), from one
+        compiled call (:class:`sitl.sim.trajectories.IntruderPaths`); new arrays."""
+        return self._intruders.at(t_s)
 
     def intruder_list(self, t_s: float) -> list[float]:
         """:meth:`intruders_at` as one flat list x0, y0, x1, ... (the cheapest to build; an
