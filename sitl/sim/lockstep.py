@@ -316,7 +316,7 @@ class Simulation(World):
         z = self.z
         self.batches, self.batched = self._batch()
         self._batched = self.batched.tolist()
-        period_us, div, intruders, deliver = self.period_us, self.sample_div, self.intruder_list, self._deliver
+        period_us, div, intruders, deliver = self.period_us, self.sample_div, self.intruder_arrays, self._deliver
         self._wind2 = self.wind[None]
         fz = self.fused = self._fused() if fp is None and local is None and not aps_any else None
         step = self._fused_step
@@ -324,7 +324,7 @@ class Simulation(World):
         # (noise, gusts) and no sink takes each tick's frames
         runs = fz is not None and self.noise_m == 0.0 and self.detect_noise_m == 0.0 \
             and self.disturbance_mps == 0.0  # fmt: skip
-        xys: dict[int, list[float]] = {}  # intruders computed ahead by a run (_fused_run)
+        xys: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # intruders computed ahead (_fused_run)
         skip_to = 0
         wall0 = time.perf_counter()
         for k in range(n_ticks + 1):
@@ -341,7 +341,7 @@ class Simulation(World):
                 z_next = step(fz, t_us, k, z, xy, True, k < n_ticks and k % div != 0, ph)
             if k % div == 0 and (fp is None or fp.gcs_ok(t_us)):
                 g0 = clock()
-                intr = np.array(xy, dtype=float).reshape(-1, 2)  # intruders_at(t_s)
+                intr = xy[0]  # intruders_at(t_s)
                 rec.add(t_s, self.gcs.sample(t_s, z if fp is None else z[fp.alive_mask(t_us)], intr), z, intr)
                 ph.gcs += clock() - g0  # E over live robots
                 if progress is not None:
@@ -395,7 +395,7 @@ class Simulation(World):
         return FusedTick(records, robots, self._tx[0], self._rx[0], self.net, self.gcs,  # type: ignore[index]
                          _LIMIT, _LIMIT32, self.vmax, self.dt, banked, self.sample_div)  # fmt: skip
 
-    def _fused_step(self, fz: FusedTick, t_us: int, k: int, z: np.ndarray, xy: list[float],
+    def _fused_step(self, fz: FusedTick, t_us: int, k: int, z: np.ndarray, xy: tuple[np.ndarray, np.ndarray],
                     deliver: bool, tick: bool, ph: _Phases) -> np.ndarray:  # fmt: skip
         """Base tick ``k`` (time ``t_us``) in :func:`~sitl.sim.fused.fused_tick`: with
         ``deliver`` the deliveries (the frames ``fz`` holds, else the network's on the per-step
@@ -485,8 +485,8 @@ class Simulation(World):
                     self.net.count_block()
         self._clock.ticks = k + 1  # type: ignore[union-attr]
 
-    def _fused_run(self, fz: FusedTick, k0: int, kend: int, z: np.ndarray, xy: list[float],
-                   xys: dict[int, list[float]], ph: _Phases) -> tuple[np.ndarray, int]:  # fmt: skip
+    def _fused_run(self, fz: FusedTick, k0: int, kend: int, z: np.ndarray, xy: tuple[np.ndarray, np.ndarray],
+                   xys: dict[int, tuple[np.ndarray, np.ndarray]], ph: _Phases) -> tuple[np.ndarray, int]:  # fmt: skip
         """Base ticks ``k0`` (its deliveries and sample done; intruders at ``xy``) to ``kend``
         - 1 in one call (:func:`~sitl.sim.fused.fused_ticks`), on a run without noise,
         disturbance or sink; the intruders of the later ticks go into ``xys`` (by tick) for the
@@ -494,11 +494,11 @@ class Simulation(World):
         :meth:`_fused_calls` finishes its own. Returns the positions at the first tick not
         run, and that tick."""
         clock, gcs, period, n_t = time.perf_counter_ns, self.gcs, self.period_us, kend - k0
-        intruders = self.intruder_list
-        rows = [xy]
+        intruders = self.intruder_arrays
+        rows = [xy[1]]
         for k in range(k0 + 1, kend):
-            rows.append(xys.setdefault(k, intruders(k * period * 1e-6)))
-        dets = np.array(rows, dtype=np.float32).reshape(n_t, 1, len(xy) // 2, 2)  # as _sense
+            rows.append(xys.setdefault(k, intruders(k * period * 1e-6))[1])
+        dets = np.stack(rows)  # each tick's (1, m, 2), as _sense hands it over
         zs, out, res = fz.zs, fz.out, fz.res
         zs[0] = z
         fz.refresh()
@@ -632,16 +632,16 @@ class Simulation(World):
             seen[s[0]] = e + 1
             rxs[s[0]].hand_back(t_us, e, data[a:b])  # nothing owed unless n_pend[e] != 0
 
-    def _sense(self, z: np.ndarray, xy: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    def _sense(self, z: np.ndarray, xy: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """Step 2: each robot's noisy own position ((N, 2) float64) and its detections
         (float32, (N, m, 2), or (1, m, 2) shared by all without detection noise) of the
-        intruders at ``xy`` (:meth:`intruder_list`)."""
+        intruders at ``xy`` (:meth:`intruder_arrays`: float64 truth, the sensors' float32)."""
         zm = z + self.rng_pos.normal(0.0, self.noise_m, z.shape) if self.noise_m > 0 else z
         if self.detect_noise_m > 0:  # every robot's detector has its own noise
-            intr = np.array(xy, dtype=float).reshape(-1, 2)
+            intr = xy[0]
             det = (intr + self.rng_det.normal(0.0, self.detect_noise_m, (self.n, *intr.shape))).astype(np.float32)
         else:  # the sensors' float32, converted once (as intruders_at(t).astype(np.float32))
-            det = np.array(xy, dtype=np.float32).reshape(1, -1, 2)
+            det = xy[1]
         return zm, det
 
     def _per_robot(self, zm: np.ndarray, det: np.ndarray) -> tuple[list, np.ndarray | tuple]:
