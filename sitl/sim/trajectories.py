@@ -205,6 +205,14 @@ def _positions(t, prog, out64, out32):
         out32[0, i, 1] = y
 
 
+@njit(cache=True)
+def _detections(k0, period_us, prog, scratch, out32):
+    """out32[j] (1, m, 2): the float32 positions at base tick k0 + j, t = (k0 + j) · period_us ·
+    1e-6 s as the lockstep loop computes it. scratch: (m, 2)."""
+    for j in range(out32.shape[0]):
+        _positions((k0 + j) * period_us * 1e-6, prog, scratch, out32[j])
+
+
 def _program(paths: list[Trajectory]) -> np.ndarray | None:
     """:func:`_positions`' table of ``paths``, or None if one is not a Static, Circle or
     Waypoints with finite parameters (and a waypoint loop of positive length): those stay on
@@ -249,3 +257,14 @@ class IntruderPaths:
         out32 = np.empty((1, self.m, 2), dtype=np.float32)
         _positions(t_s, self._prog, out64, out32)
         return out64, out32
+
+    def detections(self, k0: int, n: int, period_us: int) -> np.ndarray:
+        """The sensors' float32 positions at base ticks k0 .. k0 + n − 1 (t = k · period_us ·
+        1e-6 s), (n, 1, m, 2): ``at(t)[1]`` of each tick, stacked, in one call."""
+        out = np.empty((n, 1, self.m, 2), dtype=np.float32)
+        if self._prog is None:
+            for j in range(n):
+                out[j] = self.at((k0 + j) * period_us * 1e-6)[1]
+            return out
+        _detections(k0, period_us, self._prog, np.empty((self.m, 2)), out)
+        return out

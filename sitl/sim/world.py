@@ -295,6 +295,12 @@ class World:
         compiled call (:class:`sitl.sim.trajectories.IntruderPaths`); new arrays."""
         return self._intruders.at(t_s)
 
+    def intruder_detections(self, k0: int, n: int) -> np.ndarray:
+        """The sensors' float32 intruders at base ticks k0 .. k0 + n − 1, (n, 1, m, 2): what
+        ``np.array([intruder_list(k * period_us * 1e-6) for k in ...], dtype=np.float32)``
+        reshaped holds, from one compiled call."""
+        return self._intruders.detections(k0, n, self.period_us)
+
     def intruder_list(self, t_s: float) -> list[float]:
         """:meth:`intruders_at` as one flat list x0, y0, x1, ... (the cheapest to build; an
         array of it in float32 holds what converting the float64 array would)."""

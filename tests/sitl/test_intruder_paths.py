@@ -9,6 +9,7 @@ import pytest
 
 from sitl.sim.scenario import load
 from sitl.sim.trajectories import Circle, IntruderPaths, Static, Trajectory, Waypoints
+from sitl.sim.world import RunOptions, World
 
 
 def _python(paths: list[Trajectory], t: float) -> list[float]:
@@ -71,3 +72,25 @@ def test_no_intruders_give_empty_arrays() -> None:
     # Given no intruders, Then their positions are (0, 2) and (1, 0, 2)
     xy, xy32 = IntruderPaths([]).at(3.0)
     assert xy.shape == (0, 2) and xy32.shape == (1, 0, 2)
+
+
+@pytest.mark.parametrize("name", ["9r3i", "250r4i"])
+def test_a_run_of_ticks_detections_are_the_lists_of_each_tick_in_float32(name: str) -> None:
+    # Given a scenario's world, runs of 1 to 12 base ticks from several starts, and a long one
+    world = World(load(name), RunOptions())
+    period = world.period_us
+    runs = [(k0, n) for k0 in (0, 1, 9, 1234, 599_991) for n in (1, 2, 9, 12)] + [(7, 60_000)]
+    for k0, n in runs:
+        # When their detections are taken in one call
+        dets = world.intruder_detections(k0, n)
+        # Then they are the float32 of each tick's intruder_list, as the loop stacks them
+        rows = [world.intruder_list(k * period * 1e-6) for k in range(k0, k0 + n)]
+        want = np.array(rows, dtype=np.float32).reshape(n, 1, len(rows[0]) // 2, 2)
+        assert dets.tobytes() == want.tobytes() and dets.shape == want.shape
+
+
+def test_detections_of_another_kind_of_trajectory_are_its_own() -> None:
+    # Given a trajectory the compiled table does not know, Then its run of detections is its own
+    dets = IntruderPaths([_Drift(), Static(1.0, 2.0)]).detections(3, 4, 10_000)
+    want = [[[(0.25 * k * 10_000 * 1e-6, -1.0), (1.0, 2.0)]] for k in range(3, 7)]
+    assert dets.tobytes() == np.array(want, dtype=np.float32).tobytes()
