@@ -324,7 +324,6 @@ class Simulation(World):
         # (noise, gusts) and no sink takes each tick's frames
         runs = fz is not None and self.noise_m == 0.0 and self.detect_noise_m == 0.0 \
             and self.disturbance_mps == 0.0  # fmt: skip
-        xys: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # intruders computed ahead (_fused_run)
         skip_to = 0
         wall0 = time.perf_counter()
         for k in range(n_ticks + 1):
@@ -337,7 +336,7 @@ class Simulation(World):
                 deliver(t_us, local, ph)
                 xy = intruders(t_s)
             else:  # deliver, tick and move in one call, but around a sample (it sees before the tick)
-                xy = xys.pop(k) if k in xys else intruders(t_s)
+                xy = intruders(t_s)
                 z_next = step(fz, t_us, k, z, xy, True, k < n_ticks and k % div != 0, ph)
             if k % div == 0 and (fp is None or fp.gcs_ok(t_us)):
                 g0 = clock()
@@ -351,7 +350,7 @@ class Simulation(World):
             if fz is not None:
                 if k % div == 0:
                     if runs and self.gcs.sink is None and net.idle:  # to the next sample, in one call
-                        z, skip_to = self._fused_run(fz, k, min(k + div, n_ticks), z, xy, xys, ph)
+                        z, skip_to = self._fused_run(fz, k, min(k + div, n_ticks), z, ph)
                         net.positions = z
                         continue
                     z_next = step(fz, t_us, k, z, xy, False, True, ph)
@@ -485,20 +484,15 @@ class Simulation(World):
                     self.net.count_block()
         self._clock.ticks = k + 1  # type: ignore[union-attr]
 
-    def _fused_run(self, fz: FusedTick, k0: int, kend: int, z: np.ndarray, xy: tuple[np.ndarray, np.ndarray],
-                   xys: dict[int, tuple[np.ndarray, np.ndarray]], ph: _Phases) -> tuple[np.ndarray, int]:  # fmt: skip
-        """Base ticks ``k0`` (its deliveries and sample done; intruders at ``xy``) to ``kend``
-        - 1 in one call (:func:`~sitl.sim.fused.fused_ticks`), on a run without noise,
-        disturbance or sink; the intruders of the later ticks go into ``xys`` (by tick) for the
-        loop, should the call stop early. A tick the call stopped at is finished as
-        :meth:`_fused_calls` finishes its own. Returns the positions at the first tick not
-        run, and that tick."""
+    def _fused_run(self, fz: FusedTick, k0: int, kend: int, z: np.ndarray,
+                   ph: _Phases) -> tuple[np.ndarray, int]:  # fmt: skip
+        """Base ticks ``k0`` (its deliveries and sample done) to ``kend`` - 1 in one call
+        (:func:`~sitl.sim.fused.fused_ticks`; their intruders from one compiled call,
+        World.intruder_detections), on a run without noise, disturbance or sink. A tick the
+        call stopped at is finished as :meth:`_fused_calls` finishes its own. Returns the
+        positions at the first tick not run, and that tick."""
         clock, gcs, period, n_t = time.perf_counter_ns, self.gcs, self.period_us, kend - k0
-        intruders = self.intruder_arrays
-        rows = [xy[1]]
-        for k in range(k0 + 1, kend):
-            rows.append(xys.setdefault(k, intruders(k * period * 1e-6))[1])
-        dets = np.stack(rows)  # each tick's (1, m, 2), as _sense hands it over
+        dets = self.intruder_detections(k0, n_t)  # each tick's (1, m, 2), as _sense hands it over
         zs, out, res = fz.zs, fz.out, fz.res
         zs[0] = z
         fz.refresh()
