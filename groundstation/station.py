@@ -244,7 +244,6 @@ class GroundStation:
         # reported_E and rejected_reports read them).
         self._hs = _hear.HearState()
         self._link_plan: tuple | None = None  # link_counts: its plan, by the keys heard
-        self._wanted_ids: tuple[frozenset, np.ndarray] | None = None  # _frames: a sink's ids
         self._no_damage = np.zeros_like(self.reader._counts)  # receive() re-walks valid frames
         self._E_max = _E_bound(self.mission)
         # Load the compiled geometry now, so the first sample costs what every sample costs.
@@ -329,15 +328,8 @@ class GroundStation:
         """The frames :meth:`_account` just found in ``data`` (its rows), those of ``wanted``
         ids only (None: all), each as :meth:`protocol.codec.FrameReader.feed` returns it."""
         frame_of = self.reader.frame_of  # as FrameReader.feed makes them
-        rows = self._hs.rows[:found]
-        if wanted is not None and found > 4:  # a long datagram: its wanted rows picked at once
-            ids = self._wanted_ids
-            if ids is None or ids[0] is not wanted:
-                ids = self._wanted_ids = (wanted, np.array(sorted(wanted), dtype=np.int64))
-            rows = rows[np.isin(rows[:, 2], ids[1])]
-            wanted = None
         frames: list[Frame] = []
-        for start, flen, msgid in rows.tolist():
+        for start, flen, msgid in self._hs.rows[:found].tolist():
             if wanted is None or msgid in wanted:
                 frames.append(frame_of(data[start : start + flen], msgid))
         return frames
