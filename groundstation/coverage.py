@@ -384,8 +384,6 @@ def _gauss_nodes(cells, cnt, intr, sigma, lam, w, off, hmax):
     wt = np.empty(total)
     arg = np.empty((n_int, total))
     inv2s2 = 1.0 / (2.0 * sigma * sigma)
-    l1 = lam[1]
-    l2 = lam[2]
     # Pass 2: the nodes, on pass 1's (m, r) choices.
     t = 0
     tri = 0
@@ -404,45 +402,10 @@ def _gauss_nodes(cells, cnt, intr, sigma, lam, w, off, hmax):
                 continue
             m = rule[tri - 1, 0]
             r = rule[tri - 1, 1]
-            count = rule[tri - 1, 2]
-            if count == 0:
+            if rule[tri - 1, 2] == 0:
                 continue
-            lo = off[r]
-            hi = off[r + 1]
-            wscale = area / (m * m)
-            e1x = (bx - ax) / m
-            e1y = (by - ay) / m
-            e2x = (cx - ax) / m
-            e2y = (cy - ay) / m
-            # Uniform subdivision into m² congruent triangles on the barycentric grid.
-            for i in range(m):
-                for j in range(m - i):
-                    for down in range(2):
-                        if down == 0:
-                            p0x = ax + i * e1x + j * e2x
-                            p0y = ay + i * e1y + j * e2y
-                            p1x = p0x + e1x
-                            p1y = p0y + e1y
-                            p2x = p0x + e2x
-                            p2y = p0y + e2y
-                        else:
-                            if j >= m - i - 1:
-                                continue
-                            p0x = ax + (i + 1) * e1x + j * e2x
-                            p0y = ay + (i + 1) * e1y + j * e2y
-                            p1x = p0x + e2x
-                            p1y = p0y + e2y
-                            p2x = p0x - e1x + e2x
-                            p2y = p0y - e1y + e2y
-                        d1x = p1x - p0x
-                        d1y = p1y - p0y
-                        d2x = p2x - p0x
-                        d2y = p2y - p0y
-                        for q in range(lo, hi):
-                            xs[t] = p0x + l1[q] * d1x + l2[q] * d2x
-                            ys[t] = p0y + l1[q] * d1y + l2[q] * d2y
-                            wt[t] = w[q] * wscale
-                            t += 1
+            t = _emit_nodes(ax, ay, bx, by, cx, cy, m, off[r], off[r + 1], area, lam, w, xs, ys,
+                            wt, t)  # fmt: skip
     # The exponents over all nodes at once, intruder by intruder: one long loop each (the same
     # expression per node and intruder as within each sub-triangle, so the same bits).
     for p in range(n_int):

@@ -856,10 +856,11 @@ class LossBank:
         self.keep(self._one, self._one_keep)
         return not self._one_keep[0]
 
-    def refill(self, rows: np.ndarray) -> None:
-        """Fresh uniforms for the links of ``rows`` (their unused ones first): for a caller that
-        runs the loss stage itself and found them short (``need``)."""
-        for k in rows.tolist():
+    def refill(self, m: int) -> None:
+        """Fresh uniforms (their unused ones first) for the first ``m`` links its ``need``
+        array names, as :meth:`keep` fetches them: for a caller that runs the loss stage on the
+        bank's arrays itself (:func:`_loss_stage`) and found those rows short."""
+        for k in self._need[:m].tolist():
             self._refill(k)
 
     def _refill(self, k: int) -> None:

@@ -192,18 +192,18 @@ def fused_tick_banked(stage, t_us, tick, na_prev, g_time, tlog_off, zm, det, z, 
 #: ended (O_ALL: every tick done; O_STATUS: that tick's call ended with res[R_STATUS] != DONE,
 #: nothing of its ground station heard; O_AFTER: that tick's call is done, what follows it is
 #: Python's: a Python task due, flight-state changes or new senders at the station), the tlog
-#: bytes before that tick and after it, the frames the station accepted, the senders held
+#: bytes of the ticks the station heard, the frames it accepted, the senders held
 #: (before that tick; at the end when every tick was done), and the queue entries the ticks'
 #: frames made (RadioNetwork.count_block), that tick's own left to Python.
-O_LAST, O_END, O_W0, O_W1, O_FOUND, O_HELD, O_ENTRIES = range(7)
+O_LAST, O_END, O_TLOG, O_FOUND, O_HELD, O_ENTRIES = range(6)
 O_ALL, O_STATUS, O_AFTER = 0, 1, 2
 
 
 @njit(cache=True)
-def fused_ticks(n, k0, deliver0, period, epoch, held, senders, zs, dets, d, out, res,
+def fused_ticks(n, k0, period, epoch, held, senders, zs, dets, d, out, res,
                 *rest):  # pragma: no cover - compiled  # fmt: skip
     """Base ticks ``k0`` ... ``k0 + n - 1`` in :func:`fused_tick` (the first one's deliveries
-    too if ``deliver0``; ``held`` senders' frames in the transmit buffer at the start), while
+    done already, as a sample's are; ``held`` senders' frames in the transmit buffer), while
     none needs Python: positions ``zs[i]`` at tick k0 + i (``zs[0]`` given, the rest written),
     detections ``dets[i]``, disturbance ``d``; ``res`` is the ticks' results (in ``rest``:
     :class:`FusedTick`'s arguments), ``senders`` the station's senders at the start. The ground
@@ -213,23 +213,23 @@ def fused_ticks(n, k0, deliver0, period, epoch, held, senders, zs, dets, d, out,
     for i in range(n):
         k = k0 + i
         t = k * period
-        stage = _stage(out, i, deliver0)
-        fused_tick(stage, t, k, out[O_HELD], (epoch + t) & ~3, out[O_W1], zs[i], dets[i], zs[i], d,
+        stage = _stage(out, i)
+        fused_tick(stage, t, k, out[O_HELD], (epoch + t) & ~3, out[O_TLOG], zs[i], dets[i], zs[i], d,
                    zs[i + 1], *rest)  # fmt: skip
         if _after(out, res, stage, False, senders):
             return
 
 
 @njit(cache=True)
-def fused_ticks_banked(n, k0, deliver0, period, epoch, held, senders, zs, dets, d, out, res,
+def fused_ticks_banked(n, k0, period, epoch, held, senders, zs, dets, d, out, res,
                        *rest):  # pragma: no cover - compiled  # fmt: skip
     """:func:`fused_ticks` on lossy links (:func:`fused_tick_banked`)."""
     _start(out, held)
     for i in range(n):
         k = k0 + i
         t = k * period
-        stage = _stage(out, i, deliver0)
-        fused_tick_banked(stage, t, k, out[O_HELD], (epoch + t) & ~3, out[O_W1], zs[i], dets[i],
+        stage = _stage(out, i)
+        fused_tick_banked(stage, t, k, out[O_HELD], (epoch + t) & ~3, out[O_TLOG], zs[i], dets[i],
                           zs[i], d, zs[i + 1], *rest)  # fmt: skip
         if _after(out, res, stage, True, senders):
             return
@@ -245,11 +245,11 @@ def _start(out, held):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _stage(out, i, deliver0):  # pragma: no cover - compiled
-    """The stages of a run's tick i; marks it the last called, its tlog records from O_W1 on."""
+def _stage(out, i):  # pragma: no cover - compiled
+    """The stages of a run's tick i (the first one's deliveries are done); marks it the last
+    called (its tlog records go from O_TLOG on)."""
     out[O_LAST] = i
-    out[O_W0] = out[O_W1]
-    return TICK | (DELIVER if out[O_HELD] and (i or deliver0) else 0)
+    return TICK | (DELIVER if out[O_HELD] and i else 0)
 
 
 @njit(cache=True)
@@ -261,7 +261,7 @@ def _after(out, res, stage, banked, senders):  # pragma: no cover - compiled
         return True
     heard = stage & DELIVER and res[R_GB] > res[R_GA]
     if heard:
-        out[O_W1] += res[R_W]
+        out[O_TLOG] += res[R_W]
         out[O_FOUND] += res[R_FOUND]
     if (heard and (res[R_NEV] != 0 or res[R_SENDERS] != senders)) or (res[R_NA] and res[R_NPY]):
         out[O_END] = O_AFTER
@@ -462,7 +462,7 @@ class FusedTick:
         self.held = 0
         self.run_len = max(1, run_len)  # the most base ticks of one fused_ticks call
         self.zs = np.zeros((self.run_len + 1, n, 2))  # their positions
-        self.out = np.zeros(7, dtype=np.int64)  # fused_ticks' O_* slots
+        self.out = np.zeros(6, dtype=np.int64)  # fused_ticks' O_* slots
         self.wall_ns = 0  # the calls' wall time, split over the phases by ``cyc`` (charge)
         self.res = np.zeros(RES_LEN, dtype=np.int64)
         self.cyc = np.zeros(4, dtype=np.int64)

@@ -45,7 +45,7 @@ from firmware.rxbatch import BatchReceiver
 from firmware.state import new_records
 
 from .fused import DELIVER, DONE, NEED_DRAWS, NEED_ROOM, O_ALL, O_END, O_ENTRIES, O_FOUND, O_HELD
-from .fused import O_LAST, O_STATUS, O_W0, O_W1, OVERFLOW, R_END, R_EVENTS, R_FOUND, R_GA, R_GB
+from .fused import O_LAST, O_STATUS, O_TLOG, OVERFLOW, R_END, R_EVENTS, R_FOUND, R_GA, R_GB
 from .fused import R_N, R_NA, R_NEED, R_NEV, R_NPY, R_SENDERS, R_STATUS, R_W, RX_SPECIAL, TICK
 from .fused import FusedTick
 from .network import GCS
@@ -437,7 +437,7 @@ class Simulation(World):
                 r = None
                 continue
             if st == NEED_DRAWS:  # the lossy links' next uniforms, from their own generators
-                fz.bank.refill(fz.bank._need[: r[R_NEED]])  # type: ignore[union-attr]
+                fz.bank.refill(r[R_NEED])  # type: ignore[union-attr]
                 r = None
                 continue
             if st == OVERFLOW:
@@ -497,25 +497,25 @@ class Simulation(World):
         zs[0] = z
         fz.refresh()
         c0 = clock()
-        fz.run_kernel(n_t, k0, False, period, gcs.tlog_epoch_us, fz.held, fz.senders(), zs, dets,
+        fz.run_kernel(n_t, k0, period, gcs.tlog_epoch_us, fz.held, fz.senders(), zs, dets,
                       self._wind2, out, res, *fz.run_args)  # fmt: skip
         fz.wall_ns += clock() - c0
         o = out.tolist()
         end, i = o[O_END], o[O_LAST]
+        k = k0 + i  # the last tick called
+        t_us = k * period
         g0 = clock()
-        w = o[O_W1] if end != O_STATUS else o[O_W0]
-        gcs.accounted(kend, w, 0, fz.senders(), fz.tlog_run_view)  # the ticks' tlog records
-        gcs.heard(kend, b"", o[O_FOUND])
+        gcs.accounted(t_us, o[O_TLOG], 0, fz.senders(), fz.tlog_run_view)  # the ticks' tlog records
+        gcs.heard(t_us, b"", o[O_FOUND])
         ph.gcs += clock() - g0
         self.net.count_block(o[O_ENTRIES])
+        fz.held = o[O_HELD]
         if end == O_ALL:
-            fz.held = o[O_HELD]
             self._clock.ticks = kend  # type: ignore[union-attr]
             return zs[n_t].copy(), kend
-        k = k0 + i  # the tick it stopped at, finished here
-        t_us = k * period
+        # The tick it stopped at, finished here at its own time
+        self.net.now_us = t_us
         r = res.tolist()
-        fz.held = o[O_HELD]
         self._clock.ticks = k  # type: ignore[union-attr]
         stage = TICK | (DELIVER if fz.held and i else 0)
         z_next = zs[i + 1].copy()
